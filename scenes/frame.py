@@ -1,0 +1,106 @@
+"""Renderer output types shared by `datagen/` (producer) and `sensors/` (consumer).
+
+Nothing here imports a renderer: `sensors/` reads a `Frame` and casts new rays through the
+`RayCaster` protocol, which `datagen/` implements with Mitsuba and tests implement with trimesh or
+analytic geometry (`scenes.raycast`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class RayHits:
+    """Result of casting N rays.
+
+    range: (N,) float32 distance in metres from the ray origin to the hit along the (unit)
+        direction; 0 where `hit` is False.
+    hit: (N,) bool.
+    instance: (N,) int32 instance id, 0 where nothing was hit.
+    semantic: (N,) int32 semantic class, 0 where nothing was hit.
+    normal: (N, 3) float32 unit geometric normal in world coordinates, facing the ray origin
+        (dot(normal, direction) <= 0); zeros where nothing was hit.
+    nir_reflectance: (N,) float32 NIR reflectance of the hit material; 0 where nothing was hit.
+    """
+
+    range: np.ndarray
+    hit: np.ndarray
+    instance: np.ndarray
+    semantic: np.ndarray
+    normal: np.ndarray
+    nir_reflectance: np.ndarray
+
+
+class RayCaster(Protocol):
+    """Casts rays into the scene a `Frame` was rendered from."""
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+        """origins, directions: (N, 3) float world coordinates; directions need not be
+        normalized (implementations normalize them). Returns one `RayHits` of length N."""
+        ...
+
+
+@dataclass
+class Frame:
+    """One rendered view (camera `camera` of a `Scene`).
+
+    rgb: (H, W, 3) uint8 sRGB.
+    depth: (H, W) float32 planar z along the optical axis in metres through the pixel centre;
+        0 = no hit (background / beyond far clip).
+    normal: (H, W, 3) float32 unit normal in the camera (OpenCV) frame, facing the camera.
+    instance: (H, W) int32, 0 = background.
+    semantic: (H, W) int32, 0 = background.
+    nir_reflectance: (H, W) float32 in [0, 1].
+    K: (3, 3) float64 intrinsics (pixel-centre convention of scenes.scene).
+    T_world_cam: (4, 4) float64 camera -> world (OpenCV camera frame).
+    raycaster: casts new rays in the same scene (world coordinates).
+    rig: sensor name -> 4x4 T_world_sensor, copied from the scene.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    normal: np.ndarray
+    instance: np.ndarray
+    semantic: np.ndarray
+    nir_reflectance: np.ndarray
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    raycaster: RayCaster | None = None
+    rig: dict[str, np.ndarray] = field(default_factory=dict)
+    scene_name: str = ""
+
+    @property
+    def height(self) -> int:
+        return int(self.depth.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.depth.shape[1])
+
+
+def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Unit-z camera-frame ray directions through every pixel centre, (H, W, 3) float64:
+    d = K^-1 [c + 0.5, r + 0.5, 1]^T, so d.z == 1 and planar depth z scales it to the hit."""
+    u = np.arange(width, dtype=np.float64) + 0.5
+    v = np.arange(height, dtype=np.float64) + 0.5
+    uu, vv = np.meshgrid(u, v)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    skew = K[0, 1]
+    y = (vv - cy) / fy
+    x = (uu - cx - skew * y) / fx
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
+
+
+def project_points(K: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project camera-frame points (N, 3) to pixel coordinates (N, 2) (continuous, pixel-centre
+    convention: a point on the ray through pixel (c, r)'s centre lands at (c + 0.5, r + 0.5)) and
+    return (uv, z)."""
+    z = points_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uvw = points_cam @ K.T
+        uv = uvw[:, :2] / uvw[:, 2:3]
+    return uv, z

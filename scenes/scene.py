@@ -1,0 +1,246 @@
+"""Renderer-free scene description: shapes, materials, lights, cameras and sensor rigs.
+
+Everything here is plain data (numpy arrays and Python scalars) so that a scene serializes to
+JSON exactly and deterministically (`Scene.to_json`), and so that `sensors/` and `trainer/` can
+use it without any renderer.
+
+Conventions (see DESIGN.md):
+- Units are metres; world frame is right-handed with +z up.
+- Poses are 4x4 homogeneous `T_world_obj` matrices (object -> world).
+- Cameras use OpenCV's frame (x right, y down, z forward). `K` is in pixels with the pixel-centre
+  convention "pixel (u, v) covers [u, u+1) x [v, v+1) and its centre is at (u + 0.5, v + 0.5)",
+  i.e. a ray through pixel column c, row r has image coordinates (c + 0.5, r + 0.5).
+- Primitive shapes are centred at their object origin:
+    box        size = (sx, sy, sz) full edge lengths along the object's x, y, z
+    cylinder   size = (radius, radius, height), axis along object z
+    sphere     size = (radius, radius, radius)
+    rectangle  size = (sx, sy, 0), lies in the object's z = 0 plane, normal +z
+    mesh       vertices (V, 3) float64 and faces (F, 3) int64 in object coordinates
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+SHAPE_KINDS = ("box", "cylinder", "sphere", "rectangle", "mesh")
+LIGHT_KINDS = ("area", "point", "constant", "directional")
+
+
+def _tolist(a: Any) -> Any:
+    if isinstance(a, np.ndarray):
+        return a.tolist()
+    return a
+
+
+@dataclass(frozen=True)
+class Material:
+    """Surface appearance in the visible band plus the sensor-band reflectance.
+
+    albedo: linear-RGB diffuse reflectance in [0, 1] (base colour).
+    roughness: GGX roughness in [0, 1] (principled BSDF convention).
+    metallic: principled metallic weight in [0, 1].
+    nir_reflectance: diffuse (Lambertian-equivalent) reflectance at the active sensor's
+        wavelength (ToF ~850-940 nm, LiDAR ~905 nm), in [0, 1]. This is what a ToF/LiDAR sees and
+        is deliberately independent of `albedo`: black dyes may be black in RGB and still bright in
+        NIR (carbon-free dyes) or black in both (carbon black). See scenes/materials.py.
+    texture: optional procedural texture, a dict with "kind" in {"checker", "noise", "stripes"}
+        plus its parameters (e.g. {"kind": "checker", "scale": 0.05, "albedo2": [r, g, b]}).
+    name: material-table entry this was drawn from (for provenance).
+    """
+
+    name: str
+    albedo: tuple[float, float, float]
+    nir_reflectance: float
+    roughness: float = 0.8
+    metallic: float = 0.0
+    texture: dict | None = None
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["albedo"] = list(self.albedo)
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> Material:
+        return Material(
+            name=d["name"],
+            albedo=tuple(float(x) for x in d["albedo"]),
+            nir_reflectance=float(d["nir_reflectance"]),
+            roughness=float(d.get("roughness", 0.8)),
+            metallic=float(d.get("metallic", 0.0)),
+            texture=d.get("texture"),
+        )
+
+
+@dataclass
+class Shape:
+    """One object instance.
+
+    instance_id: >= 1, unique within the scene (0 is reserved for background / no hit).
+    semantic: integer class id, see scenes/materials.py SEMANTIC_CLASSES.
+    """
+
+    kind: str
+    pose: np.ndarray  # (4, 4) T_world_obj
+    size: tuple[float, float, float]
+    material: Material
+    instance_id: int
+    semantic: int
+    vertices: np.ndarray | None = None  # mesh only, (V, 3) object coordinates
+    faces: np.ndarray | None = None  # mesh only, (F, 3)
+    name: str = ""
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "pose": _tolist(np.asarray(self.pose, dtype=np.float64)),
+            "size": [float(s) for s in self.size],
+            "material": self.material.to_dict(),
+            "instance_id": int(self.instance_id),
+            "semantic": int(self.semantic),
+            "vertices": None if self.vertices is None else _tolist(np.asarray(self.vertices, np.float64)),
+            "faces": None if self.faces is None else _tolist(np.asarray(self.faces, np.int64)),
+        }
+
+    @staticmethod
+    def from_dict(d: dict) -> Shape:
+        return Shape(
+            kind=d["kind"],
+            name=d.get("name", ""),
+            pose=np.asarray(d["pose"], dtype=np.float64),
+            size=tuple(float(s) for s in d["size"]),
+            material=Material.from_dict(d["material"]),
+            instance_id=int(d["instance_id"]),
+            semantic=int(d["semantic"]),
+            vertices=None if d.get("vertices") is None else np.asarray(d["vertices"], np.float64),
+            faces=None if d.get("faces") is None else np.asarray(d["faces"], np.int64),
+        )
+
+
+@dataclass
+class Light:
+    """Light source, radiometric quantities in linear RGB.
+
+    area: a rectangle emitter, `pose` places a rectangle of `size` (sx, sy) emitting along its +z
+        normal; `radiance` in W/(m^2 sr) per channel.
+    point: at pose translation, `intensity` in W/sr per channel.
+    constant: uniform environment, `radiance`.
+    directional: along the pose's +z axis, `irradiance` stored in `radiance`.
+    """
+
+    kind: str
+    pose: np.ndarray
+    radiance: tuple[float, float, float]
+    size: tuple[float, float] = (1.0, 1.0)
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "pose": _tolist(np.asarray(self.pose, np.float64)),
+            "radiance": [float(x) for x in self.radiance],
+            "size": [float(x) for x in self.size],
+        }
+
+    @staticmethod
+    def from_dict(d: dict) -> Light:
+        return Light(
+            kind=d["kind"],
+            pose=np.asarray(d["pose"], np.float64),
+            radiance=tuple(float(x) for x in d["radiance"]),
+            size=tuple(float(x) for x in d["size"]),
+        )
+
+
+@dataclass
+class Camera:
+    """Pinhole camera in OpenCV convention.
+
+    K: (3, 3) intrinsics in pixels (pixel-centre convention in the module docstring).
+    T_world_cam: (4, 4) camera -> world; the camera looks along its +z, image x along +x,
+        image y (rows, downward) along +y.
+    width, height: resolution in pixels.
+    near, far: clip distances in metres used by the renderer.
+    """
+
+    name: str
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    width: int
+    height: int
+    near: float = 0.01
+    far: float = 1000.0
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "K": _tolist(np.asarray(self.K, np.float64)),
+            "T_world_cam": _tolist(np.asarray(self.T_world_cam, np.float64)),
+            "width": int(self.width),
+            "height": int(self.height),
+            "near": float(self.near),
+            "far": float(self.far),
+        }
+
+    @staticmethod
+    def from_dict(d: dict) -> Camera:
+        return Camera(
+            name=d["name"],
+            K=np.asarray(d["K"], np.float64),
+            T_world_cam=np.asarray(d["T_world_cam"], np.float64),
+            width=int(d["width"]),
+            height=int(d["height"]),
+            near=float(d.get("near", 0.01)),
+            far=float(d.get("far", 1000.0)),
+        )
+
+
+@dataclass
+class Scene:
+    """A full scene. `rig` maps sensor names (e.g. "lidar", "tof") to 4x4 `T_world_sensor`
+    poses; a sensor without a rig entry is co-located with camera 0."""
+
+    name: str
+    seed: int
+    shapes: list[Shape]
+    lights: list[Light]
+    cameras: list[Camera]
+    rig: dict[str, np.ndarray] = field(default_factory=dict)
+    params: dict = field(default_factory=dict)  # the resolved generator config (provenance)
+
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "seed": int(self.seed),
+            "shapes": [s.to_dict() for s in self.shapes],
+            "lights": [light.to_dict() for light in self.lights],
+            "cameras": [c.to_dict() for c in self.cameras],
+            "rig": {k: _tolist(np.asarray(v, np.float64)) for k, v in sorted(self.rig.items())},
+            "params": self.params,
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+
+    @staticmethod
+    def from_dict(d: dict) -> Scene:
+        return Scene(
+            name=d["name"],
+            seed=int(d["seed"]),
+            shapes=[Shape.from_dict(s) for s in d["shapes"]],
+            lights=[Light.from_dict(x) for x in d["lights"]],
+            cameras=[Camera.from_dict(c) for c in d["cameras"]],
+            rig={k: np.asarray(v, np.float64) for k, v in d.get("rig", {}).items()},
+            params=d.get("params", {}),
+        )
+
+    @staticmethod
+    def from_json(s: str) -> Scene:
+        return Scene.from_dict(json.loads(s))
+
+    def instance_table(self) -> dict[int, Shape]:
+        return {s.instance_id: s for s in self.shapes}
