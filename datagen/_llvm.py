@@ -23,7 +23,8 @@ def find_libllvm() -> str | None:
     for path in _CANDIDATES:
         if os.path.exists(path):
             return path
-    for pattern in ("/usr/lib/*/libLLVM*.so.1[6-9]*", "/usr/lib/*/libLLVM-1[6-9].so", "/usr/lib/*/libLLVM.so.2*"):
+    patterns = ("/usr/lib/*/libLLVM*.so.1[6-9]*", "/usr/lib/*/libLLVM-1[6-9].so", "/usr/lib/*/libLLVM.so.2*")
+    for pattern in patterns:
         hits = sorted(glob.glob(pattern))
         if hits:
             return hits[-1]
