@@ -1,0 +1,348 @@
+"""Typed training configuration (`configs/train/*.yaml`) with errors that name the offending key.
+
+A config is a tree of dataclasses; `load_config(path)` reads YAML, rejects unknown keys (with a
+"did you mean" hint) and values of the wrong type, and checks cross-field rules (crop sizes that
+are multiples of the ViT patch, batch divisible by accumulation x world size, ...). Every error
+is a `ConfigError` (a ValueError) whose message starts with "<file>: <dotted.key>: ".
+
+Defaults follow the Any2Full paper (§3.3 "Implementation Details" and Supp. "Loss Definition"):
+Adam, lr 5e-5 for the SAPE, 10 K warm-up steps then cosine decay, 224 K steps, batch 16, the four
+losses (SSI, gradient matching, sparse anchor, relative-structure SSIM) each weighted 0.5.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+PATCH = 14  # ViT patch size of DINOv2 / Depth Anything v2: crops must be multiples of it
+
+
+class ConfigError(ValueError):
+    """A bad training config: message names the file and the dotted key."""
+
+
+@dataclass
+class ModelConfig:
+    encoder: Literal["vitt", "vits", "vitb", "vitl"] = "vits"
+    mode: Literal["reference", "fixed"] = "reference"
+    input_size: int = 518  # short side the model resizes to (its own resize rule, trainer.preprocess)
+    min_depth: float = 1e-6  # metres; clamp of the metric output (official CLI default)
+    max_depth: float = 1e3  # metres
+    backbone_weights: str | None = None  # official DA-v2 .pth; None = random init (tests only)
+    init_weights: str | None = None  # optional Any2Full checkpoint to start from
+
+
+@dataclass
+class SourceConfig:
+    """One training/validation data source."""
+
+    path: str
+    kind: Literal["shards", "hypersim"] = "shards"
+    name: str = ""  # label in logs; defaults to the folder name
+    weight: float = 1.0  # relative sampling weight in the mixed stream
+    raw_input: str | None = None  # overrides data.raw_input for this source
+    hypersim_split_csv: str | None = None  # Hypersim split CSV; default: looked up in the tree
+
+
+@dataclass
+class AugmentConfig:
+    hflip: bool = True
+    scale_min: float = 1.0  # random up-scaling before the crop (1 = crop at native resolution)
+    scale_max: float = 1.25
+    color_jitter: float = 0.2  # strength of brightness / contrast / saturation jitter, 0 = off
+    hue_jitter: float = 0.02  # fraction of a full hue turn
+
+
+@dataclass
+class DataConfig:
+    sources: list[SourceConfig] = field(default_factory=list)
+    crop: list[int] = field(default_factory=lambda: [476, 630])  # training crop [H, W], multiples of 14
+    raw_input: str = "paper"  # "paper", a sensors preset / grammar string, or "column:raw_<name>"
+    val_fraction: float = 0.05  # shard samples held out for validation, chosen by hash of sample_id
+    shuffle_buffer: int = 256  # rows shuffled together (spans several row groups / shards)
+    num_workers: int = 2
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+
+@dataclass
+class OptimConfig:
+    lr: float = 5e-5
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    weight_decay: float = 0.0
+    steps: int = 224_000
+    warmup_steps: int = 10_000
+    schedule: Literal["cosine", "constant"] = "cosine"
+    min_lr_ratio: float = 0.0  # cosine floor as a fraction of lr
+    batch_size: int = 16  # GLOBAL batch per optimizer step (all ranks x accumulation)
+    grad_accum: int = 1
+    clip_grad_norm: float = 1.0  # 0 = no clipping
+
+
+@dataclass
+class LossConfig:
+    ssi: float = 0.5
+    gm: float = 0.5
+    anchor: float = 0.5
+    rssim: float = 0.5
+
+
+@dataclass
+class CheckpointConfig:
+    every: int = 5000  # steps
+    keep_last: int = 3
+
+
+@dataclass
+class LogConfig:
+    every: int = 50  # steps between JSONL/TensorBoard scalar records
+    image_every: int = 2000  # steps between image panels, 0 = never
+    tensorboard: bool = True
+    progress: bool = True
+
+
+@dataclass
+class ValConfig:
+    every: int = 5000  # steps; 0 = only at the end
+    max_samples: int = 64
+    patterns: list[str] = field(default_factory=lambda: ["paper"])
+
+
+@dataclass
+class TrainConfig:
+    out_dir: str = "runs/any2full"
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    amp: Literal["bf16", "none"] = "bf16"  # bf16 autocast is used on CUDA only
+    deterministic: bool = False
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    val: ValConfig = field(default_factory=ValConfig)
+    source_file: str = field(default="", metadata={"internal": True})
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is list:
+        (arg,) = typing.get_args(tp)
+        return f"list of {_type_name(arg)}"
+    if tp is type(None):
+        return "null"
+    if dataclasses.is_dataclass(tp):
+        return "mapping"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(value: Any, tp: Any, key: str, where: str) -> Any:
+    """Check `value` against the annotation `tp` and return it (dataclasses built recursively)."""
+    origin = typing.get_origin(tp)
+    bad = ConfigError(f"{where}: {key}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise bad
+        return _build(tp, value, key, where)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None:
+            if type(None) in args:
+                return None
+            raise bad
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _convert(value, a, key, where)
+            except ConfigError:
+                continue
+        raise bad
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise bad
+        return value
+    if origin is list:
+        (arg,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise bad
+        return [_convert(v, arg, f"{key}[{i}]", where) for i, v in enumerate(value)]
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        return value
+    if tp is float:
+        # YAML reads "5e-5" (no dot) as a string; accept numeric strings for floats only.
+        if isinstance(value, bool):
+            raise bad
+        if isinstance(value, int | float):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                raise bad from None
+        raise bad
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad
+        return value
+    raise TypeError(f"unsupported config annotation {tp!r} at {key}")
+
+
+def _build(cls: type, raw: dict, prefix: str, where: str):
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+    kwargs = {}
+    for k, v in raw.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if k not in fields:
+            close = difflib.get_close_matches(str(k), list(fields), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else f" (valid keys: {', '.join(fields)})"
+            raise ConfigError(f"{where}: unknown key '{key}'{hint}")
+        kwargs[k] = _convert(v, hints[k], key, where)
+    missing = [
+        n for n, f in fields.items()
+        if n not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    if missing:
+        key = f"{prefix}.{missing[0]}" if prefix else missing[0]
+        raise ConfigError(f"{where}: {key}: required key is missing")
+    return cls(**kwargs)
+
+
+def _check(cfg: TrainConfig, where: str) -> None:
+    def err(key: str, msg: str):
+        raise ConfigError(f"{where}: {key}: {msg}")
+
+    if len(cfg.data.crop) != 2 or any(c <= 0 or c % PATCH for c in cfg.data.crop):
+        err("data.crop", f"expected [H, W], positive multiples of {PATCH}, got {cfg.data.crop}")
+    if not cfg.data.sources:
+        err("data.sources", "at least one source is required")
+    for i, s in enumerate(cfg.data.sources):
+        if not s.weight > 0:
+            err(f"data.sources[{i}].weight", f"must be > 0, got {s.weight}")
+    if not 0.0 <= cfg.data.val_fraction < 1.0:
+        err("data.val_fraction", f"must be in [0, 1), got {cfg.data.val_fraction}")
+    if cfg.data.shuffle_buffer < 1:
+        err("data.shuffle_buffer", "must be >= 1")
+    if cfg.data.num_workers < 0:
+        err("data.num_workers", "must be >= 0")
+    a = cfg.data.augment
+    if not 0 < a.scale_min <= a.scale_max:
+        err("data.augment.scale_min", f"need 0 < scale_min <= scale_max, got {a.scale_min}, {a.scale_max}")
+    if cfg.model.input_size <= 0 or cfg.model.input_size % PATCH:
+        err("model.input_size", f"must be a positive multiple of {PATCH}, got {cfg.model.input_size}")
+    if not 0 < cfg.model.min_depth < cfg.model.max_depth:
+        err("model.min_depth", "need 0 < min_depth < max_depth")
+    o = cfg.optim
+    if not o.lr > 0:
+        err("optim.lr", f"must be > 0, got {o.lr}")
+    if len(o.betas) != 2 or not all(0 <= b < 1 for b in o.betas):
+        err("optim.betas", f"expected two values in [0, 1), got {o.betas}")
+    if o.steps < 1:
+        err("optim.steps", "must be >= 1")
+    if not 0 <= o.warmup_steps < o.steps:
+        err("optim.warmup_steps", f"must be in [0, steps={o.steps}), got {o.warmup_steps}")
+    if o.grad_accum < 1:
+        err("optim.grad_accum", "must be >= 1")
+    if o.batch_size < 1 or o.batch_size % o.grad_accum:
+        err("optim.batch_size", f"must be a positive multiple of grad_accum={o.grad_accum}, got {o.batch_size}")
+    if o.clip_grad_norm < 0:
+        err("optim.clip_grad_norm", "must be >= 0")
+    if cfg.checkpoint.every < 1:
+        err("checkpoint.every", "must be >= 1")
+    if cfg.checkpoint.keep_last < 1:
+        err("checkpoint.keep_last", "must be >= 1")
+    if cfg.log.every < 1:
+        err("log.every", "must be >= 1")
+    if cfg.val.max_samples < 0:
+        err("val.max_samples", "must be >= 0")
+
+
+def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None = None) -> TrainConfig:
+    """Build and validate a TrainConfig. Relative data/weight paths resolve against `base_dir`
+    (the repository root for files under configs/train/, see `load_config`)."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: top level must be a mapping, got {type(raw).__name__}")
+    cfg = _build(TrainConfig, raw, "", where)
+    _check(cfg, where)
+    cfg.source_file = where
+    if base_dir is not None:
+        def res(p: str | None) -> str | None:
+            return None if p is None or Path(p).is_absolute() else str(base_dir / p)
+
+        for s in cfg.data.sources:
+            s.path = res(s.path)
+            s.hypersim_split_csv = res(s.hypersim_split_csv)
+        cfg.model.backbone_weights = res(cfg.model.backbone_weights)
+        cfg.model.init_weights = res(cfg.model.init_weights)
+        cfg.out_dir = res(cfg.out_dir)
+    for s in cfg.data.sources:
+        if not s.name:
+            s.name = Path(s.path).name or s.path
+    return cfg
+
+
+def load_config(path: str | Path, overrides: dict | None = None) -> TrainConfig:
+    """Read a YAML training config. Relative paths in it are relative to the current directory
+    (configs are run from the repository root, like the README's commands).
+
+    `overrides` is a nested dict merged on top (used by tests and the CLI's --set)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        raw = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    if overrides:
+        raw = merge(raw, overrides)
+    return config_from_dict(raw, str(path))
+
+
+def merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def parse_set(items: list[str]) -> dict:
+    """`--set optim.lr=1e-4 --set data.num_workers=0` -> nested dict (values parsed as YAML)."""
+    out: dict = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        key, val = item.split("=", 1)
+        node = out
+        parts = key.strip().split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = yaml.safe_load(val)
+    return out
+
+
+def to_dict(cfg: TrainConfig) -> dict:
+    d = dataclasses.asdict(cfg)
+    d.pop("source_file", None)
+    return d

@@ -1,0 +1,117 @@
+"""Training augmentation: random scale + crop to a multiple of 14, horizontal flip, colour jitter.
+
+Geometry: the image is first scaled so the crop just fits ("lower bound" rule of Depth Anything
+v2's resize) times a random factor in [scale_min, scale_max], then cropped at a random offset and
+optionally mirrored. RGB is resampled with INTER_AREA when shrinking (anti-aliased) and
+INTER_LINEAR when growing; ground-truth depth and label maps with nearest neighbour (no mixed
+depths across edges); baked sparse raw depth is *scattered* (every valid point lands at its scaled
+pixel, the nearest return wins), since nearest-neighbour resizing drops or duplicates sparse points
+(depth_models.md §2.11, item 4). K is updated for the scale and the crop; a mirror maps cx to
+W - cx (a mirrored image has no physical camera; image-space sensor models only use K for scale).
+
+Colour jitter (brightness, contrast, saturation, hue) runs after raw-depth sampling so sensor
+models that look at the rendered colour (dark/highlight holes) see the true image.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from trainer.config import AugmentConfig
+from trainer.data.sample import Sample
+
+
+def resize_sparse(raw: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+    """Scatter-resample a sparse depth map: each valid pixel centre maps to its scaled position;
+    where several land on one pixel the nearest (smallest depth) wins. Growing keeps points
+    isolated (no duplication)."""
+    h, w = raw.shape
+    out = np.zeros((out_h, out_w), np.float32)
+    r, c = np.nonzero(raw > 0)
+    if r.size == 0:
+        return out
+    z = raw[r, c]
+    rr = np.minimum(((r + 0.5) * (out_h / h)).astype(np.int64), out_h - 1)
+    cc = np.minimum(((c + 0.5) * (out_w / w)).astype(np.int64), out_w - 1)
+    flat = rr * out_w + cc
+    order = np.argsort(-z, kind="stable")  # far first, so the nearest is written last and wins
+    out.reshape(-1)[flat[order]] = z[order]
+    return out
+
+
+def _is_dense(raw: np.ndarray) -> bool:
+    return float((raw > 0).mean()) > 0.3 if raw.size else False
+
+
+def _resize_raw(raw: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+    if _is_dense(raw):  # ToF-like dense maps with holes: nearest keeps holes as holes
+        return cv2.resize(raw, (out_w, out_h), interpolation=cv2.INTER_NEAREST)
+    return resize_sparse(raw, out_h, out_w)
+
+
+def random_geometry(sample: Sample, crop: tuple[int, int], aug: AugmentConfig | None,
+                    rng: np.random.Generator) -> Sample:
+    """Scale, crop to exactly `crop` = (H, W) and maybe flip; returns a new Sample."""
+    ch, cw = crop
+    h, w = sample.height, sample.width
+    fit = max(ch / h, cw / w)
+    s = fit * (rng.uniform(aug.scale_min, aug.scale_max) if aug is not None else 1.0)
+    nh, nw = max(ch, int(round(h * s))), max(cw, int(round(w * s)))
+    sy, sx = nh / h, nw / w
+    y0 = int(rng.integers(0, nh - ch + 1))
+    x0 = int(rng.integers(0, nw - cw + 1))
+    flip = bool(aug is not None and aug.hflip and rng.random() < 0.5)
+
+    def geo(a: np.ndarray, interp: int) -> np.ndarray:
+        if (nh, nw) != (h, w):
+            a = cv2.resize(a, (nw, nh), interpolation=interp)
+        a = a[y0:y0 + ch, x0:x0 + cw]
+        return np.ascontiguousarray(a[:, ::-1] if flip else a)
+
+    shrink = nh < h or nw < w
+    rgb = geo(sample.rgb, cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    depth = geo(sample.depth, cv2.INTER_NEAREST)
+    inst = geo(sample.instance, cv2.INTER_NEAREST) if sample.instance is not None else None
+    sem = geo(sample.semantic, cv2.INTER_NEAREST) if sample.semantic is not None else None
+    raw = {}
+    for k, r in sample.raw.items():
+        r = _resize_raw(r, nh, nw) if (nh, nw) != (h, w) else r
+        r = r[y0:y0 + ch, x0:x0 + cw]
+        raw[k] = np.ascontiguousarray(r[:, ::-1] if flip else r)
+    K = sample.K.astype(np.float64).copy()
+    K[0, :] *= sx
+    K[1, :] *= sy
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    if flip:
+        K[0, 2] = cw - K[0, 2]
+    return Sample(key=sample.key, rgb=rgb, depth=depth, K=K, instance=inst, semantic=sem, raw=raw,
+                  source=sample.source)
+
+
+def color_jitter(rgb: np.ndarray, strength: float, hue: float, rng: np.random.Generator) -> np.ndarray:
+    """Random brightness, contrast and saturation factors in [1 - strength, 1 + strength] and a hue
+    shift of up to +-hue turns, applied in a random order of the first three (like torchvision's
+    ColorJitter, written with numpy/OpenCV)."""
+    if strength <= 0 and hue <= 0:
+        return rgb
+    x = rgb.astype(np.float32) / 255.0
+    ops = rng.permutation(3)
+    factors = rng.uniform(1.0 - strength, 1.0 + strength, size=3) if strength > 0 else np.ones(3)
+    for op in ops:
+        f = float(factors[op])
+        if op == 0:
+            x = x * f
+        elif op == 1:
+            mean = float((0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2]).mean())
+            x = (x - mean) * f + mean
+        else:
+            gray = (0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2])[..., None]
+            x = (x - gray) * f + gray
+        x = np.clip(x, 0.0, 1.0)
+    if hue > 0:
+        hsv = cv2.cvtColor(x, cv2.COLOR_RGB2HSV)  # float32: H in degrees [0, 360)
+        hsv[..., 0] = (hsv[..., 0] + 360.0 * float(rng.uniform(-hue, hue))) % 360.0
+        x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+    return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)

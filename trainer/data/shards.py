@@ -1,0 +1,211 @@
+"""`ShardDataset`: datagen Parquet shards (layout of `datagen.schema`) as a trainer data source.
+
+Reads only the columns it needs (column projection), one row group at a time (a small LRU of
+decoded row groups), and decodes rows zero-copy from the Arrow buffers. Samples are addressed by a
+global sample number over (file, row group, row); the train/validation split is decided per row
+by a hash of `sample_id`, so it is the same whatever the sharding and never leaks between splits.
+The order in which a rank streams samples is `trainer.data.order.StreamOrder` (seeded buffer of
+row groups, pure function of (seed, epoch)).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import OrderedDict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from datagen import schema
+from trainer.data.errors import DataError
+from trainer.data.order import StreamOrder
+from trainer.data.sample import Sample
+
+# columns every training/eval sample needs
+CORE_COLUMNS = ("sample_id", "height", "width", "rgb", "depth", "K")
+# used by image-space sensor models (semantic/instance hole masks) when present
+OPTIONAL_COLUMNS = ("instance", "semantic")
+
+
+def is_validation(sample_id: str, fraction: float) -> bool:
+    """Stable held-out split: the first 8 bytes of BLAKE2b(sample_id) as a uniform number in [0, 1)."""
+    if fraction <= 0:
+        return False
+    h = int.from_bytes(hashlib.blake2b(sample_id.encode("utf-8"), digest_size=8).digest(), "little")
+    return h / 2.0**64 < fraction
+
+
+def find_shards(path: str | Path) -> list[Path]:
+    """A shard file, a folder (searched recursively for *.parquet, temporaries skipped) or a glob."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    if p.is_dir():
+        files = sorted(f for f in p.rglob("*.parquet") if f.is_file())
+    else:
+        files = sorted(Path(".").glob(str(path))) if any(c in str(path) for c in "*?[") else []
+    if not files:
+        raise DataError(f"{path}: no Parquet shards found")
+    return files
+
+
+def _buf(arr: pa.Array, i: int) -> memoryview:
+    """Zero-copy view of binary element i of a (chunk-combined) binary array."""
+    return memoryview(arr[i].as_buffer())
+
+
+class ShardDataset:
+    """Shards under `path` as a list of samples.
+
+    split: "train" (rows not held out), "val" (rows held out by `is_validation`) or "all".
+    raw_columns: baked sensor columns (e.g. "raw_tof_ds77c") to load; missing ones are an error.
+    """
+
+    def __init__(self, path: str | Path, split: str = "train", val_fraction: float = 0.0,
+                 raw_columns: tuple[str, ...] | list[str] = (), name: str = "", cache_row_groups: int = 8):
+        if split not in ("train", "val", "all"):
+            raise ValueError(f"split must be train, val or all, got {split!r}")
+        self.path = Path(path)
+        self.name = name or self.path.name
+        self.split = split
+        self.files = find_shards(path)
+        self.raw_columns = tuple(raw_columns)
+        for c in self.raw_columns:
+            if not c.startswith(schema.RAW_PREFIX):
+                raise DataError(f"{c!r}: baked sensor columns are named {schema.RAW_PREFIX}<sensor>")
+        self._pf: dict[int, pq.ParquetFile] = {}
+        self.available_raw: set[str] | None = None
+        self.columns: list[str] = []
+        units_file, units_rg, units_rows = [], [], []
+        for fi, f in enumerate(self.files):
+            pf = self._open(fi)
+            names = set(pf.schema_arrow.names)
+            missing = [c for c in CORE_COLUMNS + self.raw_columns if c not in names]
+            if missing:
+                have = ", ".join(sorted(names))
+                raise DataError(f"{f}: missing shard column(s) {', '.join(missing)} (has: {have})")
+            raws = {n for n in names if n.startswith(schema.RAW_PREFIX)}
+            self.available_raw = raws if self.available_raw is None else self.available_raw & raws
+            if not self.columns:
+                self.columns = list(CORE_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in names] + list(self.raw_columns)
+            ids = pf.read(columns=["sample_id"]).column("sample_id").to_pylist()
+            start = 0
+            for rg in range(pf.metadata.num_row_groups):
+                n = pf.metadata.row_group(rg).num_rows
+                rows = np.arange(n, dtype=np.int64)
+                if split != "all":
+                    held = np.array([is_validation(s, val_fraction) for s in ids[start:start + n]], bool)
+                    rows = rows[held] if split == "val" else rows[~held]
+                start += n
+                units_file.append(fi)
+                units_rg.append(rg)
+                units_rows.append(rows)
+        self._unit_file = np.array(units_file, np.int64)
+        self._unit_rg = np.array(units_rg, np.int64)
+        self._unit_rows = units_rows
+        self.unit_sizes = np.array([len(r) for r in units_rows], np.int64)
+        self._unit_start = np.concatenate([[0], np.cumsum(self.unit_sizes)]).astype(np.int64)
+        self._cache: OrderedDict[tuple[int, int], pa.Table] = OrderedDict()
+        self._cache_size = max(1, int(cache_row_groups))
+
+    # -- indexing -------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self._unit_start[-1])
+
+    def _open(self, fi: int) -> pq.ParquetFile:
+        if fi not in self._pf:
+            try:
+                self._pf[fi] = pq.ParquetFile(self.files[fi])
+            except (OSError, pa.ArrowInvalid) as e:
+                raise DataError(f"{self.files[fi]}: not a readable Parquet file: {e}") from None
+        return self._pf[fi]
+
+    def __getstate__(self):
+        # ParquetFile handles and cached tables are per process (DataLoader workers reopen them).
+        d = dict(self.__dict__)
+        d["_pf"], d["_cache"] = {}, OrderedDict()
+        return d
+
+    def stream_order(self, seed: int, buffer: int, rank: int = 0, world: int = 1, shuffle: bool = True) -> StreamOrder:
+        return StreamOrder(self.unit_sizes, seed, buffer, rank, world, shuffle)
+
+    def locate(self, g: int) -> tuple[int, int, int]:
+        """Global sample number -> (file index, row group, row in the row group)."""
+        if not 0 <= g < len(self):
+            raise IndexError(f"sample {g} outside [0, {len(self)})")
+        u = int(np.searchsorted(self._unit_start, g, side="right") - 1)
+        return int(self._unit_file[u]), int(self._unit_rg[u]), int(self._unit_rows[u][g - self._unit_start[u]])
+
+    def _row_group(self, fi: int, rg: int) -> pa.Table:
+        key = (fi, rg)
+        t = self._cache.get(key)
+        if t is not None:
+            self._cache.move_to_end(key)
+            return t
+        try:
+            t = self._open(fi).read_row_group(rg, columns=self.columns).combine_chunks()
+        except (OSError, pa.ArrowException) as e:
+            raise DataError(f"{self.files[fi]}: row group {rg} unreadable: {e}") from None
+        self._cache[key] = t
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return t
+
+    # -- decoding -------------------------------------------------------------------------------
+    def __getitem__(self, g: int) -> Sample:
+        fi, rg, row = self.locate(g)
+        t = self._row_group(fi, rg)
+        where = f"{self.files[fi]}"
+
+        def col(name: str) -> pa.Array:
+            c = t.column(name)
+            return c.chunk(0) if c.num_chunks == 1 else c.combine_chunks()
+
+        sid = col("sample_id")[row].as_py()
+        h, w = int(col("height")[row].as_py()), int(col("width")[row].as_py())
+        where = f"{where}: sample {sid}"
+        rgb_buf = col("rgb").field("bytes")[row].as_buffer()
+        if rgb_buf is None:
+            raise DataError(f"{where}: rgb has no PNG bytes")
+        bgr = cv2.imdecode(np.frombuffer(rgb_buf, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None or bgr.shape[:2] != (h, w):
+            raise DataError(f"{where}: rgb is not a {h}x{w} colour PNG")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+        def array(name: str) -> np.ndarray:
+            try:
+                return schema.decode_array(_buf(col(name), row), schema.dtype_of(name), h, w)
+            except ValueError as e:
+                raise DataError(f"{where}: column {name}: {e}") from None
+
+        depth = array("depth")
+        if not np.isfinite(depth).all() or (depth < 0).any():
+            raise DataError(f"{where}: depth holds NaN, inf or negative values")
+        K = np.asarray(col("K")[row].as_py(), np.float64)
+        if K.shape != (9,):
+            raise DataError(f"{where}: K must have 9 values, got {K.shape}")
+        names = t.column_names
+        raw = {}
+        for c in self.raw_columns:
+            r = array(c)
+            if not np.isfinite(r).all() or (r < 0).any():
+                raise DataError(f"{where}: {c} holds NaN, inf or negative values")
+            raw[c] = r
+        return Sample(
+            key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3),
+            instance=array("instance") if "instance" in names else None,
+            semantic=array("semantic") if "semantic" in names else None,
+            raw=raw, source=self.name,
+        )
+
+    def sensor_params(self) -> dict:
+        """The sensors_json of the first row (what produced the baked raw_ columns)."""
+        pf = self._open(0)
+        if "sensors_json" not in pf.schema_arrow.names or pf.metadata.num_rows == 0:
+            return {}
+        t = pf.read_row_group(0, columns=["sensors_json"])
+        return json.loads(t.column("sensors_json")[0].as_py() or "{}")
