@@ -1,0 +1,95 @@
+"""`datagen export DIR --format png16|exr --out FOLDER`: per-sample files for folder-based tools.
+
+Layout (one sub-folder per modality, file stem = 6-digit sample index):
+    FOLDER/rgb/000000.png                 8-bit sRGB
+    FOLDER/depth/000000.png|.exr          ground-truth planar depth
+    FOLDER/raw_<sensor>/000000.png|.exr   each sensor's raw depth (0 = no return)
+    FOLDER/intrinsics/000000.json         K (3x3, pixel-centre convention), T_world_cam (4x4),
+                                          width, height, depth units/encoding, sample id, seed
+Encodings:
+    png16: uint16 PNG in millimetres (value / 1000 = metres; 1 mm steps, max 65.535 m; the common
+           "millimetre uint16" convention, shared/reference/datasets.md sec. 1). Depth is rounded to the
+           nearest millimetre; depths beyond 65.535 m cannot be represented and are written as 0
+           (invalid), their count is printed.
+    exr:   float32 single-channel "Z" EXR, ZIP compression (lossless), metres; header carries K.
+Every file is written to a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from datagen import schema
+
+FORMATS = ("png16", "exr")
+MM_MAX = 65535
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def depth_to_png16(depth: np.ndarray) -> tuple[bytes, int]:
+    """(H, W) metres -> (uint16 millimetre PNG bytes, number of pixels too far to encode)."""
+    mm = np.rint(np.asarray(depth, np.float64) * 1000.0)
+    too_far = mm > MM_MAX
+    mm[too_far | ~np.isfinite(mm) | (mm < 0)] = 0
+    ok, buf = cv2.imencode(".png", mm.astype(np.uint16))
+    if not ok:
+        raise OSError("16-bit PNG encoding failed")
+    return buf.tobytes(), int(too_far.sum())
+
+
+def write_exr(path: Path, depth: np.ndarray, K: np.ndarray) -> None:
+    import OpenEXR
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              "depthUnits": "metres", "depthConvention": "planar z, 0 = invalid",
+              "K": tuple(float(x) for x in np.asarray(K).reshape(9))}
+    tmp = path.with_name(path.stem + f".tmp-{os.getpid()}.exr")  # OpenEXR 3.x writes file names only
+    OpenEXR.File(header, {"Z": np.ascontiguousarray(depth, np.float32)}).write(str(tmp))
+    os.replace(tmp, path)
+
+
+def export_dataset(out_dir: str | Path, fmt: str, folder: str | Path, limit: int | None = None) -> dict:
+    """Export the dataset in `out_dir`; returns {"samples": n, "clipped_pixels": c, "folder": path}."""
+    if fmt not in FORMATS:
+        raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    folder = Path(folder)
+    clipped = 0
+    n = 0
+    ext = ".png" if fmt == "png16" else ".exr"
+    for row in schema.iter_dataset_rows(out_dir, limit=limit):
+        s = schema.decode_row(row)
+        stem = f"{s['index']:06d}"
+        maps = {"depth": s["depth"]} | {schema.raw_column(k): v for k, v in s["raw"].items()}
+        for sub in ("rgb", "intrinsics", *maps):
+            (folder / sub).mkdir(parents=True, exist_ok=True)
+        _atomic_bytes(folder / "rgb" / f"{stem}.png", row["rgb"]["bytes"])
+        for sub, d in maps.items():
+            if fmt == "png16":
+                data, c = depth_to_png16(d)
+                clipped += c
+                _atomic_bytes(folder / sub / f"{stem}{ext}", data)
+            else:
+                write_exr(folder / sub / f"{stem}{ext}", d, s["K"])
+        meta = {
+            "sample_id": s["sample_id"], "index": s["index"], "seed": s["seed"], "scene": s["scene"],
+            "width": s["width"], "height": s["height"], "K": s["K"].tolist(), "T_world_cam": s["T_world_cam"].tolist(),
+            "depth_encoding": "uint16 millimetres, 0 = invalid" if fmt == "png16" else "float32 metres (EXR Z)",
+            "depth_convention": "planar z along the optical axis (OpenCV camera frame)",
+            "pixel_convention": "pixel (u, v) centre at (u + 0.5, v + 0.5)",
+            "sensors": s["sensors"],
+        }
+        _atomic_bytes(folder / "intrinsics" / f"{stem}.json", json.dumps(meta, indent=1).encode())
+        n += 1
+    if n == 0:
+        raise ValueError(f"{out_dir}: no samples to export")
+    return {"samples": n, "clipped_pixels": clipped, "folder": str(folder)}

@@ -1,0 +1,188 @@
+"""`DIR/manifest.json`: what a dataset directory holds and how to verify it.
+
+Layout:
+    {
+      "format": "any2full-datagen", "schema_version": 1,
+      "dataset": {...},           # identity: scene, seed, n, shard_size, config, sensors (+params), spp, ...
+      "num_shards": M,
+      "shards": {"part-00000.parquet": {"rows", "start", "stop", "sha256", "bytes"}, ...},
+      "complete": bool,           # every shard 0..M-1 recorded
+      "runs": [{"argv", "engine", "workers", "host", "pid", "started_utc", "versions"}, ...]
+    }
+
+Two directories hold "the same dataset" iff their `dataset` dicts are equal; worker counts, engines
+and resume history are deliberately not part of it (they do not change a single byte of a row).
+
+Several processes may update one manifest (a Slurm array writing disjoint shards into one DIR, a
+Ray driver, a resumed run): every update is a read-modify-write under an exclusive `flock` on
+`DIR/manifest.json.lock`, written to a temporary name and moved into place with `os.replace`, so
+the file on disk is always a complete JSON document.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import platform
+import socket
+import sys
+import time
+from contextlib import contextmanager
+from importlib import metadata
+from pathlib import Path
+
+from datagen import schema
+from datagen.writer import ShardInfo, fsync_dir
+
+FORMAT = "any2full-datagen"
+MANIFEST_NAME = "manifest.json"
+MAX_RUNS_RECORDED = 100
+
+_VERSIONED = ("any2full", "numpy", "pyarrow", "mitsuba", "drjit", "opencv-python-headless", "scipy", "trimesh",
+              "pyoidn", "pyyaml", "datasets", "ray")
+
+
+class ManifestError(ValueError):
+    """The manifest is missing, unreadable or not a datagen manifest."""
+
+
+def manifest_path(out_dir: str | os.PathLike) -> Path:
+    return Path(out_dir) / MANIFEST_NAME
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in _VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def run_record(argv: list[str], engine: str, workers: int) -> dict:
+    return {
+        "argv": list(argv),
+        "engine": engine,
+        "workers": int(workers),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "versions": package_versions(),
+    }
+
+
+def new_manifest(dataset: dict, num_shards: int) -> dict:
+    return {
+        "format": FORMAT,
+        "schema_version": schema.SCHEMA_VERSION,
+        "dataset": dataset,
+        "num_shards": int(num_shards),
+        "shards": {},
+        "complete": False,
+        "runs": [],
+    }
+
+
+def read(out_dir: str | os.PathLike) -> dict | None:
+    """The manifest of `out_dir`, None when there is none; ManifestError when it is not valid."""
+    path = manifest_path(out_dir)
+    if not path.exists():
+        return None
+    try:
+        m = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ManifestError(f"{path}: unreadable manifest ({e})") from None
+    if not isinstance(m, dict) or m.get("format") != FORMAT:
+        raise ManifestError(f"{path}: not an any2full datagen manifest (format={m.get('format')!r})")
+    for key in ("dataset", "num_shards", "shards"):
+        if key not in m:
+            raise ManifestError(f"{path}: manifest lacks {key!r}")
+    return m
+
+
+def _write(out_dir: Path, m: dict) -> None:
+    path = manifest_path(out_dir)
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(m, f, indent=1, sort_keys=True)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fsync_dir(out_dir)
+
+
+@contextmanager
+def locked(out_dir: str | os.PathLike):
+    """Exclusive lock for a read-modify-write of the manifest (blocks until available)."""
+    lock = Path(out_dir) / (MANIFEST_NAME + ".lock")
+    fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def is_complete(m: dict) -> bool:
+    return all(schema_name in m["shards"] for schema_name in expected_shard_names(m))
+
+
+def expected_shard_names(m: dict) -> list[str]:
+    from datagen.writer import shard_name
+
+    return [shard_name(j) for j in range(int(m["num_shards"]))]
+
+
+def start_run(out_dir: str | os.PathLike, dataset: dict, num_shards: int, run: dict, replace: bool = False) -> dict:
+    """Create (or, with replace=True, atomically supersede) the manifest and record this run.
+
+    With an existing manifest of the same dataset and replace=False the run is appended. Raises
+    ManifestError when DIR holds a different dataset and replace is False."""
+    out_dir = Path(out_dir)
+    with locked(out_dir):
+        m = None if replace else read(out_dir)
+        if m is not None and m["dataset"] != dataset:
+            raise ManifestError(f"{manifest_path(out_dir)}: holds another dataset")
+        if m is None:
+            m = new_manifest(dataset, num_shards)
+        m["runs"] = (m.get("runs", []) + [run])[-MAX_RUNS_RECORDED:]
+        _write(out_dir, m)
+        return m
+
+
+def record_shard(out_dir: str | os.PathLike, info: ShardInfo) -> dict:
+    """Add (or replace) one shard's entry and refresh `complete`; returns the new manifest."""
+    out_dir = Path(out_dir)
+    with locked(out_dir):
+        m = read(out_dir)
+        if m is None:
+            raise ManifestError(f"{manifest_path(out_dir)}: manifest vanished while writing shards")
+        m["shards"][info.name] = info.to_dict()
+        m["complete"] = is_complete(m)
+        _write(out_dir, m)
+        return m
+
+
+def forget_shard(out_dir: str | os.PathLike, name: str) -> None:
+    """Drop a shard's entry (before redoing it, so the manifest never vouches for a file in flux)."""
+    out_dir = Path(out_dir)
+    with locked(out_dir):
+        m = read(out_dir)
+        if m is not None and name in m["shards"]:
+            del m["shards"][name]
+            m["complete"] = False
+            _write(out_dir, m)
+
+
+def describe_dataset_difference(old: dict, new: dict) -> str:
+    """Names of the identity keys that differ, for the 'another dataset' error message."""
+    keys = sorted(set(old) | set(new))
+    diff = [k for k in keys if old.get(k) != new.get(k)]
+    return ", ".join(f"{k} ({old.get(k)!r} != {new.get(k)!r})" if len(repr(old.get(k))) < 60 else k for k in diff)
+
+
+def argv_now() -> list[str]:
+    return [Path(sys.argv[0]).name] + sys.argv[1:]

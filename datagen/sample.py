@@ -1,0 +1,139 @@
+"""One sample row: generate the scene -> render camera 0 -> apply each sensor -> encode the row.
+
+Sample i of a run is a pure function of (SampleSpec, i): every seed comes from
+`datagen.seeding.derive(spec.seed, i)`, so the row is the same on any worker, engine or machine.
+Nothing here knows about shards, pools or Ray.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from datagen import schema, seeding
+
+
+class SampleError(RuntimeError):
+    """A sample could not be produced (after its retry); names the sample index."""
+
+    def __init__(self, index: int, detail: str):
+        super().__init__(f"sample {index} failed: {detail}")
+        self.index = index
+        self.detail = detail
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """Everything that determines the rows of a run (besides the sample index).
+
+    scene: scene generator name (`scenes.generate`).
+    seed: global seed S.
+    config: scene-config overrides merged over the scene's defaults (e.g. {"width": 64, "height": 48}).
+    sensors: sensor preset names (`sensors.get`); each becomes a `raw_<name>` column.
+    spp: samples per pixel of the RGB path tracer; denoise: OIDN on the RGB.
+    """
+
+    scene: str
+    seed: int
+    config: dict = field(default_factory=dict)
+    sensors: tuple[str, ...] = ()
+    spp: int = 4
+    denoise: bool = True
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["sensors"] = list(self.sensors)
+        return d
+
+    @staticmethod
+    def from_dict(d: dict) -> SampleSpec:
+        return SampleSpec(scene=d["scene"], seed=int(d["seed"]), config=dict(d.get("config", {})),
+                          sensors=tuple(d.get("sensors", ())), spp=int(d.get("spp", 4)),
+                          denoise=bool(d.get("denoise", True)))
+
+
+def _finite_nonneg(name: str, a: np.ndarray, index: int) -> None:
+    bad = ~np.isfinite(a) | (a < 0)
+    if bad.any():
+        raise ValueError(f"sample {index}: {name} has {int(bad.sum())} non-finite or negative pixels")
+
+
+def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_json: str) -> dict:
+    """Encode one rendered sample as a shard row (`datagen.schema`); rejects NaN/inf/negative depth."""
+    h, w = frame.depth.shape
+    _finite_nonneg("depth", frame.depth, index)
+    row = {
+        "sample_id": schema.sample_id(spec.scene, spec.seed, index),
+        "index": int(index),
+        "seed": int(spec.seed),
+        "scene": spec.scene,
+        "scene_json": scene.to_json(),
+        "sensors_json": sensors_json,
+        "height": int(h),
+        "width": int(w),
+        "rgb": {"bytes": schema.encode_png(frame.rgb), "path": None},
+        "depth": schema.encode_array(frame.depth, schema.dtype_of("depth")),
+        "instance": schema.encode_array(frame.instance, schema.dtype_of("instance")),
+        "semantic": schema.encode_array(frame.semantic, schema.dtype_of("semantic")),
+        "nir": schema.encode_array(frame.nir_reflectance, schema.dtype_of("nir")),
+        "K": [float(x) for x in np.asarray(frame.K, np.float64).reshape(9)],
+        "T_world_cam": [float(x) for x in np.asarray(frame.T_world_cam, np.float64).reshape(16)],
+    }
+    for name, raw in raws.items():
+        d = np.asarray(raw.depth)
+        if d.shape != (h, w):
+            raise ValueError(f"sample {index}: sensor {name} returned {d.shape}, expected {(h, w)}")
+        _finite_nonneg(f"raw depth of {name}", d, index)
+        row[schema.raw_column(name)] = schema.encode_array(d, schema.RAW_DTYPE)
+    return row
+
+
+class SampleMaker:
+    """Makes rows of one SampleSpec; holds one Renderer (kernels compiled once per process)."""
+
+    def __init__(self, spec: SampleSpec, renderer=None, threads: int | None = None):
+        import scenes
+        import sensors
+
+        self.spec = spec
+        self._generate = scenes.generate
+        self.sensors = {name: sensors.get(name) for name in spec.sensors}
+        self.sensors_json = json.dumps({schema.raw_column(n): s.to_dict() for n, s in self.sensors.items()},
+                                       sort_keys=True, separators=(",", ":"))
+        if renderer is None:
+            from datagen.render import Renderer
+
+            renderer = Renderer(threads=threads)
+        self.renderer = renderer
+
+    def scene(self, index: int):
+        seeds = seeding.derive(self.spec.seed, index)
+        return self._generate(self.spec.scene, seed=seeds.scene, **self.spec.config)
+
+    def render(self, index: int):
+        """(scene, frame) of sample `index`."""
+        seeds = seeding.derive(self.spec.seed, index)
+        scene = self._generate(self.spec.scene, seed=seeds.scene, **self.spec.config)
+        frame = self.renderer.render(scene, camera=0, spp=self.spec.spp, denoise=self.spec.denoise, seed=seeds.render)
+        return scene, frame
+
+    def apply_sensors(self, index: int, frame) -> dict:
+        seeds = seeding.derive(self.spec.seed, index)
+        return {name: sensor(frame, seeds.sensor_rng(name)) for name, sensor in self.sensors.items()}
+
+    def make(self, index: int) -> dict:
+        scene, frame = self.render(index)
+        raws = self.apply_sensors(index, frame)
+        return build_row(self.spec, index, scene, frame, raws, self.sensors_json)
+
+    def make_with_retry(self, index: int) -> dict:
+        """`make`, retried once; a second failure raises SampleError (no silent holes)."""
+        try:
+            return self.make(index)
+        except Exception as first:  # noqa: BLE001 - any failure of the real pipeline gets one retry
+            try:
+                return self.make(index)
+            except Exception as second:
+                raise SampleError(index, f"{type(second).__name__}: {second} (first try: {first})") from second

@@ -1,0 +1,208 @@
+"""`datagen validate DIR`: prove that a dataset directory is complete and every array is sound.
+
+Checks, each problem reported with its file (and row where there is one):
+- the manifest parses, is a datagen manifest, and its schema version is the one this code reads;
+- every shard the manifest expects (0 .. num_shards-1) is present on disk and recorded;
+- files under shards/ that the manifest does not know (strays, leftovers of killed writers);
+- size and SHA-256 of each file match the manifest, and so do row count and sample range;
+- the Parquet schema has exactly the expected columns and types, its metadata names the same
+  sensors and schema version;
+- row by row: index sequence, sample_id, seed, scene; every array decodes to height x width with
+  its dtype; RGB decodes as an 8-bit 3-channel PNG of that size; depth and raw depths are finite
+  and >= 0; K and T_world_cam are finite.
+A shard whose checksum does not match is still opened and checked, so its actual defect (a NaN,
+a truncated file) is named too.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from datagen import manifest, schema
+from datagen.manifest import ManifestError
+from datagen.writer import sha256_file
+
+SHARDS_DIR = "shards"
+
+
+@dataclass(frozen=True)
+class Problem:
+    file: str
+    message: str
+    row: int | None = None
+
+    def __str__(self) -> str:
+        where = self.file if self.row is None else f"{self.file} row {self.row}"
+        return f"{where}: {self.message}"
+
+
+def _check_rows(table, name: str, start: int, sensors: list[str], dataset: dict) -> list[Problem]:
+    out: list[Problem] = []
+    cols = {c: table.column(c).to_pylist() for c in table.column_names}
+    n = table.num_rows
+    seed = dataset.get("seed")
+    scene = dataset.get("scene")
+    for r in range(n):
+        def bad(msg: str, r=r) -> None:
+            out.append(Problem(name, msg, r))
+
+        idx = cols["index"][r]
+        if idx != start + r:
+            bad(f"index {idx}, expected {start + r}")
+        if seed is not None and cols["seed"][r] != seed:
+            bad(f"seed {cols['seed'][r]}, manifest says {seed}")
+        if scene is not None and cols["scene"][r] != scene:
+            bad(f"scene {cols['scene'][r]!r}, manifest says {scene!r}")
+        if cols["sample_id"][r] != schema.sample_id(cols["scene"][r], cols["seed"][r], idx):
+            bad(f"sample_id {cols['sample_id'][r]!r} does not match scene/seed/index")
+        h, w = cols["height"][r], cols["width"][r]
+        if not (isinstance(h, int) and isinstance(w, int) and h > 0 and w > 0):
+            bad(f"bad image size {h}x{w}")
+            continue
+        rgb = cols["rgb"][r]
+        try:
+            img = schema.decode_png((rgb or {}).get("bytes") or b"")
+            if img.shape != (h, w, 3):
+                bad(f"rgb is {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
+        except ValueError as e:
+            bad(f"rgb: {e}")
+        array_cols = list(schema.ARRAY_COLUMNS) + [schema.raw_column(s) for s in sensors]
+        for c in array_cols:
+            buf = cols[c][r]
+            if buf is None:
+                bad(f"{c} is null")
+                continue
+            try:
+                a = schema.decode_array(buf, schema.dtype_of(c), h, w)
+            except ValueError as e:
+                bad(f"{c}: {e}")
+                continue
+            if a.dtype.kind == "f":
+                nonfinite = int((~np.isfinite(a)).sum())
+                if nonfinite:
+                    bad(f"{c} has {nonfinite} NaN/inf pixels")
+                if c == "depth" or c.startswith(schema.RAW_PREFIX):
+                    neg = int((a < 0).sum())
+                    if neg:
+                        bad(f"{c} has {neg} negative depths")
+        for c, size in (("K", 9), ("T_world_cam", 16)):
+            v = cols[c][r]
+            if v is None or len(v) != size or not np.all(np.isfinite(np.asarray(v, np.float64))):
+                bad(f"{c} must be {size} finite numbers")
+        try:
+            json.loads(cols["scene_json"][r])
+            sj = json.loads(cols["sensors_json"][r])
+            if sorted(sj) != sorted(schema.raw_column(s) for s in sensors):
+                bad(f"sensors_json names {sorted(sj)}, expected the raw columns of {sensors}")
+        except (TypeError, json.JSONDecodeError) as e:
+            bad(f"scene_json/sensors_json is not JSON ({e})")
+    return out
+
+
+def check_shard(path: Path, entry: dict | None, sensors: list[str], dataset: dict) -> list[Problem]:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    name = path.name
+    out: list[Problem] = []
+    if entry is not None:
+        size = path.stat().st_size
+        if size != entry.get("bytes"):
+            out.append(Problem(name, f"file has {size} bytes, manifest says {entry.get('bytes')} "
+                               "(truncated or rewritten)"))
+        elif sha256_file(path) != entry.get("sha256"):
+            out.append(Problem(name, "SHA-256 does not match the manifest"))
+    try:
+        pf = pq.ParquetFile(path)
+        file_schema = pf.schema_arrow
+    except (pa.ArrowException, OSError) as e:
+        out.append(Problem(name, f"not a readable Parquet file ({str(e).splitlines()[0]})"))
+        return out
+    version = schema.schema_version_of(file_schema)
+    if version != schema.SCHEMA_VERSION:
+        out.append(Problem(name, f"schema version {version}, this reader expects {schema.SCHEMA_VERSION}"))
+    try:
+        file_sensors = schema.sensors_of_schema(file_schema)
+    except (ValueError, KeyError) as e:
+        out.append(Problem(name, str(e)))
+        return out
+    if file_sensors != sensors:
+        out.append(Problem(name, f"sensors {file_sensors}, manifest says {sensors}"))
+    expected = schema.arrow_schema(sensors)
+    for f in expected:
+        if f.name not in file_schema.names:
+            out.append(Problem(name, f"missing column {f.name!r}"))
+        elif not file_schema.field(f.name).type.equals(f.type):
+            out.append(Problem(name, f"column {f.name!r} has type {file_schema.field(f.name).type}, expected {f.type}"))
+    extra = [c for c in file_schema.names if c not in expected.names]
+    if extra:
+        out.append(Problem(name, f"unexpected columns {extra}"))
+    if any(p.message.startswith(("missing column", "column ")) for p in out):
+        return out
+    if schema.HF_META_KEY not in (file_schema.metadata or {}):
+        out.append(Problem(name, "no huggingface features metadata (datasets would not decode rgb as an Image)"))
+    rows = pf.metadata.num_rows
+    start = entry["start"] if entry else None
+    if entry is not None and rows != entry.get("rows"):
+        out.append(Problem(name, f"{rows} rows, manifest says {entry.get('rows')}"))
+    offset = 0
+    for g in range(pf.num_row_groups):
+        try:
+            table = pf.read_row_group(g)
+        except (pa.ArrowException, OSError) as e:
+            out.append(Problem(name, f"row group {g} unreadable ({str(e).splitlines()[0]})"))
+            return out
+        first = start if start is not None else (table.column("index")[0].as_py() if table.num_rows else 0)
+        for p in _check_rows(table, name, first + offset, sensors, dataset):
+            out.append(Problem(p.file, p.message, None if p.row is None else p.row + offset))
+        if start is None:
+            start = first
+        offset += table.num_rows
+    return out
+
+
+def validate_dataset(out_dir: str | Path) -> list[Problem]:
+    """All problems found in dataset directory `out_dir` (empty list = valid and complete)."""
+    out_dir = Path(out_dir)
+    mpath = out_dir / manifest.MANIFEST_NAME
+    try:
+        m = manifest.read(out_dir)
+    except ManifestError as e:
+        return [Problem(str(mpath), str(e).split(": ", 1)[-1])]
+    if m is None:
+        if not out_dir.exists():
+            return [Problem(str(out_dir), "no such directory")]
+        return [Problem(str(mpath), "missing (not a datagen dataset directory)")]
+    problems: list[Problem] = []
+    if m.get("schema_version") != schema.SCHEMA_VERSION:
+        problems.append(Problem(manifest.MANIFEST_NAME, f"schema version {m.get('schema_version')}, "
+                                f"this reader expects {schema.SCHEMA_VERSION}"))
+    dataset = m["dataset"]
+    sensors = list(dataset.get("sensors", {}))
+    shards_dir = out_dir / SHARDS_DIR
+    expected = manifest.expected_shard_names(m)
+    on_disk = {p.name for p in shards_dir.glob("part-*.parquet")} if shards_dir.is_dir() else set()
+    n = int(dataset.get("n", 0))
+    k = int(dataset.get("shard_size", 1))
+    for j, name in enumerate(expected):
+        entry = m["shards"].get(name)
+        start, stop = j * k, min((j + 1) * k, n)
+        if name not in on_disk:
+            why = "recorded in the manifest" if entry else "not written yet (run datagen render --resume)"
+            problems.append(Problem(name, f"missing shard (samples {start}..{stop - 1}; {why})"))
+            continue
+        if entry is None:
+            problems.append(Problem(name, "file exists but the manifest has no entry (unfinished run?)"))
+        elif (entry.get("start"), entry.get("stop"), entry.get("rows")) != (start, stop, stop - start):
+            problems.append(Problem(name, f"manifest range [{entry.get('start')}, {entry.get('stop')}) x "
+                                    f"{entry.get('rows')} rows, expected [{start}, {stop})"))
+        problems.extend(check_shard(shards_dir / name, entry, sensors, dataset))
+    for name in sorted(on_disk - set(expected)):
+        problems.append(Problem(name, "shard not part of this dataset (stray file)"))
+    for p in sorted(shards_dir.glob("part-*.parquet.tmp-*")) if shards_dir.is_dir() else []:
+        problems.append(Problem(p.name, "leftover temporary file of an interrupted writer"))
+    return problems

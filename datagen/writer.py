@@ -1,0 +1,200 @@
+"""Atomic, streaming Parquet shard writer and the per-shard lock.
+
+A shard `part-NNNNN.parquet` is written row group by row group to `part-NNNNN.parquet.tmp-<pid>`
+(zstd, no dictionary for the large binary columns, statistics only on the small scalar columns so
+readers can prune row groups by `index`), fsynced, hashed (SHA-256 of the final bytes) and then
+moved into place with `os.replace`, so a reader never sees a half-written shard under its final
+name. `ShardLock` guarantees that two runs (local processes, Slurm array tasks, Ray tasks) never
+write the same shard at the same time: an exclusive `flock` on `part-NNNNN.parquet.lock`, which the
+kernel drops when the holder dies (SIGKILL included), so a killed run leaves no stale lock behind.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import glob
+import hashlib
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from datagen import schema
+
+SHARD_GLOB = "part-*.parquet"
+_SCALAR_STATS = ["index", "seed", "height", "width"]
+
+
+def shard_name(j: int) -> str:
+    return f"part-{int(j):05d}.parquet"
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(chunk)
+            if not b:
+                break
+            h.update(b)
+    return h.hexdigest()
+
+
+def fsync_dir(path: str | os.PathLike) -> None:
+    """Make a rename inside `path` durable (best effort on filesystems without directory fsync)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@dataclass(frozen=True)
+class ShardInfo:
+    """What the manifest records per shard: file name, rows, sample range [start, stop), checksum."""
+
+    name: str
+    rows: int
+    start: int
+    stop: int
+    sha256: str
+    bytes: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class ShardLock:
+    """Exclusive, non-blocking lock on one shard (see module docstring). `acquire()` -> bool."""
+
+    def __init__(self, shard_path: str | os.PathLike):
+        self.path = Path(str(shard_path) + ".lock")
+        self._fd: int | None = None
+
+    def acquire(self) -> bool:
+        while True:
+            fd = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                return False
+            # The previous holder may have unlinked the file between our open and flock; then we
+            # hold a lock on an orphan inode and must retry on the current file.
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.write(fd, f"{os.uname().nodename} {os.getpid()}\n".encode())
+                self._fd = fd
+                return True
+            os.close(fd)
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            os.unlink(self.path)  # unlink while still locked: nobody can lock this inode after us
+        except FileNotFoundError:
+            pass
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self) -> ShardLock:
+        if not self.acquire():
+            raise BlockingIOError(f"{self.path}: shard is being written by another run")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def remove_temporaries(shard_path: str | os.PathLike) -> None:
+    """Delete leftovers `<shard>.tmp-*` of killed writers (call only while holding the shard lock)."""
+    for p in glob.glob(glob.escape(str(shard_path)) + ".tmp-*"):
+        try:
+            os.unlink(p)
+        except FileNotFoundError:
+            pass
+
+
+class ShardWriter:
+    """Stream rows (dicts following `datagen.schema`) into one shard; `commit()` publishes it.
+
+    Rows must arrive in sample-index order `start, start+1, ..., stop-1`; a row group is written
+    every `row_group_size` rows so memory stays bounded by one row group.
+    """
+
+    def __init__(self, final_path: str | os.PathLike, sensors: list[str], start: int, stop: int,
+                 row_group_size: int = 32):
+        import pyarrow.parquet as pq
+
+        if row_group_size < 1:
+            raise ValueError(f"row_group_size must be >= 1, got {row_group_size}")
+        self.final_path = Path(final_path)
+        self.tmp_path = self.final_path.with_name(f"{self.final_path.name}.tmp-{os.getpid()}")
+        self.sensors = list(sensors)
+        self.start, self.stop = int(start), int(stop)
+        self.row_group_size = int(row_group_size)
+        self.schema = schema.arrow_schema(self.sensors)
+        self._columns = schema.column_names(self.sensors)
+        self._buffer: list[dict] = []
+        self._next = self.start
+        self._writer = pq.ParquetWriter(
+            self.tmp_path,
+            self.schema,
+            compression="zstd",
+            use_dictionary=["scene", "sensors_json"],  # repeated per row; the big arrays are not
+            write_statistics=_SCALAR_STATS,
+        )
+
+    def add(self, row: dict) -> None:
+        if row.get("index") != self._next:
+            raise ValueError(f"{self.final_path.name}: expected sample {self._next}, got {row.get('index')}")
+        missing = [c for c in self._columns if c not in row]
+        extra = [c for c in row if c not in self._columns]
+        if missing or extra:
+            raise ValueError(f"{self.final_path.name}: row {row['index']} missing columns {missing}, extra {extra}")
+        self._buffer.append(row)
+        self._next += 1
+        if len(self._buffer) >= self.row_group_size:
+            self._flush()
+
+    def _flush(self) -> None:
+        import pyarrow as pa
+
+        if not self._buffer:
+            return
+        table = pa.Table.from_pylist(self._buffer, schema=self.schema)
+        self._writer.write_table(table, row_group_size=len(self._buffer))
+        self._buffer.clear()
+
+    def commit(self) -> ShardInfo:
+        if self._next != self.stop:
+            raise ValueError(f"{self.final_path.name}: has rows [{self.start}, {self._next}), "
+                             f"expected up to {self.stop}")
+        self._flush()
+        self._writer.close()
+        with open(self.tmp_path, "rb+") as f:
+            os.fsync(f.fileno())
+        digest = sha256_file(self.tmp_path)
+        size = self.tmp_path.stat().st_size
+        os.replace(self.tmp_path, self.final_path)
+        fsync_dir(self.final_path.parent)
+        return ShardInfo(self.final_path.name, self.stop - self.start, self.start, self.stop, digest, size)
+
+    def abort(self) -> None:
+        try:
+            self._writer.close()
+        except Exception:
+            pass
+        try:
+            os.unlink(self.tmp_path)
+        except FileNotFoundError:
+            pass
