@@ -202,6 +202,18 @@ class ShardDataset:
             raw=raw, source=self.name,
         )
 
+    def set_raw_columns(self, columns: list[str] | tuple[str, ...]) -> None:
+        """Load these baked sensor columns too (each must exist in every shard)."""
+        columns = tuple(dict.fromkeys(columns))
+        missing = [c for c in columns if c not in (self.available_raw or set())]
+        if missing:
+            have = ", ".join(sorted(self.available_raw or [])) or "none"
+            raise DataError(f"{self.path}: missing shard column(s) {', '.join(missing)} (raw columns: {have})")
+        base = [c for c in self.columns if c not in self.raw_columns]
+        self.raw_columns = columns
+        self.columns = base + list(columns)
+        self._cache.clear()
+
     def sensor_params(self) -> dict:
         """The sensors_json of the first row (what produced the baked raw_ columns)."""
         pf = self._open(0)

@@ -1,0 +1,164 @@
+"""Test data writers: tiny datagen shards (pyarrow, `datagen/schema.py` layout) and tiny Hypersim trees (h5py).
+
+The synthetic frames are a tilted floor plane with a few fronto-parallel boxes in front of it:
+planar depth is exact by construction, colours are shaded by depth plus texture, so RGB and depth
+are correlated the way rendered data is. Baked raw columns mimic a ToF (holes on dark boxes, 1 cm
+quantization) and a 64-line LiDAR (every 4th row, every 2nd column).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from datagen import schema
+
+SENSORS = ("tof_ds77c", "lidar_hdl64")
+
+
+def synthetic_frame(h: int, w: int, rng: np.random.Generator) -> dict:
+    """RGB-D frame of a floor plane and boxes: rgb uint8, depth float32 (planar m), labels, K."""
+    f = 0.8 * w
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]], np.float64)
+    rows = np.arange(h, dtype=np.float32)[:, None] + 0.5
+    base = rng.uniform(3.0, 6.0)
+    slope = rng.uniform(0.3, 0.8)
+    depth = np.repeat(base / (1.0 + slope * (rows / h)), w, axis=1).astype(np.float32)  # floor, nearer at bottom
+    instance = np.zeros((h, w), np.int32)
+    semantic = np.ones((h, w), np.int32)  # 1 = floor
+    albedo = np.full((h, w, 3), 0.6, np.float32) * np.array([0.9, 0.85, 0.7], np.float32)
+    for i in range(int(rng.integers(2, 5))):
+        bh, bw = int(rng.integers(h // 5, h // 2)), int(rng.integers(w // 6, w // 3))
+        y0, x0 = int(rng.integers(0, h - bh)), int(rng.integers(0, w - bw))
+        z = float(rng.uniform(1.0, base * 0.8))
+        region = (slice(y0, y0 + bh), slice(x0, x0 + bw))
+        closer = depth[region] > z
+        depth[region] = np.where(closer, z, depth[region])
+        instance[region] = np.where(closer, i + 1, instance[region])
+        semantic[region] = np.where(closer, 2, semantic[region])
+        dark = rng.random() < 0.4
+        col = np.array([0.04, 0.04, 0.05]) if dark else rng.uniform(0.3, 0.9, 3)
+        albedo[region] = np.where(closer[..., None], col.astype(np.float32), albedo[region])
+    shade = np.clip(2.0 / depth, 0.2, 1.0)[..., None]
+    tex = rng.normal(0.0, 0.03, (h, w, 1)).astype(np.float32)
+    rgb = (np.clip(albedo * shade + tex, 0, 1) * 255).astype(np.uint8)
+    depth[0, : max(1, w // 10)] = 0.0  # a few invalid (no-hit) pixels
+    return {"rgb": rgb, "depth": depth, "instance": instance, "semantic": semantic, "K": K}
+
+
+def fake_raw(frame: dict, sensor: str) -> np.ndarray:
+    d = frame["depth"].copy()
+    if sensor.startswith("tof"):
+        dark = frame["rgb"].max(axis=-1) < 30
+        d[dark] = 0.0
+        return (np.round(d * 100.0) / 100.0).astype(np.float32)
+    out = np.zeros_like(d)
+    out[::4, ::2] = d[::4, ::2]
+    return out
+
+
+def shard_arrow_schema(sensors) -> pa.Schema:
+    types = {
+        "sample_id": pa.string(), "index": pa.int64(), "seed": pa.int64(), "scene": pa.string(),
+        "scene_json": pa.string(), "sensors_json": pa.string(), "height": pa.int32(), "width": pa.int32(),
+        "rgb": pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
+        "K": pa.list_(pa.float64(), 9), "T_world_cam": pa.list_(pa.float64(), 16),
+    }
+    cols = list(schema.BASE_COLUMNS) + [schema.raw_column(s) for s in sensors]
+    fields = [pa.field(c, types.get(c, pa.binary())) for c in cols]
+    return pa.schema(fields, metadata=schema.file_metadata(list(sensors)))
+
+
+def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shard: int = 6, row_group: int = 3,
+                 seed: int = 0, scene: str = "synthetic", sensors=SENSORS, drop_columns=()) -> Path:
+    """Write n samples into part-NNNNN.parquet files under out_dir/shards; returns that folder."""
+    out = Path(out_dir) / "shards"
+    out.mkdir(parents=True, exist_ok=True)
+    sch = shard_arrow_schema(sensors)
+    rows = []
+    for i in range(n):
+        rng = np.random.default_rng([seed, i])
+        fr = synthetic_frame(h, w, rng)
+        row = {
+            "sample_id": schema.sample_id(scene, seed, i), "index": i, "seed": seed, "scene": scene,
+            "scene_json": json.dumps({"name": scene}),
+            "sensors_json": json.dumps({schema.raw_column(s): {"model": s, "params": {}} for s in sensors}),
+            "height": h, "width": w,
+            "rgb": {"bytes": schema.encode_png(fr["rgb"]), "path": None},
+            "depth": schema.encode_array(fr["depth"], "<f4"),
+            "instance": schema.encode_array(fr["instance"], "<i4"),
+            "semantic": schema.encode_array(fr["semantic"], "<i4"),
+            "nir": schema.encode_array(np.full((h, w), 0.5, np.float32), "<f4"),
+            "K": fr["K"].reshape(-1).tolist(), "T_world_cam": np.eye(4).reshape(-1).tolist(),
+        }
+        for s in sensors:
+            row[schema.raw_column(s)] = schema.encode_array(fake_raw(fr, s), "<f4")
+        rows.append(row)
+    for j, start in enumerate(range(0, n, per_shard)):
+        t = pa.Table.from_pylist(rows[start:start + per_shard], schema=sch)
+        if drop_columns:
+            t = t.drop_columns(list(drop_columns))
+        path = out / f"part-{j:05d}.parquet"
+        pq.write_table(t, path, row_group_size=row_group, compression="zstd")
+    return out
+
+
+def write_hypersim(root: str | Path, scenes=("ai_001_001", "ai_001_002"), frames: int = 3, h: int = 48, w: int = 64,
+                   seed: int = 1, split_csv: bool = True, camera_csv: bool = False, skip_depth: bool = False) -> Path:
+    """A Hypersim-layout tree: HDR colour, distance-to-centre depth, render_entity_id, semantic."""
+    import h5py
+
+    root = Path(root)
+    split_rows = []
+    f = (w / 2) / math.tan(math.pi / 6)
+    x = np.arange(w) - w / 2 + 0.5
+    y = np.arange(h) - h / 2 + 0.5
+    xx, yy = np.meshgrid(x, y)
+    factor = f / np.sqrt(xx**2 + yy**2 + f**2)
+    for si, scene in enumerate(scenes):
+        for cam in ("cam_00",):
+            final = root / scene / "images" / f"scene_{cam}_final_hdf5"
+            geom = root / scene / "images" / f"scene_{cam}_geometry_hdf5"
+            final.mkdir(parents=True, exist_ok=True)
+            geom.mkdir(parents=True, exist_ok=True)
+            for fi in range(frames):
+                rng = np.random.default_rng([seed, si, fi])
+                fr = synthetic_frame(h, w, rng)
+                planar = fr["depth"]
+                eid = np.where(planar > 0, fr["instance"] + 1, -1).astype(np.int32)
+                dist = np.where(planar > 0, planar / factor, np.nan).astype(np.float32)
+                color = (fr["rgb"].astype(np.float32) / 255.0) ** 2.2 * rng.uniform(0.5, 4.0)
+                stem = f"frame.{fi:04d}"
+                with h5py.File(final / f"{stem}.color.hdf5", "w") as hf:
+                    hf["dataset"] = color.astype(np.float16)
+                if not skip_depth:
+                    with h5py.File(geom / f"{stem}.depth_meters.hdf5", "w") as hf:
+                        hf["dataset"] = dist.astype(np.float16)
+                with h5py.File(geom / f"{stem}.render_entity_id.hdf5", "w") as hf:
+                    hf["dataset"] = eid
+                with h5py.File(geom / f"{stem}.semantic.hdf5", "w") as hf:
+                    hf["dataset"] = np.where(planar > 0, fr["semantic"], -1).astype(np.int16)
+                part = "train" if si < len(scenes) - 1 or len(scenes) == 1 else "val"
+                split_rows.append([scene, cam, fi, "True", "", part])
+    if split_csv:
+        with open(root / "metadata_images_split_scene_v1.csv", "w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(["scene_name", "camera_name", "frame_id", "included_in_public_release", "exclude_reason",
+                         "split_partition_name"])
+            wr.writerows(split_rows)
+    if camera_csv:
+        with open(root / "metadata_camera_parameters.csv", "w", newline="") as fh:
+            wr = csv.writer(fh)
+            cols = [f"M_cam_from_uv_{i}{j}" for i in range(3) for j in range(3)]
+            wr.writerow(["scene_name", *cols])
+            half = math.tan(math.pi / 6)
+            M = np.diag([half, half * h / w, -1.0])
+            for scene in scenes:
+                wr.writerow([scene, *M.reshape(-1).tolist()])
+    return root

@@ -1,0 +1,49 @@
+"""Build the data sources of a `TrainConfig`: the training stream and the validation sets."""
+
+from __future__ import annotations
+
+from trainer.config import SourceConfig, TrainConfig
+from trainer.data.batches import SourceStream, TrainStream
+from trainer.data.errors import DataError
+from trainer.data.hypersim import HypersimDataset
+from trainer.data.raw_input import RawInput
+from trainer.data.shards import ShardDataset
+
+
+def open_source(sc: SourceConfig, split: str, val_fraction: float, raw_inputs: list[RawInput]):
+    """A ShardDataset or HypersimDataset for `sc`, loading the baked columns `raw_inputs` read."""
+    if sc.kind == "shards":
+        ds = ShardDataset(sc.path, split=split, val_fraction=val_fraction, name=sc.name)
+        cols = [c for ri in raw_inputs for c in ri.columns(ds.available_raw)]
+        if cols:
+            ds.set_raw_columns(cols)
+        return ds
+    for ri in raw_inputs:
+        if ri.column is not None:
+            raise DataError(f"{sc.path}: Hypersim trees have no baked sensor column {ri.column!r}")
+    return HypersimDataset(sc.path, split=split, split_csv=sc.hypersim_split_csv, val_fraction=val_fraction,
+                           name=sc.name)
+
+
+def build_train_stream(cfg: TrainConfig, micro_batch: int, rank: int = 0, world: int = 1,
+                       start_batch: int = 0) -> TrainStream:
+    streams = []
+    for sc in cfg.data.sources:
+        ri = RawInput(sc.raw_input or cfg.data.raw_input)
+        ds = open_source(sc, "train", cfg.data.val_fraction, [ri])
+        if len(ds) < world:
+            raise DataError(f"{sc.path}: {len(ds)} training samples, fewer than {world} ranks")
+        order = ds.stream_order(cfg.seed, cfg.data.shuffle_buffer, rank, world)
+        streams.append(SourceStream(ds, order, ri, sc.name))
+    return TrainStream(streams, [sc.weight for sc in cfg.data.sources], tuple(cfg.data.crop), cfg.data.augment,
+                       micro_batch, cfg.seed, start_batch)
+
+
+def build_val_sets(cfg: TrainConfig, raw_inputs: list[RawInput]) -> list:
+    """Held-out sets: shard rows held out by sample id, Hypersim's "val" partition (or hash split)."""
+    out = []
+    for sc in cfg.data.sources:
+        ds = open_source(sc, "val", cfg.data.val_fraction, raw_inputs)
+        if len(ds):
+            out.append(ds)
+    return out
