@@ -1,0 +1,136 @@
+"""`trainer predict`: dense metric depth from RGB + raw depth with an Any2Full checkpoint.
+
+  trainer predict --rgb rgb.png --depth raw_depth.npy --checkpoint Any2Full_vitl.pth.tar --out out/
+  trainer predict --rgb-dir rgb/ --depth-dir depth/ --checkpoint ours.safetensors --depth-scale 1000 --out out/
+
+Per input pair it writes `<name>.npy` (float32 (H, W) metric depth, metres), `<name>.png` (colourised depth
+with a metric scale bar, `datagen.viz`) and, with `--intrinsics fx,fy,cx,cy`, `<name>.ply` (camera-frame point
+cloud coloured by the RGB). Directory mode pairs files by stem (RGB .png/.jpg/.jpeg; depth .npy/.png/.exr).
+Checkpoints: official Any2Full `.pth`/`.pth.tar` (plain or under "state_dict", optional `module.` prefix) or
+ours (`.safetensors`); the encoder is inferred from the weights unless `--encoder` is given.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("predict", help="metric depth from RGB + raw depth with an Any2Full checkpoint",
+                              description=__doc__.splitlines()[0])
+    src = p.add_argument_group("inputs (one pair or two directories)")
+    src.add_argument("--rgb", type=Path, help="RGB image (8/16-bit PNG or JPEG)")
+    src.add_argument("--depth", type=Path, help="raw depth (.npy metres, 16-bit .png with --depth-scale, .exr)")
+    src.add_argument("--rgb-dir", type=Path, help="directory of RGB images, paired with --depth-dir by file stem")
+    src.add_argument("--depth-dir", type=Path, help="directory of raw depth files")
+    p.add_argument("--checkpoint", type=Path, required=True, help="Any2Full .pth / .pth.tar or our .safetensors")
+    p.add_argument("--encoder", choices=("vitt", "vits", "vitb", "vitl"), default=None,
+                   help="encoder (default: inferred from the checkpoint)")
+    p.add_argument("--mode", choices=("reference", "fixed"), default=None,
+                   help="model behaviour (default: reference for official weights, the stored one for ours)")
+    p.add_argument("--depth-scale", type=float, default=None,
+                   help="raw depth units per metre (required for PNG depth, e.g. 1000 for mm, 256 for KITTI)")
+    p.add_argument("--nonfinite-as-missing", action="store_true", help="treat NaN/inf raw depth as missing")
+    p.add_argument("--intrinsics", default=None, help="fx,fy,cx,cy in pixels: also write a PLY point cloud")
+    p.add_argument("--min-depth", type=float, default=None, help="output clamp, metres (default 1e-6)")
+    p.add_argument("--max-depth", type=float, default=None, help="output clamp, metres (default 1e3)")
+    p.add_argument("--input-size", type=int, default=None, help="model short side before ceil to 14 (default 518)")
+    p.add_argument("--name", default=None, help="output name for a single pair (default: the RGB file stem)")
+    p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the reference alignment's 1e-10 jitter")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+
+
+def _pairs(args) -> list[tuple[str, Path, Path]]:
+    from trainer.cli import CLIError
+    from trainer.depth_io import DEPTH_SUFFIXES
+
+    single = args.rgb is not None or args.depth is not None
+    multi = args.rgb_dir is not None or args.depth_dir is not None
+    if single == multi:
+        raise CLIError("give either --rgb and --depth, or --rgb-dir and --depth-dir")
+    if single:
+        if args.rgb is None or args.depth is None:
+            raise CLIError("--rgb and --depth go together")
+        return [(args.name or args.rgb.stem, args.rgb, args.depth)]
+    if args.rgb_dir is None or args.depth_dir is None:
+        raise CLIError("--rgb-dir and --depth-dir go together")
+    for d in (args.rgb_dir, args.depth_dir):
+        if not d.is_dir():
+            raise CLIError(f"{d}: not a directory")
+    depth_by_stem: dict[str, Path] = {}
+    for f in sorted(args.depth_dir.iterdir()):
+        if f.suffix.lower() in DEPTH_SUFFIXES:
+            if f.stem in depth_by_stem:
+                raise CLIError(f"{args.depth_dir}: two depth files for stem {f.stem!r}")
+            depth_by_stem[f.stem] = f
+    pairs, unmatched = [], []
+    for f in sorted(args.rgb_dir.iterdir()):
+        if f.suffix.lower() in RGB_SUFFIXES:
+            if f.stem in depth_by_stem:
+                pairs.append((f.stem, f, depth_by_stem[f.stem]))
+            else:
+                unmatched.append(f.name)
+    if not pairs:
+        raise CLIError(f"no RGB/depth pairs with matching stems in {args.rgb_dir} and {args.depth_dir}")
+    if unmatched:
+        print(f"trainer predict: warning: {len(unmatched)} RGB file(s) without depth skipped: "
+              f"{', '.join(unmatched[:5])}{' ...' if len(unmatched) > 5 else ''}")
+    return pairs
+
+
+def run(args) -> int:
+    import torch
+
+    from datagen import viz
+    from trainer.checkpoint import model_from_checkpoint
+    from trainer.cli import CLIError
+    from trainer.depth_io import backproject, parse_intrinsics, read_depth, read_rgb, write_npy, write_ply
+    from trainer.preprocess import normalize_rgb
+
+    pairs = _pairs(args)
+    try:
+        intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
+        overrides = {k: v for k, v in (("min_depth", args.min_depth), ("max_depth", args.max_depth),
+                                       ("input_size", args.input_size)) if v is not None}
+        model = model_from_checkpoint(args.checkpoint, encoder=args.encoder, mode=args.mode, **overrides)
+    except ValueError as e:
+        raise CLIError(str(e)) from e
+    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    model = model.to(device).eval()
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, rgb_path, depth_path in pairs:
+        try:
+            rgb = read_rgb(rgb_path)
+            raw = read_depth(depth_path, args.depth_scale, args.nonfinite_as_missing)
+            if raw.shape != rgb.shape[:2]:
+                raise ValueError(f"{depth_path}: depth is {raw.shape[0]}x{raw.shape[1]} but {rgb_path} is "
+                                 f"{rgb.shape[0]}x{rgb.shape[1]}")
+            if not (raw > 0).any():
+                raise ValueError(f"{depth_path}: no valid depth point (all zero)")
+            x = normalize_rgb(torch.from_numpy(rgb).permute(2, 0, 1))[None].to(device)
+            d = torch.from_numpy(raw)[None, None].to(device)
+            gen = torch.Generator(device=device).manual_seed(args.seed)
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                pred = model(x, d, generator=gen)["pred"][0, 0].float().cpu().numpy()
+            dt = time.perf_counter() - t0
+        except ValueError as e:
+            raise CLIError(str(e)) from e
+        write_npy(args.out / f"{name}.npy", pred.astype(np.float32))
+        lo, hi = viz.depth_range(pred, raw)
+        viz.write_png(args.out / f"{name}.png", viz.with_scale_bar(viz.colorize_depth(pred, lo, hi), lo, hi))
+        msg = f"{name}: {pred.shape[0]}x{pred.shape[1]}, {int((raw > 0).sum())} input points, " \
+              f"depth {pred.min():.3f}-{pred.max():.3f} m, {dt:.2f} s"
+        if intr is not None:
+            pts, idx = backproject(pred, intr)
+            cols = (rgb.reshape(-1, 3)[idx] * 255 + 0.5).astype(np.uint8)
+            write_ply(args.out / f"{name}.ply", pts, cols)
+            msg += f", {len(pts)} points"
+        print(msg)
+    return 0
