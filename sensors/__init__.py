@@ -1,1 +1,21 @@
-"""sensors package."""
+"""Sensor models: raw depth inputs from a rendered `scenes.frame.Frame`.
+
+Geometry-dependent sensors (run at render time, need the frame's G-buffer / ray caster):
+    tof     continuous-wave ToF camera: NIR absorption holes, saturation, amplitude-dependent noise,
+            flying pixels, multipath (sensors.tof)
+    mixed   the paper's Logistic-Black "Mixed" pattern: low-res ToF reprojected into camera 0
+    lidar   spinning LiDAR (HDL-64E / HDL-32E / VLP-16, every-k-th-ring subsets)
+Image-space patterns (need only rgb, depth, instance, semantic, K; run at training time too):
+    range, random, holes, sfm, noise (Gaussian + outliers)
+
+API: `names()`, `get(name, **overrides) -> Sensor`, `Sensor(frame, rng) -> RawDepth`,
+`Sensor.to_dict()` / `from_dict`, `parse_pattern(spec) -> Pattern`, `SensorConfigError`.
+Nothing in this package imports a renderer (Mitsuba / Dr.Jit).
+"""
+
+from sensors.base import RawDepth, Sensor, SensorConfigError
+from sensors.grammar import Pattern, parse_pattern
+from sensors.registry import MODELS, from_dict, get, make, names
+
+__all__ = ["MODELS", "Pattern", "RawDepth", "Sensor", "SensorConfigError", "from_dict", "get", "make", "names",
+           "parse_pattern"]

@@ -1,0 +1,31 @@
+description: >
+  Azure Kinect NFOV-unbinned-like ToF (850 nm, 640x576, 75x65 deg, 0.5-3.86 m operating range,
+  12.8 ms exposure: Microsoft hardware specification), on its own native grid with a ~32 mm
+  baseline to camera 0 (order of the depth-to-colour extrinsics; unverified), so its returns are
+  cast and reprojected with a z-buffer. The narrow FOV concentrates the emitter (more signal per
+  pixel than WFOV, SDK #620): exposure 1.5. Edge pixels with jumps > 0.8 m are invalidated
+  (BlenderProc's Kinect-Azure rule; SDK #1156), smaller jumps stay as mixed pixels. Random noise
+  sigma 1.5 mm at A=0.3 (<= 17 mm at the threshold, Toelgyessy et al. 2021).
+model: tof
+params:
+  grid: native
+  width: 640
+  height: 576
+  hfov_deg: 75.0
+  vfov_deg: 65.0
+  offset_m: [0.032, 0.0, 0.0]
+  exposure: 1.5
+  falloff_exponent: 4.0
+  amplitude_min: 0.03
+  amplitude_max: 8.0
+  amplitude_noise_rel: 0.05
+  sigma0_m: 0.0015
+  amplitude_ref: 0.3
+  noise_exponent: 1.0
+  range_min_m: 0.5
+  range_max_m: 3.86
+  mixed_pixels: true
+  edge_jump_rel: 0.05
+  edge_filter_m: 0.8
+  multipath_bias_m: 0.01
+  multipath_window_px: 7

@@ -1,0 +1,110 @@
+"""Core sensor types: `RawDepth` (what every model returns), `SensorConfigError` and `Sensor`.
+
+A sensor model is a pure function `model(frame, params, rng, depth=None) -> RawDepth`:
+- `frame` is a `scenes.frame.Frame` (camera 0 is the RGB camera whose depth is ground truth);
+- `params` is the model's frozen parameter dataclass (`sensors.params`);
+- `rng` is an explicit `numpy.random.Generator` (all randomness comes from it, so the same seed
+  gives bit-identical output);
+- `depth`, when given, is the depth map the model acts on instead of `frame.depth` (this is how
+  image-space models chain: "range then random then outliers"). Source models (ToF, LiDAR) ignore it
+  and reject being chained after another model.
+
+Output depth is float32 (H, W), planar metres in camera 0's image grid, 0 = no return; never NaN,
+inf or negative (the project's depth convention, DESIGN.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+class SensorConfigError(ValueError):
+    """A sensor preset, parameter or pattern is invalid; the message names it and the problem."""
+
+
+@dataclass
+class RawDepth:
+    """One simulated raw depth measurement.
+
+    depth: (H, W) float32 planar depth in metres in camera 0's grid, 0 = no return.
+    extras: model-specific arrays (ToF amplitude, LiDAR point list with ring index and intensity,
+        hole masks, ...); each model's docstring lists its keys.
+    """
+
+    depth: np.ndarray
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def valid(self) -> np.ndarray:
+        return self.depth > 0
+
+    @property
+    def density(self) -> float:
+        """Fraction of pixels holding a measurement."""
+        return float(np.count_nonzero(self.depth)) / max(self.depth.size, 1)
+
+
+def finalize_depth(depth: np.ndarray) -> np.ndarray:
+    """Enforce the depth convention on a model's output: float32, and 0 wherever a value is not a
+    finite positive number (a guard: models are written not to produce such values)."""
+    d = np.asarray(depth, dtype=np.float32)
+    bad = ~(d > 0) | ~np.isfinite(d)
+    if bad.any():
+        d = d.copy() if d is depth else d
+        d[bad] = 0.0
+    return d
+
+
+def input_depth(frame: Any, depth: np.ndarray | None) -> np.ndarray:
+    """The depth an image-space model acts on: `depth` if given (chaining), else the frame's exact
+    depth. Checks the shape against the frame so a mismatched chain fails loudly."""
+    d = frame.depth if depth is None else depth
+    d = np.asarray(d)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got shape {d.shape}")
+    if d.shape != frame.depth.shape:
+        raise ValueError(f"depth shape {d.shape} does not match the frame's {frame.depth.shape}")
+    return d.astype(np.float32, copy=False)
+
+
+ModelFn = Callable[..., RawDepth]
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A named, parameterised sensor model (a preset from `configs/sensors/` or built by hand).
+
+    name: preset name (becomes the shard column `raw_<name>`).
+    model: model name in the registry ("tof", "lidar", "range", ...).
+    params: the model's frozen parameter dataclass.
+    """
+
+    name: str
+    model: str
+    params: Any
+
+    def __call__(self, frame: Any, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
+        from sensors.registry import model_function
+
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"sensor {self.name!r}: rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        return model_function(self.model)(frame, self.params, rng, depth=depth)
+
+    @property
+    def is_source(self) -> bool:
+        """True for models that measure the scene themselves (ToF, LiDAR, Mixed) and need the
+        frame's geometry; False for image-space models that act on a depth map."""
+        from sensors.registry import is_source_model
+
+        return is_source_model(self.model)
+
+    def to_dict(self) -> dict:
+        """{"model": str, "params": {...}}: JSON-able and exact (floats keep their repr), so
+        `sensors.from_dict(s.to_dict())` rebuilds an equal sensor."""
+        from sensors.params import params_to_dict
+
+        return {"model": self.model, "params": params_to_dict(self.params)}

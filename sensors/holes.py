@@ -1,0 +1,160 @@
+"""Hole masks on dense depth (the paper's "Hole" pattern; RDF-GAN `pseudo_hole.py` family,
+depth_models.md 5). Each mask models one real failure of indoor RGB-D sensors:
+
+- highlight: specular highlights saturate active sensors. Luminance E = 0.2989 R + 0.5870 G +
+  0.1140 B (RGB 0-255); masked where G > (G/E) T1, B > (B/E) T1 and E > T1, T1 = 210 (RDF-GAN
+  `SegmentationHighLight`), i.e. bright pixels with non-zero green and blue.
+- black: strongly absorbing surfaces return nothing; masked where all three channels lie in
+  [0, black_max], black_max = 5 (RDF-GAN `MaskBlacks`). On synthetic renders dark objects are
+  rarely this dark in RGB; the ToF model produces absorption holes physically from NIR reflectance.
+- spatter: irregular blobs (dust, speckle dropout): uniform noise blurred by a Gaussian of sigma
+  `spatter_granularity` px, masked above its (1 - spatter_fraction) quantile (RDF-GAN `Spatter`,
+  granularity 8, 5 %).
+- blocks: `blocks_count` non-overlapping axis-aligned rectangles with sides uniform in
+  [block_min_frac, block_max_frac] of the image side (RDF-GAN `RandomPseudoHole`, which ships no
+  size defaults; ours are documented here).
+- semantic: whole objects vanish (glass, mirrors, black plastics): all pixels of the listed
+  `semantic_classes` present, plus `semantic_random` random labels present (classes or instances,
+  `semantic_by`) whose area is at most `semantic_max_area` of the image, so the floor or a wall is
+  not erased (RDF-GAN `DeterministicPseudoHole`, 2 random classes).
+
+Composition (RDF-GAN NYUv2: each of highlight / spatter / black with p = 0.5, OR-ed): every mask is
+drawn independently with its probability p_*; when none is drawn and `min_masks` is 1, one of the
+masks with p > 0 is forced (uniformly), so the pattern always has holes if any mask can fire.
+Extras: "mask" bool (H, W) the union of holes applied; "kinds" bool (5,) which masks were applied
+in the order highlight, black, spatter, blocks, semantic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from sensors.base import RawDepth, finalize_depth, input_depth
+from sensors.params import require
+
+KINDS = ("highlight", "black", "spatter", "blocks", "semantic")
+
+
+@dataclass(frozen=True)
+class HoleParams:
+    """Probabilities p_* in [0, 1]; thresholds on 0-255 RGB; sizes as documented above."""
+
+    p_highlight: float = 0.5
+    highlight_threshold: float = 210.0
+    p_black: float = 0.5
+    black_max: int = 5
+    p_spatter: float = 0.5
+    spatter_granularity: float = 8.0
+    spatter_fraction: float = 0.05
+    p_blocks: float = 0.5
+    blocks_count: int = 3
+    block_min_frac: float = 0.05
+    block_max_frac: float = 0.2
+    p_semantic: float = 0.5
+    semantic_by: str = "instance"
+    semantic_classes: tuple[int, ...] = ()
+    semantic_random: int = 2
+    semantic_max_area: float = 0.25
+    min_masks: int = 1
+
+    def __post_init__(self):
+        for k in KINDS:
+            v = getattr(self, f"p_{k}")
+            require(0 <= v <= 1, f"p_{k}", f"must be a probability in [0, 1], got {v}")
+        require(0 < self.highlight_threshold <= 255, "highlight_threshold", "must be in (0, 255]")
+        require(0 <= self.black_max <= 255, "black_max", "must be in [0, 255]")
+        require(self.spatter_granularity > 0, "spatter_granularity", "must be > 0")
+        require(0 < self.spatter_fraction < 1, "spatter_fraction", "must be in (0, 1)")
+        require(self.blocks_count >= 1, "blocks_count", "must be >= 1")
+        require(0 < self.block_min_frac <= self.block_max_frac <= 1, "block_min_frac/block_max_frac",
+                "must satisfy 0 < block_min_frac <= block_max_frac <= 1")
+        require(self.semantic_by in ("class", "instance"), "semantic_by", "must be 'class' or 'instance'")
+        require(self.semantic_random >= 0, "semantic_random", "must be >= 0")
+        require(0 < self.semantic_max_area <= 1, "semantic_max_area", "must be in (0, 1]")
+        require(self.min_masks in (0, 1), "min_masks", "must be 0 or 1")
+
+
+def highlight_mask(rgb: np.ndarray, threshold: float = 210.0) -> np.ndarray:
+    c = rgb.astype(np.float32)
+    r, g, b = c[..., 0], c[..., 1], c[..., 2]
+    e = 0.2989 * r + 0.5870 * g + 0.1140 * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (e > threshold) & (g > g / e * threshold) & (b > b / e * threshold)
+
+
+def black_mask(rgb: np.ndarray, vmax: int = 5) -> np.ndarray:
+    return (rgb <= vmax).all(axis=-1)
+
+
+def spatter_mask(shape: tuple[int, int], rng: np.random.Generator, granularity: float = 8.0,
+                 fraction: float = 0.05) -> np.ndarray:
+    noise = rng.random(shape, dtype=np.float32)
+    blur = cv2.GaussianBlur(noise, (0, 0), sigmaX=granularity, sigmaY=granularity, borderType=cv2.BORDER_REFLECT)
+    thr = np.partition(blur.ravel(), int((1 - fraction) * (blur.size - 1)))[int((1 - fraction) * (blur.size - 1))]
+    return blur > thr
+
+
+def block_rects(shape: tuple[int, int], rng: np.random.Generator, count: int, min_frac: float,
+                max_frac: float, tries: int = 100) -> list[tuple[int, int, int, int]]:
+    """Up to `count` non-overlapping rectangles (row0, col0, row1, col1), end-exclusive."""
+    h, w = shape
+    rects: list[tuple[int, int, int, int]] = []
+    for _ in range(tries):
+        if len(rects) == count:
+            break
+        bh = max(1, int(round(rng.uniform(min_frac, max_frac) * h)))
+        bw = max(1, int(round(rng.uniform(min_frac, max_frac) * w)))
+        r0 = int(rng.integers(0, h - bh + 1))
+        c0 = int(rng.integers(0, w - bw + 1))
+        cand = (r0, c0, r0 + bh, c0 + bw)
+        if all(cand[2] <= q[0] or q[2] <= cand[0] or cand[3] <= q[1] or q[3] <= cand[1] for q in rects):
+            rects.append(cand)
+    return rects
+
+
+def blocks_mask(shape, rng, count=3, min_frac=0.05, max_frac=0.2) -> np.ndarray:
+    m = np.zeros(shape, bool)
+    for r0, c0, r1, c1 in block_rects(shape, rng, count, min_frac, max_frac):
+        m[r0:r1, c0:c1] = True
+    return m
+
+
+def semantic_labels(labels: np.ndarray, rng: np.random.Generator, fixed: tuple[int, ...], n_random: int,
+                    max_area: float) -> np.ndarray:
+    """The labels to erase: `fixed` ones present plus `n_random` random present labels (not 0)
+    covering at most `max_area` of the image each."""
+    ids, counts = np.unique(labels, return_counts=True)
+    present = ids[ids != 0]
+    chosen = [i for i in fixed if i in set(present.tolist())]
+    small = ids[(ids != 0) & (counts <= max_area * labels.size)]
+    pool = np.array([i for i in small if i not in chosen], dtype=labels.dtype)
+    if n_random > 0 and pool.size:
+        chosen += rng.choice(pool, size=min(n_random, pool.size), replace=False).tolist()
+    return np.array(sorted(chosen), dtype=labels.dtype)
+
+
+def simulate_holes(frame, p: HoleParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
+    d = input_depth(frame, depth)
+    probs = np.array([getattr(p, f"p_{k}") for k in KINDS])
+    apply = rng.random(len(KINDS)) < probs
+    if p.min_masks and not apply.any() and (probs > 0).any():
+        apply[rng.choice(np.flatnonzero(probs > 0))] = True
+    mask = np.zeros(d.shape, bool)
+    if apply[0]:
+        mask |= highlight_mask(frame.rgb, p.highlight_threshold)
+    if apply[1]:
+        mask |= black_mask(frame.rgb, p.black_max)
+    if apply[2]:
+        mask |= spatter_mask(d.shape, rng, p.spatter_granularity, p.spatter_fraction)
+    if apply[3]:
+        mask |= blocks_mask(d.shape, rng, p.blocks_count, p.block_min_frac, p.block_max_frac)
+    if apply[4]:
+        labels = frame.instance if p.semantic_by == "instance" else frame.semantic
+        chosen = semantic_labels(labels, rng, p.semantic_classes, p.semantic_random, p.semantic_max_area)
+        if chosen.size:
+            mask |= np.isin(labels, chosen)
+    out = np.where(mask, 0, d)
+    return RawDepth(finalize_depth(out), {"mask": mask, "kinds": apply})

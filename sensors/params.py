@@ -1,0 +1,95 @@
+"""Frozen parameter dataclasses: loading from plain mappings (YAML) with errors that name the key.
+
+Every model's parameters are a `@dataclass(frozen=True)` whose fields are annotated with one of
+`float`, `int`, `bool`, `str`, `tuple[float, ...]`, `tuple[int, ...]` or `tuple[str, ...]`.
+`build_params(cls, mapping, where)` checks the keys and the types (an int is accepted for a float;
+a bool is never accepted as a number; a YAML list becomes a tuple) and then runs the class's own
+range checks (`__post_init__`), re-raising every problem as one `SensorConfigError` that names
+`where` (the preset file or pattern term), the key and the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any
+
+from sensors.base import SensorConfigError
+
+
+def require(cond: bool, key: str, problem: str) -> None:
+    """Range check used in parameter classes' `__post_init__`: raises `SensorConfigError`
+    "parameter '<key>' <problem>" when `cond` is false."""
+    if not cond:
+        raise SensorConfigError(f"parameter '{key}' {problem}")
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise SensorConfigError(f"parameter '{key}' must be a list, got {type(value).__name__} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise SensorConfigError(f"parameter '{key}' must have {len(args)} entries, got {len(value)}")
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SensorConfigError(f"parameter '{key}' must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SensorConfigError(f"parameter '{key}' must be an integer, got {value!r}")
+        if isinstance(value, float) and not value.is_integer():
+            raise SensorConfigError(f"parameter '{key}' must be an integer, got {value!r}")
+        return int(value)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SensorConfigError(f"parameter '{key}' must be a number, got {value!r}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise SensorConfigError(f"parameter '{key}' must be finite, got {value!r}")
+        return v
+    if tp is str:
+        if not isinstance(value, str):
+            raise SensorConfigError(f"parameter '{key}' must be a string, got {value!r}")
+        return value
+    raise TypeError(f"unsupported parameter type {tp!r} for '{key}'")  # a bug in a params class
+
+
+def build_params(cls: type, mapping: dict | None, where: str = "", base: Any = None) -> Any:
+    """Build `cls` from `mapping` (unknown keys and wrong types rejected). Fields missing from
+    `mapping` take their values from `base` (another instance of `cls`) or the class defaults.
+    `where` prefixes every error message (e.g. "configs/sensors/tof_ds77c.yaml")."""
+    prefix = f"{where}: " if where else ""
+    mapping = {} if mapping is None else mapping
+    if not isinstance(mapping, dict):
+        raise SensorConfigError(f"{prefix}parameters must be a mapping, got {type(mapping).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(mapping) - set(fields))
+    if unknown:
+        raise SensorConfigError(
+            f"{prefix}unknown parameter '{unknown[0]}' for {cls.__name__}; valid: {', '.join(sorted(fields))}"
+        )
+    kwargs = {}
+    try:
+        for name, value in mapping.items():
+            kwargs[name] = _coerce(value, hints[name], name)
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)
+        return cls(**kwargs)
+    except SensorConfigError as e:
+        raise SensorConfigError(f"{prefix}{e}") from None
+
+
+def params_to_dict(params: Any) -> dict:
+    """JSON-able dict of a parameter dataclass (tuples become lists; floats stay exact)."""
+    out = {}
+    for f in dataclasses.fields(params):
+        v = getattr(params, f.name)
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
