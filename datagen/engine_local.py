@@ -15,6 +15,7 @@ current sample one attempt and is replaced. A second failure of the same sample 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue
 import traceback
 from collections import deque
@@ -25,21 +26,51 @@ from datagen.sample import SampleError, SampleSpec
 MAX_ATTEMPTS = 2  # first try + one retry
 
 
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: ask the kernel to SIGKILL this worker when its parent dies (a SIGKILLed `datagen render`
+    must not leave orphan renderers behind); elsewhere the task loop polls the parent pid."""
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:  # parent died before prctl took effect
+        os._exit(1)
+
+
+def _next_task(tasks, parent_pid: int):
+    while True:
+        try:
+            return tasks.get(timeout=2.0)
+        except queue.Empty:
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+
 def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results, max_samples: int,
-                 max_rss_mb: float) -> None:
+                 max_rss_mb: float, parent_pid: int) -> None:
     import psutil
+
+    _die_with_parent(parent_pid)
 
     from datagen.sample import SampleMaker
 
     try:
         maker = SampleMaker(SampleSpec.from_dict(spec_dict), threads=threads)
+        if threads is not None:  # workers x threads <= cores: Dr.Jit's pool is process-wide
+            import drjit
+
+            drjit.set_thread_count(int(threads))
     except BaseException:
         results.put(("init_error", wid, None, traceback.format_exc()))
         return
     proc = psutil.Process()
     done = 0
     while True:
-        index = tasks.get()
+        index = _next_task(tasks, parent_pid)
         if index is None:
             return
         try:
@@ -92,7 +123,7 @@ def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: 
         st.setdefault(k, 0)
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
-    args = (spec.to_dict(), threads, max_samples, max_rss_mb)
+    args = (spec.to_dict(), threads, max_samples, max_rss_mb, os.getpid())
     todo: deque[int] = deque(indices)
     attempts: dict[int, int] = {}
     done: dict[int, dict] = {}

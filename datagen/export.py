@@ -52,7 +52,7 @@ def write_exr(path: Path, depth: np.ndarray, K: np.ndarray) -> None:
 
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "depthUnits": "metres", "depthConvention": "planar z, 0 = invalid",
-              "K": tuple(float(x) for x in np.asarray(K).reshape(9))}
+              "K": np.asarray(K, np.float64).reshape(3, 3)}  # stored as an M33d attribute
     tmp = path.with_name(path.stem + f".tmp-{os.getpid()}.exr")  # OpenEXR 3.x writes file names only
     OpenEXR.File(header, {"Z": np.ascontiguousarray(depth, np.float32)}).write(str(tmp))
     os.replace(tmp, path)

@@ -188,10 +188,10 @@ def plan(req: RenderRequest) -> Plan:
     sensor_names = list(req.sensors) if req.sensors else default_sensors(req.scene, defaults)
     if len(set(sensor_names)) != len(sensor_names):
         raise DatagenError(f"--sensors lists a sensor twice: {','.join(sensor_names)}")
-    sensor_params = {}
+    sensor_params = []  # a list: the column order is part of the dataset
     for name in sensor_names:
         try:
-            sensor_params[name] = sensors_pkg.get(name).to_dict()
+            sensor_params.append({"name": name, **sensors_pkg.get(name).to_dict()})
         except ValueError as e:
             raise DatagenError(f"--sensors: {e}") from None
 

@@ -182,7 +182,7 @@ def validate_dataset(out_dir: str | Path) -> list[Problem]:
         problems.append(Problem(manifest.MANIFEST_NAME, f"schema version {m.get('schema_version')}, "
                                 f"this reader expects {schema.SCHEMA_VERSION}"))
     dataset = m["dataset"]
-    sensors = list(dataset.get("sensors", {}))
+    sensors = [s["name"] for s in dataset.get("sensors", [])]
     shards_dir = out_dir / SHARDS_DIR
     expected = manifest.expected_shard_names(m)
     on_disk = {p.name for p in shards_dir.glob("part-*.parquet")} if shards_dir.is_dir() else set()

@@ -1,0 +1,113 @@
+"""Benchmark of the data service: pipeline overhead over the bare render, bytes, memory, scaling.
+
+    python bench/datagen.py [--scene warehouse_black] [--n 6] [--width 640 --height 480]
+
+In one run, on the same frames (samples 0..n-1 of seed 0, the scene's default sensors):
+  bare      `datagen.render_frame` only (warm renderer, kernels compiled), frames/s
+  pipeline  the in-process data path of one worker: scene generation + render + sensors + row
+            encoding + zstd Parquet shard write, frames/s  -> overhead = bare_fps / pipeline_fps - 1
+  datagen   `datagen render` end to end (spawned workers, including their start-up and kernel
+            compilation) with 1 worker x C threads and with 2 workers x C/2 threads
+plus bytes per sample on disk and peak RSS (this process, and the largest worker).
+Target (issue 4 / DESIGN.md): pipeline overhead <= 10 %. The machine is shared, so compare the
+columns of one run with each other, not with other runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", default="warehouse_black")
+    ap.add_argument("--n", type=int, default=6)
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--skip-cli", action="store_true", help="skip the 1- vs 2-worker datagen render runs")
+    args = ap.parse_args()
+
+    import psutil
+
+    from datagen import seeding
+    from datagen.sample import SampleMaker, SampleSpec
+    from datagen.service import RenderRequest, available_cores, default_sensors, load_defaults, render
+    from datagen.writer import ShardWriter
+
+    defaults = load_defaults()
+    cores = available_cores()
+    cfg = {"width": args.width, "height": args.height}
+    sensors = default_sensors(args.scene, defaults)
+    spec = SampleSpec(scene=args.scene, seed=0, config=cfg, sensors=tuple(sensors), spp=int(defaults["spp"]),
+                      denoise=bool(defaults["denoise"]))
+    maker = SampleMaker(spec, threads=cores)
+    import drjit
+
+    drjit.set_thread_count(cores)
+    scenes_ = [maker.scene(i) for i in range(args.n)]
+    seeds = [seeding.derive(0, i) for i in range(args.n)]
+    # warm-up: compile kernels once (every worker pays this once per process, not per frame)
+    maker.renderer.render(scenes_[0], camera=0, spp=spec.spp, denoise=spec.denoise, seed=seeds[0].render)
+
+    t0 = time.perf_counter()
+    for sc, sd in zip(scenes_, seeds):
+        maker.renderer.render(sc, camera=0, spp=spec.spp, denoise=spec.denoise, seed=sd.render)
+    bare_s = time.perf_counter() - t0
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-datagen-"))
+    try:
+        t0 = time.perf_counter()
+        w = ShardWriter(tmp / "part-00000.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
+        for i in range(args.n):
+            w.add(maker.make(i))
+        info = w.commit()
+        pipe_s = time.perf_counter() - t0
+        rss_self = psutil.Process().memory_info().rss
+
+        cli = {}
+        if not args.skip_cli:
+            for workers in (1, 2):
+                out = tmp / f"cli{workers}"
+                t0 = time.perf_counter()
+                render(RenderRequest(scene=args.scene, n=args.n, out=str(out), config=cfg, workers=workers,
+                                     threads=max(1, cores // workers), shard_size=args.n, progress=False),
+                       out_stream=open("/dev/null", "w"))
+                cli[workers] = time.perf_counter() - t0
+        peak_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        peak_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    n = args.n
+    bare_fps, pipe_fps = n / bare_s, n / pipe_s
+    print(f"\ndatagen benchmark: {args.scene} {args.width}x{args.height}, spp {spec.spp}, denoise {spec.denoise}, "
+          f"sensors {','.join(sensors)}, {n} frames, {cores} cores (shared machine: compare within this table)")
+    print(f"{'measure':<56} {'value':>12}")
+    print("-" * 69)
+    print(f"{'bare render_frame (warm, ' + str(cores) + ' threads)':<56} {bare_fps:>9.3f} f/s")
+    print(f"{'pipeline in-process (gen+render+sensors+write)':<56} {pipe_fps:>9.3f} f/s")
+    print(f"{'pipeline / bare time ratio (target <= 1.10)':<56} {bare_fps / pipe_fps:>12.3f}")
+    print(f"{'overhead over bare render':<56} {100 * (bare_fps / pipe_fps - 1):>11.1f} %")
+    print(f"{'bytes per sample (zstd Parquet)':<56} {info.bytes / n / 1024:>8.0f} KiB")
+    if cli:
+        print(f"{'datagen render 1 worker x ' + str(cores) + ' threads (incl. start-up)':<56} {n / cli[1]:>9.3f} f/s")
+        c2 = max(1, cores // 2)
+        print(f"{'datagen render 2 workers x ' + str(c2) + ' threads (incl. start-up)':<56} {n / cli[2]:>9.3f} f/s")
+        print(f"{'2-worker / 1-worker throughput':<56} {cli[1] / cli[2]:>12.3f}")
+    print(f"{'RSS this process after pipeline':<56} {rss_self / 2**20:>8.0f} MiB")
+    print(f"{'peak RSS this process':<56} {peak_self:>8.0f} MiB")
+    if cli:
+        print(f"{'peak RSS largest worker':<56} {peak_child:>8.0f} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
