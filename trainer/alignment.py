@@ -67,6 +67,7 @@ def fit_scale_shift(pred: torch.Tensor, target: torch.Tensor, points: torch.Tens
 
 def _normal_equations(a: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     n = a.numel()
+    a, t = a.detach(), t.detach()  # the fit is a closed-form target, not part of the training graph
     ma, mt = a.mean(), t.mean()
     var = ((a - ma) ** 2).sum()
     # Relative spread test: float64 leaves ~1e-16 relative noise; 1e-12 marks "no spread".

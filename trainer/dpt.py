@@ -76,6 +76,9 @@ class DPTHead(nn.Module):
             nn.Conv2d(out_channels[3], out_channels[3], kernel_size=3, stride=2, padding=1),
         ])
         self.scratch = Scratch(tuple(out_channels), features)
+        # Random-weight models only (released weights overwrite this): start the final ReLU in its active
+        # range, otherwise a randomly initialised head often outputs exactly 0 everywhere and passes no gradient.
+        nn.init.constant_(self.scratch.output_conv2[2].bias, 1.0)
 
     def forward(self, taps: list, grid_h: int, grid_w: int) -> torch.Tensor:
         layers = []
