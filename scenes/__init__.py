@@ -1,1 +1,59 @@
-"""scenes package."""
+"""Procedural, renderer-free scene descriptions.
+
+    scenes.names()                              -> sorted scene names (configs/scenes/*.yaml)
+    scenes.load_config(name)                    -> that YAML as a dict
+    scenes.generate(name, seed, **overrides)    -> Scene
+
+`generate` is a pure function of (name, seed, config): every random draw comes from one
+`numpy.random.default_rng(seed)` passed down explicitly, so the same inputs give an identical
+Scene and identical `Scene.to_json()`. Overrides are config keys (nested dicts merge); an unknown
+key, a wrong type or an out-of-range value raises `SceneConfigError` naming the key.
+
+`Scene.params` is the resolved config plus a "derived" entry (what the draw chose, e.g. the
+support kind); `Scene.max_shapes` bounds the shape count per kind for the config over all seeds
+(plus "mesh_vertices" / "mesh_faces": the largest mesh), for renderers that keep fixed pools.
+
+Geometry helpers that need trimesh live in `scenes.mesh` and `scenes.raycast` (imported on demand).
+"""
+
+from __future__ import annotations
+
+from scenes.config import load_config, names
+from scenes.errors import SceneConfigError
+from scenes.scene import Camera, Light, Material, Scene, Shape
+
+__all__ = ["Camera", "Light", "Material", "Scene", "SceneConfigError", "Shape", "generate", "load_config",
+           "max_shapes", "names"]
+
+
+def _generator(kind: str, scene: str):
+    from scenes import indoor, street, warehouse
+
+    table = {"warehouse": warehouse, "indoor_room": indoor, "street": street}
+    if kind not in table:
+        raise SceneConfigError(f"{scene}: config key 'generator' is {kind!r}; valid generators: "
+                               f"{', '.join(sorted(table))}")
+    return table[kind]
+
+
+def generate(name: str, seed: int, **overrides) -> Scene:
+    """Scene `name` for `seed` with config `overrides` (see module docstring)."""
+    from scenes.config import resolve_config
+
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        import numpy as np
+
+        if not (isinstance(seed, np.integer) and seed >= 0):
+            raise SceneConfigError(f"{name}: seed must be a non-negative int, got {seed!r}")
+    cfg = resolve_config(name, overrides)
+    return _generator(cfg["generator"], name).generate(name, int(seed), cfg)
+
+
+def max_shapes(name: str, **overrides) -> dict[str, int]:
+    """Per-kind shape-count bound of scene `name` with `overrides` (equals `Scene.max_shapes`)."""
+    from scenes.config import resolve_config
+
+    cfg = resolve_config(name, overrides)
+    mod = _generator(cfg["generator"], name)
+    mod.validate(cfg, name)
+    return mod.max_shapes(cfg)

@@ -93,11 +93,15 @@ class Shape:
     vertices: np.ndarray | None = None  # mesh only, (V, 3) object coordinates
     faces: np.ndarray | None = None  # mesh only, (F, 3)
     name: str = ""
+    # Instance id of the object this shape is a part of (a label or tape strip on a package, a
+    # wheel of a car), 0 = standalone. Lets consumers merge part masks into object masks.
+    parent_id: int = 0
 
     def to_dict(self) -> dict:
         return {
             "kind": self.kind,
             "name": self.name,
+            "parent_id": int(self.parent_id),
             "pose": _tolist(np.asarray(self.pose, dtype=np.float64)),
             "size": [float(s) for s in self.size],
             "material": self.material.to_dict(),
@@ -119,6 +123,7 @@ class Shape:
             semantic=int(d["semantic"]),
             vertices=None if d.get("vertices") is None else np.asarray(d["vertices"], np.float64),
             faces=None if d.get("faces") is None else np.asarray(d["faces"], np.int64),
+            parent_id=int(d.get("parent_id", 0)),
         )
 
 
@@ -211,6 +216,9 @@ class Scene:
     cameras: list[Camera]
     rig: dict[str, np.ndarray] = field(default_factory=dict)
     params: dict = field(default_factory=dict)  # the resolved generator config (provenance)
+    # Upper bound on the number of shapes of each kind that this scene's config can ever produce
+    # (same for every seed), so a renderer can preallocate fixed pools; {} = unknown.
+    max_shapes: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {
@@ -221,6 +229,7 @@ class Scene:
             "cameras": [c.to_dict() for c in self.cameras],
             "rig": {k: _tolist(np.asarray(v, np.float64)) for k, v in sorted(self.rig.items())},
             "params": self.params,
+            "max_shapes": {k: int(v) for k, v in sorted(self.max_shapes.items())},
         }
 
     def to_json(self) -> str:
@@ -236,6 +245,7 @@ class Scene:
             cameras=[Camera.from_dict(c) for c in d["cameras"]],
             rig={k: np.asarray(v, np.float64) for k, v in d.get("rig", {}).items()},
             params=d.get("params", {}),
+            max_shapes={k: int(v) for k, v in d.get("max_shapes", {}).items()},
         )
 
     @staticmethod

@@ -1,0 +1,168 @@
+"""Scene configs: `configs/scenes/<name>.yaml` loading, override merging and value checks.
+
+Overrides are config keys; nested dicts merge key by key. An override must name an existing key
+and keep its type: int for int (bool is not an int here), int or float for float, str for str,
+bool for bool, a list of the same length with numeric entries for a numeric list (ranges
+`[lo, hi]`), a dict for a dict. Anything else raises `SceneConfigError` naming the dotted key.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from scenes.errors import SceneConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenes"
+
+
+def names() -> list[str]:
+    """Scene names: the stems of `configs/scenes/*.yaml`, sorted."""
+    if not CONFIG_DIR.is_dir():
+        return []
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def config_path(name: str) -> Path:
+    valid = names()
+    if not isinstance(name, str) or name not in valid:
+        listing = ", ".join(valid) if valid else f"(no *.yaml found in {CONFIG_DIR})"
+        raise SceneConfigError(f"unknown scene {name!r}; valid scene names: {listing}")
+    return CONFIG_DIR / f"{name}.yaml"
+
+
+_CACHE: dict[str, tuple[tuple[int, int], Any]] = {}
+
+
+def _read_yaml(path: Path) -> Any:
+    """Parsed YAML, cached per file (keyed by mtime and size: parsing costs more than a scene)."""
+    st = path.stat()
+    key = (st.st_mtime_ns, st.st_size)
+    hit = _CACHE.get(str(path))
+    if hit is None or hit[0] != key:
+        try:
+            hit = (key, yaml.safe_load(path.read_text()))
+        except yaml.YAMLError as e:
+            raise SceneConfigError(f"{path}: not valid YAML: {e}") from e
+        _CACHE[str(path)] = hit
+    return copy.deepcopy(hit[1])
+
+
+def load_config(name: str) -> dict:
+    """The config dict of scene `name` as written in its YAML file (a fresh copy)."""
+    path = config_path(name)
+    cfg = _read_yaml(path)
+    if not isinstance(cfg, dict):
+        raise SceneConfigError(f"{path}: top level must be a mapping, got {type(cfg).__name__}")
+    for key, typ in (("generator", str), ("width", int), ("height", int)):
+        if not isinstance(cfg.get(key), typ) or isinstance(cfg.get(key), bool):
+            raise SceneConfigError(f"{path}: missing or non-{typ.__name__} top-level key {key!r}")
+    if "spp" in cfg:
+        raise SceneConfigError(f"{path}: 'spp' is a render setting, not a scene key")
+    return copy.deepcopy(cfg)
+
+
+def _type_name(v: Any) -> str:
+    return "bool" if isinstance(v, bool) else type(v).__name__
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _merge_value(base: Any, new: Any, key: str, scene: str) -> Any:
+    if isinstance(base, dict):
+        if not isinstance(new, dict):
+            raise SceneConfigError(f"{scene}: override {key!r} must be a mapping, got {_type_name(new)}")
+        out = dict(base)
+        for k in new:
+            sub = f"{key}.{k}"
+            if k not in base:
+                raise SceneConfigError(f"{scene}: unknown config key {sub!r}; valid keys under {key!r}: "
+                                       f"{', '.join(sorted(map(str, base)))}")
+            out[k] = _merge_value(base[k], new[k], sub, scene)
+        return out
+    if isinstance(base, bool):
+        if not isinstance(new, bool):
+            raise SceneConfigError(f"{scene}: override {key!r} must be a bool, got {_type_name(new)} {new!r}")
+        return new
+    if isinstance(base, int):
+        if not isinstance(new, int) or isinstance(new, bool):
+            raise SceneConfigError(f"{scene}: override {key!r} must be an int, got {_type_name(new)} {new!r}")
+        return int(new)
+    if isinstance(base, float):
+        if not _is_number(new):
+            raise SceneConfigError(f"{scene}: override {key!r} must be a number, got {_type_name(new)} {new!r}")
+        return float(new)
+    if isinstance(base, str):
+        if not isinstance(new, str):
+            raise SceneConfigError(f"{scene}: override {key!r} must be a string, got {_type_name(new)} {new!r}")
+        return new
+    if isinstance(base, list):
+        if not isinstance(new, list | tuple) or len(new) != len(base):
+            raise SceneConfigError(f"{scene}: override {key!r} must be a list of {len(base)} values, got {new!r}")
+        return [_merge_value(b, n, f"{key}[{i}]", scene) for i, (b, n) in enumerate(zip(base, new))]
+    raise SceneConfigError(f"{scene}: config key {key!r} has an unsupported type {_type_name(base)}")
+
+
+def resolve_config(name: str, overrides: dict) -> dict:
+    """Config of `name` with `overrides` merged in (type-checked; `generator` cannot be overridden)."""
+    cfg = load_config(name)
+    for k in overrides:
+        if k == "generator":
+            raise SceneConfigError(f"{name}: 'generator' cannot be overridden")
+        if k not in cfg:
+            raise SceneConfigError(f"{name}: unknown config key {k!r}; valid keys: {', '.join(sorted(cfg))}")
+        cfg[k] = _merge_value(cfg[k], overrides[k], k, name)
+    return cfg
+
+
+# --- value checks used by the generators ------------------------------------------------------------
+
+
+def get(cfg: dict, key: str) -> Any:
+    cur: Any = cfg
+    for part in key.split("."):
+        cur = cur[part]
+    return cur
+
+
+def check_range(cfg: dict, key: str, lo: float, hi: float, scene: str) -> tuple[float, float]:
+    """`key` holds [a, b] with lo <= a <= b <= hi."""
+    a, b = get(cfg, key)
+    if not (lo <= a <= b <= hi):
+        raise SceneConfigError(f"{scene}: config key {key!r} must be [lo, hi] with {lo} <= lo <= hi <= {hi}, "
+                               f"got {[a, b]}")
+    return a, b
+
+
+def check_value(cfg: dict, key: str, lo: float, hi: float, scene: str) -> float:
+    v = get(cfg, key)
+    if not (lo <= v <= hi):
+        raise SceneConfigError(f"{scene}: config key {key!r} must be in [{lo}, {hi}], got {v!r}")
+    return v
+
+
+def check_weights(cfg: dict, key: str, scene: str) -> dict[str, float]:
+    w = get(cfg, key)
+    if any((not _is_number(v)) or v < 0 for v in w.values()) or sum(w.values()) <= 0:
+        raise SceneConfigError(f"{scene}: config key {key!r} must map names to non-negative weights with a "
+                               f"positive sum, got {w!r}")
+    return w
+
+
+def check_resolution(cfg: dict, scene: str) -> tuple[int, int]:
+    w, h = cfg["width"], cfg["height"]
+    if not (1 <= w <= 16384 and 1 <= h <= 16384):
+        raise SceneConfigError(f"{scene}: config keys 'width'/'height' must be in [1, 16384], got {w}x{h}")
+    return w, h
+
+
+def check_intrinsics(cfg: dict, key: str, scene: str) -> dict:
+    k = get(cfg, key)
+    if not (k["fx"] > 0 and k["fy"] > 0 and k["width"] > 0 and k["height"] > 0):
+        raise SceneConfigError(f"{scene}: config key {key!r} needs positive fx, fy, width, height, got {k!r}")
+    return k

@@ -1,0 +1,313 @@
+"""The material table: visible appearance plus near-infrared (NIR) reflectance, in one place.
+
+Every material a generator puts in a scene is drawn from `MATERIALS` through
+`sample_material(name, rng)`. Each entry gives ranges; one draw picks a concrete `Material`.
+
+Quantities
+----------
+- Visible albedo: **linear** RGB diffuse reflectance in [0, 1] (not sRGB; sRGB 8-bit value c maps to
+  linear ((c/255 + 0.055)/1.055)^2.4). A draw picks one palette colour (uniformly) and multiplies it
+  by a brightness factor drawn uniformly from `brightness`, then clips to [0, 1].
+- NIR reflectance: Lambertian-equivalent reflectance at the active sensor wavelength (ToF 850-940 nm,
+  LiDAR 905 nm), uniform in `nir`. It is deliberately independent of the visible albedo: carbon-black
+  pigment (black poly mailers, tyres, black plastic) absorbs across visible *and* NIR, while many dyes
+  and paints that look dark or saturated in RGB reflect strongly beyond ~700 nm, and chlorophyll has
+  the "red edge" (green leaves ~0.05-0.15 visible, ~0.4-0.6 NIR).
+- Roughness: GGX roughness (principled-BSDF convention) in [0, 1]; metallic: principled metallic weight.
+
+Sources and assumptions for the NIR ranges (the values are engineering estimates for simulation,
+not measurements made for this project; treat them as plausible priors, and widen them for
+robustness):
+- Issue 2 of this project fixes the main ranges: black poly mailer / black plastic 0.02-0.06,
+  black-dyed cardboard 0.05-0.1, brown cardboard 0.5-0.7, white label/paper 0.8-0.9, grey conveyor
+  rubber 0.05-0.1, painted wall 0.6-0.8, asphalt 0.1-0.2, vegetation 0.4-0.6, car paint wide.
+- Asphalt, concrete, brick, vegetation, bark: consistent with the shape of the spectra in the USGS
+  Spectral Library v7 and the ECOSTRESS (ex-ASTER) spectral library at 850-905 nm (asphalt ~0.1-0.2
+  rising with age, concrete ~0.3-0.45, red brick ~0.4-0.55, green leaves ~0.45-0.55).
+- Kraft cardboard / paper: cellulose fibre is bright in NIR (~0.6-0.9); white paper ~0.8-0.9.
+- Carbon black (tyres, black poly, black ABS/PP, black rubber belts): ~0.02-0.06, typical for
+  carbon-loaded polymers across 400-1000 nm.
+- Metals (steel, aluminium): specular; the diffuse-equivalent NIR return of brushed steel is taken as
+  0.3-0.6 and of aluminium 0.5-0.8 (*unverified*; the actual return depends strongly on angle).
+- Glass: mostly transmits NIR, so a window returns little (0.03-0.1, *unverified*).
+- Car paint: 0.05 (carbon-black-pigmented black) to 0.8 (white/silver), uniform across the range
+  because the visible colour is a poor predictor of NIR for automotive pigments.
+- Wood, fabric, furniture plastics: 0.3-0.7 (*unverified*, wide on purpose).
+
+Procedural textures
+-------------------
+`Material.texture` is None or a dict with exactly these keys (the whole vocabulary the renderer
+must support):
+
+    {"kind": "checker" | "stripes" | "noise",
+     "scale": float,            # metres: checker square edge, stripe period, noise feature size
+     "albedo2": [r, g, b],      # linear RGB of the second colour; `Material.albedo` is the first
+     "seed": int}               # noise only: lattice seed of the value noise
+
+The pattern is a function of surface coordinates (u, v) in metres; `evaluate_texture` is the
+reference implementation (numpy) that a renderer can bake into a bitmap. Surface coordinates per
+shape kind (object frame): box faces normal to z use (x, y), normal to x use (y, z), normal to y use
+(x, z); rectangle (x, y); cylinder (radius * azimuth, z); sphere (radius * azimuth, radius * polar);
+mesh (x, y). NIR reflectance is per material (not textured).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scenes.errors import SceneConfigError
+from scenes.scene import Material
+
+TEXTURE_KINDS = ("checker", "stripes", "noise")
+TEXTURE_KEYS = ("kind", "scale", "albedo2", "seed")
+
+# Semantic class ids (0 = background / no hit). Stable: shards store these integers.
+SEMANTIC_CLASSES: dict[int, str] = {
+    0: "background",
+    1: "floor",
+    2: "wall",
+    3: "ceiling",
+    4: "window",
+    5: "door",
+    6: "conveyor",
+    7: "tote",
+    8: "pallet",
+    9: "box_package",
+    10: "poly_bag",
+    11: "label",
+    12: "tape",
+    13: "structure",
+    14: "table",
+    15: "chair",
+    16: "shelf",
+    17: "sofa",
+    18: "lamp",
+    19: "small_object",
+    20: "decor",
+    21: "road",
+    22: "sidewalk",
+    23: "road_marking",
+    24: "building",
+    25: "car",
+    26: "pole",
+    27: "vegetation",
+}
+SEMANTIC_IDS: dict[str, int] = {v: k for k, v in SEMANTIC_CLASSES.items()}
+
+
+@dataclass(frozen=True)
+class MaterialSpec:
+    """Ranges for one material-table entry (see the module docstring for units and sources)."""
+
+    palette: tuple[tuple[float, float, float], ...]  # linear RGB base colours, one drawn uniformly
+    brightness: tuple[float, float]  # uniform multiplier on the palette colour
+    nir: tuple[float, float]  # uniform NIR reflectance range
+    roughness: tuple[float, float]
+    metallic: tuple[float, float] = (0.0, 0.0)
+    texture: str | None = None  # one of TEXTURE_KINDS or None
+    texture_scale: tuple[float, float] = (0.01, 0.01)  # metres, uniform
+    texture_contrast: tuple[float, float] = (0.1, 0.1)  # albedo2 = albedo * (1 - contrast), uniform
+    note: str = ""
+
+
+def _spec(palette, brightness, nir, roughness, metallic=(0.0, 0.0), texture=None, texture_scale=(0.01, 0.01),
+          texture_contrast=(0.1, 0.1), note=""):
+    return MaterialSpec(tuple(tuple(float(c) for c in p) for p in palette), tuple(brightness), tuple(nir),
+                        tuple(roughness), tuple(metallic), texture, tuple(texture_scale), tuple(texture_contrast), note)
+
+
+MATERIALS: dict[str, MaterialSpec] = {
+    # --- warehouse: packages -------------------------------------------------------------------
+    "brown_cardboard": _spec([(0.42, 0.25, 0.12), (0.47, 0.31, 0.16), (0.36, 0.22, 0.11)], (0.8, 1.15), (0.5, 0.7),
+                             (0.75, 0.95), texture="noise", texture_scale=(0.02, 0.08), texture_contrast=(0.05, 0.15),
+                             note="kraft corrugated board; cellulose is bright in NIR"),
+    "white_cardboard": _spec([(0.75, 0.74, 0.70)], (0.85, 1.05), (0.7, 0.85), (0.7, 0.9), texture="noise",
+                             texture_scale=(0.03, 0.1), texture_contrast=(0.03, 0.08), note="bleached / coated board"),
+    "black_cardboard": _spec([(0.020, 0.020, 0.022), (0.030, 0.026, 0.024)], (0.7, 1.3), (0.05, 0.1), (0.7, 0.9),
+                             texture="noise", texture_scale=(0.03, 0.1), texture_contrast=(0.1, 0.3),
+                             note="black-dyed / printed board (issue 2 range)"),
+    "black_poly_mailer": _spec([(0.018, 0.018, 0.020), (0.025, 0.024, 0.026)], (0.7, 1.3), (0.02, 0.06), (0.25, 0.5),
+                               note="carbon-black LDPE mailer, glossy"),
+    "black_plastic_wrap": _spec([(0.015, 0.015, 0.017)], (0.8, 1.4), (0.02, 0.05), (0.15, 0.35),
+                                note="black stretch film / garbage-bag film"),
+    "grey_poly_mailer": _spec([(0.45, 0.46, 0.48), (0.60, 0.60, 0.62)], (0.85, 1.1), (0.6, 0.8), (0.3, 0.5),
+                              note="grey/white co-extruded mailer: white inner layer is NIR-bright"),
+    "colored_poly_mailer": _spec([(0.60, 0.05, 0.25), (0.05, 0.20, 0.55), (0.65, 0.45, 0.03), (0.05, 0.35, 0.12)],
+                                 (0.8, 1.1), (0.4, 0.75), (0.3, 0.5),
+                                 note="dyed mailers; most organic dyes are NIR-transparent -> bright"),
+    "white_label": _spec([(0.80, 0.80, 0.78)], (0.95, 1.05), (0.8, 0.9), (0.4, 0.7), texture="stripes",
+                         texture_scale=(0.0015, 0.004), texture_contrast=(0.9, 0.95),
+                         note="thermal label paper with a barcode (stripes)"),
+    "packing_tape": _spec([(0.35, 0.19, 0.07), (0.45, 0.28, 0.12)], (0.85, 1.1), (0.4, 0.6), (0.1, 0.25),
+                          note="brown BOPP tape, glossy"),
+    "white_tape": _spec([(0.75, 0.75, 0.73)], (0.9, 1.05), (0.7, 0.85), (0.15, 0.3), note="printed white tape"),
+    "black_tape": _spec([(0.02, 0.02, 0.02)], (0.8, 1.2), (0.03, 0.07), (0.15, 0.3), note="black PVC tape"),
+    # --- warehouse: cell ---------------------------------------------------------------------------
+    "conveyor_rubber": _spec([(0.05, 0.05, 0.055), (0.07, 0.07, 0.07)], (0.8, 1.2), (0.05, 0.1), (0.6, 0.85),
+                             texture="noise", texture_scale=(0.01, 0.04), texture_contrast=(0.05, 0.2),
+                             note="grey PVC/rubber belt (issue 2 range)"),
+    "steel_frame": _spec([(0.55, 0.56, 0.57)], (0.85, 1.05), (0.3, 0.6), (0.25, 0.5), (1.0, 1.0),
+                         note="brushed / galvanised steel; NIR diffuse-equivalent (unverified)"),
+    "painted_metal": _spec([(0.70, 0.50, 0.03), (0.05, 0.18, 0.45), (0.25, 0.26, 0.27)], (0.8, 1.1), (0.35, 0.7),
+                           (0.35, 0.6), note="powder-coated machine guards, yellow/blue/grey"),
+    "aluminium": _spec([(0.85, 0.86, 0.88)], (0.9, 1.0), (0.5, 0.8), (0.2, 0.45), (1.0, 1.0),
+                       note="anodised aluminium profile (unverified)"),
+    "tote_plastic": _spec([(0.03, 0.12, 0.40), (0.35, 0.36, 0.38), (0.55, 0.25, 0.02), (0.02, 0.02, 0.025)],
+                          (0.85, 1.1), (0.05, 0.6), (0.4, 0.65),
+                          note="PP tote; wide NIR range because black totes are carbon-loaded"),
+    "pallet_wood": _spec([(0.50, 0.36, 0.22), (0.42, 0.30, 0.18)], (0.8, 1.1), (0.5, 0.65), (0.75, 0.95),
+                         texture="noise", texture_scale=(0.02, 0.06), texture_contrast=(0.1, 0.25),
+                         note="pine pallet boards"),
+    "concrete": _spec([(0.30, 0.30, 0.29), (0.38, 0.37, 0.35)], (0.8, 1.15), (0.3, 0.45), (0.8, 0.95),
+                      texture="noise", texture_scale=(0.05, 0.3), texture_contrast=(0.05, 0.15),
+                      note="sealed warehouse floor (USGS/ECOSTRESS concrete ~0.3-0.45)"),
+    "floor_paint_yellow": _spec([(0.75, 0.50, 0.02)], (0.85, 1.05), (0.6, 0.75), (0.5, 0.7),
+                                note="safety floor marking"),
+    # --- indoor ----------------------------------------------------------------------------------
+    "painted_wall": _spec([(0.80, 0.78, 0.72), (0.70, 0.68, 0.60), (0.55, 0.62, 0.66), (0.75, 0.66, 0.55)],
+                          (0.85, 1.05), (0.6, 0.8), (0.8, 0.95), note="matte interior paint (issue 2 range)"),
+    "ceiling_paint": _spec([(0.85, 0.85, 0.83)], (0.9, 1.03), (0.7, 0.85), (0.85, 0.95), note="white ceiling"),
+    "wood_floor": _spec([(0.40, 0.24, 0.12), (0.55, 0.38, 0.22), (0.25, 0.15, 0.08)], (0.85, 1.1), (0.4, 0.6),
+                        (0.35, 0.6), texture="stripes", texture_scale=(0.12, 0.25), texture_contrast=(0.08, 0.2),
+                        note="varnished boards (stripes = board seams)"),
+    "floor_tile": _spec([(0.55, 0.54, 0.50), (0.30, 0.30, 0.30)], (0.85, 1.1), (0.45, 0.7), (0.2, 0.4),
+                        texture="checker", texture_scale=(0.3, 0.6), texture_contrast=(0.05, 0.2),
+                        note="ceramic tile (unverified NIR)"),
+    "furniture_wood": _spec([(0.35, 0.20, 0.10), (0.55, 0.40, 0.25), (0.20, 0.12, 0.07)], (0.85, 1.1), (0.35, 0.6),
+                            (0.4, 0.7), note="stained / laminated wood (unverified)"),
+    "white_laminate": _spec([(0.78, 0.78, 0.76)], (0.9, 1.03), (0.65, 0.85), (0.3, 0.5), note="melamine board"),
+    "fabric": _spec([(0.15, 0.20, 0.35), (0.45, 0.40, 0.35), (0.30, 0.08, 0.08), (0.12, 0.12, 0.12),
+                     (0.20, 0.30, 0.18)], (0.8, 1.15), (0.3, 0.7), (0.85, 1.0), texture="noise",
+                    texture_scale=(0.005, 0.02), texture_contrast=(0.05, 0.15), note="upholstery (unverified)"),
+    "plastic": _spec([(0.70, 0.10, 0.08), (0.10, 0.35, 0.65), (0.80, 0.80, 0.78), (0.05, 0.05, 0.05),
+                      (0.85, 0.65, 0.05)], (0.85, 1.1), (0.05, 0.8), (0.2, 0.5),
+                     note="household plastic; black is carbon-loaded, hence the wide NIR range"),
+    "ceramic": _spec([(0.80, 0.80, 0.78), (0.30, 0.45, 0.55)], (0.9, 1.05), (0.6, 0.85), (0.05, 0.2),
+                     note="glazed mugs / vases"),
+    "book_paper": _spec([(0.60, 0.10, 0.08), (0.08, 0.20, 0.45), (0.70, 0.68, 0.60), (0.10, 0.30, 0.12)],
+                        (0.8, 1.1), (0.6, 0.85), (0.6, 0.85), note="printed covers on paper stock"),
+    "lamp_shade": _spec([(0.85, 0.82, 0.72)], (0.9, 1.05), (0.7, 0.85), (0.85, 0.95), note="fabric / paper shade"),
+    "glass_dark": _spec([(0.05, 0.06, 0.07)], (0.8, 1.2), (0.03, 0.1), (0.02, 0.08),
+                        note="window glass seen from outside/inside; transmits NIR (unverified)"),
+    "picture": _spec([(0.50, 0.40, 0.30), (0.20, 0.35, 0.50), (0.60, 0.55, 0.20)], (0.7, 1.1), (0.4, 0.8),
+                     (0.3, 0.6), texture="checker", texture_scale=(0.05, 0.15), texture_contrast=(0.3, 0.7),
+                     note="framed print"),
+    # --- street ----------------------------------------------------------------------------------
+    "asphalt": _spec([(0.06, 0.06, 0.065), (0.09, 0.09, 0.09)], (0.8, 1.2), (0.1, 0.2), (0.85, 0.98),
+                     texture="noise", texture_scale=(0.2, 1.0), texture_contrast=(0.1, 0.3),
+                     note="road surface (issue 2 range; USGS asphalt)"),
+    "sidewalk_concrete": _spec([(0.30, 0.30, 0.28), (0.40, 0.39, 0.36)], (0.85, 1.1), (0.3, 0.45), (0.85, 0.95),
+                               texture="checker", texture_scale=(0.6, 1.2), texture_contrast=(0.03, 0.1),
+                               note="paving slabs"),
+    "curb_stone": _spec([(0.40, 0.40, 0.38)], (0.85, 1.1), (0.3, 0.45), (0.8, 0.95), note="granite / concrete curb"),
+    "road_paint": _spec([(0.80, 0.80, 0.78), (0.80, 0.65, 0.10)], (0.9, 1.05), (0.6, 0.8), (0.5, 0.7),
+                        note="lane marking paint with glass beads"),
+    "facade_plaster": _spec([(0.70, 0.66, 0.58), (0.62, 0.55, 0.45), (0.75, 0.74, 0.72), (0.55, 0.45, 0.40)],
+                            (0.8, 1.1), (0.5, 0.75), (0.8, 0.95), texture="noise", texture_scale=(0.3, 1.0),
+                            texture_contrast=(0.03, 0.1), note="rendered facade"),
+    "brick": _spec([(0.35, 0.12, 0.07), (0.30, 0.15, 0.10)], (0.8, 1.15), (0.4, 0.55), (0.85, 0.95),
+                   texture="checker", texture_scale=(0.07, 0.08), texture_contrast=(0.1, 0.25),
+                   note="red brick (ECOSTRESS brick ~0.4-0.55 at 900 nm)"),
+    "car_paint": _spec([(0.02, 0.02, 0.02), (0.80, 0.80, 0.80), (0.50, 0.52, 0.55), (0.45, 0.03, 0.03),
+                        (0.03, 0.08, 0.35), (0.25, 0.25, 0.27), (0.60, 0.55, 0.40)], (0.85, 1.1), (0.05, 0.8),
+                       (0.05, 0.25), (0.0, 0.6), note="automotive clear-coat; NIR spread wide (issue 2)"),
+    "tyre_rubber": _spec([(0.02, 0.02, 0.02)], (0.8, 1.3), (0.02, 0.05), (0.7, 0.9), note="carbon-black rubber"),
+    "car_glass": _spec([(0.03, 0.035, 0.04)], (0.8, 1.2), (0.03, 0.1), (0.02, 0.06), note="tinted automotive glass"),
+    "tree_bark": _spec([(0.20, 0.14, 0.09), (0.28, 0.22, 0.16)], (0.8, 1.15), (0.3, 0.45), (0.85, 0.98),
+                       texture="stripes", texture_scale=(0.03, 0.08), texture_contrast=(0.1, 0.3), note="bark"),
+    "vegetation": _spec([(0.05, 0.12, 0.03), (0.08, 0.15, 0.04), (0.10, 0.13, 0.05)], (0.75, 1.2), (0.4, 0.6),
+                        (0.8, 0.95), texture="noise", texture_scale=(0.1, 0.4), texture_contrast=(0.2, 0.4),
+                        note="foliage: red edge makes it NIR-bright (issue 2 range)"),
+    "pole_metal": _spec([(0.30, 0.31, 0.32), (0.10, 0.25, 0.15)], (0.85, 1.1), (0.25, 0.5), (0.3, 0.6), (0.0, 0.8),
+                        note="painted / galvanised street furniture"),
+}
+
+
+def material_names() -> list[str]:
+    return sorted(MATERIALS)
+
+
+def sample_material(name: str, rng: np.random.Generator) -> Material:
+    """Draw one concrete `Material` from table entry `name`.
+
+    Draw order (fixed, so a seed reproduces it): palette index, brightness, NIR, roughness,
+    metallic, then texture scale, contrast and noise seed if the entry has a texture.
+    """
+    spec = MATERIALS.get(name)
+    if spec is None:
+        raise SceneConfigError(f"unknown material {name!r}; valid materials: {', '.join(material_names())}")
+    base = np.asarray(spec.palette[int(rng.integers(len(spec.palette)))])
+    albedo = np.clip(base * rng.uniform(*spec.brightness), 0.0, 1.0)
+    nir = float(rng.uniform(*spec.nir))
+    rough = float(rng.uniform(*spec.roughness))
+    metal = float(rng.uniform(*spec.metallic))
+    texture = None
+    if spec.texture is not None:
+        scale = float(rng.uniform(*spec.texture_scale))
+        contrast = float(rng.uniform(*spec.texture_contrast))
+        albedo2 = np.clip(albedo * (1.0 - contrast), 0.0, 1.0)
+        texture = {"kind": spec.texture, "scale": round(scale, 6), "albedo2": [round(float(c), 6) for c in albedo2]}
+        if spec.texture == "noise":
+            texture["seed"] = int(rng.integers(0, 2**31 - 1))
+    return Material(name=name, albedo=tuple(round(float(c), 6) for c in albedo), nir_reflectance=round(nir, 6),
+                    roughness=round(rough, 6), metallic=round(metal, 6), texture=texture)
+
+
+def _hash_lattice(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+    """Deterministic pseudo-random value in [0, 1) per integer lattice point (integer hash, no RNG state)."""
+    h = (ix.astype(np.int64) * 374761393 + iy.astype(np.int64) * 668265263 + int(seed) * 2246822519) & 0xFFFFFFFF
+    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
+    h = h ^ (h >> 16)
+    return (h & 0xFFFFFF).astype(np.float64) / float(0x1000000)
+
+
+def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Weight w in [0, 1] of `albedo2` at surface coordinates (u, v) in metres (same shape as u).
+
+    checker: w = 1 on squares of edge `scale` where floor(u/s) + floor(v/s) is odd.
+    stripes: w = 1 on the second half of each period `scale` along u (bands parallel to v).
+    noise: bilinear-smoothstep value noise with feature size `scale` on the integer lattice hashed
+        from `seed`.
+    """
+    kind = texture["kind"]
+    s = float(texture["scale"])
+    u = np.asarray(u, np.float64) / s
+    v = np.asarray(v, np.float64) / s
+    if kind == "checker":
+        return ((np.floor(u) + np.floor(v)) % 2 == 1).astype(np.float64)
+    if kind == "stripes":
+        return ((u - np.floor(u)) >= 0.5).astype(np.float64)
+    if kind == "noise":
+        seed = int(texture.get("seed", 0))
+        iu, iv = np.floor(u), np.floor(v)
+        fu, fv = u - iu, v - iv
+        fu, fv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
+        a = _hash_lattice(iu, iv, seed)
+        b = _hash_lattice(iu + 1, iv, seed)
+        c = _hash_lattice(iu, iv + 1, seed)
+        d = _hash_lattice(iu + 1, iv + 1, seed)
+        return (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
+    raise SceneConfigError(f"unknown texture kind {kind!r}; valid kinds: {', '.join(TEXTURE_KINDS)}")
+
+
+def evaluate_texture(material: Material, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Linear-RGB albedo of `material` at surface coordinates (u, v) in metres, shape u.shape + (3,)."""
+    a1 = np.asarray(material.albedo, np.float64)
+    if material.texture is None:
+        return np.broadcast_to(a1, np.shape(u) + (3,)).copy()
+    w = texture_weight(material.texture, u, v)[..., None]
+    a2 = np.asarray(material.texture["albedo2"], np.float64)
+    return a1 * (1.0 - w) + a2 * w
+
+
+def bake_texture(material: Material, extent_u: float, extent_v: float, pixels_per_metre: float = 200.0,
+                 max_pixels: int = 1024) -> np.ndarray:
+    """Bitmap (H, W, 3) float32 linear RGB of the pattern over [0, extent_u] x [0, extent_v] metres,
+    sampled at texel centres; row r covers v, column c covers u. For renderers without procedural
+    textures (map it with uv = (u / extent_u, v / extent_v))."""
+    w = int(np.clip(np.ceil(extent_u * pixels_per_metre), 1, max_pixels))
+    h = int(np.clip(np.ceil(extent_v * pixels_per_metre), 1, max_pixels))
+    uu, vv = np.meshgrid((np.arange(w) + 0.5) * extent_u / w, (np.arange(h) + 0.5) * extent_v / h)
+    return evaluate_texture(material, uu, vv).astype(np.float32)
