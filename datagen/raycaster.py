@@ -1,0 +1,195 @@
+"""Ray queries against a loaded Mitsuba scene: the G-buffer's primary rays and `MitsubaRayCaster`.
+
+`intersect` casts N world-space rays and returns, per ray, the range along the unit direction
+(metres, from the ray origin: these rays start exactly at their origin, so there is no near-clip
+offset to correct, unlike Mitsuba's sensor rays, shared/reference/mitsuba.md sec. 3), the hit flag,
+instance / semantic / NIR reflectance gathered from the per-scene id tables through the shape's
+registry id (sec. 6), the geometric normal turned to face the ray, and optionally the BSDF's diffuse
+reflectance (the denoiser's albedo guide). Hits on area-light panels are looked through (the panel
+is not a `Scene` shape); hits on parked pool slots count as misses.
+
+JIT variants (llvm_ad_rgb) trace all rays in one vectorized call (~0.05-0.1 s for 640x480,
+sec. 8.2); the scalar fallback loops in Python (~10-20 us per ray) and gives the same answers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from datagen.mitsuba_scene import CLS_OBJECT, CLS_PASS, LoadedScene
+from scenes.frame import RayHits
+from scenes.scene import Scene
+
+MAX_PASS_THROUGH = 4  # stacked light panels looked through before giving up (then: miss)
+PASS_EPS = 1e-4  # metres: restart offset behind a light panel
+
+
+def _rid_tables(loaded: LoadedScene) -> dict[str, np.ndarray]:
+    """Registry-id indexed copies of the slot tables (JIT), cached per scene generation."""
+    cache = getattr(loaded, "_rid_cache", None)
+    if cache is not None and cache[0] == loaded.generation:
+        return cache[1]
+    tabs = loaded.id_tables()
+    flat = loaded.rid_flat
+    safe = np.clip(flat, 0, None)
+    out = {}
+    for name, tab in tabs.items():
+        vals = tab[safe] if len(tab) else np.zeros(len(flat), tab.dtype)
+        vals = np.where(flat >= 0, vals, 0).astype(tab.dtype)
+        out[name] = vals
+    out["cls"] = np.where(flat == -2, CLS_PASS, out["cls"]).astype(np.int32)
+    loaded._rid_cache = (loaded.generation, out)
+    return out
+
+
+def intersect(loaded: LoadedScene, origins: np.ndarray, directions: np.ndarray, coherent: bool = False,
+              with_albedo: bool = False) -> dict[str, np.ndarray]:
+    """Cast rays (origins (N, 3) or (3,), unit directions (N, 3), world, float64) into `loaded`.
+
+    Returns numpy arrays: hit (N,) bool, range (N,) float64 metres (0 where no hit), instance,
+    semantic (N,) int32, nir (N,) float32, normal (N, 3) float32 world, facing the ray, and with
+    `with_albedo` albedo (N, 3) float32 linear RGB."""
+    import mitsuba as mi
+
+    mi.set_variant(loaded.variant)
+    d = np.ascontiguousarray(directions, np.float64).reshape(-1, 3)
+    n = len(d)
+    o = np.broadcast_to(np.asarray(origins, np.float64), (n, 3))
+    res = {
+        "hit": np.zeros(n, bool), "range": np.zeros(n, np.float64), "instance": np.zeros(n, np.int32),
+        "semantic": np.zeros(n, np.int32), "nir": np.zeros(n, np.float32), "normal": np.zeros((n, 3), np.float32),
+    }
+    if with_albedo:
+        res["albedo"] = np.zeros((n, 3), np.float32)
+    if n == 0:
+        return res
+    offset = np.zeros(n, np.float64)  # distance already travelled through light panels
+    todo = np.arange(n)
+    cur_o = np.array(o, np.float64)
+    for _ in range(MAX_PASS_THROUGH + 1):
+        one = _intersect_jit if loaded.jit else _intersect_scalar
+        r = one(loaded, cur_o[todo], d[todo], coherent, with_albedo)
+        obj = r["cls"] == CLS_OBJECT
+        idx = todo[obj]
+        res["hit"][idx] = True
+        res["range"][idx] = offset[idx] + r["t"][obj]
+        for key in ("instance", "semantic", "nir", "normal") + (("albedo",) if with_albedo else ()):
+            res[key][idx] = r[key][obj]
+        again = r["cls"] == CLS_PASS
+        if not again.any():
+            break
+        todo = todo[again]
+        step = r["t"][again] + PASS_EPS
+        cur_o[todo] = cur_o[todo] + d[todo] * step[:, None]
+        offset[todo] += step
+    return res
+
+
+def _intersect_jit(loaded, o, d, coherent, with_albedo):
+    import drjit as dr
+    import mitsuba as mi
+
+    tabs = _rid_tables(loaded)
+    o32 = np.ascontiguousarray(o, np.float32)
+    d32 = np.ascontiguousarray(d, np.float32)
+    ray = mi.Ray3f(mi.Point3f(o32[:, 0], o32[:, 1], o32[:, 2]), mi.Vector3f(d32[:, 0], d32[:, 1], d32[:, 2]))
+    si = loaded.mi_scene.ray_intersect(ray, mi.RayFlags.All, bool(coherent))
+    valid = si.is_valid()
+    rid = dr.reinterpret_array(mi.UInt32, si.shape)
+    t = dr.select(valid, si.t, 0.0)
+    outs = [t, si.n, rid, valid]
+    if with_albedo:
+        alb = si.bsdf(ray).eval_diffuse_reflectance(si, valid)
+        outs.append(alb)
+    dr.eval(*outs)
+    valid_np = np.array(valid, dtype=bool)
+    rid_np = np.array(rid, dtype=np.int64)
+    rid_np = np.where(valid_np & (rid_np < len(tabs["cls"])), rid_np, 0)
+    cls = np.where(valid_np, tabs["cls"][rid_np], 0)
+    nrm = np.stack([np.array(si.n.x), np.array(si.n.y), np.array(si.n.z)], axis=1).astype(np.float32)
+    out = {"cls": cls, "t": np.array(t, np.float64), "instance": tabs["instance"][rid_np],
+           "semantic": tabs["semantic"][rid_np], "nir": tabs["nir"][rid_np], "normal": _facing(nrm, d)}
+    if with_albedo:
+        out["albedo"] = np.stack([np.array(alb.x), np.array(alb.y), np.array(alb.z)], axis=1).astype(np.float32)
+    return out
+
+
+def _intersect_scalar(loaded, o, d, coherent, with_albedo):
+    import mitsuba as mi
+
+    tabs = loaded.id_tables()
+    n = len(d)
+    cls = np.zeros(n, np.int32)
+    t = np.zeros(n, np.float64)
+    flat = np.zeros(n, np.int64)
+    nrm = np.zeros((n, 3), np.float32)
+    alb = np.zeros((n, 3), np.float32)
+    scene = loaded.mi_scene
+    sid_flat = loaded.sid_flat
+    for k in range(n):
+        ray = mi.Ray3f(mi.Point3f(*o[k]), mi.Vector3f(*d[k]))
+        si = scene.ray_intersect(ray)
+        if not si.is_valid():
+            continue
+        f = sid_flat.get(si.shape.id(), -1)
+        if f == -2:
+            cls[k] = CLS_PASS
+            t[k] = si.t
+            continue
+        if f < 0 or tabs["cls"][f] != CLS_OBJECT:
+            continue
+        cls[k] = CLS_OBJECT
+        t[k] = si.t
+        flat[k] = f
+        nrm[k] = (si.n[0], si.n[1], si.n[2])
+        if with_albedo:
+            a = si.bsdf().eval_diffuse_reflectance(si)
+            alb[k] = (a[0], a[1], a[2])
+    out = {"cls": cls, "t": t, "instance": np.where(cls == CLS_OBJECT, tabs["instance"][flat], 0),
+           "semantic": np.where(cls == CLS_OBJECT, tabs["semantic"][flat], 0),
+           "nir": np.where(cls == CLS_OBJECT, tabs["nir"][flat], 0).astype(np.float32), "normal": _facing(nrm, d)}
+    if with_albedo:
+        out["albedo"] = alb
+    return out
+
+
+def _facing(n: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Flip normals so that dot(n, d) <= 0 (they face the ray origin); zero normals stay zero."""
+    s = np.where(np.einsum("ij,ij->i", n.astype(np.float64), d) > 0, -1.0, 1.0)
+    return (n * s[:, None]).astype(np.float32)
+
+
+class MitsubaRayCaster:
+    """`scenes.frame.RayCaster` over the Mitsuba scene a `Frame` was rendered from.
+
+    The renderer reuses one loaded Mitsuba scene for every `Scene` of the same structure; if that
+    scene has since been rewritten for another `Scene`, `cast` writes this caster's scene back
+    first (~10-50 ms), so an old Frame's caster stays correct."""
+
+    def __init__(self, loaded: LoadedScene, scene: Scene):
+        self._loaded = loaded
+        self._scene = scene
+        self._generation = loaded.generation
+
+    @property
+    def scene(self) -> Scene:
+        return self._scene
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+        d = np.asarray(directions, np.float64)
+        if d.ndim != 2 or d.shape[1] != 3:
+            raise ValueError(f"MitsubaRayCaster.cast: directions must be (N, 3), got {d.shape}")
+        o = np.asarray(origins, np.float64)
+        if o.shape not in ((3,), d.shape):
+            raise ValueError(f"MitsubaRayCaster.cast: origins must be (3,) or {d.shape}, got {o.shape}")
+        if not (np.isfinite(d).all() and np.isfinite(o).all()):
+            raise ValueError("MitsubaRayCaster.cast: origins/directions contain NaN or inf")
+        norm = np.linalg.norm(d, axis=1)
+        if (norm <= 0).any():
+            raise ValueError(f"MitsubaRayCaster.cast: {int((norm <= 0).sum())} directions have zero length")
+        if self._loaded.generation != self._generation or self._loaded.current is not self._scene:
+            self._loaded.apply(self._scene)
+            self._generation = self._loaded.generation
+        r = intersect(self._loaded, o, d / norm[:, None], coherent=False)
+        return RayHits(range=r["range"].astype(np.float32), hit=r["hit"], instance=r["instance"],
+                       semantic=r["semantic"], normal=r["normal"], nir_reflectance=r["nir"])

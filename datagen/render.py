@@ -1,0 +1,266 @@
+"""Mitsuba 3 ground truth: `Renderer.render(scene) -> scenes.frame.Frame` and `render_frame`.
+
+Per frame (shared/reference/mitsuba.md is the source of every number and pitfall cited here):
+
+1. Scene: written into a pooled, already compiled Mitsuba scene of the same structure through
+   `mi.traverse` (no per-frame LLVM recompile, sec. 10.2), see `datagen.mitsuba_scene`.
+2. G-buffer: our own rays through the exact pixel centres, d = R K^-1 [c + 0.5, r + 0.5, 1], from
+   the camera centre (`datagen.raycaster.intersect`). Planar depth z = range * dot(d, forward) in
+   float64: no near-clip offset (sec. 3) and no reconstruction-filter blur (sec. 4.1). Instance,
+   semantic and NIR reflectance come from id tables gathered by registry id (sec. 6); the normal is
+   the geometric normal, turned to face the camera, expressed in the OpenCV camera frame.
+3. RGB: Mitsuba's `path` integrator (max depth 6) driven with our own primary rays: pixel
+   (c, r) takes spp samples at (c + xi_1, r + xi_2) from an `independent` sampler seeded with
+   `seed`, and each sample lands in its own pixel (a box filter, sec. 4.1 / 13). Tracing the rays
+   ourselves maps every OpenCV camera exactly (fx != fy, off-centre principal point, skew), which
+   Mitsuba's square-pixel `perspective` sensor cannot. The scalar fallback renders through a
+   matching `perspective` sensor instead (a Python loop over rays would be too slow).
+4. Denoise: OIDN "fast" with the G-buffer albedo and normal as noise-free guides (sec. 13).
+5. Tone: linear radiance * exposure -> sRGB (IEC 61966-2-1 transfer curve) -> uint8. The exposure is
+   `scene.params["exposure"]` when the generator sets it, else 1 (radiance 1 = white).
+
+Determinism: the box filter makes the same seed give bit-identical RGB with any thread count
+(sec. 14); the G-buffer has no randomness.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import numpy as np
+
+from datagen.mitsuba_scene import ScenePool, camera_rays, check_camera, perspective_sensor_dict
+from datagen.raycaster import MitsubaRayCaster, intersect
+from scenes.frame import Frame
+from scenes.scene import Scene
+
+SUPPORTED_VARIANTS = ("llvm_ad_rgb", "scalar_rgb", "cuda_ad_rgb")
+MAX_SAMPLES_PER_PASS = 1 << 23  # ~8.4 M paths per kernel launch keeps peak memory < ~1 GB
+DENOISE_QUALITY = "fast"  # 33.4 dB at spp 4 for 0.15 s; "high" adds ~0.6 dB for ~0.5 s more (sec. 13)
+
+
+def _llvm_works() -> str | None:
+    """None if the LLVM backend initializes, else the reason it does not."""
+    try:
+        import drjit as dr
+        import mitsuba as mi
+
+        mi.set_variant("llvm_ad_rgb")
+        x = mi.Float([1.0, 2.0])
+        dr.eval(x)
+        if not np.allclose(np.array(x), [1.0, 2.0]):
+            return "LLVM backend returned wrong values"
+    except Exception as exc:  # drjit raises RuntimeError/ImportError variants depending on what failed
+        return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return None
+
+
+def select_variant(variant: str | None) -> str:
+    """The Mitsuba variant to use: `variant` if given (validated), else llvm_ad_rgb, falling back to
+    scalar_rgb with a warning when the LLVM backend (libLLVM >= 16 via DRJIT_LIBLLVM_PATH) is missing."""
+    import mitsuba as mi
+
+    if variant is not None:
+        if variant not in SUPPORTED_VARIANTS:
+            raise ValueError(f"Renderer variant must be one of {', '.join(SUPPORTED_VARIANTS)}, got {variant!r}")
+        if variant not in mi.variants():
+            raise ValueError(f"Mitsuba variant {variant!r} is not in this Mitsuba build ({', '.join(mi.variants())})")
+        if variant == "llvm_ad_rgb":
+            why = _llvm_works()
+            if why:
+                raise RuntimeError(f"Mitsuba variant llvm_ad_rgb does not work here: {why}. Install libLLVM >= 16 "
+                                   f"(Debian: libllvm19) or set DRJIT_LIBLLVM_PATH")
+        mi.set_variant(variant)
+        return variant
+    why = _llvm_works()
+    if why is None:
+        return "llvm_ad_rgb"
+    warnings.warn(f"Mitsuba's LLVM backend is unavailable ({why}); falling back to scalar_rgb, which renders "
+                  f"~3x slower and builds the G-buffer with a per-ray Python loop. Install libLLVM >= 16 (Debian: "
+                  f"libllvm19) or set DRJIT_LIBLLVM_PATH.", RuntimeWarning, stacklevel=3)
+    mi.set_variant("scalar_rgb")
+    return "scalar_rgb"
+
+
+def linear_to_srgb8(rgb: np.ndarray) -> np.ndarray:
+    """Linear RGB -> 8-bit sRGB (IEC 61966-2-1), clipped to [0, 1] first."""
+    x = np.clip(np.nan_to_num(rgb, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    y = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    return np.round(y * 255.0).astype(np.uint8)
+
+
+def _pass_seed(seed: int, p: int) -> int:
+    """Seed of sample pass p (pass 0 uses `seed` itself, so low spp is one plain Mitsuba pass)."""
+    if p == 0:
+        return seed & 0xFFFFFFFF
+    return (seed * 0x9E3779B1 + p * 0x85EBCA77 + 0x165667B1) & 0xFFFFFFFF
+
+
+class Renderer:
+    """Renders `Scene`s to `Frame`s; reuse one per worker process (it keeps compiled scenes).
+
+    variant: "llvm_ad_rgb" (default when available), "scalar_rgb" (fallback), or "cuda_ad_rgb".
+    threads: Dr.Jit worker threads (`dr.set_thread_count`, process-wide; default: all cores).
+    After each `render`, `last_timings` holds seconds per stage: scene_build (pool lookup and
+    parameter update, incl. a first-time load), gbuffer, path_trace, denoise, total, and
+    `structure_built` (True when a new Mitsuba scene had to be loaded and compiled).
+    """
+
+    def __init__(self, variant: str | None = None, threads: int | None = None, denoise_quality: str = DENOISE_QUALITY,
+                 max_structures: int = 4):
+        import drjit as dr
+        import mitsuba as mi
+
+        self.variant = select_variant(variant)
+        if threads is not None:
+            if int(threads) < 1:
+                raise ValueError(f"Renderer threads must be >= 1, got {threads!r}")
+            dr.set_thread_count(int(threads))
+        self.denoise_quality = denoise_quality
+        self.pool = ScenePool(self.variant, max_structures=max_structures)
+        mi.set_variant(self.variant)
+        self._sampler = mi.load_dict({"type": "independent"})
+        self.last_timings: dict = {}
+        self._warned_square = False
+
+    # ------------------------------------------------------------------------------------------
+    def render(self, scene: Scene, camera: int = 0, spp: int = 4, denoise: bool = True, seed: int = 0) -> Frame:
+        """Render camera `camera` of `scene`: RGB at `spp` samples per pixel (OIDN-denoised when
+        `denoise`), exact G-buffer, and a `MitsubaRayCaster` over the same scene."""
+        import mitsuba as mi
+
+        if not isinstance(scene, Scene):
+            raise TypeError(f"Renderer.render: scene must be a scenes.Scene, got {type(scene).__name__}")
+        if not scene.cameras:
+            raise ValueError(f"scene {scene.name!r} has no camera")
+        n_cam = len(scene.cameras)
+        if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) or not 0 <= camera < n_cam:
+            raise ValueError(f"camera must be an index in [0, {len(scene.cameras)}) for scene {scene.name!r}, "
+                             f"got {camera!r}")
+        if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or spp < 1:
+            raise ValueError(f"spp must be an integer >= 1, got {spp!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        cam = scene.cameras[int(camera)]
+        check_camera(cam)
+        mi.set_variant(self.variant)
+        t0 = time.perf_counter()
+        loaded, built = self.pool.get(scene)
+        t1 = time.perf_counter()
+
+        origin, dirs = camera_rays(cam)
+        g = intersect(loaded, origin, dirs, coherent=True, with_albedo=bool(denoise))
+        T = np.asarray(cam.T_world_cam, np.float64)
+        R = T[:3, :3]
+        forward = R[:, 2]
+        z = g["range"] * (dirs @ forward)
+        far = g["hit"] & (z > cam.far)
+        hit = g["hit"] & ~far
+        H, W = int(cam.height), int(cam.width)
+        depth = np.where(hit, z, 0.0).astype(np.float32).reshape(H, W)
+        n_world = np.where(hit[:, None], g["normal"], 0.0)
+        normal = (n_world @ R).astype(np.float32).reshape(H, W, 3)  # world -> camera: R^T n (row form n R)
+        instance = np.where(hit, g["instance"], 0).astype(np.int32).reshape(H, W)
+        semantic = np.where(hit, g["semantic"], 0).astype(np.int32).reshape(H, W)
+        nir = np.where(hit, g["nir"], 0.0).astype(np.float32).reshape(H, W)
+        t2 = time.perf_counter()
+
+        if loaded.jit:
+            lin = self._path_trace_jit(loaded, cam, int(spp), int(seed))
+        else:
+            lin = self._path_trace_scalar(loaded, cam, int(spp), int(seed))
+        t3 = time.perf_counter()
+        if denoise:
+            from datagen.denoise import denoise as oidn
+
+            albedo = np.where(hit[:, None], g["albedo"], 0.0).reshape(H, W, 3)
+            lin = oidn(lin, albedo, n_world.reshape(H, W, 3), quality=self.denoise_quality)
+        t4 = time.perf_counter()
+        exposure = float(scene.params.get("exposure", 1.0)) if isinstance(scene.params, dict) else 1.0
+        if not (math.isfinite(exposure) and exposure > 0):
+            raise ValueError(f"scene {scene.name!r}: params['exposure'] must be a positive number, got {exposure!r}")
+        rgb = linear_to_srgb8(lin * exposure)
+        self.last_timings = {"scene_build": t1 - t0, "gbuffer": t2 - t1, "path_trace": t3 - t2, "denoise": t4 - t3,
+                             "total": time.perf_counter() - t0, "structure_built": built}
+        self.last_linear_rgb = lin
+        return Frame(rgb=rgb, depth=depth, normal=normal, instance=instance, semantic=semantic, nir_reflectance=nir,
+                     K=np.array(cam.K, np.float64), T_world_cam=T.copy(), raycaster=MitsubaRayCaster(loaded, scene),
+                     rig={k: np.array(v, np.float64) for k, v in scene.rig.items()}, scene_name=scene.name)
+
+    # ------------------------------------------------------------------------------------------
+    def _path_trace_jit(self, loaded, cam, spp: int, seed: int) -> np.ndarray:
+        """Linear RGB (H, W, 3) float32, mean of spp box-filtered samples per pixel."""
+        W, H = int(cam.width), int(cam.height)
+        per_pass = max(1, min(spp, MAX_SAMPLES_PER_PASS // (W * H)))
+        acc = np.zeros((H * W, 3), np.float64)
+        done, p = 0, 0
+        while done < spp:
+            s = min(per_pass, spp - done)
+            acc += self._trace_pass(loaded, cam, s, _pass_seed(seed, p)) * s
+            done += s
+            p += 1
+        return (acc / spp).astype(np.float32).reshape(H, W, 3)
+
+    def _trace_pass(self, loaded, cam, s: int, seed: int) -> np.ndarray:
+        import drjit as dr
+        import mitsuba as mi
+
+        W, H = int(cam.width), int(cam.height)
+        n = W * H * s
+        K = np.asarray(cam.K, np.float64)
+        T = np.asarray(cam.T_world_cam, np.float64)
+
+        def op(x):  # opaque: camera values change per scene and must not be baked into the kernel
+            return dr.opaque(mi.Float, float(x))
+
+        sampler = self._sampler
+        sampler.seed(dr.opaque(mi.UInt32, seed), n)
+        idx = dr.arange(mi.UInt32, n)
+        pix = idx // s
+        xi = sampler.next_2d()
+        u = mi.Float(pix % W) + xi.x
+        v = mi.Float(pix // W) + xi.y
+        fx, fy, cx, cy, sk = (op(K[0, 0]), op(K[1, 1]), op(K[0, 2]), op(K[1, 2]), op(K[0, 1]))
+        y = (v - cy) / fy
+        x = (u - cx - sk * y) / fx
+        Rm = [[op(T[i, j]) for j in range(3)] for i in range(3)]
+        d = mi.Vector3f(Rm[0][0] * x + Rm[0][1] * y + Rm[0][2], Rm[1][0] * x + Rm[1][1] * y + Rm[1][2],
+                        Rm[2][0] * x + Rm[2][1] * y + Rm[2][2])
+        o = mi.Point3f(op(T[0, 3]), op(T[1, 3]), op(T[2, 3]))
+        ray = mi.Ray3f(o, dr.normalize(d))
+        spec, _, _ = loaded.mi_scene.integrator().sample(loaded.mi_scene, sampler, ray)
+        spec = mi.Vector3f(spec.x, spec.y, spec.z)
+        spec = dr.select(dr.isfinite(spec.x) & dr.isfinite(spec.y) & dr.isfinite(spec.z), spec, 0.0)
+        dr.eval(spec)  # one megakernel for all three channels (each block_sum would re-run it otherwise)
+        out = [np.array(dr.block_sum(c, s), np.float64) / s for c in (spec.x, spec.y, spec.z)]
+        return np.stack(out, axis=1)
+
+    def _path_trace_scalar(self, loaded, cam, spp: int, seed: int) -> np.ndarray:
+        import mitsuba as mi
+
+        K = np.asarray(cam.K, np.float64)
+        if (abs(K[0, 0] - K[1, 1]) > 1e-9 * K[0, 0] or K[0, 1] != 0) and not self._warned_square:
+            warnings.warn("scalar_rgb fallback: Mitsuba's perspective sensor has square pixels and no skew; the RGB "
+                          "image uses fx for both axes (the G-buffer stays exact)", RuntimeWarning, stacklevel=3)
+            self._warned_square = True
+        sensor = mi.load_dict(perspective_sensor_dict(cam, spp))
+        img = mi.render(loaded.mi_scene, sensor=sensor, spp=spp, seed=seed & 0xFFFFFFFF)
+        return np.nan_to_num(np.array(img, np.float32)[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
+
+
+_DEFAULT: Renderer | None = None
+
+
+def default_renderer() -> Renderer:
+    """The process-wide Renderer used by `render_frame` (created on first use)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = Renderer()
+    return _DEFAULT
+
+
+def render_frame(scene: Scene, camera: int = 0, spp: int = 4, denoise: bool = True, seed: int = 0) -> Frame:
+    """Render one frame with the process-wide `Renderer` (see `Renderer.render`)."""
+    return default_renderer().render(scene, camera=camera, spp=spp, denoise=denoise, seed=seed)
