@@ -286,7 +286,9 @@ def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None =
     cfg.source_file = where
     if base_dir is not None:
         def res(p: str | None) -> str | None:
-            return None if p is None or Path(p).is_absolute() else str(base_dir / p)
+            if p is None or Path(p).is_absolute():
+                return p
+            return str(base_dir / p)
 
         for s in cfg.data.sources:
             s.path = res(s.path)
@@ -302,7 +304,8 @@ def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None =
 
 def load_config(path: str | Path, overrides: dict | None = None) -> TrainConfig:
     """Read a YAML training config. Relative paths in it are relative to the current directory
-    (configs are run from the repository root, like the README's commands).
+    (configs are run from the repository root, like the README's commands) and are stored absolute,
+    so a checkpoint's recorded config is usable from anywhere.
 
     `overrides` is a nested dict merged on top (used by tests and the CLI's --set)."""
     path = Path(path)
@@ -314,7 +317,7 @@ def load_config(path: str | Path, overrides: dict | None = None) -> TrainConfig:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
     if overrides:
         raw = merge(raw, overrides)
-    return config_from_dict(raw, str(path))
+    return config_from_dict(raw, str(path), base_dir=Path.cwd())
 
 
 def merge(base: dict, over: dict) -> dict:

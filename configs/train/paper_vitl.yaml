@@ -1,0 +1,47 @@
+# The Any2Full paper's recipe (§3.3 "Implementation Details", Supp. "Loss Definition") on a ViT-L backbone (the paper's main model):
+# frozen DA-v2 (initialized from the released relative-depth model) + trainable SAPE, Adam lr 5e-5,
+# 10 K warm-up steps then cosine, 224 K steps, batch 16, the four losses at 0.5.
+# The paper trains on 60 K Hypersim + 10 K VKITTI2 + 15 K TartanAir; here rendered shards stand in for
+# the outdoor / mixed sets next to Hypersim-style data, with weights in the same proportions.
+# Multi-GPU: torchrun --nproc_per_node=4 -m trainer.cli fit --config configs/train/paper_vitl.yaml
+# (batch_size is global; on one GPU add --set optim.grad_accum=4 if 16 crops do not fit).
+out_dir: runs/paper_vitl
+seed: 0
+device: auto
+amp: bf16
+deterministic: false
+model:
+  encoder: vitl
+  mode: fixed
+  input_size: 518
+  backbone_weights: checkpoints/depth_anything_v2_vitl.pth
+data:
+  sources:
+    - {path: data/hypersim, kind: hypersim, name: hypersim, weight: 0.60}
+    - {path: data/shards/street, kind: shards, name: street, weight: 0.10}
+    - {path: data/shards/indoor, kind: shards, name: indoor, weight: 0.15}
+    - {path: data/shards/warehouse_black, kind: shards, name: warehouse_black, weight: 0.15}
+  crop: [518, 518]          # DA-v2's training crop (37 x 37 patches)
+  raw_input: paper          # per sample: random(100~2000) points or hole masks, 50 / 50
+  val_fraction: 0.02
+  shuffle_buffer: 512
+  num_workers: 8
+  augment: {hflip: true, scale_min: 1.0, scale_max: 1.5, color_jitter: 0.2, hue_jitter: 0.02}
+optim:
+  lr: 5.0e-5
+  betas: [0.9, 0.999]
+  weight_decay: 0.0
+  steps: 224000
+  warmup_steps: 10000
+  schedule: cosine
+  min_lr_ratio: 0.0
+  batch_size: 16
+  grad_accum: 1
+  clip_grad_norm: 1.0
+loss: {ssi: 0.5, gm: 0.5, anchor: 0.5, rssim: 0.5}
+checkpoint: {every: 5000, keep_last: 3}
+log: {every: 50, image_every: 2000, tensorboard: true, progress: true}
+val:
+  every: 5000
+  max_samples: 200
+  patterns: [holes, range_20_80, random_500]

@@ -1,0 +1,53 @@
+# A tiny SAPE on the tiny "vitt" encoder that trains in minutes on a laptop CPU.
+# Data: rendered warehouse_black shards (`datagen render --scene warehouse_black --n 400 --out out/warehouse_black`).
+# Held-out 10 % by sample id for validation / `trainer eval --split val`.
+out_dir: runs/tiny_cpu
+seed: 0
+device: cpu
+amp: none
+deterministic: true
+model:
+  encoder: vitt
+  mode: fixed          # explicit validity mask, scatter resize, deterministic alignment (trainer/model.py)
+  input_size: 126
+  backbone_weights: null   # no tiny DA-v2 weights exist: random frozen backbone, the SAPE must do the work
+data:
+  sources:
+    - path: out/warehouse_black/shards
+      kind: shards
+      name: warehouse_black
+      weight: 1.0
+  crop: [126, 168]     # 9 x 12 patches
+  raw_input: paper     # 50 % random(100~2000) points, 50 % hole masks, per sample
+  val_fraction: 0.1
+  shuffle_buffer: 64
+  num_workers: 1
+  augment:
+    hflip: true
+    scale_min: 1.0
+    scale_max: 1.3
+    color_jitter: 0.2
+    hue_jitter: 0.02
+optim:
+  lr: 1.0e-3
+  betas: [0.9, 0.999]
+  steps: 1500
+  warmup_steps: 100
+  schedule: cosine
+  min_lr_ratio: 0.05
+  batch_size: 4
+  grad_accum: 1
+  clip_grad_norm: 1.0
+loss: {ssi: 0.5, gm: 0.5, anchor: 0.5, rssim: 0.5}
+checkpoint:
+  every: 250
+  keep_last: 2
+log:
+  every: 10
+  image_every: 250
+  tensorboard: true
+  progress: true
+val:
+  every: 250
+  max_samples: 16
+  patterns: [paper]

@@ -1,0 +1,165 @@
+"""End to end on CPU: tiny shards + a tiny Hypersim tree -> `trainer fit` (real tiny `vitt` Any2Full, real
+sensors patterns) -> the loss falls -> `trainer eval` prints the table -> interrupted + resumed == uninterrupted."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from shard_fixtures import write_hypersim, write_shards
+
+from trainer.cli import main as trainer_main
+from trainer.config import config_from_dict
+from trainer.fit import Trainer, lr_factor
+from trainer.logging_utils import read_jsonl
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train_data")
+    shards = write_shards(root / "render", n=24, per_shard=8, row_group=4)
+    hs = write_hypersim(root / "hypersim", scenes=("ai_001_001", "ai_001_002"), frames=3)
+    return shards, hs
+
+
+def tiny_config(shards: Path, hs: Path, out: Path, **over) -> dict:
+    cfg = {
+        "out_dir": str(out), "seed": 3, "device": "cpu", "amp": "none", "deterministic": True,
+        "model": {"encoder": "vitt", "mode": "fixed", "input_size": 42},
+        "data": {
+            "sources": [
+                {"path": str(shards), "kind": "shards", "name": "render", "weight": 2.0},
+                {"path": str(hs), "kind": "hypersim", "name": "hypersim", "weight": 1.0},
+            ],
+            "crop": [42, 56], "raw_input": "paper", "val_fraction": 0.2, "shuffle_buffer": 8, "num_workers": 0,
+        },
+        "optim": {"lr": 2e-3, "steps": 30, "warmup_steps": 3, "batch_size": 4, "grad_accum": 2,
+                  "clip_grad_norm": 1.0, "min_lr_ratio": 0.1},
+        "checkpoint": {"every": 10, "keep_last": 2},
+        "log": {"every": 5, "image_every": 10, "tensorboard": True, "progress": False},
+        "val": {"every": 15, "max_samples": 3, "patterns": ["paper"]},
+    }
+    for k, v in over.items():
+        cfg[k] = {**cfg[k], **v} if isinstance(v, dict) else v
+    return cfg
+
+
+def losses(history):
+    return [h["loss"] for h in history]
+
+
+def test_fit_learns_checkpoints_and_logs(data, tmp_path):
+    shards, hs = data
+    out = tmp_path / "run"
+    res = Trainer(config_from_dict(tiny_config(shards, hs, out))).fit()
+    ls = losses(res["history"])
+    assert len(ls) == 30
+    assert sum(ls[-8:]) / 8 < 0.9 * sum(ls[:8]) / 8, ls  # the SAPE learns
+    ck = out / "checkpoints"
+    assert sorted(p.name for p in ck.glob("step_*")) == ["step_00000020", "step_00000030"]  # keep_last=2
+    assert (ck / "best" / "sape.safetensors").is_file()
+    assert json.loads((ck / "latest.json").read_text())["step"] == 30
+    assert (out / "model.safetensors").is_file() and not list(ck.glob("*.tmp-*"))
+    recs = read_jsonl(out / "metrics.jsonl")
+    assert [r["step"] for r in recs if "loss" in r] == [5, 10, 15, 20, 25, 30]
+    assert [r["step"] for r in recs if "val_absrel" in r] == [15, 30]
+    assert list((out / "panels").glob("step_*.png")) and list((out / "tb").iterdir())
+
+    # eval: the Markdown table with model and baseline rows, written as JSON; identical on a rerun
+    patterns = "hole,random(60),range(20~80),raw_lidar_hdl64,raw_tof_ds77c"
+    argv = ["eval", "--checkpoint", str(out), "--data", str(shards), "--split", "val", "--patterns", patterns]
+    assert trainer_main(argv + ["--out", str(tmp_path / "e1")]) == 0
+    assert trainer_main(argv + ["--out", str(tmp_path / "e2")]) == 0
+    r1 = json.loads((tmp_path / "e1" / "eval.json").read_text())
+    r2 = json.loads((tmp_path / "e2" / "eval.json").read_text())
+    assert r1["results"] == r2["results"]
+    md = (tmp_path / "e1" / "eval.md").read_text()
+    assert "| Any2Full |" in md and "| MDE + LS |" in md and "Sparse-LiDAR 64L AbsREL" in md
+    for p in r1["patterns"]:
+        assert r1["results"][p]["n"] > 0
+        assert 0 < r1["results"][p]["model"]["absrel"] < 10
+    # the Hypersim tree evaluates too (baked columns do not exist there and are reported as such)
+    assert trainer_main(["eval", "--checkpoint", str(out / "model.safetensors"), "--data", str(hs),
+                         "--split", "val", "--patterns", "hole,random(60)"]) == 0
+
+
+def test_resume_reproduces_uninterrupted_run(data, tmp_path):
+    shards, hs = data
+    over = {"optim": {"steps": 16}, "checkpoint": {"every": 4}, "val": {"every": 8, "max_samples": 2},
+            "log": {"every": 2, "image_every": 0, "tensorboard": False, "progress": False}}
+    full = Trainer(config_from_dict(tiny_config(shards, hs, tmp_path / "a", **over))).fit()
+    cfg_b = config_from_dict(tiny_config(shards, hs, tmp_path / "b", **over))
+    first = Trainer(cfg_b).fit(stop_after=7)  # "killed" after step 7: the last checkpoint is step 7
+    assert len(first["history"]) == 7
+    second = Trainer(cfg_b).fit(resume=True)
+    assert losses(first["history"]) + losses(second["history"]) == losses(full["history"])
+    strip = ("data_s", "step_s", "samples_per_s")
+
+    def curve(d):
+        return [{k: v for k, v in r.items() if k not in strip} for r in read_jsonl(d / "metrics.jsonl")]
+
+    assert curve(tmp_path / "b") == curve(tmp_path / "a")
+
+
+def test_lr_schedule_warmup_then_cosine():
+    f = [lr_factor(s, 10, 110, "cosine", 0.0) for s in range(110)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert f[10] == pytest.approx(1.0) and f[60] == pytest.approx(0.5) and f[-1] < 1e-3
+    assert all(a >= b for a, b in zip(f[10:], f[11:]))
+
+
+def test_bad_inputs_give_one_clear_error(data, tmp_path, capsys):
+    shards, hs = data
+    good = tiny_config(shards, hs, tmp_path / "r")
+
+    def fit_with(cfg: dict) -> str:
+        path = tmp_path / "c.yaml"
+        path.write_text(yaml.safe_dump(cfg))
+        assert trainer_main(["fit", "--config", str(path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1
+        return err[0]
+
+    typo = json.loads(json.dumps(good))
+    typo["optim"]["lrr"] = 1e-3
+    assert "unknown key 'optim.lrr' (did you mean 'lr'?)" in fit_with(typo)
+    wrong = json.loads(json.dumps(good))
+    wrong["optim"]["steps"] = "many"
+    assert "optim.steps: expected int" in fit_with(wrong)
+    crop = json.loads(json.dumps(good))
+    crop["data"]["crop"] = [40, 56]
+    assert "data.crop" in fit_with(crop)
+    nocol = json.loads(json.dumps(good))
+    nocol["data"]["sources"][0]["raw_input"] = "raw_lidar_hdl16"
+    assert "missing shard column(s) raw_lidar_hdl16" in fit_with(nocol)
+    broken = tmp_path / "broken"
+    write_shards(broken, n=4, drop_columns=["K"])
+    miss = json.loads(json.dumps(good))
+    miss["data"]["sources"] = [{"path": str(broken / "shards")}]
+    assert "missing shard column(s) K" in fit_with(miss)
+    nodepth = write_hypersim(tmp_path / "hs_nodepth", frames=1, skip_depth=True)
+    hsbad = json.loads(json.dumps(good))
+    hsbad["data"]["sources"] = [{"path": str(nodepth), "kind": "hypersim"}]
+    assert "depth file missing" in fit_with(hsbad)
+    assert trainer_main(["fit", "--config", str(tmp_path / "nope.yaml")]) == 2
+    assert "config file not found" in capsys.readouterr().err
+    assert trainer_main(["fit", "--config", str(tmp_path / "c.yaml"), "--resume",
+                         "--set", f"out_dir={tmp_path / 'empty'}",
+                         "--set", f"data.sources=[{{path: {shards}}}]"]) == 2
+    assert "no checkpoint found" in capsys.readouterr().err
+
+
+def test_shipped_configs_load():
+    from trainer.config import load_config
+
+    root = Path(__file__).resolve().parents[1] / "configs" / "train"
+    for name in ("tiny_cpu", "paper_vits", "paper_vitl"):
+        cfg = load_config(root / f"{name}.yaml")
+        assert cfg.data.sources
+    p = load_config(root / "paper_vits.yaml")
+    assert (p.optim.lr, p.optim.steps, p.optim.warmup_steps, p.optim.batch_size) == (5e-5, 224_000, 10_000, 16)
+    assert (p.loss.ssi, p.loss.gm, p.loss.anchor, p.loss.rssim) == (0.5, 0.5, 0.5, 0.5)

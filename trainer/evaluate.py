@@ -1,0 +1,295 @@
+"""`trainer eval`: the paper's depth-pattern protocols on shards or a Hypersim-style tree.
+
+    trainer eval --checkpoint PATH --data DIR_OR_TREE [--patterns LIST] [--out DIR] [--split all|train|val|test]
+
+For every sample and pattern the raw input is drawn with a generator seeded by (seed, sample id,
+pattern) (`trainer.data.raw_input.eval_rng`), so two runs evaluate identical inputs. Each pattern is
+scored for the model (Any2Full: prompted relative disparity + its own least-squares alignment) and
+for the "MDE + least squares" baseline (the same frozen DA-v2 without prompts, aligned globally in
+disparity to the same raw input, `trainer.metrics.align_least_squares`). Metrics are AbsREL and RMSE
+(metres) on all valid ground-truth pixels, averaged over samples, as in the paper's Table 1; the
+table is printed as Markdown and written with every metric as JSON.
+
+Patterns (comma-separated; parentheses may hold commas): sensors presets applied on the fly
+("holes", "range_20_80", "random_500", "sfm_orb", ...), baked shard columns ("raw_lidar_hdl64",
+"column:raw_mixed_ds77c") or sensors grammar strings. Default: Hole, Range, Sparse-Random (500),
+Sparse-SfM plus every raw_* column the shards carry (Sparse-LiDAR 64/16/4 L, Mixed, ToF, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from trainer.cli import CLIError
+from trainer.config import ConfigError, config_from_dict
+from trainer.data.errors import DataError
+from trainer.data.raw_input import RawInput, eval_rng
+from trainer.train_state import ResumeError, load_trainable, read_state
+
+IMAGE_SPACE_PATTERNS = ["holes", "range_20_80", "random_500", "sfm_orb"]
+LABELS = {
+    "holes": "Hole",
+    "range_20_80": "Range",
+    "random_500": "Sparse-Random (500)",
+    "sfm_orb": "Sparse-SfM",
+    "raw_lidar_hdl64": "Sparse-LiDAR 64L",
+    "raw_lidar_hdl64_16": "Sparse-LiDAR 16L",
+    "raw_lidar_hdl64_4": "Sparse-LiDAR 4L",
+    "raw_mixed_ds77c": "Mixed",
+    "paper": "Train recipe",
+}
+METHODS = {"model": "Any2Full", "baseline": "MDE + LS"}
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate a checkpoint under the paper's depth patterns")
+    p.add_argument("--checkpoint", required=True,
+                   help="a fit run folder, one of its checkpoint folders, or a model weights file")
+    p.add_argument("--data", required=True, help="a shard folder/file or a Hypersim-layout tree")
+    p.add_argument("--patterns", default=None, help="comma-separated patterns (default: the paper's set)")
+    p.add_argument("--out", default=None, help="folder for eval.json and eval.md")
+    p.add_argument("--split", default="all", choices=["all", "train", "val", "test"])
+    p.add_argument("--val-fraction", type=float, default=None,
+                   help="held-out fraction for --split train/val on shards (default: the run's config)")
+    p.add_argument("--max-samples", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0, help="seed of the per-sample raw-input patterns")
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--input-size", type=int, default=None,
+                   help="model input size for weights files (default: the file's metadata, else 518)")
+    p.add_argument("--no-baseline", action="store_true")
+
+
+def split_patterns(text: str) -> list[str]:
+    out, depth, cur = [], 0, ""
+    for ch in text:
+        if ch == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+            continue
+        depth += ch == "("
+        depth -= ch == ")"
+        cur += ch
+    out.append(cur.strip())
+    return [p for p in out if p]
+
+
+def label(pattern: str) -> str:
+    key = pattern.split(":", 1)[1] if pattern.startswith("column:") else pattern
+    return LABELS.get(key, pattern)
+
+
+# ---------------------------------------------------------------------------------------------------------
+def load_model(path: str | Path, device: torch.device, input_size: int | None = None):
+    """(model, description). Accepts a fit run folder (uses best/, else the latest checkpoint), a checkpoint
+    folder (sape.safetensors + state.json: the frozen backbone is rebuilt as the run built it), a
+    safetensors model file (`trainer.checkpoint.load_checkpoint`) or an official Any2Full .pth/.tar."""
+    from trainer.fit import build_model
+
+    p = Path(path)
+    if p.is_dir():
+        ck = p / "checkpoints"
+        if ck.is_dir():
+            from trainer.train_state import BEST, CheckpointManager
+
+            p = ck / BEST if (ck / BEST / "state.json").is_file() else CheckpointManager(p, 1).latest()
+            if p is None:
+                raise ResumeError(f"{path}: run folder without checkpoints")
+        st = read_state(p)
+        cfg = config_from_dict(st["config"], f"{p}/state.json")
+        model = build_model(cfg, device)
+        load_trainable(model, p / "sape.safetensors")
+        return model.eval(), f"{p} (step {st['step']})"
+    if not p.is_file():
+        raise ResumeError(f"{path}: checkpoint not found")
+    from trainer.checkpoint import CheckpointError, model_from_checkpoint
+
+    try:
+        model = model_from_checkpoint(p, **({"input_size": input_size} if input_size else {}))
+    except CheckpointError as e:
+        raise ResumeError(str(e)) from None
+    return model.to(device).eval(), str(p)
+
+
+def open_eval_data(path: str | Path, split: str, val_fraction: float, patterns: list[str] | None):
+    """(dataset, patterns): a ShardDataset or HypersimDataset, and the pattern list (defaults resolved)."""
+    from trainer.data.hypersim import HypersimDataset
+    from trainer.data.shards import ShardDataset
+
+    p = Path(path)
+    is_hypersim = p.is_dir() and any(c.is_dir() and c.name.startswith("ai_") for c in p.iterdir())
+    if is_hypersim:
+        ds = HypersimDataset(p, split=split, val_fraction=val_fraction)
+        pats = patterns or list(IMAGE_SPACE_PATTERNS)
+        return ds, pats
+    ds = ShardDataset(p, split=split if split != "test" else "all", val_fraction=val_fraction)
+    pats = patterns or (list(IMAGE_SPACE_PATTERNS) + sorted(ds.available_raw or []))
+    ris = [RawInput(x) for x in pats]
+    cols = [c for ri in ris for c in ri.columns(ds.available_raw)]
+    if cols:
+        ds.set_raw_columns(cols)
+    return ds, pats
+
+
+@torch.no_grad()
+def evaluate(model, datasets: list, patterns: list[str], device: torch.device, seed: int = 0,
+             max_samples: int | None = None, baseline: bool = True, use_amp: bool = False,
+             progress: bool = False) -> dict:
+    """Score `model` (and the MDE + LS baseline) on every sample x pattern. Samples whose raw input has
+    fewer than 2 valid points are skipped (no least-squares fit exists) and counted."""
+    from trainer.fit import to_model_inputs
+    from trainer.metrics import METRIC_KEYS, align_least_squares, depth_metrics
+
+    was_training = model.training
+    model.eval()
+    inputs = {p: RawInput(p) for p in patterns}
+    per = {p: {"model": defaultdict(list), "baseline": defaultdict(list)} for p in patterns}
+    skipped = dict.fromkeys(patterns, 0)
+    unavailable = dict.fromkeys(patterns, 0)
+    n_samples = 0
+    gen = torch.Generator(device="cpu")
+    total = sum(len(d) if max_samples is None else min(len(d), max_samples) for d in datasets)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc="eval", unit="sample", dynamic_ncols=True)
+    for ds in datasets:
+        n = len(ds) if max_samples is None else min(len(ds), max_samples)
+        for g in range(n):
+            s = ds[g]
+            n_samples += 1
+            names, raws = [], []
+            for p, ri in inputs.items():
+                if ri.column is not None and ri.column not in s.raw:
+                    unavailable[p] += 1
+                    continue
+                raw = ri(s, eval_rng(seed, s.key, p))
+                if np.count_nonzero(raw > 0) < 2:
+                    skipped[p] += 1
+                    continue
+                names.append(p)
+                raws.append(raw)
+            if bar is not None:
+                bar.update(1)
+            if not names:
+                continue
+            b = len(names)
+            batch = {"rgb": torch.from_numpy(np.ascontiguousarray(s.rgb))[None].expand(b, -1, -1, -1),
+                     "depth": torch.from_numpy(s.depth)[None, None].expand(b, -1, -1, -1),
+                     "raw": torch.from_numpy(np.stack(raws))[:, None]}
+            rgb, gt, raw_t = to_model_inputs(batch, device)
+            gen.manual_seed(seed)
+            with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp and device.type == "cuda"):
+                out = model(rgb, raw_t, generator=gen)
+                rel = model.forward_relative(rgb[:1]) if baseline else None
+            m = depth_metrics(out["pred"].float(), gt, reduction="none")
+            for i, p in enumerate(names):
+                for k in METRIC_KEYS:
+                    per[p]["model"][k].append(m[k][i])
+            if baseline:
+                base = align_least_squares(rel.float().expand(b, -1, -1, -1), raw_t, model.min_depth, model.max_depth)
+                mb = depth_metrics(base, gt, reduction="none")
+                for i, p in enumerate(names):
+                    for k in METRIC_KEYS:
+                        per[p]["baseline"][k].append(mb[k][i])
+    if bar is not None:
+        bar.close()
+    if was_training:
+        model.train()
+    methods = ["model"] + (["baseline"] if baseline else [])
+    results = {}
+    for p in patterns:
+        r = {"label": label(p), "n": len(per[p]["model"]["absrel"]), "skipped": skipped[p],
+             "unavailable": unavailable[p]}
+        for meth in methods:
+            vals = per[p][meth]
+            r[meth] = {k: _nanmean(vals[k]) for k in METRIC_KEYS}
+        results[p] = r
+    scored = [p for p in patterns if results[p]["n"] > 0]
+    average = {meth: {k: _nanmean([results[p][meth][k] for p in scored]) for k in METRIC_KEYS} for meth in methods}
+    return {"patterns": patterns, "results": results, "average": average, "n_samples": n_samples, "seed": seed}
+
+
+def _nanmean(v) -> float:
+    a = np.asarray([x for x in v if x is not None], np.float64)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
+
+
+def markdown_table(res: dict) -> str:
+    """Paper-style table: methods as rows, (AbsREL, RMSE) per pattern and their average."""
+    pats = [p for p in res["patterns"] if res["results"][p]["n"] > 0]
+    methods = [m for m in METHODS if m in res["average"]]
+    head = ["Method"] + [f"{res['results'][p]['label']} {k}" for p in pats for k in ("AbsREL", "RMSE")] \
+        + ["Avg AbsREL", "Avg RMSE"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
+    for meth in methods:
+        cells = [METHODS[meth]]
+        for p in pats:
+            r = res["results"][p][meth]
+            cells += [f"{r['absrel']:.4f}", f"{r['rmse']:.4f}"]
+        a = res["average"][meth]
+        cells += [f"**{a['absrel']:.4f}**", f"**{a['rmse']:.4f}**"]
+        lines.append("| " + " | ".join(cells) + " |")
+    notes = [f"{res['results'][p]['label']}: {res['results'][p]['skipped']} sample(s) without 2 valid points"
+             for p in res["patterns"] if res["results"][p]["skipped"]]
+    missing = [res["results"][p]["label"] for p in res["patterns"] if res["results"][p]["n"] == 0]
+    if missing:
+        notes.append("not available in this data: " + ", ".join(missing))
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def run(args) -> int:
+    from trainer.fit import Dist
+
+    try:
+        device = Dist(args.device).device
+        model, desc = load_model(args.checkpoint, device, args.input_size)
+        val_fraction = args.val_fraction
+        if val_fraction is None:
+            val_fraction = 0.0
+            if Path(args.checkpoint).is_dir():
+                try:
+                    val_fraction = _run_val_fraction(Path(args.checkpoint))
+                except ResumeError:
+                    pass
+        pats = split_patterns(args.patterns) if args.patterns else None
+        ds, pats = open_eval_data(args.data, args.split, val_fraction, pats)
+        if len(ds) == 0:
+            raise DataError(f"{args.data}: no samples in split {args.split!r}")
+        res = evaluate(model, [ds], pats, device, seed=args.seed, max_samples=args.max_samples,
+                       baseline=not args.no_baseline, progress=True)
+    except (ConfigError, DataError, ResumeError) as e:
+        raise CLIError(str(e)) from None
+    res.update({"checkpoint": desc, "data": str(args.data), "split": args.split})
+    table = markdown_table(res)
+    print(f"\n{desc} on {args.data} ({args.split}, {res['n_samples']} samples)\n")
+    print(table)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        _atomic_write(out / "eval.json", json.dumps(res, indent=1, allow_nan=True))
+        _atomic_write(out / "eval.md", table + "\n")
+        print(f"\nwrote {out / 'eval.json'} and {out / 'eval.md'}")
+    return 0
+
+
+def _run_val_fraction(p: Path) -> float:
+    from trainer.train_state import BEST, CheckpointManager
+
+    ck = p / "checkpoints"
+    if ck.is_dir():
+        p = ck / BEST if (ck / BEST / "state.json").is_file() else CheckpointManager(p, 1).latest()
+    return float(read_state(p)["config"]["data"]["val_fraction"])
