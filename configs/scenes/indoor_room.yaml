@@ -1,0 +1,42 @@
+# indoor_room: a furnished room built from primitives (NYUv2 / iBims-like indoor depth).
+# Generator: scenes/indoor.py. Units: metres, degrees where the key says _deg.
+generator: indoor_room
+width: 640            # camera 0 (RGB) resolution; K below is scaled to it
+height: 480
+camera:
+  # NYU Depth v2 Kinect colour intrinsics at 640x480 (the values used with the NYUv2 toolbox).
+  intrinsics: {fx: 518.86, fy: 519.47, cx: 325.58, cy: 253.74, width: 640, height: 480}
+  focal_jitter: 0.04
+  principal_jitter_px: 6.0
+  height: [1.0, 1.8]          # above the floor
+  pitch_deg: [-5.0, 25.0]     # positive looks down
+  roll_deg: 3.0               # uniform +-
+  yaw_jitter_deg: 50.0        # around the direction to the room centre
+  near: 0.05
+  far: 30.0
+room:
+  width: [3.0, 6.0]
+  depth: [3.0, 7.0]
+  height: [2.4, 3.0]
+  window_probability: 0.85
+  window_width: [0.8, 1.8]
+  window_height: [0.9, 1.4]
+furniture:                    # counts drawn uniformly in [lo, hi]; pieces that do not fit are skipped
+  tables: [1, 2]
+  chairs_per_table: [0, 4]
+  table_items: [0, 4]
+  shelves: [1, 3]
+  shelf_levels: [2, 5]
+  items_per_level: [1, 8]
+  sofas: [0, 1]
+  floor_lamps: [0, 2]
+  pictures: [1, 4]
+  rug_probability: 0.5
+# Pool bound: the [lo, hi] upper ends above bound the shape count per kind (see Scene.max_shapes);
+# lower them to shrink a renderer's fixed pools.
+lights:
+  ceiling_lamps: [1, 3]           # area emitters under white fixtures
+  lamp_radiance: [6.0, 18.0]      # W/(m^2 sr) per channel
+  window_radiance: [4.0, 15.0]    # sky seen through the window
+  floor_lamp_intensity: [1.0, 4.0]   # point lights inside the shades, W/sr
+  ambient: [0.02, 0.08]
