@@ -5,7 +5,7 @@
     chain   := call ('|' call)*              apply left to right, each on the previous output
     call    := NAME ['(' [arg (',' arg)*] ')']
     arg     := value | NAME '=' value
-    value   := NUMBER [unit] ['~' NUMBER [unit]] | NAME        unit: '%' or 'm'
+    value   := number ['~' number] | NAME        number: ['-'] digits [unit], unit: '%' or 'm'
 
 Example (OMNI-DC's default, with our models): "0.5*random(100~2000)+0.25*sfm+0.25*hole".
 One term is drawn per sample with probability weight / sum(weights), then its chain runs, e.g.
@@ -38,7 +38,7 @@ from sensors.holes import KINDS
 
 _TOKEN = re.compile(
     r"\s*(?:(?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)(?P<unit>%|m(?![A-Za-z0-9_]))?"
-    r"|(?P<name>[A-Za-z_][A-Za-z0-9_]*)|(?P<sym>[+*|(),~=]))"
+    r"|(?P<name>[A-Za-z_][A-Za-z0-9_]*)|(?P<sym>[+*|(),~=-]))"
 )
 
 
@@ -193,6 +193,14 @@ class _Parser:
             msg = str(e) if str(e).startswith("unknown pattern") else f"{t.text}: {e}"
             raise self.error(msg, t) from None
 
+    def number(self) -> tuple[Any, str]:
+        sign = -1 if self.accept("-") else 1
+        t = self.tok
+        if t.kind != "num":
+            raise self.error("expected a number")
+        self.i += 1
+        return sign * t.value, t.unit
+
     def arg(self) -> _Arg:
         t = self.tok
         key = None
@@ -200,19 +208,18 @@ class _Parser:
             key = t.text
             self.i += 2
         v = self.tok
-        if v.kind == "num":
-            self.i += 1
-            hi, unit = None, v.unit
+        if v.kind == "num" or (v.text == "-" and self.toks[self.i + 1].kind == "num"):
+            lo, unit = self.number()
+            hi = None
             if self.accept("~"):
                 h = self.tok
-                if h.kind != "num":
+                if h.kind != "num" and h.text != "-":
                     raise self.error("expected a number after '~'")
-                if (h.unit or unit) and h.unit != unit and h.unit and unit:
+                hi, hunit = self.number()
+                if hunit and unit and hunit != unit:
                     raise self.error("both ends of a range need the same unit", h)
-                unit = unit or h.unit
-                hi = h.value
-                self.i += 1
-            return _Arg(key, v.value, hi, unit, v.pos)
+                unit = unit or hunit
+            return _Arg(key, lo, hi, unit, v.pos)
         if v.kind == "name":
             self.i += 1
             val: Any = {"true": True, "false": False}.get(v.text.lower(), v.text)
