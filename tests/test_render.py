@@ -1,0 +1,283 @@
+"""Mitsuba ground truth: exact depth and ids on an analytic scene, agreement with an independent
+trimesh ray cast, determinism, pool reuse without recompiles, the scalar fallback, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scenes.frame import pixel_rays
+from scenes.scene import Camera, Light, Material, Scene, Shape
+
+W, H = 80, 60
+
+
+def _look_down(pos, tilt_deg=0.0):
+    """OpenCV camera at `pos` looking at -z world (image x = world x, image y = world -y), tilted
+    about its x axis by tilt_deg."""
+    a = np.radians(tilt_deg)
+    Rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0]) @ Rx
+    T[:3, 3] = pos
+    return T
+
+
+def _analytic_scene(box_center=(0.2, 0.1, 0.25), tilt=8.0, K=None) -> Scene:
+    K = np.array([[71.0, 0.0, 37.3], [0.0, 74.5, 32.6], [0.0, 0.0, 1.0]]) if K is None else K
+    floor = Material("grey", (0.5, 0.45, 0.4), 0.6, roughness=0.8)
+    boxm = Material("green", (0.1, 0.5, 0.2), 0.3, roughness=0.4,
+                    texture={"kind": "checker", "scale": 0.05, "albedo2": [0.8, 0.8, 0.8]})
+    bp = np.eye(4)
+    bp[:3, 3] = box_center
+    light = np.eye(4)
+    light[:3, :3] = np.diag([1.0, -1.0, -1.0])  # emits along -z (down)
+    light[:3, 3] = (0.0, 0.0, 4.0)
+    return Scene("analytic", 0,
+                 [Shape("rectangle", np.eye(4), (30.0, 30.0, 0.0), floor, 1, 1),
+                  Shape("box", bp, (0.4, 0.3, 0.5), boxm, 7, 9)],
+                 [Light("area", light, (8.0, 8.0, 8.0), (1.0, 1.0)), Light("constant", np.eye(4), (0.3, 0.3, 0.3))],
+                 [Camera("rgb", K, _look_down((0.1, -0.05, 3.0), tilt), W, H)])
+
+
+def _analytic_truth(scene: Scene):
+    """Planar depth and instance of the floor plane z = 0 and the axis-aligned box, per pixel centre."""
+    cam = scene.cameras[0]
+    T = cam.T_world_cam
+    d = pixel_rays(cam.K, W, H) @ T[:3, :3].T  # camera z component of d is 1 -> t = planar depth
+    c = T[:3, 3]
+    t_plane = -c[2] / d[..., 2]
+    box = scene.shapes[1]
+    lo = box.pose[:3, 3] - np.asarray(box.size) / 2
+    hi = box.pose[:3, 3] + np.asarray(box.size) / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - c) / d, (hi - c) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+    hit_box = (tmax >= tmin) & (tmax > 0)
+    margin = np.minimum(np.abs(tmax - tmin), 1.0)  # how far inside the silhouette (for edge tolerance)
+    return np.where(hit_box, tmin, t_plane), np.where(hit_box, 7, 1), hit_box, margin
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    from datagen.render import Renderer
+
+    return Renderer(variant="llvm_ad_rgb")
+
+
+def test_analytic_depth_instances_exact(renderer):
+    scene = _analytic_scene()
+    f = renderer.render(scene, spp=2, seed=3)
+    z, inst, hit_box, _ = _analytic_truth(scene)
+    assert f.depth.dtype == np.float32 and f.depth.shape == (H, W)
+    err = np.abs(f.depth.astype(np.float64) - z)
+    assert err.max() < 1e-4, f"max depth error {err.max():.2e} m"
+    for r, c in ((0, 0), (0, W - 1), (H - 1, 0), (H - 1, W - 1)):
+        assert abs(f.depth[r, c] - z[r, c]) < 1e-4
+    assert 50 < hit_box.sum() < H * W - 50  # both objects visible
+    np.testing.assert_array_equal(f.instance, inst)
+    np.testing.assert_array_equal(f.semantic, np.where(hit_box, 9, 1))
+    np.testing.assert_allclose(f.nir_reflectance, np.where(hit_box, 0.3, 0.6), atol=1e-6)
+    # normals in the camera frame face the camera: floor normal is world +z
+    R = scene.cameras[0].T_world_cam[:3, :3]
+    floor_n = R.T @ np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(f.normal[~hit_box], np.broadcast_to(floor_n, f.normal[~hit_box].shape), atol=1e-5)
+    assert (f.normal[..., 2] < 0).all()
+    assert f.rgb.dtype == np.uint8 and f.rgb.shape == (H, W, 3)
+    assert f.rgb[hit_box].mean() != pytest.approx(f.rgb[~hit_box].mean(), abs=2)
+    np.testing.assert_array_equal(f.K, scene.cameras[0].K)
+    np.testing.assert_array_equal(f.T_world_cam, scene.cameras[0].T_world_cam)
+
+
+def test_same_seed_bit_identical_and_pool_reuse_without_recompile(renderer):
+    import drjit as dr
+
+    a = _analytic_scene()
+    b = _analytic_scene(box_center=(-0.3, 0.2, 0.25), tilt=-5.0)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)  # (Dr.Jit flags are part of the kernel cache key)
+    try:
+        fa = renderer.render(a, spp=2, seed=11)
+        dr.kernel_history()
+        # same structure, other content, camera and seed: must reuse every compiled kernel
+        fb = renderer.render(b, spp=2, seed=5)
+        misses = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit")]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert not renderer.last_timings["structure_built"]
+    assert misses == [], f"{len(misses)} kernels compiled for a scene of an already loaded structure"
+    zb, instb, _, _ = _analytic_truth(b)
+    assert np.abs(fb.depth - zb).max() < 1e-4
+    np.testing.assert_array_equal(fb.instance, instb)
+    fa2 = renderer.render(a, spp=2, seed=11)
+    for name in ("rgb", "depth", "normal", "instance", "semantic", "nir_reflectance"):
+        np.testing.assert_array_equal(getattr(fa, name), getattr(fa2, name), err_msg=name)
+    fa3 = renderer.render(a, spp=2, seed=12)
+    assert not np.array_equal(fa.rgb, fa3.rgb)  # the seed drives the path-traced samples
+
+
+def test_raycaster_survives_pool_reuse_and_looks_through_light_panels(renderer):
+    a = _analytic_scene()
+    fa = renderer.render(a, spp=1, denoise=False)
+    renderer.render(_analytic_scene(box_center=(-1.0, -1.0, 0.25)), spp=1, denoise=False)
+    # a ray straight down onto the box top (z = 0.5) from above the area light at z = 4
+    origins = np.array([[0.2, 0.1, 5.0], [5.0, 5.0, 1.0], [0.0, 0.0, 1.0]])
+    dirs = np.array([[0.0, 0.0, -2.0], [0.0, 0.0, -1.0], [0.0, 0.0, 1.0]])  # unnormalized on purpose
+    hits = fa.raycaster.cast(origins, dirs)
+    np.testing.assert_allclose(hits.range, [4.5, 1.0, 0.0], atol=2e-4)
+    np.testing.assert_array_equal(hits.hit, [True, True, False])
+    np.testing.assert_array_equal(hits.instance, [7, 1, 0])
+    np.testing.assert_array_equal(hits.semantic, [9, 1, 0])
+    np.testing.assert_allclose(hits.nir_reflectance, [0.3, 0.6, 0.0], atol=1e-6)
+    np.testing.assert_allclose(hits.normal, [[0, 0, 1], [0, 0, 1], [0, 0, 0]], atol=1e-6)
+    with pytest.raises(ValueError, match="directions"):
+        fa.raycaster.cast(origins, dirs[:, :2])
+    with pytest.raises(ValueError, match="zero length"):
+        fa.raycaster.cast(origins, np.zeros((3, 3)))
+
+
+def test_sphere_cylinder_and_mesh_against_trimesh(renderer):
+    from scenes.raycast import TrimeshRayCaster
+
+    m = Material("m", (0.4, 0.4, 0.4), 0.5, texture={"kind": "noise", "scale": 0.05, "albedo2": [0.2, 0.2, 0.2],
+                                                     "seed": 4})
+    pose = np.eye(4)
+    sp = pose.copy()
+    sp[:3, 3] = (-0.4, 0.0, 0.3)
+    cy = pose.copy()
+    cy[:3, 3] = (0.4, 0.1, 0.25)
+    me = pose.copy()
+    me[:3, 3] = (0.0, -0.45, 0.0)
+    verts = np.array([[0, 0, 0.4], [0.3, 0, 0.1], [0, 0.25, 0.1], [-0.3, 0, 0.1], [0, -0.25, 0.1]], float)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
+    scene = Scene("prims", 0, [Shape("rectangle", pose, (10.0, 10.0, 0.0), m, 1, 1),
+                               Shape("sphere", sp, (0.3, 0.3, 0.3), m, 2, 19),
+                               Shape("cylinder", cy, (0.2, 0.2, 0.5), m, 3, 26),
+                               Shape("mesh", me, (1.0, 1.0, 1.0), m, 4, 10, vertices=verts, faces=faces)],
+                  [Light("constant", pose, (1.0, 1.0, 1.0))],
+                  [Camera("rgb", np.array([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]]), _look_down((0, 0, 2.5), 3.0),
+                          W, H)])
+    f = renderer.render(scene, spp=1, denoise=False)
+    ref = TrimeshRayCaster(scene).frame(0)
+    both = (f.depth > 0) & (ref.depth > 0)
+    assert set(np.unique(f.instance)) == {1, 2, 3, 4}
+    close = np.abs(f.depth - ref.depth)[both] < 1e-3
+    assert close.mean() > 0.99, f"only {close.mean():.4f} of pixels within 1 mm"
+    assert (f.instance == ref.instance).mean() > 0.99
+
+
+def test_perspective_sensor_matches_own_rays():
+    """The scalar fallback's Mitsuba sensor (fov, principal point offset, flipped axes) shoots the
+    same rays through pixel centres as our K-based rays."""
+    import mitsuba as mi
+
+    from datagen.mitsuba_scene import camera_rays, perspective_sensor_dict
+
+    mi.set_variant("llvm_ad_rgb")
+    cam = Camera("c", np.array([[70.0, 0, 35.3], [0, 70.0, 33.1], [0, 0, 1]]), _look_down((0.3, 0.2, 2.0), 20.0), W, H)
+    sensor = mi.load_dict(perspective_sensor_dict(cam, 1))
+    _, d = camera_rays(cam)
+    idx = np.arange(W * H)
+    uv = mi.Point2f(mi.Float((idx % W + 0.5) / W), mi.Float((idx // W + 0.5) / H))
+    ray, _ = sensor.sample_ray(0.0, 0.5, uv, mi.Point2f(0.5))
+    md = np.stack([np.array(ray.d.x), np.array(ray.d.y), np.array(ray.d.z)], axis=1)
+    assert np.abs(md - d).max() < 1e-5
+
+
+def test_scalar_fallback_matches_llvm(renderer):
+    from datagen.render import Renderer
+
+    scene = _analytic_scene(K=np.array([[71.0, 0.0, 37.3], [0.0, 71.0, 32.6], [0.0, 0.0, 1.0]]))
+    fl = renderer.render(scene, spp=4, denoise=False)
+    scalar = Renderer(variant="scalar_rgb")
+    try:
+        fs = scalar.render(scene, spp=4, denoise=False)
+    finally:
+        import mitsuba as mi
+
+        mi.set_variant("llvm_ad_rgb")
+    z, inst, _, _ = _analytic_truth(scene)
+    assert np.abs(fs.depth - z).max() < 1e-4
+    np.testing.assert_array_equal(fs.instance, inst)
+    np.testing.assert_allclose(fs.normal, fl.normal, atol=1e-5)
+    # same camera model: per-object mean colour agrees (independent noise at 4 spp)
+    for label in (1, 7):
+        m = inst == label
+        assert np.abs(fs.rgb[m].mean(0).astype(float) - fl.rgb[m].mean(0)).max() < 12
+
+
+def test_bad_input_is_rejected(renderer):
+    scene = _analytic_scene()
+    with pytest.raises(ValueError, match="camera"):
+        renderer.render(scene, camera=1)
+    with pytest.raises(ValueError, match="spp"):
+        renderer.render(scene, spp=0)
+    with pytest.raises(ValueError, match="seed"):
+        renderer.render(scene, seed=-1)
+    bad = _analytic_scene()
+    bad.shapes[1].kind = "torus"
+    with pytest.raises(ValueError, match="torus"):
+        renderer.render(bad)
+    dup = _analytic_scene()
+    dup.shapes[1].instance_id = 1
+    with pytest.raises(ValueError, match="unique"):
+        renderer.render(dup)
+    from datagen.render import Renderer
+
+    with pytest.raises(ValueError, match="variant"):
+        Renderer(variant="llvm_ad_spectral_polarized_nope")
+
+
+def test_texture_tiles_are_periodic():
+    from datagen.mitsuba_scene import TEXTURE_RES, bake_tile
+
+    for tex in ({"kind": "checker", "scale": 0.03, "albedo2": [1.0, 1.0, 1.0]},
+                {"kind": "stripes", "scale": 0.004, "albedo2": [1.0, 1.0, 1.0]},
+                {"kind": "noise", "scale": 0.05, "albedo2": [1.0, 1.0, 1.0], "seed": 3}):
+        tile = bake_tile(Material("t", (0.0, 0.0, 0.0), 0.5, texture=tex))
+        assert tile.shape == (TEXTURE_RES, TEXTURE_RES, 3)
+        assert tile.min() >= 0 and tile.max() <= 1 and tile.std() > 0.01
+        # wrapping across the tile border changes the pattern no more than one step inside it
+        inner = np.abs(np.diff(tile, axis=1)).max()
+        assert np.abs(tile[:, 0] - tile[:, -1]).max() <= inner + 1e-6
+
+
+def test_generated_warehouse_black_matches_trimesh_raycast(renderer):
+    import scenes
+    from scenes.raycast import TrimeshRayCaster
+
+    scene = scenes.generate("warehouse_black", 3, width=160, height=120)
+    f = renderer.render(scene, spp=1, denoise=False)
+    ref = TrimeshRayCaster(scene).frame(0)
+    both = (f.depth > 0) & (ref.depth > 0)
+    assert both.mean() > 0.9
+    close = np.abs(f.depth - ref.depth)[both] < 1e-3
+    assert close.mean() >= 0.999, f"only {close.mean():.5f} of pixels within 1 mm"
+    # instance ids agree except on coplanar overlaps (e.g. touching deck boards), where both casters
+    # hit at the same depth and either surface is a valid answer
+    agree = f.instance == ref.instance
+    assert agree[both].mean() > 0.95
+    assert (np.abs(f.depth - ref.depth)[both & ~agree] < 1e-4).all()
+    assert f.raycaster is not None and f.rig.keys() == scene.rig.keys()
+
+
+def test_every_scene_renders_small(renderer):
+    import scenes
+
+    for name in scenes.names():
+        scene = scenes.generate(name, 0, width=48, height=36)
+        f = renderer.render(scene, spp=1, denoise=False)
+        assert f.depth.shape == (36, 48)
+        assert (f.depth > 0).mean() > 0.5, name
+        assert np.isfinite(f.depth).all() and (f.depth >= 0).all()
+        assert (f.instance[f.depth > 0] > 0).all() and (f.instance[f.depth == 0] == 0).all()
+
+
+def test_render_frame_is_lazy_export():
+    import subprocess
+    import sys
+
+    code = "import sys, datagen; assert 'mitsuba' not in sys.modules; f = datagen.render_frame; print(f.__module__)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "datagen.render"
