@@ -94,15 +94,18 @@ def random_bag(length: float, width: float, thickness: float, rng: np.random.Gen
     return BagShape(length / 2.0, width / 2.0, thickness, p, q, bumps)
 
 
-def _grid_faces(nu: int, nv: int, index: np.ndarray, flip: bool) -> np.ndarray:
-    """Two triangles per grid quad; counter-clockwise seen from +z unless `flip`."""
+def _grid_faces(nu: int, nv: int, index: np.ndarray, flip: bool, alt: np.ndarray | None = None) -> np.ndarray:
+    """Two triangles per grid quad (a, b, c, d counter-clockwise seen from +z), split along a-c, or
+    along b-d where `alt` (nu-1, nv-1) is set; winding reversed if `flip`."""
     a = index[:-1, :-1].ravel()
     b = index[1:, :-1].ravel()
     c = index[1:, 1:].ravel()
     d = index[:-1, 1:].ravel()
-    if flip:
-        return np.concatenate([np.stack([a, c, b], 1), np.stack([a, d, c], 1)])
-    return np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    alt = np.zeros(len(a), bool) if alt is None else np.asarray(alt).ravel()
+    t1 = np.where(alt[:, None], np.stack([a, b, d], 1), np.stack([a, b, c], 1))
+    t2 = np.where(alt[:, None], np.stack([b, c, d], 1), np.stack([a, c, d], 1))
+    tris = np.concatenate([t1, t2])
+    return tris[:, ::-1] if flip else tris
 
 
 def bag_mesh(bag: BagShape, nu: int = BAG_NU, nv: int = BAG_NV) -> tuple[np.ndarray, np.ndarray]:
@@ -123,7 +126,10 @@ def bag_mesh(bag: BagShape, nu: int = BAG_NU, nv: int = BAG_NV) -> tuple[np.ndar
     bottom = np.stack([x[inner], y[inner], np.zeros(inner.sum())], -1)
     bot_idx = top_idx.copy()
     bot_idx[inner] = nu * nv + np.arange(inner.sum())
-    faces = np.concatenate([_grid_faces(nu, nv, top_idx, flip=False), _grid_faces(nu, nv, bot_idx, flip=True)])
+    # at the two corners where diagonal a-c would join two seam vertices, split along b-d instead,
+    # otherwise top and bottom sheets share a degenerate triangle there
+    alt = border[:-1, :-1] & border[1:, 1:]
+    faces = np.concatenate([_grid_faces(nu, nv, top_idx, False, alt), _grid_faces(nu, nv, bot_idx, True, alt)])
     return np.concatenate([top, bottom]), faces.astype(np.int64)
 
 
