@@ -1,0 +1,108 @@
+"""Any2Full forward latency vs the bare Depth Anything v2 forward (same backbone weights, same input).
+
+A 480x640 RGB + sparse depth input is resized by the model rule to 518x700 (37x50 = 1,850 tokens); both
+models run the whole call (resize in, network, resize out; Any2Full also the sparse embedding, SAPE and
+least-squares alignment). Repeats are interleaved (DA, A2F, DA, A2F, ...) so machine-load drift hits both,
+and the median is reported. Weights are random (no download possible); latency does not depend on values,
+except the in-patch fill, so two depth patterns are timed: sparse random points and a dense map with holes.
+Also printed: FLOPs of one forward of each (torch.utils.flop_counter) and the parameter counts.
+
+  python bench/model.py [--encoder vits] [--repeats 5] [--threads 2] [--height 480 --width 640]
+Target (DESIGN.md): Any2Full <= 1.10x DA-v2; the paper reports 1.02x for ViT-L.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from trainer.model import Any2Full, DepthAnythingV2, is_sape_key, parameter_table  # noqa: E402
+from trainer.preprocess import any2full_size, normalize_rgb  # noqa: E402
+
+
+def depth_patterns(h: int, w: int) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    base = torch.rand(1, 1, h, w, generator=g) * 4 + 0.5
+    sparse = torch.zeros(1, 1, h, w)
+    idx = torch.randperm(h * w, generator=g)[:500]
+    sparse.view(-1)[idx] = base.view(-1)[idx]
+    holes = base.clone()
+    yy, xx = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    for cy, cx, r in ((h // 3, w // 4, h // 6), (2 * h // 3, 3 * w // 4, h // 5), (h // 2, w // 2, h // 10)):
+        holes[0, 0][(yy - cy) ** 2 + (xx - cx) ** 2 < r * r] = 0
+    return {"500 random points": sparse, "dense with holes": holes}
+
+
+def flops(fn) -> float:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--encoder", default="vits", choices=("vitt", "vits", "vitb", "vitl"))
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    dev = torch.device(args.device)
+    torch.manual_seed(0)
+    a2f = Any2Full(args.encoder).eval().to(dev)
+    bare = DepthAnythingV2(args.encoder).eval().to(dev)
+    bare.load_state_dict({k: v for k, v in a2f.state_dict().items() if not is_sape_key(k)})
+    h, w = args.height, args.width
+    rgb = normalize_rgb(torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))).to(dev)
+    mh, mw = any2full_size(h, w)
+    print(f"# {args.encoder}, input {h}x{w} -> model {mh}x{mw} ({mh // 14 * mw // 14} tokens), "
+          f"{args.threads} threads, device {dev}, {args.repeats} interleaved repeats, median; random weights")
+
+    def sync():
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+
+    rows = []
+    with torch.inference_mode():
+        for name, depth in depth_patterns(h, w).items():
+            depth = depth.to(dev)
+            gen = torch.Generator(device=dev).manual_seed(0)
+            bare(rgb), a2f(rgb, depth, generator=gen)  # warm-up (allocator, kernels)
+            t_bare, t_a2f = [], []
+            for _ in range(args.repeats):
+                sync()
+                t0 = time.perf_counter()
+                bare(rgb)
+                sync()
+                t1 = time.perf_counter()
+                a2f(rgb, depth, generator=gen)
+                sync()
+                t2 = time.perf_counter()
+                t_bare.append(t1 - t0)
+                t_a2f.append(t2 - t1)
+            rows.append((name, statistics.median(t_bare), statistics.median(t_a2f)))
+        f_bare = flops(lambda: bare(rgb))
+        f_a2f = flops(lambda: a2f(rgb, depth_patterns(h, w)["500 random points"].to(dev), generator=gen))
+
+    print(f"{'depth input':20} {'DA-v2 [ms]':>11} {'Any2Full [ms]':>14} {'ratio':>7} {'target':>7}")
+    for name, tb, ta in rows:
+        print(f"{name:20} {tb * 1e3:>11.1f} {ta * 1e3:>14.1f} {ta / tb:>7.3f} {'<=1.10':>7}")
+    print(f"{'FLOPs (one forward)':20} {f_bare / 1e9:>10.1f}G {f_a2f / 1e9:>13.1f}G {f_a2f / f_bare:>7.3f}")
+    print()
+    print(parameter_table())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
