@@ -195,55 +195,73 @@ def _gbuffer_from_rays(frame, K: np.ndarray, w: int, h: int, T_wt: np.ndarray, n
                     ray_norm=norm.astype(np.float32).reshape(h, w), normal=normal)
 
 
+def _pow(x: np.ndarray, n: float) -> np.ndarray:
+    """x**n, by repeated multiplication for small integer n (np.power with a float exponent is
+    several times slower and this runs on every pixel)."""
+    if float(n).is_integer() and 0 <= n <= 8:
+        out = np.ones_like(x)
+        for _ in range(int(n)):
+            out = out * x
+        return out
+    return np.power(x, n)
+
+
 def return_amplitude(g: _Gbuffer, p: ToFParams) -> np.ndarray:
     """Noise-free amplitude A (step 1 of the module docstring), 0 where nothing was hit."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cos_off = 1.0 / g.ray_norm
-        a = p.exposure * g.rho * np.maximum(g.cos_inc, 0) * cos_off ** p.falloff_exponent / (g.range * g.range)
-    return np.where(g.hit, a, 0).astype(np.float32)
+    # no-hit pixels have rho = 0 and a zero normal (Frame / RayHits contract), so A = 0 there; the
+    # floor on R^2 only keeps 0 / 0 out
+    cos_off = np.float32(1.0) / g.ray_norm
+    r2 = np.maximum(g.range * g.range, np.float32(1e-12))
+    a = (np.float32(p.exposure) * g.rho) * np.maximum(g.cos_inc, 0) * _pow(cos_off, p.falloff_exponent) / r2
+    return (a * g.hit).astype(np.float32, copy=False)
+
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 
 
 def _edge_neighbours(R: np.ndarray, hit: np.ndarray, jump_rel: float):
-    """For each pixel: the 4-neighbour with the largest range jump. Returns (jump (H, W) float32,
-    inf for a no-hit neighbour; flat index of that neighbour; edge mask)."""
+    """Depth discontinuities on the ToF grid.
+
+    A hit pixel is an edge pixel when one of its 4-neighbours is a no-hit or differs in range by
+    more than `jump_rel` x the nearer of the two ranges. Returns (edge pixel flat indices, for each
+    the flat index of its neighbour across the edge (the largest absolute jump; a no-hit
+    neighbour counts as an infinite jump), and that jump in metres (inf for a no-hit))."""
     h, w = R.shape
-    best = np.zeros((h, w), np.float32)
-    best_nb = np.arange(h * w, dtype=np.int64).reshape(h, w)
-    flat = best_nb.copy()
-    big = np.float32(np.inf)
-    # (slice of the pixel, slice of its neighbour) for right, left, down, up neighbours
-    pairs = [((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
-             ((slice(None), slice(1, None)), (slice(None), slice(0, -1))),
-             ((slice(0, -1), slice(None)), (slice(1, None), slice(None))),
-             ((slice(1, None), slice(None)), (slice(0, -1), slice(None)))]
-    for sp, sn in pairs:
-        jump = np.where(hit[sn], np.abs(R[sn] - R[sp]), big)
-        better = jump > best[sp]
-        best[sp] = np.where(better, jump, best[sp])
-        best_nb[sp] = np.where(better, flat[sn], best_nb[sp])
-    # compare with the nearer of the two ranges: a jump is relative to the foreground distance
-    nb_R = R.ravel()[best_nb]
-    nearer = np.where(np.isfinite(best), np.minimum(R, nb_R), R)
-    edge = hit & (best > jump_rel * nearer)
-    return best, best_nb, edge
+    big = np.float32(3.0e38)
+    r_far = cv2.dilate(np.where(hit, R, 0).astype(np.float32), _CROSS, borderType=cv2.BORDER_REPLICATE)
+    r_near = cv2.erode(np.where(hit, R, big).astype(np.float32), _CROSS, borderType=cv2.BORDER_REPLICATE)
+    nohit_nb = cv2.dilate((~hit).astype(np.uint8), _CROSS, borderType=cv2.BORDER_REPLICATE) > 0
+    cand = hit & ((r_far - R > jump_rel * R) | (R - r_near > jump_rel * r_near) | nohit_nb)
+    e = np.flatnonzero(cand)
+    if e.size == 0:
+        return e, e, np.zeros(0, np.float32)
+    row, col = e // w, e % w
+    Rf, hf = R.ravel(), hit.ravel()
+    nbs = np.stack([row * w + np.minimum(col + 1, w - 1), row * w + np.maximum(col - 1, 0),
+                    np.minimum(row + 1, h - 1) * w + col, np.maximum(row - 1, 0) * w + col])
+    jumps = np.where(hf[nbs], np.abs(Rf[nbs] - Rf[e][None, :]), np.inf)
+    k = np.argmax(jumps, axis=0)
+    cols = np.arange(e.size)
+    return e, nbs[k, cols], jumps[k, cols].astype(np.float32)
 
 
 def _multipath_bias(g: _Gbuffer, K: np.ndarray, p: ToFParams) -> np.ndarray:
-    """Positive range bias (metres) in concave regions (step 5 of the module docstring)."""
+    """Positive range bias (metres) in concave regions (step 5 of the module docstring), from
+    window sums of the camera-frame points (box filters; no-hit pixels carry zeros)."""
     h, w = g.range.shape
     x, y = geometry.ray_grid(K, w, h)
-    z = np.where(g.hit, g.range / g.ray_norm, 0).astype(np.float32)
-    P = np.stack([np.broadcast_to(x, (h, w)) * z, np.broadcast_to(y, (h, w)) * z, z], axis=-1)
-    m = g.hit.astype(np.float32)
+    z = g.range / g.ray_norm  # 0 where no hit
+    xz, yz = x * z, y * z
     k = (p.multipath_window_px, p.multipath_window_px)
-    cnt = cv2.blur(m, k)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Q = cv2.blur(P * m[..., None], k) / cnt[..., None]
-        rho_bar = cv2.blur(g.rho * m, k) / cnt
-        half_m = 0.5 * p.multipath_window_px * z / float(K[0, 0])
-        s = (g.normal * (Q - P)).sum(axis=-1) / half_m
-    s = np.nan_to_num(np.clip(s, 0, 1), nan=0.0)
-    return np.where(g.hit, p.multipath_bias_m * s * np.nan_to_num(rho_bar), 0).astype(np.float32)
+    inv = np.float32(1.0) / np.maximum(cv2.blur(g.hit.astype(np.float32), k), np.float32(1e-6))
+    n = g.normal
+    num = (n[..., 0] * (cv2.blur(xz, k) * inv - xz) + n[..., 1] * (cv2.blur(yz, k) * inv - yz)
+           + n[..., 2] * (cv2.blur(z, k) * inv - z))
+    rho_bar = cv2.blur(g.rho * g.hit, k) * inv
+    # divide by the half-window width in metres (z * half / f); no-hit pixels have num = 0
+    s = num * np.float32(2.0 * float(K[0, 0]) / p.multipath_window_px) / np.maximum(z, np.float32(1e-6))
+    s = np.minimum(np.maximum(s, np.float32(0)), np.float32(1))
+    return (np.float32(p.multipath_bias_m) * s * rho_bar).astype(np.float32, copy=False)
 
 
 def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator):
@@ -254,11 +272,10 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator):
     mixed = np.zeros(R.shape, bool)
     valid = g.hit.copy()
     if p.mixed_pixels or p.edge_filter_m > 0:
-        jump, nb, edge = _edge_neighbours(R, g.hit, p.edge_jump_rel)
-        if p.mixed_pixels:
-            e = np.flatnonzero(edge)
-            c = rng.uniform(0.5, 1.0, size=len(e)).astype(np.float32)
-            Rf, Af, nbe = R.ravel(), A.ravel(), nb.ravel()[e]
+        e, nbe, jump = _edge_neighbours(R, g.hit, p.edge_jump_rel)
+        if p.mixed_pixels and e.size:
+            c = rng.uniform(0.5, 1.0, size=e.size).astype(np.float32)
+            Rf, Af = R.ravel(), A.ravel()
             a_n = np.where(g.hit.ravel()[nbe], Af[nbe], 0)
             a_m = c * Af[e] + (1 - c) * a_n
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -270,21 +287,18 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator):
             A.ravel()[e] = a_m
             mixed.ravel()[e] = True
         if p.edge_filter_m > 0:
-            valid &= ~(edge & (jump > p.edge_filter_m))
+            valid.ravel()[e[jump > p.edge_filter_m]] = False
     if p.amplitude_noise_rel > 0:
-        A = A * (1 + p.amplitude_noise_rel * rng.standard_normal(A.shape, dtype=np.float32))
+        A = A * (1 + np.float32(p.amplitude_noise_rel) * rng.standard_normal(A.shape, dtype=np.float32))
         A = np.maximum(A, 0)
     valid &= (A >= p.amplitude_min) & (A <= p.amplitude_max) & (g.cos_inc > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sigma = p.sigma0_m * (p.amplitude_ref / A) ** p.noise_exponent
-    sigma = np.where(valid, sigma, 0).astype(np.float32)
-    R_meas = R + sigma * rng.standard_normal(R.shape, dtype=np.float32)
+    ratio = np.float32(p.amplitude_ref) / np.maximum(A, np.float32(1e-12))
+    sigma = np.float32(p.sigma0_m) * (ratio if p.noise_exponent == 1 else _pow(ratio, p.noise_exponent))
+    R_meas = R + (sigma * valid) * rng.standard_normal(R.shape, dtype=np.float32)
     if p.multipath_bias_m > 0:
         R_meas = R_meas + _multipath_bias(g, K, p)
     valid &= (R_meas >= p.range_min_m) & (R_meas <= p.range_max_m)
-    R_meas = np.where(valid, R_meas, 0).astype(np.float32)
-    A = np.where(valid, A, 0).astype(np.float32)
-    return R_meas, A, mixed & valid
+    return (R_meas * valid).astype(np.float32, copy=False), (A * valid).astype(np.float32, copy=False), mixed & valid
 
 
 def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
@@ -297,7 +311,7 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     if is_fast_path(frame, p, K_t, w_t, h_t, T_wt):
         g = _gbuffer_from_frame(frame, K_t, need_normal)
         R, A, mixed = measure(g, K_t, p, rng)
-        z = np.where(R > 0, R / g.ray_norm, 0)
+        z = R / g.ray_norm
         return RawDepth(finalize_depth(z), {"amplitude": A, "valid": z > 0, "mixed": mixed})
     g = _gbuffer_from_rays(frame, K_t, w_t, h_t, T_wt, need_normal)
     R, A, mixed = measure(g, K_t, p, rng)
