@@ -41,9 +41,11 @@ def depth_patterns(h: int, w: int) -> dict[str, torch.Tensor]:
 
 
 def flops(fn) -> float:
+    from torch.nn.attention import SDPBackend, sdpa_kernel
     from torch.utils.flop_counter import FlopCounterMode
 
-    with FlopCounterMode(display=False) as counter:
+    # The math backend decomposes attention into counted matmuls (the fused CPU kernel is not counted).
+    with sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
         fn()
     return counter.get_total_flops()
 

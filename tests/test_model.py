@@ -149,6 +149,25 @@ def test_first_prompt_block_ignores_invalid_patches():
     assert not torch.allclose(blk.attn.prompt_forward(x, p, None), blk.attn.prompt_forward(x, p2, None))
 
 
+def test_dropping_invalid_keys_equals_the_additive_mask():
+    import torch.nn.functional as F
+
+    from trainer.dinov2 import _masked_keys
+
+    torch.manual_seed(0)
+    q, k, v = torch.randn(3, 3, 2, 40, 8)
+    valid = torch.rand(3, 40) < 0.3
+    valid[:, 0] = True  # CLS
+    valid[2] = True  # a fully valid sample in the same batch
+    mask = torch.zeros(3, 1, 1, 40).masked_fill(~valid[:, None, None, :], float("-inf"))
+    k2, v2, m2 = _masked_keys(k, v, valid)
+    assert k2.shape[2] == 40 and m2 is not None
+    assert torch.allclose(F.scaled_dot_product_attention(q, k2, v2, attn_mask=m2),
+                          F.scaled_dot_product_attention(q, k, v, attn_mask=mask), atol=1e-6)
+    k1, _, m1 = _masked_keys(k[:1], v[:1], valid[:1])
+    assert m1 is None and k1.shape[2] == int(valid[0].sum())
+
+
 # ---- forward --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("mode", ["reference", "fixed"])
 def test_forward_shapes_range_and_batch(mode):

@@ -152,12 +152,32 @@ class Attention(nn.Module):
         v = _heads(self.prompt_depth_bias(self.prompt_depth_norm(prompt)), self.num_heads)
         mask = None
         if key_valid is not None:
-            # Additive mask over keys: -inf for patches without any valid depth. CLS is always valid,
-            # so no query row is fully masked.
-            mask = torch.zeros(b, 1, 1, n, dtype=q.dtype, device=q.device)
-            mask = mask.masked_fill(~key_valid.reshape(b, 1, 1, n).bool(), float("-inf"))
+            k, v, mask = _masked_keys(k, v, key_valid.reshape(b, n).bool())
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
         return self.prompt_depth_proj(_merge(out))
+
+
+def _masked_keys(k: torch.Tensor, v: torch.Tensor, valid: torch.Tensor):
+    """Key masking for the first prompt block: attention restricted to patches holding valid depth.
+
+    Equivalent to the release's additive -inf mask over all N keys (exp(-inf) = 0), but the invalid keys are
+    dropped before the attention, so sparse inputs pay only for their valid patches. Samples of a batch keep
+    their own key sets, padded to the largest count with a -inf mask. CLS is always valid, so no query row is
+    ever fully masked."""
+    b, h, n, d = k.shape
+    counts = valid.sum(1)
+    kmax = int(counts.max())
+    if kmax == n and bool((counts == n).all()):
+        return k, v, None
+    # Stable sort puts each sample's valid keys first, in token order.
+    order = torch.sort((~valid).to(torch.uint8), dim=1, stable=True).indices[:, :kmax]
+    idx = order[:, None, :, None].expand(b, h, kmax, d)
+    k, v = k.gather(2, idx), v.gather(2, idx)
+    if bool((counts == kmax).all()):
+        return k, v, None
+    pad = torch.arange(kmax, device=k.device)[None, :] >= counts[:, None]
+    mask = torch.zeros(b, 1, 1, kmax, dtype=k.dtype, device=k.device).masked_fill(pad[:, None, None, :], float("-inf"))
+    return k, v, mask
 
 
 class Block(nn.Module):
