@@ -59,11 +59,8 @@ def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results,
     from datagen.sample import SampleMaker
 
     try:
+        # Renderer(threads=...) calls dr.set_thread_count: workers x threads <= cores
         maker = SampleMaker(SampleSpec.from_dict(spec_dict), threads=threads)
-        if threads is not None:  # workers x threads <= cores: Dr.Jit's pool is process-wide
-            import drjit
-
-            drjit.set_thread_count(int(threads))
     except BaseException:
         results.put(("init_error", wid, None, traceback.format_exc()))
         return

@@ -127,7 +127,7 @@ def locked(out_dir: str | os.PathLike):
 
 
 def is_complete(m: dict) -> bool:
-    return all(schema_name in m["shards"] for schema_name in expected_shard_names(m))
+    return all(name in m["shards"] for name in expected_shard_names(m))
 
 
 def expected_shard_names(m: dict) -> list[str]:

@@ -328,11 +328,13 @@ def _claim(p: Plan, summary: Summary, hold: bool) -> tuple[list[int], dict[int, 
     for j in p.mine:
         name = shard_name(j)
         entry = m["shards"].get(name)
+        lock = ShardLock(p.shards_dir / name)
         if p.req.resume and shard_is_valid(p.shards_dir, entry):
             summary.shards_kept += 1
             summary.samples_kept += entry["rows"]
+            if lock.acquire():  # tidy the lock file a killed writer left after publishing the shard
+                lock.release()
             continue
-        lock = ShardLock(p.shards_dir / name)
         if not lock.acquire():
             summary.shards_busy.append(name)
             continue
@@ -364,10 +366,10 @@ def _run_local(p: Plan, todo: list[int], locks: dict[int, ShardLock], summary: S
     shard_iter = iter(todo)
     writer: ShardWriter | None = None
     j = -1
+    rows = render_samples(p.spec, indices, workers=p.workers, threads=p.threads,
+                          max_samples=int(p.defaults.get("max_samples_per_worker", 500)),
+                          max_rss_mb=float(p.defaults.get("max_worker_rss_mb", 4096)), stats=stats)
     try:
-        rows = render_samples(p.spec, indices, workers=p.workers, threads=p.threads,
-                              max_samples=int(p.defaults.get("max_samples_per_worker", 500)),
-                              max_rss_mb=float(p.defaults.get("max_worker_rss_mb", 4096)), stats=stats)
         for row in rows:
             if writer is None:
                 j = next(shard_iter)
@@ -386,6 +388,7 @@ def _run_local(p: Plan, todo: list[int], locks: dict[int, ShardLock], summary: S
             writer.abort()
         raise
     finally:
+        rows.close()  # stops the worker processes now, not at garbage collection
         summary.retries += stats.get("retries", 0)
         summary.crashes += stats.get("crashes", 0)
         summary.workers_recycled += stats.get("workers_recycled", 0)
