@@ -52,7 +52,7 @@ def losses(history):
     return [h["loss"] for h in history]
 
 
-def test_fit_learns_checkpoints_and_logs(data, tmp_path):
+def test_fit_learns_checkpoints_and_logs(data, tmp_path, capsys):
     shards, hs = data
     out = tmp_path / "run"
     res = Trainer(config_from_dict(tiny_config(shards, hs, out))).fit()
@@ -70,8 +70,8 @@ def test_fit_learns_checkpoints_and_logs(data, tmp_path):
     assert list((out / "panels").glob("step_*.png")) and list((out / "tb").iterdir())
 
     # eval: the Markdown table with model and baseline rows, written as JSON; identical on a rerun
-    patterns = "hole,random(60),range(20~80),raw_lidar_hdl64,raw_tof_ds77c"
-    argv = ["eval", "--checkpoint", str(out), "--data", str(shards), "--split", "val", "--patterns", patterns]
+    # default patterns: the paper's image-space protocols + every baked raw_* column of the shards
+    argv = ["eval", "--checkpoint", str(out), "--data", str(shards), "--split", "val"]
     assert trainer_main(argv + ["--out", str(tmp_path / "e1")]) == 0
     assert trainer_main(argv + ["--out", str(tmp_path / "e2")]) == 0
     r1 = json.loads((tmp_path / "e1" / "eval.json").read_text())
@@ -79,12 +79,14 @@ def test_fit_learns_checkpoints_and_logs(data, tmp_path):
     assert r1["results"] == r2["results"]
     md = (tmp_path / "e1" / "eval.md").read_text()
     assert "| Any2Full |" in md and "| MDE + LS |" in md and "Sparse-LiDAR 64L AbsREL" in md
+    assert r1["patterns"] == ["holes", "range_20_80", "random_500", "sfm_orb", "raw_lidar_hdl64", "raw_tof_ds77c"]
     for p in r1["patterns"]:
         assert r1["results"][p]["n"] > 0
         assert 0 < r1["results"][p]["model"]["absrel"] < 10
     # the Hypersim tree evaluates too (baked columns do not exist there and are reported as such)
     assert trainer_main(["eval", "--checkpoint", str(out / "model.safetensors"), "--data", str(hs),
-                         "--split", "val", "--patterns", "hole,random(60)"]) == 0
+                         "--split", "val", "--patterns", "hole,random(60),range(20~80),raw_lidar_hdl64"]) == 0
+    assert "not available in this data: Sparse-LiDAR 64L" in capsys.readouterr().out
 
 
 def test_resume_reproduces_uninterrupted_run(data, tmp_path):

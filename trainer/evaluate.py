@@ -42,6 +42,9 @@ LABELS = {
     "raw_lidar_hdl64_16": "Sparse-LiDAR 16L",
     "raw_lidar_hdl64_4": "Sparse-LiDAR 4L",
     "raw_mixed_ds77c": "Mixed",
+    "raw_tof_ds77c": "ToF DS77C",
+    "raw_tof_kinect_nfov": "ToF Kinect NFOV",
+    "mixed_ds77c": "Mixed",
     "paper": "Train recipe",
 }
 METHODS = {"model": "Any2Full", "baseline": "MDE + LS"}

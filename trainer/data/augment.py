@@ -90,28 +90,42 @@ def random_geometry(sample: Sample, crop: tuple[int, int], aug: AugmentConfig | 
                   source=sample.source)
 
 
+_LUMA = np.array([0.299, 0.587, 0.114])  # ITU-R BT.601 luma weights (as torchvision's rgb_to_grayscale)
+# RGB <-> YIQ (NTSC): a hue rotation is a rotation of the (I, Q) chroma plane.
+_YIQ = np.array([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+_YIQ_INV = np.linalg.inv(_YIQ)
+
+
 def color_jitter(rgb: np.ndarray, strength: float, hue: float, rng: np.random.Generator) -> np.ndarray:
-    """Random brightness, contrast and saturation factors in [1 - strength, 1 + strength] and a hue
-    shift of up to +-hue turns, applied in a random order of the first three (like torchvision's
-    ColorJitter, written with numpy/OpenCV)."""
+    """Random brightness, contrast and saturation factors in [1 - strength, 1 + strength] (applied in a
+    random order, as torchvision's ColorJitter) and a hue rotation of up to +-hue turns.
+
+    Every step is affine in RGB (brightness: scale; contrast: blend with the mean luma; saturation:
+    blend with the per-pixel luma; hue: rotation of the YIQ chroma plane), so the whole jitter is
+    composed into one 3x4 matrix and applied in a single `cv2.transform` pass on uint8 with one final
+    clip (torchvision clips after every step; the difference only matters for saturated pixels). This
+    keeps the loader far above 100 samples/s at 640x480."""
     if strength <= 0 and hue <= 0:
         return rgb
-    x = rgb.astype(np.float32) / 255.0
-    ops = rng.permutation(3)
-    factors = rng.uniform(1.0 - strength, 1.0 + strength, size=3) if strength > 0 else np.ones(3)
-    for op in ops:
-        f = float(factors[op])
-        if op == 0:
-            x = x * f
-        elif op == 1:
-            mean = float((0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2]).mean())
-            x = (x - mean) * f + mean
-        else:
-            gray = (0.299 * x[..., 0] + 0.587 * x[..., 1] + 0.114 * x[..., 2])[..., None]
-            x = (x - gray) * f + gray
-        x = np.clip(x, 0.0, 1.0)
+    A = np.eye(3)
+    t = np.zeros(3)
+    if strength > 0:
+        mean_rgb = np.array(cv2.mean(rgb)[:3]) / 255.0
+        factors = rng.uniform(1.0 - strength, 1.0 + strength, size=3)
+        for op in rng.permutation(3):
+            f = float(factors[op])
+            if op == 0:  # brightness
+                A, t = f * A, f * t
+            elif op == 1:  # contrast: blend with the image's mean luma after the previous steps
+                m = float(_LUMA @ (A @ mean_rgb + t))
+                A, t = f * A, f * t + (1.0 - f) * m
+            else:  # saturation: blend with each pixel's luma
+                S = f * np.eye(3) + (1.0 - f) * np.outer(np.ones(3), _LUMA)
+                A, t = S @ A, S @ t
     if hue > 0:
-        hsv = cv2.cvtColor(x, cv2.COLOR_RGB2HSV)  # float32: H in degrees [0, 360)
-        hsv[..., 0] = (hsv[..., 0] + 360.0 * float(rng.uniform(-hue, hue))) % 360.0
-        x = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-    return (np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        th = 2.0 * np.pi * float(rng.uniform(-hue, hue))
+        c, s_ = np.cos(th), np.sin(th)
+        R = _YIQ_INV @ np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]]) @ _YIQ
+        A, t = R @ A, R @ t
+    M = np.concatenate([A, (255.0 * t)[:, None]], axis=1)
+    return cv2.transform(np.ascontiguousarray(rgb), M)  # uint8 in, uint8 out (saturating)

@@ -147,7 +147,7 @@ class ShardDataset:
             self._cache.move_to_end(key)
             return t
         try:
-            t = self._open(fi).read_row_group(rg, columns=self.columns).combine_chunks()
+            t = self._open(fi).read_row_group(rg, columns=self.columns, use_threads=False).combine_chunks()
         except (OSError, pa.ArrowException) as e:
             raise DataError(f"{self.files[fi]}: row group {rg} unreadable: {e}") from None
         self._cache[key] = t

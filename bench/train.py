@@ -1,0 +1,188 @@
+"""Training-side benchmark: loader throughput and the training-step time split. Prints one table.
+
+1. Loader (one core, no DataLoader workers): samples/s decoding 640x480 datagen shards (PNG RGB,
+   float32 depth, labels) into training examples, stage by stage: decode only, + augmentation
+   (scale/crop/flip/jitter), + raw-depth sampling with the paper recipe through `sensors`, and with
+   a baked raw column instead. Target: >= 100 samples/s (DESIGN.md "loader never starves training").
+2. Training step (this machine's device): data wait, frozen DA-v2 forward (bare `forward_relative`,
+   no grad), Any2Full forward (frozen backbone + SAPE), loss + backward + Adam step.
+
+Shards: real rendered ones when `--shards DIR` is given, else synthetic 640x480 shards written with
+pyarrow in the datagen schema (tests/shard_fixtures.py). Other processes on the machine skew
+absolute numbers; the ratios in the table are measured in the same run.
+
+    python bench/train.py [--shards DIR] [--n 96] [--encoder vitt] [--crop 126 168] [--batch 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+
+def _rate(fn, n: int) -> tuple[float, float]:
+    """(samples per wall-clock second, samples per CPU second of this process). With one thread the
+    second is the rate of one dedicated core; it is what to read when other jobs share the machine."""
+    t, c = time.perf_counter(), time.process_time()
+    for i in range(n):
+        fn(i)
+    return n / (time.perf_counter() - t), n / max(time.process_time() - c, 1e-9)
+
+
+def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, tuple[float, float]]]:
+    from trainer.config import AugmentConfig
+    from trainer.data.augment import color_jitter, random_geometry
+    from trainer.data.raw_input import RawInput
+    from trainer.data.shards import ShardDataset
+
+    ds = ShardDataset(shards, split="all")
+    cols = sorted(ds.available_raw or [])
+    baked = RawInput(cols[0]) if cols else None
+    if baked is not None:
+        ds_b = ShardDataset(shards, split="all", raw_columns=[baked.column])
+    paper = RawInput("paper")
+    aug = AugmentConfig()
+    n = min(n, len(ds))
+    order = np.random.default_rng(0).permutation(len(ds))[:n]
+    for g in order[: min(8, n)]:  # warm the page cache / row-group cache like a steady-state epoch
+        ds[int(g)]
+
+    def decode(i):
+        ds[int(order[i])]
+
+    def augmented(i):
+        rng = np.random.default_rng(i)
+        s = random_geometry(ds[int(order[i])], crop, aug, rng)
+        color_jitter(s.rgb, aug.color_jitter, aug.hue_jitter, rng)
+
+    def with_sensor(i):
+        rng = np.random.default_rng(i)
+        s = random_geometry(ds[int(order[i])], crop, aug, rng)
+        paper(s, rng)
+        color_jitter(s.rgb, aug.color_jitter, aug.hue_jitter, rng)
+
+    def sensor_native(i):
+        rng = np.random.default_rng(i)
+        paper(ds[int(order[i])], rng)
+
+    rows = [("decode only", _rate(decode, n)), (f"+ augment -> {crop[0]}x{crop[1]}", _rate(augmented, n)),
+            ("+ augment + paper recipe (sensors)", _rate(with_sensor, n)),
+            ("decode + paper recipe at full res", _rate(sensor_native, n))]
+    if baked is not None:
+        def with_baked(i):
+            rng = np.random.default_rng(i)
+            s = random_geometry(ds_b[int(order[i])], crop, aug, rng)
+            baked(s, rng)
+
+        rows.append((f"+ augment + baked {baked.column}", _rate(with_baked, n)))
+    return rows
+
+
+def step_rows(shards: Path, encoder: str, crop: tuple[int, int], batch: int, steps: int) -> list[tuple[str, float]]:
+    from trainer.config import config_from_dict
+    from trainer.data.build import build_train_stream
+    from trainer.fit import build_model, to_model_inputs
+    from trainer.losses import Any2FullLoss
+
+    cfg = config_from_dict({
+        "model": {"encoder": encoder, "mode": "fixed", "input_size": min(crop)},
+        "data": {"sources": [{"path": str(shards)}], "crop": list(crop), "num_workers": 0, "val_fraction": 0.0},
+        "optim": {"batch_size": batch, "steps": 10, "warmup_steps": 1},
+    })
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    model = build_model(cfg, device).train()
+    opt = torch.optim.Adam(model.trainable_parameters(), lr=1e-4)
+    loss_fn = Any2FullLoss()
+    it = iter(build_train_stream(cfg, batch))
+    amp = device.type == "cuda"
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    t = {"data": 0.0, "frozen": 0.0, "any2full_fwd": 0.0, "loss_bwd_step": 0.0}
+    for i in range(steps + 1):
+        t0 = time.perf_counter()
+        rgb, gt, raw = to_model_inputs(next(it), device)
+        sync()
+        t1 = time.perf_counter()
+        with torch.no_grad(), torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            model.forward_relative(rgb)
+        sync()
+        t2 = time.perf_counter()
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
+            out = model(rgb, raw)
+        sync()
+        t3 = time.perf_counter()
+        loss, _ = loss_fn(out["disparity"].float(), gt, raw)
+        loss.backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        sync()
+        t4 = time.perf_counter()
+        if i == 0:
+            continue  # warm-up (allocator, kernels)
+        for k, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+            t[k] += dt / steps
+    total = t["data"] + t["any2full_fwd"] + t["loss_bwd_step"]
+    return [("data (decode+augment+sensor, 1 core)", t["data"]),
+            ("frozen DA-v2 forward (no prompt, no grad)", t["frozen"]),
+            ("Any2Full forward (frozen backbone + SAPE)", t["any2full_fwd"]),
+            ("  of which SAPE overhead (fwd - frozen)", t["any2full_fwd"] - t["frozen"]),
+            ("loss + SAPE backward + Adam step", t["loss_bwd_step"]),
+            ("training step (data + fwd + bwd)", total)], device
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shards", default=None, help="rendered shard folder (default: synthetic 640x480 shards)")
+    ap.add_argument("--n", type=int, default=96, help="samples per loader stage")
+    ap.add_argument("--encoder", default="vitt")
+    ap.add_argument("--crop", type=int, nargs=2, default=[126, 168])
+    ap.add_argument("--loader-crop", type=int, nargs=2, default=[476, 630])
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=5)
+    args = ap.parse_args()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    import cv2
+
+    cv2.setNumThreads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.shards:
+            shards = Path(args.shards)
+            src = f"rendered shards {shards}"
+        else:
+            from shard_fixtures import write_shards
+
+            t = time.perf_counter()
+            shards = write_shards(Path(tmp), n=args.n, h=480, w=640, per_shard=32, row_group=16)
+            src = f"synthetic 640x480 shards ({args.n} rows, written in {time.perf_counter() - t:.1f} s)"
+        rows = loader_rows(shards, args.n, tuple(args.loader_crop))
+        torch.set_num_threads(threads)  # the model step uses the machine; the loader above used one core
+        srows, device = step_rows(shards, args.encoder, tuple(args.crop), args.batch, args.steps)
+    target = 100.0
+    print(f"\n## Loader throughput, one core ({src})\n")
+    print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU rate vs target 100/s | vs decode only |")
+    print("|---|---:|---:|---:|---:|")
+    base = rows[0][1][1]
+    for name, (wall, cpu) in rows:
+        print(f"| {name} | {wall:.1f} | {cpu:.1f} | {cpu / target:.2f}x | {cpu / base:.2f} |")
+    print(f"\n## Training step split: {args.encoder}, batch {args.batch}, crop {args.crop[0]}x{args.crop[1]}, "
+          f"device {device}, {threads} torch threads\n")
+    step = srows[-1][1]
+    print("| part | ms / step | share of step |")
+    print("|---|---:|---:|")
+    for name, dt in srows:
+        print(f"| {name} | {dt * 1000:.1f} | {dt / step:.0%} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
