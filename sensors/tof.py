@@ -20,19 +20,21 @@ Physical model (per ToF pixel, ranges R in metres from the ToF optical centre):
    centre lies on it, so it covers at least half for a straight edge). An edge is a jump larger
    than `edge_jump_rel` x the nearer range. Optionally the sensor's own flying-pixel filter
    removes edge pixels whose jump exceeds `edge_filter_m` (BlenderProc's Kinect rule: 0.8 m).
-3. Amplitude noise (shot noise, relative `amplitude_noise_rel`), then validity: no return below
+3. Amplitude noise (shot noise, relative Gaussian `amplitude_noise_rel`; drawn only where it can
+   flip a threshold, within 8 sigma of it), then validity: no return below
    `amplitude_min` (this is what makes black packages vanish: the Azure Kinect drops black hair at
    IR ~40-80, SDK #1394; IFM O3D `MinimumAmplitude`), no return above `amplitude_max`
    (saturation), no return outside [range_min_m, range_max_m].
 4. Range noise, AMCW phase noise (Lange 2000, sensors.md 7.3):
        sigma_R = sigma0_m * (amplitude_ref / A)^noise_exponent
-   (exponent 1: background-limited, 0.5: shot-noise-limited), so it grows with distance (A ~ 1/R^2)
-   and with falling reflectance.
+   (exponent 1: background-limited, 0.5: shot-noise-limited) with A the expected (noise-free)
+   amplitude, so it grows with distance (A ~ 1/R^2) and with falling reflectance.
 5. Optional multipath bias in concave corners: light bounced off a facing surface arrives late,
    lengthening the range (Tölgyessy et al. 2021 discuss it for the Azure Kinect). Estimated in image
    space: for each pixel with point P and normal N, the window mean Q of neighbouring points gives
    s = N.(Q - P) / r (r = window half-width in metres), positive only where neighbours lie in front
    of the tangent plane (concave); bias = multipath_bias_m * clip(s, 0, 1) * mean window rho_NIR.
+   It varies on the window's scale, so it is evaluated on a 2x-subsampled grid and interpolated.
 6. The measured point (along the ToF ray) is expressed as planar depth in camera 0. When the ToF
    grid equals camera 0's and the ToF is co-located, the frame's G-buffer is used directly (fast
    path); otherwise the ToF casts its own rays through `frame.raycaster` and its returns are
@@ -41,7 +43,7 @@ Physical model (per ToF pixel, ranges R in metres from the ToF optical centre):
 
 Constants of the presets and where they come from are in configs/sensors/tof_*.yaml.
 
-Extras (camera 0 grid): "amplitude" float32 (measured A, 0 where no return), "valid" bool,
+Extras (camera 0 grid): "amplitude" float32 (expected A of the return, 0 where none), "valid" bool,
 "mixed" bool (return came from a mixed/flying pixel).
 """
 
@@ -247,21 +249,30 @@ def _edge_neighbours(R: np.ndarray, hit: np.ndarray, jump_rel: float):
 
 def _multipath_bias(g: _Gbuffer, K: np.ndarray, p: ToFParams) -> np.ndarray:
     """Positive range bias (metres) in concave regions (step 5 of the module docstring), from
-    window sums of the camera-frame points (box filters; no-hit pixels carry zeros)."""
+    window means of the ToF-frame points (box filters; no-hit pixels carry zeros), evaluated on
+    every second pixel and interpolated back (the bias varies on the window's scale)."""
     h, w = g.range.shape
+    sub = 2 if min(h, w) >= 8 * p.multipath_window_px else 1
     x, y = geometry.ray_grid(K, w, h)
-    z = g.range / g.ray_norm  # 0 where no hit
+    x = np.broadcast_to(x, (h, w))[::sub, ::sub]
+    y = np.broadcast_to(y, (h, w))[::sub, ::sub]
+    hit = g.hit[::sub, ::sub]
+    z = np.ascontiguousarray(g.range[::sub, ::sub] / g.ray_norm[::sub, ::sub])  # 0 where no hit
+    n = g.normal[::sub, ::sub]
     xz, yz = x * z, y * z
-    k = (p.multipath_window_px, p.multipath_window_px)
-    inv = np.float32(1.0) / np.maximum(cv2.blur(g.hit.astype(np.float32), k), np.float32(1e-6))
-    n = g.normal
+    win = max(3, p.multipath_window_px // sub | 1)
+    k = (win, win)
+    inv = np.float32(1.0) / np.maximum(cv2.blur(hit.astype(np.float32), k), np.float32(1e-6))
     num = (n[..., 0] * (cv2.blur(xz, k) * inv - xz) + n[..., 1] * (cv2.blur(yz, k) * inv - yz)
            + n[..., 2] * (cv2.blur(z, k) * inv - z))
-    rho_bar = cv2.blur(g.rho * g.hit, k) * inv
+    rho_bar = cv2.blur(np.ascontiguousarray(g.rho[::sub, ::sub]) * hit, k) * inv
     # divide by the half-window width in metres (z * half / f); no-hit pixels have num = 0
-    s = num * np.float32(2.0 * float(K[0, 0]) / p.multipath_window_px) / np.maximum(z, np.float32(1e-6))
+    s = num * np.float32(2.0 * float(K[0, 0]) / (win * sub)) / np.maximum(z, np.float32(1e-6))
     s = np.minimum(np.maximum(s, np.float32(0)), np.float32(1))
-    return (np.float32(p.multipath_bias_m) * s * rho_bar).astype(np.float32, copy=False)
+    bias = (np.float32(p.multipath_bias_m) * s * rho_bar).astype(np.float32, copy=False)
+    if sub > 1:
+        bias = cv2.resize(bias, (w, h), interpolation=cv2.INTER_LINEAR)
+    return bias * g.hit
 
 
 def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator):
@@ -288,10 +299,16 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator):
             mixed.ravel()[e] = True
         if p.edge_filter_m > 0:
             valid.ravel()[e[jump > p.edge_filter_m]] = False
+    valid &= g.cos_inc > 0
+    A_meas = A
     if p.amplitude_noise_rel > 0:
-        A = A * (1 + np.float32(p.amplitude_noise_rel) * rng.standard_normal(A.shape, dtype=np.float32))
-        A = np.maximum(A, 0)
-    valid &= (A >= p.amplitude_min) & (A <= p.amplitude_max) & (g.cos_inc > 0)
+        # the noisy amplitude can only change the validity of pixels near a threshold: draw it there
+        k = 1.0 + 8.0 * p.amplitude_noise_rel
+        near = np.flatnonzero(((A > p.amplitude_min / k) & (A < p.amplitude_min * k))
+                              | ((A > p.amplitude_max / k) & (A < p.amplitude_max * k)))
+        A_meas = A.copy()
+        A_meas.ravel()[near] *= 1 + np.float32(p.amplitude_noise_rel) * rng.standard_normal(near.size, dtype=np.float32)
+    valid &= (A_meas >= p.amplitude_min) & (A_meas <= p.amplitude_max)
     ratio = np.float32(p.amplitude_ref) / np.maximum(A, np.float32(1e-12))
     sigma = np.float32(p.sigma0_m) * (ratio if p.noise_exponent == 1 else _pow(ratio, p.noise_exponent))
     R_meas = R + (sigma * valid) * rng.standard_normal(R.shape, dtype=np.float32)
