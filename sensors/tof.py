@@ -69,7 +69,8 @@ class ToFParams:
         hfov_deg x vfov_deg, centred principal point; "scaled" = camera 0's field of view on a grid
         `grid_scale` times as fine (e.g. 0.447 -> 20 % of camera 0's pixel count).
     offset_m: ToF optical centre in camera 0's frame when `frame.rig` has no "tof" pose (or
-        `use_rig` is false); axes parallel to camera 0.
+        `use_rig` is false); axes parallel to camera 0. `frame.rig["tof"]` is T_world_tof with
+        OpenCV axes (x right, y down, z along the optical axis), as scenes.warehouse writes it.
     """
 
     grid: str = "camera"
