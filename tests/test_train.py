@@ -165,3 +165,31 @@ def test_shipped_configs_load():
     p = load_config(root / "paper_vits.yaml")
     assert (p.optim.lr, p.optim.steps, p.optim.warmup_steps, p.optim.batch_size) == (5e-5, 224_000, 10_000, 16)
     assert (p.loss.ssi, p.loss.gm, p.loss.anchor, p.loss.rssim) == (0.5, 0.5, 0.5, 0.5)
+
+
+def test_torchrun_ddp_two_ranks(data, tmp_path):
+    """`torchrun --nproc_per_node=2` (gloo on CPU): the same fit code, ranks on disjoint data, one checkpoint."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    shards, hs = data
+    cfg = tiny_config(shards, hs, tmp_path / "ddp", optim={"steps": 3, "warmup_steps": 1, "grad_accum": 1}, checkpoint={"every": 2},
+                      val={"every": 0, "max_samples": 1},
+                      log={"every": 1, "image_every": 0, "tensorboard": False, "progress": False})
+    path = tmp_path / "ddp.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", f"--master_port={port}",
+           "-m", "trainer.cli", "fit", "--config", str(path)]
+    r = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "world 2, micro-batch 2" in r.stdout
+    recs = [x for x in read_jsonl(tmp_path / "ddp" / "metrics.jsonl") if "loss" in x]
+    assert [x["step"] for x in recs] == [1, 2, 3]
+    assert json.loads((tmp_path / "ddp" / "checkpoints" / "latest.json").read_text())["step"] == 3
