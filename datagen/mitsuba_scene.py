@@ -14,7 +14,7 @@ Slots (one BSDF and one texture each):
 - "sphere": Mitsuba's analytic sphere.
 - "cylinder": Mitsuba's analytic (open) cylinder plus two analytic disks as end caps.
 
-Every slot's BSDF is `twosided(principled)` with a `bitmap` base colour of fixed resolution
+Every slot's BSDF is a one-sided `principled` with a `bitmap` base colour of fixed resolution
 `TEXTURE_RES` (so texture edits never change the kernel); `Material.roughness` and `.metallic` map
 to the principled parameters of the same name. Procedural textures (scenes/materials.py: checker,
 stripes, noise; pattern in metres on the surface) are baked into one repeating tile and mapped with
@@ -22,8 +22,9 @@ mesh texture coordinates = surface coordinates / tile size; analytic shapes bake
 surface into the bitmap (Mitsuba's uv parametrization).
 
 Lights: area -> an emitting `rectangle` (emits along its +z); point; constant -> `constant` env;
-directional -> `directional` along the pose's +z. Lights are part of the structure (no parked
-lights: a parked emitter would still take emitter samples and add noise). Area-light panels are
+directional -> `directional` along the pose's +z. Emitters are pooled per kind as well; unused ones
+are black with sampling weight 0, so they take no emitter samples (verified: identical image to a
+scene without them). Area-light panels are
 flagged "pass-through" for the G-buffer: primary geometry queries look through them (they are not
 part of `Scene.shapes`, so no ground-truth consumer knows them).
 
@@ -64,36 +65,68 @@ def slot_kind(shape_kind: str) -> str:
 
 
 def _bucket(n: int) -> int:
-    """Slot capacity for n shapes: the next power of two >= max(n + 1, 8), so that nearby counts share
-    one compiled structure and at least one slot stays parked."""
-    return max(8, 1 << int(math.ceil(math.log2(n + 1))))
+    """Slot capacity for n shapes: 0 for none, else the next power of two >= max(n + 1, 8), so that
+    nearby counts share one compiled structure."""
+    return 0 if n == 0 else max(8, 1 << int(math.ceil(math.log2(n + 1))))
+
+
+def _light_bucket(n: int) -> int:
+    """Emitter capacity for n lights of one kind: 0, 1, 2, 4, 8, ... (parked ones get sampling weight 0)."""
+    return 0 if n == 0 else 1 << int(math.ceil(math.log2(n)))
+
+
+LIGHT_KINDS = ("area", "point", "directional", "constant")
 
 
 @dataclass(frozen=True)
 class StructureKey:
-    """What a compiled kernel depends on: slot capacities and the light layout."""
+    """What a compiled kernel depends on: slot capacities per shape kind and emitter capacities per
+    light kind (`needs` gives a scene's exact counts, `for_scene` the capacities to build)."""
 
     n_mesh: int
     n_sphere: int
     n_cylinder: int
-    lights: tuple[str, ...]  # light kinds, sorted (lights are assigned to emitters by kind)
+    n_area: int
+    n_point: int
+    n_directional: int
+    n_constant: int
+
+    @staticmethod
+    def needs(scene: Scene) -> StructureKey:
+        counts = dict.fromkeys(SLOT_KINDS + LIGHT_KINDS, 0)
+        for s in scene.shapes:
+            counts[slot_kind(s.kind)] += 1
+        for light in scene.lights:
+            if light.kind not in LIGHT_KINDS:
+                raise ValueError(f"scene {scene.name!r}: light kind {light.kind!r} is not supported "
+                                 f"({', '.join(LIGHT_KINDS)})")
+            counts[light.kind] += 1
+        if counts["constant"] > 1:
+            raise ValueError(f"scene {scene.name!r}: at most one 'constant' (environment) light, "
+                             f"got {counts['constant']}")
+        if not scene.lights:
+            raise ValueError(f"scene {scene.name!r} has no lights; its RGB would be black")
+        return StructureKey(*(counts[k] for k in SLOT_KINDS + LIGHT_KINDS))
 
     @staticmethod
     def for_scene(scene: Scene) -> StructureKey:
-        counts = {k: 0 for k in SLOT_KINDS}
-        for s in scene.shapes:
-            counts[slot_kind(s.kind)] += 1
-        bound = dict.fromkeys(SLOT_KINDS, 0)
-        for kind, n in (scene.max_shapes or {}).items():
-            if kind in MESH_KINDS or kind in ("sphere", "cylinder"):
-                bound[slot_kind(kind)] += int(n)
-        caps = {k: _bucket(max(counts[k], bound[k])) if max(counts[k], bound[k]) > 0 else 0 for k in SLOT_KINDS}
-        for light in scene.lights:
-            if light.kind not in ("area", "point", "constant", "directional"):
-                raise ValueError(f"light kind {light.kind!r} is not supported (area, point, constant, directional)")
-        if sum(1 for light in scene.lights if light.kind == "constant") > 1:
-            raise ValueError("a scene may hold at most one 'constant' (environment) light")
-        return StructureKey(caps["mesh"], caps["sphere"], caps["cylinder"], tuple(sorted(x.kind for x in scene.lights)))
+        n = StructureKey.needs(scene)
+        return StructureKey(_bucket(n.n_mesh), _bucket(n.n_sphere), _bucket(n.n_cylinder), _light_bucket(n.n_area),
+                            _light_bucket(n.n_point), _light_bucket(n.n_directional), n.n_constant)
+
+    def fits(self, need: StructureKey) -> bool:
+        return all(a >= b for a, b in zip(self._counts(), need._counts()))
+
+    def wasteful_for(self, need: StructureKey) -> bool:
+        """True when a slot pool is more than twice the capacity `need` would get: dispatch cost grows
+        with every live shape/BSDF instance (Dr.Jit vcalls), so oversized pools slow every frame."""
+        caps = (self.n_mesh, self.n_sphere, self.n_cylinder)
+        wants = (_bucket(need.n_mesh), _bucket(need.n_sphere), _bucket(need.n_cylinder))
+        return any(c > 2 * max(w, 8) for c, w in zip(caps, wants))
+
+    def _counts(self) -> tuple[int, ...]:
+        return (self.n_mesh, self.n_sphere, self.n_cylinder, self.n_area, self.n_point, self.n_directional,
+                self.n_constant)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -146,7 +179,22 @@ def _rectangle_local(size):
     return pos, nrm, st, np.array([[0, 1, 2], [0, 2, 3]], np.int64)
 
 
-def _mesh_local(shape: Shape):
+def _orient_faces(v: np.ndarray, f: np.ndarray, eye_obj: np.ndarray) -> np.ndarray:
+    """Faces wound so that their front side is the visible one (Mitsuba's principled BSDF is
+    one-sided): closed meshes (every edge shared by exactly two faces) get outward winding by the sign
+    of their enclosed volume; open sheets turn each face toward camera 0's centre."""
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    tri = v[f]
+    if (counts == 2).all():
+        volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
+        return f[:, [0, 2, 1]] if volume < 0 else f
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    away = np.einsum("ij,ij->i", fn, eye_obj - tri.mean(axis=1)) < 0
+    return np.where(away[:, None], f[:, [0, 2, 1]], f)
+
+
+def _mesh_local(shape: Shape, eye_obj: np.ndarray):
     """Unindexed triangles (3 vertices per face) with crease-aware shading normals: a corner takes the
     area-weighted vertex normal unless that deviates more than 45 degrees from its face normal (then
     the face normal), so deformed bags shade smoothly while folds stay sharp."""
@@ -161,6 +209,7 @@ def _mesh_local(shape: Shape):
         raise ValueError(f"shape {shape.name!r} (instance {shape.instance_id}): face index out of range [0, {len(v)})")
     if not np.isfinite(v).all():
         raise ValueError(f"shape {shape.name!r} (instance {shape.instance_id}): mesh vertices contain NaN/inf")
+    f = _orient_faces(v, f, eye_obj)
     tri = v[f]  # (F, 3, 3)
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
     vn = np.zeros_like(v)
@@ -178,16 +227,21 @@ def _mesh_local(shape: Shape):
     return pos, nrm, st, faces
 
 
-def mesh_data(shape: Shape, tile_m: float) -> MeshData:
-    """World-space triangles of a box / rectangle / mesh shape; uv = surface coordinates / tile_m."""
+def mesh_data(shape: Shape, tile_m: float, eye: np.ndarray | None = None) -> MeshData:
+    """World-space triangles of a box / rectangle / mesh shape; uv = surface coordinates / tile_m.
+    Boxes are wound outward; rectangles and open meshes turn their front side toward `eye` (camera
+    0's centre, world) because the BSDFs are one-sided."""
     _check_shape(shape)
+    T = np.asarray(shape.pose, np.float64)
+    eye_obj = (np.linalg.inv(T) @ np.append(np.zeros(3) if eye is None else np.asarray(eye, np.float64), 1.0))[:3]
     if shape.kind == "box":
         pos, nrm, st, faces = _box_local(shape.size)
     elif shape.kind == "rectangle":
         pos, nrm, st, faces = _rectangle_local(shape.size)
+        if eye_obj[2] < 0:  # the camera is behind the +z face
+            nrm, faces = -nrm, faces[:, [0, 2, 1]]
     else:
-        pos, nrm, st, faces = _mesh_local(shape)
-    T = np.asarray(shape.pose, np.float64)
+        pos, nrm, st, faces = _mesh_local(shape, eye_obj)
     R, t = T[:3, :3], T[:3, 3]
     nmat = np.linalg.inv(R).T  # normals transform with the inverse transpose (poses may carry scale)
     wn = nrm @ nmat.T
@@ -356,8 +410,10 @@ class LoadedScene:
 
         def bsdf():
             tex = {"type": "bitmap", "data": mi.TensorXf(park_tile), "raw": True, "wrap_mode": "repeat"}
-            return mi.load_dict({"type": "twosided", "bsdf": {
-                "type": "principled", "base_color": tex, "roughness": 0.5, "metallic": 0.0, "specular": 0.5}})
+            # one-sided principled: twosided() costs ~50 % more per frame (a nested BSDF call); surfaces are
+            # oriented toward camera 0 instead (see mesh_data)
+            return mi.load_dict({"type": "principled", "base_color": tex, "roughness": 0.5, "metallic": 0.0,
+                                 "specular": 0.5})
 
         for i in range(key.n_mesh):
             name = f"mesh_{i:04d}"
@@ -377,22 +433,24 @@ class LoadedScene:
             d[name + "_cap1"] = {"type": "disk", "bsdf": b, "to_world": self._park_transform()}
             self.slot_names["cylinder"].append(name)
             self.cap_names.append((name + "_cap0", name + "_cap1"))
-        self.light_names: list[str] = []
-        for i, kind in enumerate(key.lights):
-            name = f"light_{i:02d}"
-            self.light_names.append(name)
-            if kind == "area":
-                d[name] = {"type": "rectangle", "to_world": mi.ScalarTransform4f(),
-                           "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
-                           "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}}
-            elif kind == "point":
-                d[name] = {"type": "point", "position": [0.0, 0.0, 0.0],
-                           "intensity": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
-            elif kind == "constant":
-                d[name] = {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
-            else:
-                d[name] = {"type": "directional", "to_world": mi.ScalarTransform4f(),
-                           "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
+        self.light_names: dict[str, list[str]] = {k: [] for k in LIGHT_KINDS}
+        caps = {"area": key.n_area, "point": key.n_point, "directional": key.n_directional, "constant": key.n_constant}
+        for kind in LIGHT_KINDS:
+            for i in range(caps[kind]):
+                name = f"{kind}_light_{i:02d}"
+                self.light_names[kind].append(name)
+                if kind == "area":
+                    d[name] = {"type": "rectangle", "to_world": self._park_transform(),
+                               "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+                               "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}}
+                elif kind == "point":
+                    d[name] = {"type": "point", "position": [0.0, 0.0, 0.0],
+                               "intensity": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
+                elif kind == "constant":
+                    d[name] = {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
+                else:
+                    d[name] = {"type": "directional", "to_world": mi.ScalarTransform4f(),
+                               "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}}
         self.mi_scene = mi.load_dict(d, optimize=False)  # optimize=True would merge equal meshes (sec. 7)
         self.params = mi.traverse(self.mi_scene)
         self._float = type(self.params[self.slot_names["mesh"][0] + ".vertex_positions"]) if key.n_mesh else None
@@ -419,9 +477,8 @@ class LoadedScene:
         for i, (c0, c1) in enumerate(self.cap_names):
             index[c0] = ("cylinder", i)
             index[c1] = ("cylinder", i)
-        for name, kind in zip(self.light_names, self.key.lights):
-            if kind == "area":
-                index[name] = ("light", -1)
+        for name in self.light_names["area"]:
+            index[name] = ("light", -1)
         self.shape_slot: dict = {}
         for s in self.mi_scene.shapes():
             sid = s.id()
@@ -479,7 +536,7 @@ class LoadedScene:
 
     def _set_material(self, name: str, material: Material, tile: np.ndarray) -> None:
         P = self.params
-        prefix = name + ".bsdf.brdf_0."
+        prefix = name + ".bsdf."
         P[prefix + "base_color.data"] = self._tensor(tile)
         P[prefix + "roughness.value"] = float(np.clip(material.roughness, MIN_ROUGHNESS, 1.0))
         P[prefix + "metallic.value"] = float(np.clip(material.metallic, 0.0, 1.0))
@@ -491,8 +548,10 @@ class LoadedScene:
 
     def apply(self, scene: Scene) -> None:
         """Write `scene` (shapes, materials, lights) into the slots and rebuild the id tables."""
-        if StructureKey.for_scene(scene) != self.key:
-            raise ValueError("scene does not match this loaded structure (renderer bug)")
+        if not self.key.fits(StructureKey.needs(scene)):
+            raise ValueError("scene does not fit this loaded structure (renderer bug)")
+        cams = scene.cameras
+        eye = np.asarray(cams[0].T_world_cam, np.float64)[:3, 3] if cams else np.zeros(3)
         by_kind: dict[str, list[Shape]] = {k: [] for k in SLOT_KINDS}
         for s in scene.shapes:
             by_kind[slot_kind(s.kind)].append(s)
@@ -510,7 +569,7 @@ class LoadedScene:
             shapes = by_kind[kind]
             names = self.slot_names[kind]
             for i, shape in enumerate(shapes):
-                self._write_shape(kind, i, names[i], shape)
+                self._write_shape(kind, i, names[i], shape, eye)
                 flat = self._slot_offset[kind] + i
                 self._cls[flat] = CLS_OBJECT
                 self._inst[flat] = shape.instance_id
@@ -519,19 +578,24 @@ class LoadedScene:
             for i in range(len(shapes), self._used[kind]):  # park what the previous scene used
                 self._park(kind, i)
             self._used[kind] = len(shapes)
-        for name, light in zip(self.light_names, sorted(scene.lights, key=lambda x: x.kind)):
-            self._write_light(name, light)
+        for kind in LIGHT_KINDS:
+            lights = [x for x in scene.lights if x.kind == kind]
+            for i, name in enumerate(self.light_names[kind]):
+                if i < len(lights):
+                    self._write_light(name, lights[i])
+                else:
+                    self._park_light(name, kind)
         self.params.update()
         self.current = scene
         self.generation += 1
 
-    def _write_shape(self, kind: str, i: int, name: str, shape: Shape) -> None:
+    def _write_shape(self, kind: str, i: int, name: str, shape: Shape, eye: np.ndarray) -> None:
         mat = shape.material
         if mat.texture and mat.texture.get("kind") not in ("checker", "stripes", "noise"):
             raise ValueError(f"shape {shape.name!r}: unknown texture kind {mat.texture.get('kind')!r} "
                              f"(checker, stripes, noise)")
         if kind == "mesh":
-            self._set_mesh(name, mesh_data(shape, texture_tile_metres(mat)))
+            self._set_mesh(name, mesh_data(shape, texture_tile_metres(mat), eye))
             self._set_material(name, mat, bake_tile(mat))
             return
         _check_shape(shape)
@@ -575,37 +639,69 @@ class LoadedScene:
                 raise ValueError(f"area light {name}: size must be positive, got {light.size}")
             self._set_transform(name + ".to_world", _rigid_scale(T, sx / 2, sy / 2, 1.0))
             P[name + ".emitter.radiance.value"] = mi.Color3f(*rad)
+            P[name + ".emitter.sampling_weight"] = 1.0
         elif light.kind == "point":
             P[name + ".position"] = mi.Point3f(*[float(x) for x in T[:3, 3]])
             P[name + ".intensity.value"] = mi.Color3f(*rad)
+            P[name + ".sampling_weight"] = 1.0
         elif light.kind == "constant":
             P[name + ".radiance.value"] = mi.Color3f(*rad)
+            P[name + ".sampling_weight"] = 1.0
         else:
             R = T.copy()
             R[:3, 3] = 0.0
             self._set_transform(name + ".to_world", R)
             P[name + ".irradiance.value"] = mi.Color3f(*rad)
+            P[name + ".sampling_weight"] = 1.0
+
+    def _park_light(self, name: str, kind: str) -> None:
+        """An unused emitter: black, never sampled (sampling weight 0), panel moved out of the way."""
+        import mitsuba as mi
+
+        P = self.params
+        black = mi.Color3f(0.0, 0.0, 0.0)
+        if kind == "area":
+            self._set_transform(name + ".to_world", _rigid_scale(_translate(*PARK_POINT), PARK_SIZE, PARK_SIZE, 1.0))
+            P[name + ".emitter.radiance.value"] = black
+            P[name + ".emitter.sampling_weight"] = 0.0
+            return
+        P[name + {"point": ".intensity.value", "constant": ".radiance.value"}.get(kind, ".irradiance.value")] = black
+        P[name + ".sampling_weight"] = 0.0
 
 
 class ScenePool:
-    """Loaded scenes by structure, least recently used first out (each holds its compiled kernels)."""
+    """The loaded Mitsuba scene(s), reused while a new `Scene` fits and the pool is not oversized.
 
-    def __init__(self, variant: str, max_structures: int = 4):
+    By default only one structure is kept alive: Dr.Jit dispatches over every live shape and BSDF
+    instance in the process, so a second loaded scene slows the first one's kernels (measured 2x at
+    640x480 with two idle copies alive). Frames keep their scene alive through their ray caster;
+    drop old Frames to release it."""
+
+    def __init__(self, variant: str, max_structures: int = 1):
+        if int(max_structures) < 1:
+            raise ValueError(f"max_structures must be >= 1, got {max_structures!r}")
         self.variant = variant
         self.max_structures = int(max_structures)
         self._loaded: OrderedDict[StructureKey, LoadedScene] = OrderedDict()
 
     def get(self, scene: Scene) -> tuple[LoadedScene, bool]:
-        """The loaded scene holding `scene` (applied); second value: True if it was built now."""
-        key = StructureKey.for_scene(scene)
+        """The loaded scene now holding `scene` (applied); second value: True if it was built now."""
+        need = StructureKey.needs(scene)
         built = False
-        loaded = self._loaded.get(key)
+        loaded = None
+        for key in reversed(self._loaded):  # most recently used first
+            if key.fits(need) and not key.wasteful_for(need):
+                loaded = self._loaded[key]
+                break
         if loaded is None:
             while len(self._loaded) >= self.max_structures:
                 self._loaded.popitem(last=False)
-            loaded = LoadedScene(key, self.variant)
-            self._loaded[key] = loaded
+            import gc
+
+            gc.collect()  # release the evicted Mitsuba objects before creating new registry entries
+            loaded = LoadedScene(StructureKey.for_scene(scene), self.variant)
+            self._loaded[loaded.key] = loaded
             built = True
-        self._loaded.move_to_end(key)
+        self._loaded.move_to_end(loaded.key)
         loaded.apply(scene)  # always: a Scene is mutable, and re-writing costs only ~10-50 ms
         return loaded, built

@@ -85,14 +85,27 @@ def intersect(loaded: LoadedScene, origins: np.ndarray, directions: np.ndarray, 
     return res
 
 
+def _aligned(a: np.ndarray, alignment: int = 64) -> np.ndarray:
+    """Contiguous float32 copy whose data starts on a 64-byte boundary. Dr.Jit maps numpy memory
+    directly and emits `align 64` or `align 1` loads depending on the pointer, so arbitrary numpy
+    alignment would make the same kernel compile in up to 2^inputs variants (measured: a cache miss
+    on about every second frame without this)."""
+    n = a.size
+    buf = np.empty(n + alignment // 4, np.float32)
+    off = (-buf.ctypes.data % alignment) // 4
+    out = buf[off:off + n]
+    out[:] = np.ravel(a)
+    return out
+
+
 def _intersect_jit(loaded, o, d, coherent, with_albedo):
     import drjit as dr
     import mitsuba as mi
 
     tabs = _rid_tables(loaded)
-    o32 = np.ascontiguousarray(o, np.float32)
-    d32 = np.ascontiguousarray(d, np.float32)
-    ray = mi.Ray3f(mi.Point3f(o32[:, 0], o32[:, 1], o32[:, 2]), mi.Vector3f(d32[:, 0], d32[:, 1], d32[:, 2]))
+    ox, oy, oz, dx, dy, dz = (_aligned(a) for a in (o[:, 0], o[:, 1], o[:, 2], d[:, 0], d[:, 1], d[:, 2]))
+    ray = mi.Ray3f(mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(oz)),
+                   mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
     si = loaded.mi_scene.ray_intersect(ray, mi.RayFlags.All, bool(coherent))
     valid = si.is_valid()
     rid = dr.reinterpret_array(mi.UInt32, si.shape)

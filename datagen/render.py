@@ -109,7 +109,7 @@ class Renderer:
     """
 
     def __init__(self, variant: str | None = None, threads: int | None = None, denoise_quality: str = DENOISE_QUALITY,
-                 max_structures: int = 4):
+                 max_structures: int = 1):
         import drjit as dr
         import mitsuba as mi
 
