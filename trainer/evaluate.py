@@ -130,7 +130,9 @@ def open_eval_data(path: str | Path, split: str, val_fraction: float, patterns: 
         ds = HypersimDataset(p, split=split, val_fraction=val_fraction)
         pats = patterns or list(IMAGE_SPACE_PATTERNS)
         return ds, pats
-    ds = ShardDataset(p, split=split if split != "test" else "all", val_fraction=val_fraction)
+    if split == "test":
+        raise DataError(f"{path}: shards have no test partition; use --split all (a dedicated test render) or val")
+    ds = ShardDataset(p, split=split, val_fraction=val_fraction)
     pats = patterns or (list(IMAGE_SPACE_PATTERNS) + sorted(ds.available_raw or []))
     ris = [RawInput(x) for x in pats]
     cols = [c for ri in ris for c in ri.columns(ds.available_raw)]

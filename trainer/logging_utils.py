@@ -88,9 +88,15 @@ class TensorBoard:
             self.w.close()
 
 
+MIN_TILE_WIDTH = 240  # pixels
+
+
 def image_panel(rgb: np.ndarray, raw: np.ndarray, pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
     """One row of tiles: RGB | raw input | prediction | ground truth (shared metric colour range and
     scale bar) | absolute relative error |pred - gt| / gt on valid pixels (0 to 20 %, black = no GT)."""
+    k = max(1, -(-MIN_TILE_WIDTH // rgb.shape[1]))  # small training crops: enlarge so labels stay legible
+    if k > 1:
+        rgb, raw, pred, gt = (np.repeat(np.repeat(a, k, axis=0), k, axis=1) for a in (rgb, raw, pred, gt))
     lo, hi = viz.depth_range(gt, pred)
     tiles = [viz.label_tile(np.ascontiguousarray(rgb), "rgb")]
     for name, d in (("input", raw), ("pred", pred), ("gt", gt)):

@@ -135,6 +135,8 @@ class HypersimDataset:
             frames = [f for f in frames if (f[0], f[1], f[2]) in wanted]
         elif split in ("train", "val"):
             frames = [f for f in frames if is_validation(self._key(*f[:3]), val_fraction) == (split == "val")]
+        elif split != "all":
+            raise DataError(f"{self.root}: split {split!r} needs the split CSV {csv_path.name} (or use train/val/all)")
         self.frames = frames
         self.cameras = self._read_cameras(self.root / CAMERA_CSV)
         self._factor_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
