@@ -116,6 +116,27 @@ def test_same_seed_bit_identical_and_pool_reuse_without_recompile(renderer):
     assert not np.array_equal(fa.rgb, fa3.rgb)  # the seed drives the path-traced samples
 
 
+def test_frame_independent_of_pool_capacity(renderer):
+    """Sample i must not depend on what a worker rendered before: the same scene rendered into a
+    larger, already loaded pool (more parked shapes and emitters) gives bit-identical arrays."""
+    from datagen.render import Renderer
+
+    a = _analytic_scene()
+    big = _analytic_scene()
+    for k in range(8):  # 10 shapes: a 16-slot pool, which an 8-slot scene still reuses
+        pose = np.eye(4)
+        pose[:3, 3] = (-1.5 + 0.15 * k, 1.2, 0.05)
+        big.shapes.append(Shape("box", pose, (0.1, 0.1, 0.1), a.shapes[1].material, 100 + k, 9))
+    big.lights += [Light("area", a.lights[0].pose, (1.0, 1.0, 1.0), (0.5, 0.5))] * 2
+    fa = renderer.render(a, spp=2, seed=21)
+    other = Renderer(variant="llvm_ad_rgb")
+    other.render(big, spp=1, denoise=False)
+    fb = other.render(a, spp=2, seed=21)
+    assert not other.last_timings["structure_built"]  # reused the bigger pool
+    for name in ("rgb", "depth", "normal", "instance", "semantic", "nir_reflectance"):
+        np.testing.assert_array_equal(getattr(fa, name), getattr(fb, name), err_msg=name)
+
+
 def test_raycaster_survives_pool_reuse_and_looks_through_light_panels(renderer):
     a = _analytic_scene()
     fa = renderer.render(a, spp=1, denoise=False)
