@@ -67,6 +67,7 @@ def validate(cfg: dict, scene: str) -> None:
     if f["shelf_levels"][0] < 1:
         raise C.SceneConfigError(f"{scene}: config key 'furniture.shelf_levels' needs at least 1 level")
     C.check_value(cfg, "furniture.rug_probability", 0.0, 1.0, scene)
+    C.check_value(cfg, "furniture.max_items", 0, 10_000, scene)
     li = cfg["lights"]
     C.check_range(cfg, "lights.ceiling_lamps", 0, 8, scene)
     C.check_range(cfg, "lights.lamp_radiance", 0.0, 1e4, scene)
@@ -82,7 +83,7 @@ def max_shapes(cfg: dict) -> dict[str, int]:
     t, c, sh = f["tables"][1], f["chairs_per_table"][1], f["shelves"][1]
     lv, it, so = f["shelf_levels"][1], f["items_per_level"][1], f["sofas"][1]
     lamps, pics, ti = f["floor_lamps"][1], f["pictures"][1], f["table_items"][1]
-    items = sh * lv * it + t * ti  # each item is one box, cylinder or sphere
+    items = min(sh * lv * it + t * ti, f["max_items"])  # each item is one box, cylinder or sphere
     boxes = (SHELL_BOXES + cfg["lights"]["ceiling_lamps"][1] + t * TABLE_BOXES + t * c * CHAIR_BOXES
              + sh * (SHELF_BOXES_BASE + lv + 1) + so * SOFA_BOXES + 1 + pics + items)
     cylinders = t * TABLE_CYL + t * c * CHAIR_CYL + lamps * LAMP_CYL + items
@@ -93,8 +94,9 @@ def max_shapes(cfg: dict) -> dict[str, int]:
 class _Floorplan:
     """Axis-aligned footprints (x0, y0, x1, y1) already taken, for rejection sampling."""
 
-    def __init__(self, W: float, D: float, keepout: tuple[float, float, float]):
+    def __init__(self, W: float, D: float, keepout: tuple[float, float, float], items: int):
         self.W, self.D = W, D
+        self.items_left = int(items)  # small objects still allowed (the pool bound)
         self.rects: list[tuple[float, float, float, float]] = []
         self.keepout = keepout  # (cx, cy, radius) around the camera
 
@@ -149,8 +151,12 @@ def _local(cx, cy, q, x, y, z):
     return (cx + p[0], cy + p[1], p[2])
 
 
-def _item(b: SceneBuilder, rng, x, y, z, space: tuple[float, float, float], q: int, parent: int) -> None:
+def _item(b: SceneBuilder, rng, plan: _Floorplan, x, y, z, space: tuple[float, float, float], q: int,
+          parent: int) -> None:
     """One small object standing at (x, y, z) (its bottom), fitting in `space` (lx, ly, lz)."""
+    if plan.items_left <= 0:
+        return
+    plan.items_left -= 1
     kind = ITEM_KINDS[int(rng.integers(len(ITEM_KINDS)))]
     lx, ly, lz = space
     if kind == "book":
@@ -195,7 +201,7 @@ def _table(b, cfg, rng, plan) -> None:
             b.cylinder(_local(cx, cy, q, sx * (L / 2 - 0.06), sy * (Wd / 2 - 0.06), (h - top_t) / 2), 0.025,
                        h - top_t, wood, "table", name="table_leg", parent=top)
     for _ in range(int(rng.integers(f["table_items"][0], f["table_items"][1] + 1))):
-        _item(b, rng, *_local(cx, cy, q, rng.uniform(-L / 2 + 0.1, L / 2 - 0.1), rng.uniform(-Wd / 2 + 0.1,
+        _item(b, rng, plan, *_local(cx, cy, q, rng.uniform(-L / 2 + 0.1, L / 2 - 0.1), rng.uniform(-Wd / 2 + 0.1,
               Wd / 2 - 0.1), h)[:2], h, (0.2, 0.2, 0.3), q, top)
     # chairs around: long sides first, facing the table
     seats = [(0, -1), (0, 1), (-1, 0), (1, 0)]
@@ -251,7 +257,7 @@ def _shelf(b, cfg, rng, plan) -> None:
         xs = np.sort(rng.uniform(-L / 2 + 0.1, L / 2 - 0.1, n))
         for x in xs:
             px, py, _ = _local(cx, cy, q, x, rng.uniform(-0.05, 0.05), 0.0)
-            _item(b, rng, px, py, z + t / 2, (0.14, Dp - 0.06, gap - t - 0.02), q, side)
+            _item(b, rng, plan, px, py, z + t / 2, (0.14, Dp - 0.06, gap - t - 0.02), q, side)
 
 
 def _sofa(b, cfg, rng, plan) -> None:
@@ -388,7 +394,7 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     K = jittered_intrinsics(cam["intrinsics"], cfg["width"], cfg["height"], rng, cam["focal_jitter"],
                             cam["principal_jitter_px"])
     b.camera("rgb", K, T_cam, cfg["width"], cfg["height"], cam["near"], cam["far"])
-    plan = _Floorplan(W, D, (cx, cy, 0.55))
+    plan = _Floorplan(W, D, (cx, cy, 0.55), fur["max_items"])
 
     for _ in range(int(rng.integers(fur["sofas"][0], fur["sofas"][1] + 1))):
         _sofa(b, cfg, rng, plan)

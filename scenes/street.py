@@ -54,6 +54,7 @@ def validate(cfg: dict, scene: str) -> None:
     C.check_value(cfg, "street.tree_spacing", 2.0, 1000.0, scene)
     C.check_value(cfg, "street.pole_spacing", 2.0, 1000.0, scene)
     C.check_value(cfg, "street.window_range", 0.0, 1000.0, scene)
+    C.check_value(cfg, "street.ribbon_window_probability", 0.0, 1.0, scene)
     for k in ("max_cars", "max_trees", "max_poles", "max_buildings", "max_windows", "max_markings"):
         C.check_value(cfg, k, 0, 100_000, scene)
     C.check_range(cfg, "oncoming_cars", 0, cfg["max_cars"], scene)
@@ -139,10 +140,16 @@ def _buildings(b, cfg, rng, caps, side: int, y_face: float, x_end: float, cam_x:
             n_cols = int((w - 0.6) // col)
             n_floors = int((h - floor_h) // floor_h)
             x0 = x + (w - n_cols * col) / 2 + col / 2
+            ribbon = rng.random() < st["ribbon_window_probability"]  # one glazing band per floor
             for f in range(n_floors):
                 z = floor_h * (f + 1) + 0.9 + wh / 2
-                if z + wh / 2 > h - 0.3:
+                if z + wh / 2 > h - 0.3 or n_cols < 1:
                     break
+                if ribbon:
+                    if caps.take("windows"):
+                        b.box((x + w / 2, yf - side * 0.03, z), (n_cols * col - 0.6, 0.06, wh), glass, "window",
+                              name="window_band", parent=bid)
+                    continue
                 for c in range(n_cols):
                     if not caps.take("windows"):
                         break

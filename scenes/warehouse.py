@@ -44,6 +44,7 @@ SUPPORTS = ("conveyor", "tote", "pallet")
 CELL_BOXES = 20  # structure boxes of the largest support variant (pallet: 7 + 3 + 9) + a column
 CELL_RECTANGLES = 3  # floor + up to two floor markings
 LABEL_LIFT, TAPE_LIFT = 0.0006, 0.0003  # m above a box top: label over tape over cardboard
+CROSS_TAPE_SHARE = 4  # at most max_packages // 4 boxes get a second, crossing tape strip (pool bound)
 
 
 def validate(cfg: dict, scene: str) -> None:
@@ -93,9 +94,11 @@ def validate(cfg: dict, scene: str) -> None:
 
 def max_shapes(cfg: dict) -> dict[str, int]:
     """Pool bound per shape kind for this config (any seed): each package is one box or one bag
-    mesh, plus up to one label (rectangle on a box, mesh on a bag) and two tape strips (rectangles)."""
+    mesh, plus up to one label (rectangle on a box, mesh on a bag) and one tape strip (rectangle);
+    at most max_packages // 4 boxes carry a second, crossing strip."""
     n = int(cfg["max_packages"])
-    return {"box": CELL_BOXES + n, "cylinder": 0, "sphere": 0, "rectangle": CELL_RECTANGLES + 3 * n,
+    return {"box": CELL_BOXES + n, "cylinder": 0, "sphere": 0,
+            "rectangle": CELL_RECTANGLES + 2 * n + n // CROSS_TAPE_SHARE,
             "mesh": 2 * n, "mesh_vertices": BAG_NU * BAG_NV + (BAG_NU - 2) * (BAG_NV - 2),
             "mesh_faces": 4 * (BAG_NU - 1) * (BAG_NV - 1)}
 
@@ -179,7 +182,9 @@ def _material_for(kind: str, black: bool, rng) -> str:
     return "grey_poly_mailer" if rng.random() < 0.5 else "colored_poly_mailer"
 
 
-def _add_box_package(b: SceneBuilder, cfg: dict, rng, T: np.ndarray, dims, black: bool) -> None:
+def _add_box_package(b: SceneBuilder, cfg: dict, rng, T: np.ndarray, dims, black: bool, allow_cross: bool) -> bool:
+    """Box + tape strip(s) + label; returns whether a cross tape strip was added."""
+    cross = False
     p = cfg["packages"]
     sx, sy, sz = dims
     mat = sample_material(_material_for("box", black, rng), rng)
@@ -189,7 +194,8 @@ def _add_box_package(b: SceneBuilder, cfg: dict, rng, T: np.ndarray, dims, black
         tape = sample_material(("packing_tape", "packing_tape", "white_tape", "black_tape")[int(rng.integers(4))], rng)
         tw = min(0.048, 0.4 * sy)
         b.add("rectangle", T @ pose((0, 0, top + TAPE_LIFT)), (sx, tw, 0.0), tape, "tape", name="tape", parent=pkg)
-        if rng.random() < 0.25:  # cross tape
+        if rng.random() < 0.25 and allow_cross:  # cross tape
+            cross = True
             b.add("rectangle", T @ pose((0, 0, top + TAPE_LIFT * 0.5)), (min(0.048, 0.4 * sx), sy, 0.0), tape, "tape",
                   name="tape", parent=pkg)
     if rng.random() < p["label_probability"]:
@@ -200,6 +206,7 @@ def _add_box_package(b: SceneBuilder, cfg: dict, rng, T: np.ndarray, dims, black
         oy = rng.uniform(-(sy - ly) / 2, (sy - ly) / 2)
         b.add("rectangle", T @ pose((ox, oy, top + LABEL_LIFT)), (lx, ly, 0.0), lab, "label", name="label",
               parent=pkg)
+    return cross
 
 
 def _add_bag_package(b: SceneBuilder, cfg: dict, rng, T: np.ndarray, bag, black: bool) -> None:
@@ -229,6 +236,7 @@ def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, p
     if sum(mix_w.values()) <= 0:
         mix_w = dict(p["class_weights"])
     placed = 0
+    cross_left = cfg["max_packages"] // CROSS_TAPE_SHARE
     for _ in range(n):
         # fixed draw order per package, whatever happens to it
         size_class = _choice(mix_w, rng)
@@ -253,7 +261,7 @@ def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, p
         if is_bag:
             _add_bag_package(b, cfg, rng, T, bag, black)
         else:
-            _add_box_package(b, cfg, rng, T, dims, black)
+            cross_left -= _add_box_package(b, cfg, rng, T, dims, black, allow_cross=cross_left > 0)
         placed += 1
     return placed
 

@@ -27,13 +27,14 @@ furniture:                    # counts drawn uniformly in [lo, hi]; pieces that 
   table_items: [0, 4]
   shelves: [1, 3]
   shelf_levels: [2, 5]
-  items_per_level: [1, 8]
+  items_per_level: [1, 6]
   sofas: [0, 1]
   floor_lamps: [0, 2]
   pictures: [1, 4]
   rug_probability: 0.5
-# Pool bound: the [lo, hi] upper ends above bound the shape count per kind (see Scene.max_shapes);
-# lower them to shrink a renderer's fixed pools.
+  max_items: 40               # small objects (books, jars, balls, boxes) per room, all shelves/tables together
+# Pool bound: the [lo, hi] upper ends above and max_items bound the shape count per kind (see
+# Scene.max_shapes); lower them to shrink a renderer's fixed pools.
 lights:
   ceiling_lamps: [1, 3]           # area emitters under white fixtures
   lamp_radiance: [6.0, 18.0]      # W/(m^2 sr) per channel

@@ -26,17 +26,18 @@ street:
   parked_probability: 0.7     # chance that a parking slot holds a car
   tree_spacing: 12.0          # mean spacing (m) on a side with trees
   pole_spacing: 25.0
-  window_range: 70.0          # facades farther than this from the camera get no window boxes
+  window_range: 60.0          # facades farther than this from the camera get no window boxes
+  ribbon_window_probability: 0.4   # buildings with one glazing band per floor instead of single windows
 oncoming_cars: [0, 3]
 # Pool bound per object family (renderers preallocate from Scene.max_shapes):
 # boxes 5 + 3*max_cars + 2*max_poles + 2*max_buildings + max_windows, cylinders 4*max_cars +
 # max_poles + max_trees, spheres 2*max_trees, rectangles 1 + max_markings. Objects beyond a cap are
 # not generated.
-max_cars: 40
-max_trees: 36
-max_poles: 20
-max_buildings: 40
-max_windows: 220
+max_cars: 30
+max_trees: 24
+max_poles: 16
+max_buildings: 30
+max_windows: 150
 max_markings: 24
 lights:
   sun_elevation_deg: [15.0, 70.0]

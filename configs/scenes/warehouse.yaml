@@ -33,7 +33,8 @@ packages:
   stack_probability: 0.4     # chance that a package may rest on another one
   max_pile_height: 0.7        # no package top above this height over the support (m)
 # Pool bound (renderers preallocate from it): at most this many packages, hence at most
-# 20 + max_packages boxes, 3 + 3*max_packages rectangles, 2*max_packages meshes (bags + bag labels)
+# 20 + max_packages boxes, 3 + 2*max_packages + max_packages//4 rectangles (floor, markings, labels,
+# tape), 2*max_packages meshes (bags + bag labels)
 # of <= 194 vertices / 384 faces each, no cylinders or spheres. See Scene.max_shapes.
 max_packages: 30
 lights:
