@@ -33,6 +33,8 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--skip-cli", action="store_true", help="skip the 1- vs 2-worker datagen render runs")
+    ap.add_argument("--soak", type=int, default=0,
+                    help="also render this many 64x48 samples in one worker-like process and report RSS growth")
     args = ap.parse_args()
 
     import psutil
@@ -62,13 +64,31 @@ def main() -> int:
         maker.renderer.render(sc, camera=0, spp=spec.spp, denoise=spec.denoise, seed=sd.render)
     bare_s = time.perf_counter() - t0
 
+    from datagen.sample import build_row
+
+    stages: dict[str, float] = {}
+
+    def timed(name, fn):
+        t = time.perf_counter()
+        out = fn()
+        stages[name] = stages.get(name, 0.0) + time.perf_counter() - t
+        return out
+
     tmp = Path(tempfile.mkdtemp(prefix="bench-datagen-"))
     try:
         t0 = time.perf_counter()
         w = ShardWriter(tmp / "part-00000.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
-        for i in range(args.n):
-            w.add(maker.make(i))
-        info = w.commit()
+        for i in range(args.n):  # exactly SampleMaker.make + the shard writer, stage by stage
+            sd = seeds[i]
+            sc = timed("scene generation", lambda i=i: maker.scene(i))
+            fr = timed("render (Mitsuba + G-buffer + OIDN)", lambda sc=sc, sd=sd: maker.renderer.render(
+                sc, camera=0, spp=spec.spp, denoise=spec.denoise, seed=sd.render))
+            raws = {name: timed(f"sensor {name}", lambda s=s, fr=fr, sd=sd, name=name: s(fr, sd.sensor_rng(name)))
+                    for name, s in maker.sensors.items()}
+            row = timed("row encoding (PNG, bytes, JSON)",
+                        lambda i=i, sc=sc, fr=fr, raws=raws: build_row(spec, i, sc, fr, raws, maker.sensors_json))
+            timed("Parquet write (zstd, fsync, sha256)", lambda row=row: w.add(row))
+        info = timed("Parquet write (zstd, fsync, sha256)", w.commit)
         pipe_s = time.perf_counter() - t0
         rss_self = psutil.Process().memory_info().rss
 
@@ -97,6 +117,10 @@ def main() -> int:
     print(f"{'pipeline / bare time ratio (target <= 1.10)':<56} {bare_fps / pipe_fps:>12.3f}")
     print(f"{'overhead over bare render':<56} {100 * (bare_fps / pipe_fps - 1):>11.1f} %")
     print(f"{'bytes per sample (zstd Parquet)':<56} {info.bytes / n / 1024:>8.0f} KiB")
+    render_s = stages["render (Mitsuba + G-buffer + OIDN)"]
+    print(f"{'  pipeline stages, s/frame (% of its render)':<56}")
+    for name, s in stages.items():
+        print(f"{'    ' + name:<56} {s / n:>7.3f} s ({100 * s / render_s:>5.1f} %)")
     if cli:
         print(f"{'datagen render 1 worker x ' + str(cores) + ' threads (incl. start-up)':<56} {n / cli[1]:>9.3f} f/s")
         c2 = max(1, cores // 2)
@@ -106,6 +130,17 @@ def main() -> int:
     print(f"{'peak RSS this process':<56} {peak_self:>8.0f} MiB")
     if cli:
         print(f"{'peak RSS largest worker':<56} {peak_child:>8.0f} MiB")
+    if args.soak:
+        soak = SampleMaker(SampleSpec(scene=args.scene, seed=1, config={"width": 64, "height": 48},
+                                      sensors=tuple(sensors), spp=1, denoise=False), renderer=maker.renderer)
+        proc = psutil.Process()
+        marks = []
+        for i in range(args.soak):
+            soak.make(i)
+            if i in (args.soak // 10, args.soak - 1):
+                marks.append(proc.memory_info().rss / 2**20)
+        print(f"{'soak: RSS after 10 % / 100 % of ' + str(args.soak) + ' samples (64x48)':<56} "
+              f"{marks[0]:>5.0f} / {marks[-1]:.0f} MiB")
     return 0
 
 

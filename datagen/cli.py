@@ -107,6 +107,7 @@ def _add_preview(sub) -> None:
     p.add_argument("--scene", help="scene name: render one frame instead of reading a dataset")
     p.add_argument("--seed", type=int, default=0, help="scene seed (scene mode)")
     p.add_argument("--spp", type=int, default=4, help="samples per pixel (scene mode)")
+    p.add_argument("--config", help="YAML of scene-config overrides (scene mode)")
     p.add_argument("--out", required=True, help="output PNG")
 
 
@@ -116,14 +117,23 @@ def _run_preview(args) -> int:
     if args.scene is not None:
         import scenes
 
+        if args.spp < 1:
+            raise CLIError(f"--spp must be >= 1, got {args.spp}")
         if args.scene not in scenes.names():
             raise CLIError(f"unknown scene {args.scene!r}; valid scenes: {', '.join(sorted(scenes.names()))}")
         from datagen.scene_preview import scene_sheet
+        from datagen.service import DatagenError, load_scene_config
 
-        path = scene_sheet(args.scene, args.seed, args.out, spp=args.spp)
+        try:
+            overrides = load_scene_config(args.config)
+            path = scene_sheet(args.scene, args.seed, args.out, spp=args.spp, **overrides)
+        except (DatagenError, ValueError) as e:
+            raise CLIError(str(e)) from None
     else:
         from datagen.dataset_preview import dataset_sheet
 
+        if args.n < 1:
+            raise CLIError(f"--n must be >= 1, got {args.n}")
         if not (Path(args.dir) / "shards").is_dir():
             raise CLIError(f"{args.dir}: not a dataset directory (no shards/)")
         try:

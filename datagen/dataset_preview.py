@@ -46,6 +46,8 @@ def dataset_sheet(out_dir: str | Path, n: int, out_png: str | Path, tile_w: int 
     """Write the contact sheet of the first `n` samples of `out_dir` to `out_png`; returns its path."""
     if n < 1:
         raise ValueError(f"--n must be >= 1, got {n}")
+    if Path(out_png).suffix.lower() != ".png":
+        raise ValueError(f"{out_png}: preview output must be a .png file")
     rows = [sample_row_tiles(schema.decode_row(r), tile_w) for r in schema.iter_dataset_rows(out_dir, limit=n)]
     if not rows:
         raise ValueError(f"{out_dir}: no samples to preview (no shards under {Path(out_dir) / 'shards'})")

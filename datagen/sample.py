@@ -23,6 +23,9 @@ class SampleError(RuntimeError):
         self.index = index
         self.detail = detail
 
+    def __reduce__(self):  # picklable across processes (Ray returns task exceptions by pickle)
+        return (SampleError, (self.index, self.detail))
+
 
 @dataclass(frozen=True)
 class SampleSpec:

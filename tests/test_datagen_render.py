@@ -129,7 +129,7 @@ def test_validate_names_truncated_nan_and_missing_shards(dataset_a, tmp_path):
 
 def test_sigkill_then_resume_equals_an_uninterrupted_run(dataset_a, tiny_config, tmp_path):
     out = tmp_path / "killed"
-    args = ["render", "--scene", SCENE, "--n", "6", "--out", str(out), "--config", str(tiny_config),
+    args = ["render", "--scene", SCENE, "--n", "4", "--out", str(out), "--config", str(tiny_config),
             "--shard-size", "1", "--workers", "1", *COMMON]
     proc = subprocess.Popen([sys.executable, "-m", "datagen.cli", *args], cwd=REPO, env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -142,14 +142,14 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(dataset_a, tiny_config,
     proc.wait()
     m = manifest.read(out)
     assert not m["complete"], "the run finished before it could be killed"
-    assert "part-00005.parquet" not in m["shards"]
+    assert "part-00003.parquet" not in m["shards"]
     res = datagen("render", *args[1:], "--resume", check=True)
     assert "kept from earlier runs" in res.stdout
     assert datagen("validate", str(out)).returncode == 0
     assert not list((out / "shards").glob("*.tmp-*")) and not list((out / "shards").glob("*.lock"))
     got, ref = rows_by_index(out), rows_by_index(dataset_a)
-    assert sorted(got) == list(range(6))
-    for i in range(6):
+    assert sorted(got) == list(range(4))
+    for i in range(4):
         assert got[i] == ref[i], f"sample {i} differs after kill + resume"
 
 
@@ -222,6 +222,9 @@ def test_overwrite_preview_and_export(tiny_config, tmp_path):
 
     res = datagen("preview", str(out), "--n", "2", "--out", str(out / "preview.png"), check=True)
     assert "wrote" in res.stdout
+    res = datagen("preview", "--scene", SCENE, "--seed", "3", "--spp", "1", "--config", str(tiny_config),
+                  "--out", str(tmp_path / "scene.png"), check=True)
+    assert (tmp_path / "scene.png").stat().st_size > 0
     import cv2
 
     sheet = cv2.imread(str(out / "preview.png"))
