@@ -10,8 +10,6 @@ import math
 
 import numpy as np
 
-from scenes.frame import project_points
-
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float, vfov_deg: float) -> np.ndarray:
     """Pinhole K (pixels) with the principal point at the image centre and the given full
@@ -57,9 +55,19 @@ def pixel_dirs(K: np.ndarray, width: int, height: int) -> np.ndarray:
     return np.stack([x.ravel(), y.ravel(), np.ones(height * width)], axis=1)
 
 
+def rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R @ v for (N, 3) vectors, written out per component: a skinny (N, 3) x (3, 3) matmul goes
+    through multithreaded OpenBLAS, which costs ~15x more CPU here than this (measured 118 ms vs
+    8 ms for 307k vectors on a shared 2-core machine)."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    return np.stack([R[0, 0] * x + R[0, 1] * y + R[0, 2] * z,
+                     R[1, 0] * x + R[1, 1] * y + R[1, 2] * z,
+                     R[2, 0] * x + R[2, 1] * y + R[2, 2] * z], axis=1)
+
+
 def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply a 4x4 rigid transform to (N, 3) points."""
-    return pts @ T[:3, :3].T + T[:3, 3]
+    return rotate(T, pts) + T[:3, 3]
 
 
 def zbuffer_splat(points_cam: np.ndarray, K: np.ndarray, width: int, height: int,
@@ -75,11 +83,15 @@ def zbuffer_splat(points_cam: np.ndarray, K: np.ndarray, width: int, height: int
     depth = np.zeros((height, width), np.float32)
     if len(points_cam) == 0:
         return depth, np.zeros(0, np.int64), np.zeros(0, np.int64)
-    uv, z = project_points(K, points_cam)
-    with np.errstate(invalid="ignore"):
-        ok = (z > z_min) & np.isfinite(uv).all(axis=1)
-        col = np.floor(uv[:, 0])
-        row = np.floor(uv[:, 1])
+    # the pinhole projection of scenes.frame.project_points, per component (see `rotate`)
+    x, y, z = points_cam[:, 0], points_cam[:, 1], points_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_z = 1.0 / z
+        u = (K[0, 0] * x + K[0, 1] * y) * inv_z + K[0, 2]
+        v = K[1, 1] * y * inv_z + K[1, 2]
+        ok = (z > z_min) & np.isfinite(u) & np.isfinite(v)
+        col = np.floor(u)
+        row = np.floor(v)
         ok &= (col >= 0) & (col < width) & (row >= 0) & (row < height)
     idx = np.nonzero(ok)[0]
     if len(idx) == 0:

@@ -205,7 +205,7 @@ def simulate_lidar(frame, p: LidarParams, rng: np.random.Generator, depth: np.nd
                     np.broadcast_to(ce * np.sin(az)[None, :], (len(el), len(az))),
                     np.broadcast_to(se, (len(el), len(az)))], axis=-1).reshape(-1, 3)
     ring_of_ray = np.repeat(rings, len(az)).astype(np.int32)
-    dirs_w = d_l @ T_wl[:3, :3].T
+    dirs_w = geometry.rotate(T_wl, d_l)
     origins = np.ascontiguousarray(np.broadcast_to(T_wl[:3, 3], dirs_w.shape))
     hits = frame.raycaster.cast(origins, np.ascontiguousarray(dirs_w))
     hit = np.asarray(hits.hit, bool)

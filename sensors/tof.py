@@ -178,20 +178,22 @@ def _gbuffer_from_frame(frame, K: np.ndarray, need_normal: bool) -> _Gbuffer:
 def _gbuffer_from_rays(frame, K: np.ndarray, w: int, h: int, T_wt: np.ndarray, need_normal: bool) -> _Gbuffer:
     if frame.raycaster is None:
         raise ValueError("ToF grid differs from camera 0 (or has a baseline) and the frame has no raycaster")
-    d = geometry.pixel_dirs(K, w, h)
-    norm = np.linalg.norm(d, axis=1)
-    d_unit = d / norm[:, None]
+    x, y = geometry.ray_grid(K, w, h)
+    x = np.broadcast_to(x, (h, w)).ravel().astype(np.float64)
+    y = np.broadcast_to(y, (h, w)).ravel().astype(np.float64)
+    norm = np.sqrt(x * x + y * y + 1.0)
+    d_unit = np.stack([x / norm, y / norm, 1.0 / norm], axis=1)
     R_wt = T_wt[:3, :3]
-    dirs_w = d_unit @ R_wt.T
+    dirs_w = geometry.rotate(R_wt, d_unit)
     origins = np.broadcast_to(T_wt[:3, 3], dirs_w.shape)
     hits = frame.raycaster.cast(np.ascontiguousarray(origins), np.ascontiguousarray(dirs_w))
     hit = np.asarray(hits.hit, bool)
     rng_ = np.where(hit, np.asarray(hits.range, np.float32), 0).astype(np.float32)
     nrm_w = np.asarray(hits.normal, np.float64)
-    cos_inc = -(nrm_w * dirs_w).sum(axis=1)
+    cos_inc = -(nrm_w[:, 0] * dirs_w[:, 0] + nrm_w[:, 1] * dirs_w[:, 1] + nrm_w[:, 2] * dirs_w[:, 2])
     normal = None
     if need_normal:
-        normal = (nrm_w @ R_wt).astype(np.float32).reshape(h, w, 3)  # world -> ToF frame
+        normal = geometry.rotate(R_wt.T, nrm_w).astype(np.float32).reshape(h, w, 3)  # world -> ToF frame
     return _Gbuffer(range=rng_.reshape(h, w), hit=hit.reshape(h, w),
                     cos_inc=cos_inc.astype(np.float32).reshape(h, w),
                     rho=np.asarray(hits.nir_reflectance, np.float32).reshape(h, w),
@@ -334,8 +336,10 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     g = _gbuffer_from_rays(frame, K_t, w_t, h_t, T_wt, need_normal)
     R, A, mixed = measure(g, K_t, p, rng)
     idx = np.flatnonzero(R)
-    d = geometry.pixel_dirs(K_t, w_t, h_t)[idx]
-    pts_tof = d * (R.ravel()[idx] / np.linalg.norm(d, axis=1))[:, None]
+    x, y = geometry.ray_grid(K_t, w_t, h_t)
+    z_t = (R.ravel()[idx] / g.ray_norm.ravel()[idx]).astype(np.float64)  # planar depth in the ToF frame
+    pts_tof = np.stack([np.broadcast_to(x, (h_t, w_t)).ravel()[idx] * z_t,
+                        np.broadcast_to(y, (h_t, w_t)).ravel()[idx] * z_t, z_t], axis=1)
     T_cam_tof = np.linalg.inv(np.asarray(frame.T_world_cam, np.float64)) @ T_wt
     pts_cam = geometry.transform(T_cam_tof, pts_tof)
     z, win, pix = geometry.zbuffer_splat(pts_cam, frame.K, frame.width, frame.height)
