@@ -27,7 +27,6 @@ SMALLEST_EDGE = {"small": (0.03, 0.095), "medium": (0.10, 0.29), "large": (0.31,
 LARGEST_EDGE = {"small": 0.3, "medium": 0.45, "large": 0.6}
 
 BAG_NU, BAG_NV = 13, 9  # top grid resolution -> 2*(12*8)*2 = 384 triangles per bag
-LABEL_GRID = 4  # label mesh on a bag: 4 x 4 vertices, 18 triangles
 
 
 def size_class_of(dims) -> str:
@@ -133,13 +132,24 @@ def bag_mesh(bag: BagShape, nu: int = BAG_NU, nv: int = BAG_NV) -> tuple[np.ndar
     return np.concatenate([top, bottom]), faces.astype(np.int64)
 
 
-def bag_label_mesh(bag: BagShape, cx: float, cy: float, lx: float, ly: float, offset: float = 0.002,
-                   n: int = LABEL_GRID) -> tuple[np.ndarray, np.ndarray]:
-    """A label conforming to the bag's top sheet: an n x n grid over [cx +- lx/2] x [cy +- ly/2]
-    (bag object frame), lifted `offset` metres above the analytic top surface."""
-    gx, gy = np.meshgrid(np.linspace(cx - lx / 2, cx + lx / 2, n), np.linspace(cy - ly / 2, cy + ly / 2, n),
-                         indexing="ij")
-    z = bag.height(gx, gy) + offset
-    verts = np.stack([gx, gy, z], -1).reshape(-1, 3)
-    faces = _grid_faces(n, n, np.arange(n * n).reshape(n, n), flip=False)
-    return verts, faces.astype(np.int64)
+def bag_label_mesh(bag_vertices: np.ndarray, lx: float, ly: float, shift: tuple[int, int] = (0, 0),
+                   offset: float = 0.0015, nu: int = BAG_NU, nv: int = BAG_NV) -> tuple[np.ndarray, np.ndarray]:
+    """A label conforming to a bag's top sheet: the block of top-grid cells nearest to lx x ly
+    (metres) around the grid centre (moved by `shift` cells), each vertex lifted `offset` metres.
+
+    Reusing the bag's own top-grid vertices makes every label triangle a vertical translate of a
+    bag triangle, so the label lies exactly `offset` above the bag surface everywhere (a label
+    interpolated from the analytic surface would dip below the triangulated one where it bulges).
+    """
+    top = np.asarray(bag_vertices[: nu * nv]).reshape(nu, nv, 3)
+    ic, jc = nu // 2 + int(shift[0]), nv // 2 + int(shift[1])
+    du = np.diff(top[:, jc, 0])[ic - 1: ic + 1].mean()  # local cell size along x / y
+    dv = np.diff(top[ic, :, 1])[jc - 1: jc + 1].mean()
+    hu = int(np.clip(round(lx / 2 / du), 1, ic - 1, ))
+    hv = int(np.clip(round(ly / 2 / dv), 1, jc - 1))
+    hu = min(hu, nu - 2 - ic)
+    hv = min(hv, nv - 2 - jc)
+    block = top[ic - hu: ic + hu + 1, jc - hv: jc + hv + 1] + np.array([0.0, 0.0, offset])
+    n, m = block.shape[:2]
+    faces = _grid_faces(n, m, np.arange(n * m).reshape(n, m), flip=False)
+    return block.reshape(-1, 3), faces.astype(np.int64)

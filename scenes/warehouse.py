@@ -28,7 +28,6 @@ from scenes.materials import sample_material
 from scenes.packages import (
     BAG_NU,
     BAG_NV,
-    LABEL_GRID,
     SIZE_CLASSES,
     bag_dims,
     bag_label_mesh,
@@ -217,9 +216,8 @@ def _add_bag_package(b: SceneBuilder, cfg: dict, rng, T: np.ndarray, bag, black:
         lab = sample_material("white_label", rng)
         lx = min(0.15, 0.6 * 2 * bag.a) * rng.uniform(0.6, 1.0)
         ly = min(0.10, 0.6 * 2 * bag.b) * rng.uniform(0.6, 1.0)
-        cx = rng.uniform(-0.3, 0.3) * (bag.a - lx / 2)
-        cy = rng.uniform(-0.3, 0.3) * (bag.b - ly / 2)
-        lv, lf = bag_label_mesh(bag, cx, cy, lx, ly, n=LABEL_GRID)
+        shift = (int(rng.integers(-1, 2)), int(rng.integers(-1, 2)))
+        lv, lf = bag_label_mesh(v, lx, ly, shift)
         b.mesh(T, lv, lf, lab, "label", name="bag_label", parent=pkg)
 
 

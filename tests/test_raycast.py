@@ -166,3 +166,29 @@ def test_generated_scenes_convert_and_box_tops_match_geometry():
         sc = scenes.generate(name, 1, width=40, height=30)
         fr = TrimeshRayCaster(sc).frame(0)
         assert (fr.depth > 0).mean() > 0.3 and np.all(fr.depth[fr.instance == 0] == 0)
+
+
+def test_labels_and_tape_lie_on_top_of_their_packages():
+    """Rays from straight above through any interior point of a label or tape strip (box or bag)
+    hit it, unless something stacked above (not its own package) hides it."""
+    from scenes.mesh import shape_object_mesh
+    from scenes.transforms import transform_points
+
+    n_bag_labels = 0
+    for seed in range(6):
+        s = scenes.generate("warehouse_black", seed, width=32, height=24, packages={"label_probability": 1.0})
+        rc = TrimeshRayCaster(s)
+        for sh in s.shapes:
+            if sh.semantic not in (11, 12):
+                continue
+            v, _ = shape_object_mesh(sh)
+            c = v.mean(0)
+            p = transform_points(sh.pose, c + (v - c) * 0.95)
+            h = rc.cast(p + [0.0, 0.0, 3.0], np.tile([0.0, 0.0, -1.0], (len(p), 1)))
+            hit_z = p[:, 2] + 3.0 - h.range
+            own = (h.instance == sh.instance_id) | ((hit_z > p[:, 2] + 0.005) & (h.instance != sh.parent_id))
+            if sh.semantic == 12:  # tape may lie under a label or a crossing strip
+                own |= np.isin(h.instance, [x.instance_id for x in s.shapes if x.parent_id == sh.parent_id])
+            assert own.all(), (seed, sh.name)
+            n_bag_labels += sh.kind == "mesh"
+    assert n_bag_labels >= 3
