@@ -24,31 +24,52 @@ def film_mlp(in_dim: int, dim: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(in_dim, dim), nn.GELU(), nn.Linear(dim, dim))
 
 
+def _adaptive_pool(x: torch.Tensor, g: int) -> torch.Tensor:
+    """adaptive_avg_pool2d of (P, 1, s, s) maps to g x g. Identity when g == s; the maps are pooled as the
+    channels of one image, which is the same arithmetic but far faster on CPU than P images of 1 channel."""
+    if x.shape[-1] == g and x.shape[-2] == g:
+        return x
+    p = x.shape[0]
+    return F.adaptive_avg_pool2d(x.reshape(1, p, x.shape[-2], x.shape[-1]), g).reshape(p, 1, g, g)
+
+
+def _box3(x: torch.Tensor) -> torch.Tensor:
+    """3x3 box sum with zero padding, (P, 1, g, g), by shifted slices (cheap for many tiny maps)."""
+    h, w = x.shape[-2:]
+    p = F.pad(x, (1, 1, 1, 1))
+    rows = p[..., 0:h, :] + p[..., 1:h + 1, :] + p[..., 2:h + 2, :]
+    return rows[..., 0:w] + rows[..., 1:w + 1] + rows[..., 2:w + 2]
+
+
 @torch.no_grad()
 def fill_within_patches(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """Nearest-value fill of empty cells inside each (g x g) map, (P, 1, g, g), never across maps.
 
     Repeated 3x3 dilation: each newly reached empty cell takes the mean of its already-valid 3x3
-    neighbours; stops when every cell is filled or nothing grows. A map without any valid cell stays
+    neighbours; stops when nothing grows (every reachable cell filled). A map without any valid cell stays
     as it is (0 after masked pooling). This is the release's `efficient_nearest_fill`."""
-    out = values.clone()
-    v = valid.clone()
-    # Only maps that have both valid and empty cells can change.
-    todo = (v.flatten(1).any(1) & ~v.flatten(1).all(1)).nonzero().squeeze(1)
+    vf = valid.flatten(1)
+    partial = vf.any(1) & ~vf.all(1)
+    flat = values.flatten(1)
+    inf = torch.tensor(float("inf"), dtype=values.dtype, device=values.device)
+    hi = torch.where(vf, flat, -inf).amax(1)
+    lo = torch.where(vf, flat, inf).amin(1)
+    # Fast path, same result: if all valid cells of a map hold one value (e.g. a single sparse point in the
+    # patch), every filled cell is a mean of copies of it, so the whole map takes that value.
+    const = partial & (hi == lo)
+    out = torch.where((const[:, None, None, None] & ~valid), hi.view(-1, 1, 1, 1), values)
+    todo = (partial & ~const).nonzero().squeeze(1)
     if todo.numel() == 0:
         return out
-    d, m = out[todo], v[todo]
-    kernel = torch.ones(1, 1, 3, 3, dtype=d.dtype, device=d.device)
-    for _ in range(d.shape[-1] * 2):  # at most ~2g dilations reach every cell of a g x g map
-        s = F.conv2d(d * m, kernel, padding=1)
-        c = F.conv2d(m.to(d.dtype), kernel, padding=1)
-        new = ~m & (c > 0)
+    d, m = out[todo], valid[todo]
+    for _ in range(values.shape[-1]):  # g - 1 dilations reach every cell of a g x g map
+        mf = m.to(d.dtype)
+        s, c = _box3(d * mf), _box3(mf)
+        new = ~m & (c > 0.5)
         if not bool(new.any()):
             break
         d = torch.where(new, s / c.clamp(min=1), d)
         m = m | new
-        if bool(m.all()):
-            break
     out[todo] = d
     return out
 
@@ -77,11 +98,14 @@ class DepthPatchEmbed(nn.Module):
         xp, mp = patches(x), patches(valid.to(x.dtype))
         emb = 0
         pooled_mask = mp
+        xm = xp * mp
         for g, conv in zip(GRIDS, self.depth_heatmap_encoder):
-            pooled_mask = F.adaptive_avg_pool2d(mp, g)
-            pooled = F.adaptive_avg_pool2d(xp * mp, g) / (pooled_mask + POOL_EPS)
+            pooled_mask, pooled_sum = _adaptive_pool(mp, g), _adaptive_pool(xm, g)
+            pooled = pooled_sum / (pooled_mask + POOL_EPS)
             pooled = fill_within_patches(pooled, pooled_mask > 0)
-            emb = emb + conv(torch.cat([pooled, pooled_mask], dim=1))
+            # kernel = stride = g on a g x g input is one dot product per patch: run it as a matmul.
+            inp = torch.cat([pooled, pooled_mask], dim=1).flatten(1)
+            emb = emb + F.linear(inp, conv.weight.flatten(1), conv.bias)
         tokens = emb.reshape(b, gh * gw, -1)
         patch_valid = (pooled_mask.flatten(1) > 0).any(1).reshape(b, gh * gw, 1)
         return tokens, patch_valid
