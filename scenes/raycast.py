@@ -19,8 +19,17 @@ miss the analytic surface by a sliver; those keep the triangle hit.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
-from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+try:  # Embree through embreex (pinned in requirements.txt)
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+except ImportError:  # pragma: no cover - only without embreex
+    from trimesh.ray.ray_triangle import RayMeshIntersector
+
+    warnings.warn("embreex is not installed: scenes.raycast falls back to trimesh's pure-numpy ray caster "
+                  "(same results, 10-100x slower)", RuntimeWarning, stacklevel=1)
 
 from scenes.frame import Frame, RayHits, pixel_rays
 from scenes.mesh import CYLINDER_SECTIONS, SPHERE_SUBDIVISIONS, scene_to_trimesh

@@ -239,3 +239,61 @@ def test_textures_evaluate_as_documented():
     assert np.allclose(rgb, [[1.0, 0.5, 0.25], [0, 0, 0]])
     img = bake_texture(m, 1.0, 0.5, pixels_per_metre=10)
     assert img.shape == (5, 10, 3) and img.dtype == np.float32
+
+
+def test_lights_point_into_the_scene():
+    for seed in range(8):
+        w = scenes.generate("warehouse_black", seed, **SMALL)
+        cam_z = w.cameras[0].T_world_cam[2, 3]
+        areas = [x for x in w.lights if x.kind == "area"]
+        assert 2 <= len(areas) <= 4
+        for a in areas:  # LED panels above the camera, emitting (+z of the pose) downward
+            assert a.pose[2, 2] < -0.999 and a.pose[2, 3] > cam_z and min(a.radiance) > 0
+        room = scenes.generate("indoor_room", seed, **SMALL)
+        W, D, H = room.params["derived"]["room"]
+        centre = np.array([W / 2, D / 2, H / 2])
+        for a in (x for x in room.lights if x.kind == "area"):
+            to_centre = centre - a.pose[:3, 3]
+            assert a.pose[:3, 2] @ to_centre > 0  # ceiling lamps and the window sky face into the room
+            assert np.isclose(np.linalg.det(a.pose[:3, :3]), 1.0)
+        st = scenes.generate("street", seed, **small("street"))
+        sun = [x for x in st.lights if x.kind == "directional"]
+        assert len(sun) == 1 and sun[0].pose[2, 2] < -np.sin(np.deg2rad(14.9))  # travels downward
+        assert np.isclose(np.linalg.det(sun[0].pose[:3, :3]), 1.0)
+
+
+def _separation(a, b) -> float:
+    """Signed separation of two yawed footprint rectangles (m): > 0 gap (largest separating-axis
+    gap), < 0 penetration (smallest overlap over the four axes)."""
+    def corners(sh):
+        sx, sy = (sh.size[0], sh.size[1]) if sh.kind == "box" else tuple(np.ptp(sh.vertices[:, :2], axis=0))
+        loc = np.array([[-sx, -sy], [sx, -sy], [sx, sy], [-sx, sy]]) / 2
+        return loc @ sh.pose[:2, :2].T + sh.pose[:2, 3]
+
+    ca, cb = corners(a), corners(b)
+    best_gap, best_overlap = -np.inf, np.inf
+    for c in (ca, cb):
+        for k in range(2):
+            axis = c[(k + 1)] - c[k]
+            axis = np.array([-axis[1], axis[0]]) / np.linalg.norm(axis)
+            pa, pb = ca @ axis, cb @ axis
+            gap = max(pb.min() - pa.max(), pa.min() - pb.max())
+            best_gap = max(best_gap, gap)
+            best_overlap = min(best_overlap, -gap)
+    return best_gap if best_gap > 0 else -best_overlap
+
+
+def test_packages_touch_but_do_not_interpenetrate():
+    touching = total = 0
+    for seed in range(10):
+        s = scenes.generate("warehouse_black", seed, **SMALL)
+        pk = [sh for sh in s.shapes if sh.semantic in (9, 10)]
+        bottom = {sh.instance_id: sh.pose[2, 3] - (sh.size[2] / 2 if sh.kind == "box" else 0.0) for sh in pk}
+        for a in pk:
+            seps = [_separation(a, b) for b in pk if b is not a and abs(bottom[a.instance_id] - bottom[b.instance_id])
+                    < 1e-6]
+            if seps:
+                total += 1
+                touching += min(seps) < 0.006
+                assert min(seps) > -0.004, (seed, a.name, min(seps))  # same-level neighbours never overlap
+    assert total > 20 and touching / total > 0.5
