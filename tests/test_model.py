@@ -288,3 +288,12 @@ def test_encoders_listed():
         Any2Full("vitg")
     with pytest.raises(ValueError, match="mode"):
         Any2Full("vitt", mode="other")
+
+
+def test_autocast_keeps_the_alignment_in_float32():
+    torch.manual_seed(0)
+    m = Any2Full("vitt", input_size=SIZE)
+    rgb, depth = sparse_batch(b=1)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = m(rgb, depth, generator=torch.Generator().manual_seed(0))
+    assert out["pred"].dtype == torch.float32 and torch.isfinite(out["pred"]).all()

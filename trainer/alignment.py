@@ -88,9 +88,14 @@ def disparity_to_metric(disp: torch.Tensor, min_depth: float, max_depth: float) 
 def align_to_metric(rel_disparity: torch.Tensor, sparse_depth: torch.Tensor, min_depth: float = 1e-6,
                     max_depth: float = 1e3, solver: str = "fixed", generator: torch.Generator | None = None
                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Relative disparity (B, 1, H, W) + sparse metric depth on the same grid -> (metric depth, s, b)."""
-    target = depth_to_disparity(sparse_depth)
-    points = target > POINT_EPS
-    s, b, used = fit_scale_shift(rel_disparity, target, points, solver=solver, generator=generator)
-    disp = s.view(-1, 1, 1, 1) * used + b.view(-1, 1, 1, 1)
-    return disparity_to_metric(disp, min_depth, max_depth), s, b
+    """Relative disparity (B, 1, H, W) + sparse metric depth on the same grid -> (metric depth, s, b).
+
+    Always computed in float32 or better, outside any autocast region (a bf16 solve would keep ~3 digits of
+    the scale)."""
+    rel = rel_disparity.float() if rel_disparity.dtype in (torch.float16, torch.bfloat16) else rel_disparity
+    with torch.autocast(device_type=rel.device.type, enabled=False):
+        target = depth_to_disparity(sparse_depth.to(rel.dtype))
+        points = target > POINT_EPS
+        s, b, used = fit_scale_shift(rel, target, points, solver=solver, generator=generator)
+        disp = s.view(-1, 1, 1, 1) * used + b.view(-1, 1, 1, 1)
+        return disparity_to_metric(disp, min_depth, max_depth), s, b
