@@ -188,13 +188,42 @@ def mitsuba_frames(repeat: int) -> list[tuple[str, object]]:
     return out
 
 
+def contact_sheet(path: str) -> None:
+    """RGB, ground truth and every preset's raw depth on the `warehouse_black` and `street`
+    generators (TrimeshRayCaster frames: the RGB is albedo shading, not a render)."""
+    import scenes
+    from datagen import viz
+    from scenes.raycast import TrimeshRayCaster
+
+    rows = []
+    for scene, names in (("warehouse_black", ["tof_ds77c", "mixed_ds77c", "tof_kinect_nfov", "holes", "range_20_80",
+                                              "sfm_orb", "random_500"]),
+                         ("street", ["lidar_hdl64", "lidar_hdl64_16", "lidar_hdl64_4", "lidar_hdl32", "lidar_vlp16"])):
+        f = TrimeshRayCaster(scenes.generate(scene, seed=0)).frame(0)
+        raws = {n: sensors.get(n)(f, np.random.default_rng(0)).depth for n in names}
+        lo, hi = viz.depth_range(f.depth)
+        tiles = [viz.label_tile(f.rgb, f"{scene}: albedo shading"),
+                 viz.label_tile(viz.with_scale_bar(viz.colorize_depth(f.depth, lo, hi), lo, hi), "ground truth")]
+        for n, d in raws.items():
+            tiles.append(viz.label_tile(viz.with_scale_bar(viz.colorize_depth(d, lo, hi), lo, hi),
+                                        f"{n} ({(d > 0).mean():.1%})"))
+        per_row = 3 if scene == "street" else 4
+        rows += [tiles[i:i + per_row] for i in range(0, len(tiles), per_row)]
+    viz.write_png(path, viz.grid(rows))
+    print(f"contact sheet written to {path}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=10)
     ap.add_argument("--no-mitsuba", action="store_true", help="skip the rows that need the renderer")
+    ap.add_argument("--sheet", metavar="PNG", help="only write a contact sheet of every preset and exit")
     args = ap.parse_args(argv)
     if args.repeat < 1:
         ap.error("--repeat must be >= 1")
+    if args.sheet:
+        contact_sheet(args.sheet)
+        return 0
     bench_analytic(args.repeat)
     bench_lidar_analytic(args.repeat)
     frames = []

@@ -6,11 +6,14 @@ Physical model (per ToF pixel, ranges R in metres from the ToF optical centre):
    HELIOS++ / Carlsson et al. 2000; sensors.md 1.4 and 7):
        A = exposure * rho_NIR * max(cos theta, 0) * cos(alpha)^n / R^2
    theta = incidence angle between the surface normal and the ray, alpha = off-axis angle of the
-   pixel (emitter profile x lens vignetting, cos^4 by default), rho_NIR = the material's diffuse
+   pixel (residual emitter profile x lens vignetting), rho_NIR = the material's diffuse
    reflectance at the sensor wavelength (`Frame.nir_reflectance`, never the RGB albedo).
    A is dimensionless, normalised so that A = 1 for rho = 1 at normal incidence on the axis at
    R = 1 m with exposure 1; thresholds below are in the same unit. `exposure` scales the
-   integration time / emitter power.
+   integration time / emitter power. Flood illuminators of ToF cameras are shaped to flatten the
+   field on a plane and partly offset the lens's cos^4 vignetting, so the residual falloff is mild
+   (n = 1 for the DS77C preset); a black surface still fades first toward the periphery (Azure
+   Kinect SDK #1570).
 2. Mixed ("flying") pixels at depth discontinuities: a pixel straddling an edge integrates both
    surfaces; its phasor is the coverage-weighted sum of the two returns, which for small phase
    differences gives an amplitude-weighted mean range (sensors.md 7.4):
@@ -82,8 +85,8 @@ class ToFParams:
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     use_rig: bool = True
     exposure: float = 1.0
-    falloff_exponent: float = 4.0
-    amplitude_min: float = 0.03
+    falloff_exponent: float = 1.0
+    amplitude_min: float = 0.02
     amplitude_max: float = 8.0
     amplitude_noise_rel: float = 0.05
     sigma0_m: float = 0.002

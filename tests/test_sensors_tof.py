@@ -69,7 +69,7 @@ def test_range_noise_follows_the_amplitude_law(dist, rho):
     x = (np.arange(f.width) + 0.5 - f.K[0, 2]) / f.K[0, 0]
     y = (np.arange(f.height) + 0.5 - f.K[1, 2]) / f.K[1, 1]
     norm = np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1)
-    A = rho * (1 / norm) ** 5 / (f.depth * norm) ** 2  # cos(theta) = cos(alpha) on this plane
+    A = rho * (1 / norm) ** (p.falloff_exponent + 1) / (f.depth * norm) ** 2  # cos(theta) = cos(alpha) here
     sigma = p.sigma0_m * p.amplitude_ref / A
     r = (raw.depth - f.depth) * norm / sigma
     assert np.all(raw.depth > 0)
@@ -135,10 +135,10 @@ def test_edge_filter_removes_large_jumps():
 
 
 def test_saturation_and_range_limits():
-    near = _plane_frame(0.2, 0.9)
+    near = _plane_frame(0.3, 0.9)
     d = sensors.get("tof_ds77c")(near, np.random.default_rng(0)).depth
-    assert (d[40:80, 60:100] == 0).all()  # saturated on axis: A = 0.9 / 0.2^2 = 22.5 > 8
-    assert (d[:5, :5] > 0).all()  # the corners, 30 deg off axis, fall below saturation (cos^5 falloff)
+    assert (d[40:80, 60:100] == 0).all()  # saturated on axis: A = 0.9 / 0.3^2 = 10 > 8
+    assert (d[:3, :3] > 0).all()  # the corners, 35 deg off axis: A = 10 cos^3 = 5.5 < 8
     far = _plane_frame(6.0, 0.9)
     strong = sensors.get("tof_ds77c", exposure=100.0, amplitude_max=1e6)
     assert (strong(far, np.random.default_rng(0)).depth == 0).all()  # beyond range_max_m = 5

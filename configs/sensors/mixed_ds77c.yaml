@@ -9,8 +9,8 @@ params:
   grid_scale: 0.4472135955
   offset_m: [0.05, 0.0, 0.0]
   exposure: 1.0
-  falloff_exponent: 4.0
-  amplitude_min: 0.03
+  falloff_exponent: 1.0
+  amplitude_min: 0.02
   amplitude_max: 8.0
   amplitude_noise_rel: 0.05
   sigma0_m: 0.002

@@ -3,9 +3,12 @@ description: >
   12.8 ms exposure: Microsoft hardware specification), on its own native grid with a ~32 mm
   baseline to camera 0 (order of the depth-to-colour extrinsics; unverified), so its returns are
   cast and reprojected with a z-buffer. The narrow FOV concentrates the emitter (more signal per
-  pixel than WFOV, SDK #620): exposure 1.5. Edge pixels with jumps > 0.8 m are invalidated
+  pixel than WFOV, SDK #620): exposure 1.5 with amplitude_min 0.03 (rho 0.045 needed at 1.5 m); a
+  stronger cos^2 periphery falloff (black bricks drop out toward the edge, SDK #1570). Edge pixels with jumps > 0.8 m are invalidated
   (BlenderProc's Kinect-Azure rule; SDK #1156), smaller jumps stay as mixed pixels. Random noise
   sigma 1.5 mm at A=0.3 (<= 17 mm at the threshold, Toelgyessy et al. 2021).
+  Returns are point-splatted into camera 0: where the ToF's pixels are coarser than camera 0's
+  the lattice leaves 1-pixel gaps (the Azure SDK's depth-to-colour transform would interpolate).
 model: tof
 params:
   grid: native
@@ -15,7 +18,7 @@ params:
   vfov_deg: 65.0
   offset_m: [0.032, 0.0, 0.0]
   exposure: 1.5
-  falloff_exponent: 4.0
+  falloff_exponent: 2.0
   amplitude_min: 0.03
   amplitude_max: 8.0
   amplitude_noise_rel: 0.05
