@@ -137,9 +137,11 @@ MATERIALS: dict[str, MaterialSpec] = {
     "colored_poly_mailer": _spec([(0.60, 0.05, 0.25), (0.05, 0.20, 0.55), (0.65, 0.45, 0.03), (0.05, 0.35, 0.12)],
                                  (0.8, 1.1), (0.4, 0.75), (0.3, 0.5),
                                  note="dyed mailers; most organic dyes are NIR-transparent -> bright"),
+    # print (barcode, text) as stripes of 3-8 mm period: near the 3-5 mm pixel footprint of a
+    # 640x480 camera at 1.2-2.5 m, so it is resolved or averages to light grey rather than aliasing
     "white_label": _spec([(0.80, 0.80, 0.78)], (0.95, 1.05), (0.8, 0.9), (0.4, 0.7), texture="stripes",
-                         texture_scale=(0.0015, 0.004), texture_contrast=(0.9, 0.95),
-                         note="thermal label paper with a barcode (stripes)"),
+                         texture_scale=(0.003, 0.008), texture_contrast=(0.4, 0.7),
+                         note="thermal label paper with print / barcode (stripes)"),
     "packing_tape": _spec([(0.35, 0.19, 0.07), (0.45, 0.28, 0.12)], (0.85, 1.1), (0.4, 0.6), (0.1, 0.25),
                           note="brown BOPP tape, glossy"),
     "white_tape": _spec([(0.75, 0.75, 0.73)], (0.9, 1.05), (0.7, 0.85), (0.15, 0.3), note="printed white tape"),
