@@ -323,9 +323,15 @@ def camera_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     T = np.asarray(camera.T_world_cam, np.float64)
     check_camera(camera)
     d_cam = pixel_rays(K, camera.width, camera.height).reshape(-1, 3)
-    d = d_cam @ T[:3, :3].T
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = rotate_rows(d_cam, T[:3, :3])
+    d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
     return T[:3, 3].copy(), d
+
+
+def rotate_rows(v: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Rows of v (N, 3) multiplied by the 3x3 matrix R (R @ v_i), element-wise: a BLAS matmul with an
+    inner dimension of 3 is slower and its worker threads compete with Dr.Jit's."""
+    return v[:, 0:1] * R[:, 0] + v[:, 1:2] * R[:, 1] + v[:, 2:3] * R[:, 2]
 
 
 def check_camera(camera: Camera) -> None:

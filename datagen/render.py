@@ -31,7 +31,7 @@ import warnings
 
 import numpy as np
 
-from datagen.mitsuba_scene import ScenePool, camera_rays, check_camera, perspective_sensor_dict
+from datagen.mitsuba_scene import ScenePool, camera_rays, check_camera, perspective_sensor_dict, rotate_rows
 from datagen.raycaster import MitsubaRayCaster, intersect
 from scenes.frame import Frame
 from scenes.scene import Scene
@@ -155,13 +155,13 @@ class Renderer:
         T = np.asarray(cam.T_world_cam, np.float64)
         R = T[:3, :3]
         forward = R[:, 2]
-        z = g["range"] * (dirs @ forward)
+        z = g["range"] * (dirs[:, 0] * forward[0] + dirs[:, 1] * forward[1] + dirs[:, 2] * forward[2])
         far = g["hit"] & (z > cam.far)
         hit = g["hit"] & ~far
         H, W = int(cam.height), int(cam.width)
         depth = np.where(hit, z, 0.0).astype(np.float32).reshape(H, W)
         n_world = np.where(hit[:, None], g["normal"], 0.0)
-        normal = (n_world @ R).astype(np.float32).reshape(H, W, 3)  # world -> camera: R^T n (row form n R)
+        normal = rotate_rows(n_world, R.T).astype(np.float32).reshape(H, W, 3)  # world -> camera: R^T n
         instance = np.where(hit, g["instance"], 0).astype(np.int32).reshape(H, W)
         semantic = np.where(hit, g["semantic"], 0).astype(np.int32).reshape(H, W)
         nir = np.where(hit, g["nir"], 0.0).astype(np.float32).reshape(H, W)
