@@ -91,6 +91,11 @@ def max_shapes(cfg: dict) -> dict[str, int]:
             "mesh_vertices": 0, "mesh_faces": 0}
 
 
+def _up_to(rng, lo: float, hi: float) -> float:
+    """Uniform in [min(lo, hi), hi]: `lo` is the preferred minimum, `hi` the room available (one draw)."""
+    return float(rng.uniform(min(lo, hi), hi))
+
+
 class _Floorplan:
     """Axis-aligned footprints (x0, y0, x1, y1) already taken, for rejection sampling."""
 
@@ -126,6 +131,8 @@ def _against_wall(plan: _Floorplan, lx: float, ly: float, rng, tries: int = 20):
     random wall; None if it does not fit."""
     for _ in range(tries):
         wall = int(rng.integers(4))
+        if lx > (plan.W if wall % 2 == 0 else plan.D) - 0.1:
+            continue  # does not fit along this wall
         if wall == 0:  # y = 0 wall, piece faces +y
             cx, cy, q = rng.uniform(lx / 2, plan.W - lx / 2), ly / 2 + 0.03, 0
         elif wall == 1:  # x = W wall, faces -x
@@ -158,23 +165,23 @@ def _item(b: SceneBuilder, rng, plan: _Floorplan, x, y, z, space: tuple[float, f
         return
     plan.items_left -= 1
     kind = ITEM_KINDS[int(rng.integers(len(ITEM_KINDS)))]
-    lx, ly, lz = space
+    lx, ly, lz = (max(v, 0.02) for v in space)
     if kind == "book":
-        h = rng.uniform(0.15, min(0.3, lz))
+        h = _up_to(rng, 0.15, min(0.3, lz))
         t = rng.uniform(0.02, 0.05)
         b.box((x, y, z + h / 2), (t, min(ly, rng.uniform(0.12, 0.22)), h), sample_material("book_paper", rng),
               "small_object", R=_R(q), name="book", parent=parent)
     elif kind == "jar":
-        r = rng.uniform(0.03, min(0.07, lx / 2, ly / 2))
-        h = rng.uniform(0.06, min(0.25, lz))
+        r = _up_to(rng, 0.03, min(0.07, lx / 2, ly / 2))
+        h = _up_to(rng, 0.06, min(0.25, lz))
         mat = sample_material("ceramic" if rng.random() < 0.5 else "plastic", rng)
         b.cylinder((x, y, z + h / 2), r, h, mat, "small_object", name="jar", parent=parent)
     elif kind == "ball":
-        r = rng.uniform(0.03, min(0.1, lx / 2, ly / 2, lz / 2))
+        r = _up_to(rng, 0.03, min(0.1, lx / 2, ly / 2, lz / 2))
         b.sphere((x, y, z + r), r, sample_material("plastic", rng), "small_object", name="ball", parent=parent)
     else:
-        sx, sy = rng.uniform(0.06, min(0.3, lx)), rng.uniform(0.06, min(0.25, ly))
-        h = rng.uniform(0.04, min(0.25, lz))
+        sx, sy = _up_to(rng, 0.06, min(0.3, lx)), _up_to(rng, 0.06, min(0.25, ly))
+        h = _up_to(rng, 0.04, min(0.25, lz))
         mat = sample_material("brown_cardboard" if rng.random() < 0.5 else "white_laminate", rng)
         b.box((x, y, z + h / 2), (sx, sy, h), mat, "small_object", R=_R(q), name="storage_box", parent=parent)
 

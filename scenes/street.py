@@ -213,7 +213,8 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     for _ in range(int(rng.integers(cfg["oncoming_cars"][0], cfg["oncoming_cars"][1] + 1))):
         if not caps.take("cars"):
             break
-        _car(b, rng, rng.uniform(12.0, min(90.0, x_end - 10)), lane / 2 + rng.normal(0, 0.2),
+        x_hi = min(90.0, x_end - 10.0)
+        _car(b, rng, rng.uniform(min(12.0, x_hi), x_hi), lane / 2 + rng.normal(0, 0.2),
              np.pi + rng.normal(0, 0.04))
 
     # street lights / sign poles and trees on the sidewalks

@@ -297,3 +297,18 @@ def test_packages_touch_but_do_not_interpenetrate():
                 touching += min(seps) < 0.006
                 assert min(seps) > -0.004, (seed, a.name, min(seps))  # same-level neighbours never overlap
     assert total > 20 and touching / total > 0.5
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("indoor_room", {"room": {"width": [2.0, 2.0], "depth": [2.0, 2.0], "height": [2.0, 2.0]}}),
+    ("indoor_room", {"furniture": {"tables": [2, 2], "chairs_per_table": [6, 6], "shelves": [3, 3],
+                                   "shelf_levels": [5, 5], "items_per_level": [8, 8], "sofas": [1, 1]}}),
+    ("street", {"street": {"length": [20.0, 20.0], "building_width": [3.0, 3.0]}, "oncoming_cars": [3, 3]}),
+    ("warehouse_black", {"packages": {"count": [30, 30]}, "support": {"weights": {"conveyor": 0.0, "pallet": 0.0}}}),
+    ("warehouse_black", {"max_packages": 4, "packages": {"count": [4, 4], "stack_probability": 1.0}}),
+])
+def test_extreme_valid_configs_generate_within_bounds(name, overrides):
+    for seed in range(15):
+        s = scenes.generate(name, seed, width=16, height=12, **overrides)
+        for kind in SHAPE_KINDS:
+            assert sum(sh.kind == kind for sh in s.shapes) <= s.max_shapes[kind]
