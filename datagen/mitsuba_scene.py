@@ -3,10 +3,18 @@
 Why a pool: Dr.Jit compiles one LLVM kernel per scene *structure* (which shapes, BSDFs and emitters
 exist, and their registry ids). Loading a fresh scene whose object count differs from the last one
 recompiles every frame (0.5-0.7 s, shared/reference/mitsuba.md sec. 10.2). So a `LoadedScene` is
-built once per `StructureKey` (a fixed number of shape *slots* of each kind, plus the light layout),
+built for a `StructureKey` (a number of shape *slots* of each kind and emitters of each light kind),
 and each new `Scene` is written into it with `mi.traverse` parameter updates, which do not recompile.
-Unused slots are parked: a tiny triangle / sphere 10 km below the origin, and their registry ids
+Unused slots are parked: a 1 mm triangle / sphere 10 km below the origin, and their registry ids
 map to "no object" in the id tables, so no query ever reports them.
+
+Capacities are tight on purpose. Dr.Jit dispatches BSDF/shape calls over every live instance, so
+pool size costs time on every frame (measured at 640x480, spp 4: 0.32 s CPU with 32 slots, 0.63 s
+with 256, 1.8 s with 1024, and 2x slower with a second idle copy of the scene alive). Hence
+`_bucket` (next power of two >= n + 1, at least 8), one live structure per `ScenePool` by default,
+and reuse while a scene fits and the pool is at most twice its own bucket (hysteresis, so counts
+that wander around a power of two do not rebuild every frame). A frame rendered into a larger
+pool is bit-identical to one rendered into a tight pool (tests/test_render.py).
 
 Slots (one BSDF and one texture each):
 - "mesh": boxes (24 vertices, flat faces), rectangles (2 triangles) and triangle meshes, all as
@@ -24,9 +32,9 @@ surface into the bitmap (Mitsuba's uv parametrization).
 Lights: area -> an emitting `rectangle` (emits along its +z); point; constant -> `constant` env;
 directional -> `directional` along the pose's +z. Emitters are pooled per kind as well; unused ones
 are black with sampling weight 0, so they take no emitter samples (verified: identical image to a
-scene without them). Area-light panels are
-flagged "pass-through" for the G-buffer: primary geometry queries look through them (they are not
-part of `Scene.shapes`, so no ground-truth consumer knows them).
+scene without them). Area-light panels are flagged "pass-through" for the G-buffer: geometry
+queries look through them (they are not part of `Scene.shapes`, so no ground-truth consumer knows
+them).
 
 Registry ids (JIT variants) or shape ids (scalar) map to slots, and slots to the current scene's
 instance id, semantic class and NIR reflectance (`id_tables`), as the reference recommends

@@ -2,8 +2,8 @@
 
 Per frame (shared/reference/mitsuba.md is the source of every number and pitfall cited here):
 
-1. Scene: written into a pooled, already compiled Mitsuba scene of the same structure through
-   `mi.traverse` (no per-frame LLVM recompile, sec. 10.2), see `datagen.mitsuba_scene`.
+1. Scene: written into a pooled, already compiled Mitsuba scene that it fits, through `mi.traverse`
+   (no per-frame LLVM recompile, sec. 10.2; see `datagen.mitsuba_scene` for the pool policy).
 2. G-buffer: our own rays through the exact pixel centres, d = R K^-1 [c + 0.5, r + 0.5, 1], from
    the camera centre (`datagen.raycaster.intersect`). Planar depth z = range * dot(d, forward) in
    float64: no near-clip offset (sec. 3) and no reconstruction-filter blur (sec. 4.1). Instance,
@@ -184,7 +184,6 @@ class Renderer:
         rgb = linear_to_srgb8(lin * exposure)
         self.last_timings = {"scene_build": t1 - t0, "gbuffer": t2 - t1, "path_trace": t3 - t2, "denoise": t4 - t3,
                              "total": time.perf_counter() - t0, "structure_built": built}
-        self.last_linear_rgb = lin
         return Frame(rgb=rgb, depth=depth, normal=normal, instance=instance, semantic=semantic, nir_reflectance=nir,
                      K=np.array(cam.K, np.float64), T_world_cam=T.copy(), raycaster=MitsubaRayCaster(loaded, scene),
                      rig={k: np.array(v, np.float64) for k, v in scene.rig.items()}, scene_name=scene.name)

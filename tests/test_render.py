@@ -302,3 +302,32 @@ def test_render_frame_is_lazy_export():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "datagen.render"
+
+
+def test_drjit_cache_dir_set_when_home_is_unset(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k not in ("HOME", "DRJIT_CACHE_DIR")}
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1])
+    code = "import os, datagen; print(os.environ.get('DRJIT_CACHE_DIR', ''))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env,
+                         cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() and os.path.isdir(out.stdout.strip())
+
+
+def test_missing_llvm_falls_back_to_scalar_with_warning(monkeypatch):
+    import mitsuba as mi
+
+    from datagen import render
+
+    monkeypatch.setattr(render, "_llvm_works", lambda: "simulated: libLLVM not found")
+    try:
+        with pytest.warns(RuntimeWarning, match="scalar_rgb"):
+            assert render.select_variant(None) == "scalar_rgb"
+        assert mi.variant() == "scalar_rgb"
+    finally:
+        mi.set_variant("llvm_ad_rgb")
