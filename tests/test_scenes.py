@@ -312,3 +312,26 @@ def test_extreme_valid_configs_generate_within_bounds(name, overrides):
         s = scenes.generate(name, seed, width=16, height=12, **overrides)
         for kind in SHAPE_KINDS:
             assert sum(sh.kind == kind for sh in s.shapes) <= s.max_shapes[kind]
+
+
+def test_scene_json_identical_across_processes():
+    """No hash-order or global-state dependence: fresh interpreters with different hash seeds agree."""
+    import hashlib
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import hashlib, scenes; print(';'.join(hashlib.sha256(scenes.generate(n, 42, width=32, height=24)"
+            ".to_json().encode()).hexdigest() for n in scenes.names()))")
+    repo = str(Path(__file__).resolve().parents[1])
+    outs = []
+    for hs in ("1", "12345"):
+        env = {**os.environ, "PYTHONHASHSEED": hs, "PYTHONPATH": repo}
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=repo,
+                           timeout=120)
+        assert r.returncode == 0, r.stderr
+        outs.append(r.stdout.strip())
+    here = ";".join(hashlib.sha256(scenes.generate(n, 42, width=32, height=24).to_json().encode()).hexdigest()
+                    for n in scenes.names())
+    assert outs[0] == outs[1] == here
