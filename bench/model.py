@@ -3,8 +3,9 @@
 A 480x640 RGB + sparse depth input is resized by the model rule to 518x700 (37x50 = 1,850 tokens); both
 models run the whole call (resize in, network, resize out; Any2Full also the sparse embedding, SAPE and
 least-squares alignment). Repeats are interleaved (DA, A2F, DA, A2F, ...) so machine-load drift hits both,
-and the median is reported. Weights are random (no download possible); latency does not depend on values,
-except the in-patch fill, so two depth patterns are timed: sparse random points and a dense map with holes.
+and the median and best (least disturbed) wall times and the median process CPU time are reported.
+Weights are random (no download possible); latency does not depend on values, except the in-patch fill,
+so two depth patterns are timed: sparse random points and a dense map with holes.
 Also printed: FLOPs of one forward of each (torch.utils.flop_counter) and the parameter counts.
 
   python bench/model.py [--encoder vits] [--repeats 5] [--threads 2] [--height 480 --width 640]
@@ -81,26 +82,31 @@ def main() -> int:
             depth = depth.to(dev)
             gen = torch.Generator(device=dev).manual_seed(0)
             bare(rgb), a2f(rgb, depth, generator=gen)  # warm-up (allocator, kernels)
-            t_bare, t_a2f = [], []
+            t_bare, t_a2f, c_bare, c_a2f = [], [], [], []
             for _ in range(args.repeats):
                 sync()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 bare(rgb)
                 sync()
-                t1 = time.perf_counter()
+                t1, c1 = time.perf_counter(), time.process_time()
                 a2f(rgb, depth, generator=gen)
                 sync()
-                t2 = time.perf_counter()
+                t2, c2 = time.perf_counter(), time.process_time()
                 t_bare.append(t1 - t0)
                 t_a2f.append(t2 - t1)
-            rows.append((name, statistics.median(t_bare), statistics.median(t_a2f)))
+                c_bare.append(c1 - c0)
+                c_a2f.append(c2 - c1)
+            rows.append((name, t_bare, t_a2f, c_bare, c_a2f))
         f_bare = flops(lambda: bare(rgb))
         f_a2f = flops(lambda: a2f(rgb, depth_patterns(h, w)["500 random points"].to(dev), generator=gen))
 
-    print(f"{'depth input':20} {'DA-v2 [ms]':>11} {'Any2Full [ms]':>14} {'ratio':>7} {'target':>7}")
-    for name, tb, ta in rows:
-        print(f"{name:20} {tb * 1e3:>11.1f} {ta * 1e3:>14.1f} {ta / tb:>7.3f} {'<=1.10':>7}")
-    print(f"{'FLOPs (one forward)':20} {f_bare / 1e9:>10.1f}G {f_a2f / 1e9:>13.1f}G {f_a2f / f_bare:>7.3f}")
+    med, best = statistics.median, min
+    print(f"{'depth input':18} {'statistic':13} {'DA-v2 [ms]':>11} {'Any2Full [ms]':>14} {'ratio':>7} {'target':>7}")
+    for name, tb, ta, cb, ca in rows:
+        for label, xb, xa in (("wall median", med(tb), med(ta)), ("wall best", best(tb), best(ta)),
+                              ("CPU median", med(cb), med(ca))):
+            print(f"{name:18} {label:13} {xb * 1e3:>11.1f} {xa * 1e3:>14.1f} {xa / xb:>7.3f} {'<=1.10':>7}")
+    print(f"{'FLOPs, one forward':32} {f_bare / 1e9:>10.1f}G {f_a2f / 1e9:>13.1f}G {f_a2f / f_bare:>7.3f}")
     print()
     print(parameter_table())
     return 0

@@ -98,6 +98,9 @@ def test_resize_rule_examples():
     assert any2full_size(352, 1216) == (518, 1792)
     assert any2full_size(518, 518) == (518, 518)
     assert any2full_size(54, 80, input_size=126) == (126, 196)  # float ceil would give 140 here
+    from trainer.preprocess import dav2_size
+
+    assert dav2_size(480, 640) == (518, 686)  # DA-v2's own rule rounds instead of ceiling
     for h, w in [(100, 333), (1080, 1920), (37, 29)]:
         oh, ow = any2full_size(h, w, 196)
         assert oh % 14 == 0 and ow % 14 == 0 and min(oh, ow) == 196
