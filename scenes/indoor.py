@@ -68,13 +68,11 @@ def validate(cfg: dict, scene: str) -> None:
         raise C.SceneConfigError(f"{scene}: config key 'furniture.shelf_levels' needs at least 1 level")
     C.check_value(cfg, "furniture.rug_probability", 0.0, 1.0, scene)
     C.check_value(cfg, "furniture.max_items", 0, 10_000, scene)
-    li = cfg["lights"]
     C.check_range(cfg, "lights.ceiling_lamps", 0, 8, scene)
     C.check_range(cfg, "lights.lamp_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.window_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.floor_lamp_intensity", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.ambient", 0.0, 100.0, scene)
-    del li
 
 
 def max_shapes(cfg: dict) -> dict[str, int]:

@@ -6,7 +6,8 @@ whose tops are curved: no). A new package at yaw `theta`:
 
 1. tries random positions; a position is valid at level `L` = max height under its footprint if
    the footprint stays inside the region and either L == 0 (on the support) or the package stacks:
-   at least `min_support` of its footprint cells are within 5 mm of L and all those are stackable;
+   at least `min_support` of its footprint cells are within 5 mm of L, all those are stackable,
+   the cell under its centre is supported (so it cannot tip) and its top stays below `max_top`;
 2. a ground-level package then slides one cell at a time toward the centroid of what is already
    there until the next step would collide (or leave the region), so neighbours end up touching
    (gap below one cell).
