@@ -16,6 +16,7 @@ columns of one run with each other, not with other runs.
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import shutil
 import sys
@@ -29,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="warehouse_black")
-    ap.add_argument("--n", type=int, default=6)
+    ap.add_argument("--n", type=int, default=6, help="frames per measurement (>= 3)")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--skip-cli", action="store_true", help="skip the 1- vs 2-worker datagen render runs")
@@ -92,15 +93,30 @@ def main() -> int:
         pipe_s = time.perf_counter() - t0
         rss_self = psutil.Process().memory_info().rss
 
-        cli = {}
+        cli, steady = {}, {}
         if not args.skip_cli:
+            from datagen.engine_local import render_samples
+
             for workers in (1, 2):
-                out = tmp / f"cli{workers}"
+                # the local engine + shard writer, as `datagen render` runs them (spawned workers)
                 t0 = time.perf_counter()
-                render(RenderRequest(scene=args.scene, n=args.n, out=str(out), config=cfg, workers=workers,
-                                     threads=max(1, cores // workers), shard_size=args.n, progress=False),
-                       out_stream=open("/dev/null", "w"))
+                w = ShardWriter(tmp / f"pool{workers}.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
+                arrivals = []
+                for row in render_samples(spec, list(range(args.n)), workers=workers,
+                                          threads=max(1, cores // workers)):
+                    w.add(row)
+                    arrivals.append(time.perf_counter())
+                w.commit()
                 cli[workers] = time.perf_counter() - t0
+                # steady state: after every worker delivered its first frame (start-up + kernel compile)
+                k = min(workers, args.n - 1)
+                steady[workers] = (args.n - k) / max(arrivals[-1] - arrivals[k - 1], 1e-9)
+            out = tmp / "cli"
+            t0 = time.perf_counter()
+            with open(os.devnull, "w") as devnull:
+                render(RenderRequest(scene=args.scene, n=args.n, out=str(out), config=cfg, workers=1,
+                                     threads=cores, shard_size=args.n, progress=False), out_stream=devnull)
+            cli["cli"] = time.perf_counter() - t0
         peak_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         peak_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     finally:
@@ -122,10 +138,14 @@ def main() -> int:
     for name, s in stages.items():
         print(f"{'    ' + name:<56} {s / n:>7.3f} s ({100 * s / render_s:>5.1f} %)")
     if cli:
-        print(f"{'datagen render 1 worker x ' + str(cores) + ' threads (incl. start-up)':<56} {n / cli[1]:>9.3f} f/s")
         c2 = max(1, cores // 2)
-        print(f"{'datagen render 2 workers x ' + str(c2) + ' threads (incl. start-up)':<56} {n / cli[2]:>9.3f} f/s")
-        print(f"{'2-worker / 1-worker throughput':<56} {cli[1] / cli[2]:>12.3f}")
+        print(f"{'local engine 1 worker x ' + str(cores) + ' threads, incl. start-up':<56} {n / cli[1]:>9.3f} f/s")
+        print(f"{'local engine 1 worker x ' + str(cores) + ' threads, steady state':<56} {steady[1]:>9.3f} f/s")
+        print(f"{'local engine 2 workers x ' + str(c2) + ' threads, incl. start-up':<56} {n / cli[2]:>9.3f} f/s")
+        print(f"{'local engine 2 workers x ' + str(c2) + ' threads, steady state':<56} {steady[2]:>9.3f} f/s")
+        print(f"{'2-worker / 1-worker throughput (steady state)':<56} {steady[2] / steady[1]:>12.3f}")
+        print(f"{'steady 1-worker pipeline / bare time ratio':<56} {bare_fps / steady[1]:>12.3f}")
+        print(f"{'datagen render end to end (manifest, locks, 1 worker)':<56} {n / cli['cli']:>9.3f} f/s")
     print(f"{'RSS this process after pipeline':<56} {rss_self / 2**20:>8.0f} MiB")
     print(f"{'peak RSS this process':<56} {peak_self:>8.0f} MiB")
     if cli:

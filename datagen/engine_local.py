@@ -83,12 +83,14 @@ def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results,
 
 
 class _Worker:
-    def __init__(self, ctx, wid: int, args: tuple, results):
+    """One spawned worker process, its private task queue and the samples assigned to it."""
+
+    def __init__(self, ctx, wid: int, config: dict, results):
         self.wid = wid
         self.tasks = ctx.Queue()
         self.pending: deque[int] = deque()  # assigned, not yet answered, in assignment order
         self.retiring = False
-        self.proc = ctx.Process(target=_worker_main, args=(wid, *args[:2], self.tasks, results, *args[2:]),
+        self.proc = ctx.Process(target=_worker_main, kwargs=dict(config, wid=wid, tasks=self.tasks, results=results),
                                 daemon=True, name=f"datagen-worker-{wid}")
         self.proc.start()
 
@@ -120,7 +122,8 @@ def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: 
         st.setdefault(k, 0)
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
-    args = (spec.to_dict(), threads, max_samples, max_rss_mb, os.getpid())
+    config = {"spec_dict": spec.to_dict(), "threads": threads, "max_samples": max_samples,
+              "max_rss_mb": max_rss_mb, "parent_pid": os.getpid()}
     todo: deque[int] = deque(indices)
     attempts: dict[int, int] = {}
     done: dict[int, dict] = {}
@@ -129,7 +132,7 @@ def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: 
 
     def spawn() -> None:
         nonlocal next_wid
-        pool[next_wid] = _Worker(ctx, next_wid, args, results)
+        pool[next_wid] = _Worker(ctx, next_wid, config, results)
         next_wid += 1
         st["workers_started"] += 1
 
@@ -157,7 +160,7 @@ def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: 
             for k, idx in enumerate(reversed(lost)):
                 # only the sample it was working on (the oldest assigned) is charged an attempt
                 requeue(idx, counts=(k == len(lost) - 1), why=f"worker process died (exit code {w.proc.exitcode})")
-            if todo or not pool:
+            if todo:
                 spawn()
 
     try:
@@ -198,7 +201,7 @@ def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: 
                 w.proc.join(30.0)
                 del pool[wid]
                 st["workers_recycled"] += 1
-                if todo or not pool:
+                if todo:
                     spawn()
             reap_crashed()
     finally:

@@ -378,7 +378,7 @@ def _run_local(p: Plan, todo: list[int], locks: dict[int, ShardLock], summary: S
             writer.add(row)
             summary.samples_rendered += 1
             bar.update(1)
-            if writer._next == writer.stop:
+            if writer.is_full:
                 info = writer.commit()
                 writer = None
                 _record(p, info, summary)

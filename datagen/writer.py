@@ -154,6 +154,11 @@ class ShardWriter:
             write_statistics=_SCALAR_STATS,
         )
 
+    @property
+    def is_full(self) -> bool:
+        """All rows [start, stop) have been added (ready to commit)."""
+        return self._next == self.stop
+
     def add(self, row: dict) -> None:
         if row.get("index") != self._next:
             raise ValueError(f"{self.final_path.name}: expected sample {self._next}, got {row.get('index')}")
