@@ -110,6 +110,8 @@ def test_safetensors_round_trip_with_metadata(tmp_path):
     assert same_state(src, dst)
     rebuilt = model_from_checkpoint(path)
     assert rebuilt.mode == "fixed" and rebuilt.max_depth == 80.0 and rebuilt.input_size == SIZE
+    assert rebuilt.parameter_counts() == src.parameter_counts() and same_state(src, rebuilt)
+    assert all(p.device.type == "cpu" for p in rebuilt.parameters())
     rgb, depth = inputs()
     assert torch.equal(src(rgb, depth)["pred"], rebuilt(rgb, depth)["pred"])
 

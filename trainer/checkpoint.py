@@ -186,7 +186,12 @@ def model_from_checkpoint(path, encoder: str | None = None, mode: str | None = N
         if k in meta:
             cfg[k] = cast(meta[k])
     cfg.update(kwargs)
-    model = Any2Full(found, **cfg)
+    # Built on the meta device (no random init of hundreds of millions of weights), then the file's
+    # tensors are assigned in; float32 like a freshly built model.
+    with torch.device("meta"):
+        model = Any2Full(found, **cfg)
     _compare(path, model.state_dict(), sd, "Any2Full model")
-    _load(model, sd, list(model.state_dict()))
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in sd.items()},
+                          strict=True, assign=True)
+    model.freeze_backbone()
     return model
