@@ -48,20 +48,21 @@ class HeightmapPacker:
     def _mask(self, sx: float, sy: float, theta: float, dilate: float) -> np.ndarray:
         """Boolean footprint mask on a (2ri+1) x (2rj+1) cell window centred on the footprint's centre
         cell, cropped to the footprint (the mask is point-symmetric, so the crop stays centred)."""
-        r = int(np.ceil((0.5 * np.hypot(sx, sy) + dilate) / self.cell)) + 1
-        off = np.arange(-r, r + 1) * self.cell
-        gx, gy = np.meshgrid(off, off, indexing="ij")
         c, s = np.cos(theta), np.sin(theta)
-        lx = c * gx + s * gy
-        ly = -s * gx + c * gy
-        m = (np.abs(lx) <= sx / 2 + dilate) & (np.abs(ly) <= sy / 2 + dilate)
+        ex, ey = sx / 2 + dilate, sy / 2 + dilate
+        # half extents of the rotated rectangle's bounding box, in cells (+1 for safety)
+        ri = int(np.ceil((abs(c) * ex + abs(s) * ey) / self.cell)) + 1
+        rj = int(np.ceil((abs(s) * ex + abs(c) * ey) / self.cell)) + 1
+        gx = (np.arange(-ri, ri + 1) * self.cell)[:, None]
+        gy = (np.arange(-rj, rj + 1) * self.cell)[None, :]
+        m = (np.abs(c * gx + s * gy) <= ex) & (np.abs(-s * gx + c * gy) <= ey)
         rows, cols = np.nonzero(m.any(axis=1))[0], np.nonzero(m.any(axis=0))[0]
         if not len(rows):
-            m[r, r] = True
-            rows = cols = np.array([r])
-        ri = max(r - rows[0], rows[-1] - r)
-        rj = max(r - cols[0], cols[-1] - r)
-        return m[r - ri: r + ri + 1, r - rj: r + rj + 1]
+            m[ri, rj] = True
+            rows, cols = np.array([ri]), np.array([rj])
+        ci = max(ri - rows[0], rows[-1] - ri)
+        cj = max(rj - cols[0], cols[-1] - rj)
+        return m[ri - ci: ri + ci + 1, rj - cj: rj + cj + 1]
 
     def _window(self, i: int, j: int, m: np.ndarray):
         """Grid slices under a mask centred on cell (i, j); None if the mask leaves the region."""
@@ -84,18 +85,23 @@ class HeightmapPacker:
         hx, hy = m.shape[0] // 2, m.shape[1] // 2
         if 2 * hx + 1 > self.nx or 2 * hy + 1 > self.ny:
             return None
-        for _ in range(tries):
-            i = int(rng.integers(hx, self.nx - hx))
-            j = int(rng.integers(hy, self.ny - hy))
-            si, sj = self._window(i, j, m)
-            sub = m
-            hs = self.height[si, sj][sub]
-            level = float(hs.max())
+        # all candidates drawn at once, then taken in order: the first valid one wins
+        ci = rng.integers(hx, self.nx - hx, size=tries)
+        cj = rng.integers(hy, self.ny - hy, size=tries)
+        view = np.lib.stride_tricks.sliding_window_view(self.height, m.shape)
+        chunk = 8  # candidates evaluated together (a window copy each; big footprints are big copies)
+        for k in range(tries):
+            if k % chunk == 0:
+                windows = view[ci[k:k + chunk] - hx, cj[k:k + chunk] - hy]
+                levels = (windows * m).max(axis=(1, 2))  # heights are >= 0, so masking by product is exact
+            i, j, level = int(ci[k]), int(cj[k]), float(levels[k % chunk])
             if level > 0.0:
                 if not allow_stack or level + height > max_top:
                     continue
+                si, sj = self._window(i, j, m)
+                hs = windows[k % chunk][m]
                 top = hs >= level - 0.005
-                if top.mean() < self.min_support or not self.stackable[si, sj][sub][top].all():
+                if top.mean() < self.min_support or not self.stackable[si, sj][m][top].all():
                     continue
                 # the centre cell must be supported, so the package does not tip over an edge
                 if self.height[i, j] < level - 0.005:
@@ -111,7 +117,7 @@ class HeightmapPacker:
         w = self._window(i, j, m)
         if w is None:
             return False
-        return not (self.height[w][m] > 0.0).any()
+        return not (self.height[w] * m).any()
 
     def _slide(self, i: int, j: int, m: np.ndarray) -> tuple[int, int]:
         if not self._centres:
