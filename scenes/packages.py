@@ -49,10 +49,10 @@ def box_dims(size_class: str, rng: np.random.Generator) -> tuple[float, float, f
 
 
 def bag_dims(size_class: str, rng: np.random.Generator) -> tuple[float, float, float]:
-    """(length, width, peak thickness) of a poly bag. Bags are flat: a "large" bag is a stuffed
-    mailer whose thickness reaches the class's smallest edge."""
+    """(length, width, peak thickness) of a poly bag. Bags are flat: thickness is the smallest edge,
+    capped at 18 cm (a well-stuffed mailer); generators only make small and medium bags."""
     lo, hi = SMALLEST_EDGE[size_class]
-    t = rng.uniform(max(lo, 0.02), min(hi, 0.35))
+    t = rng.uniform(max(lo, 0.02), max(min(hi, 0.18), max(lo, 0.02)))
     big = LARGEST_EDGE[size_class]
     ab = rng.uniform(max(t * 1.5, 0.15), big, size=2)
     return float(max(ab)), float(min(ab)), float(t)

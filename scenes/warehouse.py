@@ -238,7 +238,9 @@ def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, p
     for _ in range(n):
         # fixed draw order per package, whatever happens to it
         size_class = _choice(mix_w, rng)
-        is_bag = rng.random() < p["bag_fraction"]
+        # poly mailers are flat: a bag whose smallest edge exceeds 30 cm would be a sack, so large
+        # parcels are always boxes (the bag draw is still made, keeping the draw order fixed)
+        is_bag = rng.random() < p["bag_fraction"] and size_class != "large"
         black = rng.random() < p["black_fraction"]
         stack = rng.random() < p["stack_probability"]
         if support == "conveyor":

@@ -26,7 +26,7 @@ support:
 packages:
   count: [3, 30]              # drawn per scene; packages that do not fit are skipped
   black_fraction: 0.5         # share of black / dark packages (black cardboard, black wrap, black mailers)
-  bag_fraction: 0.35          # share of deformed poly bags (the rest are boxes)
+  bag_fraction: 0.35          # share of deformed poly bags among small/medium parcels (large ones are boxes)
   class_weights: {small: 0.35, medium: 0.5, large: 0.15}   # smallest edge <10 cm / 10-30 cm / >30 cm
   label_probability: 0.85
   tape_probability: 0.8
