@@ -102,7 +102,8 @@ class Renderer:
     """Renders `Scene`s to `Frame`s; reuse one per worker process (it keeps compiled scenes).
 
     variant: "llvm_ad_rgb" (default when available), "scalar_rgb" (fallback), or "cuda_ad_rgb".
-    threads: Dr.Jit worker threads (`dr.set_thread_count`, process-wide; default: all cores).
+    threads: Dr.Jit worker threads (`dr.set_thread_count`, process-wide) and OIDN worker threads
+        (per Renderer); default: all cores.
     After each `render`, `last_timings` holds seconds per stage: scene_build (pool lookup and
     parameter update, incl. a first-time load), gbuffer, path_trace, denoise, total, and
     `structure_built` (True when a new Mitsuba scene had to be loaded and compiled).
@@ -118,7 +119,11 @@ class Renderer:
             if int(threads) < 1:
                 raise ValueError(f"Renderer threads must be >= 1, got {threads!r}")
             dr.set_thread_count(int(threads))
+        if denoise_quality not in ("fast", "balanced", "high"):
+            raise ValueError(f"denoise_quality must be fast, balanced or high, got {denoise_quality!r}")
         self.denoise_quality = denoise_quality
+        self.threads = None if threads is None else int(threads)
+        self._denoiser = None  # created on first use (OIDN start-up costs ~1 s)
         self.pool = ScenePool(self.variant, max_structures=max_structures)
         mi.set_variant(self.variant)
         self._sampler = mi.load_dict({"type": "independent"})
@@ -173,10 +178,12 @@ class Renderer:
             lin = self._path_trace_scalar(loaded, cam, int(spp), int(seed))
         t3 = time.perf_counter()
         if denoise:
-            from datagen.denoise import denoise as oidn
+            if self._denoiser is None:
+                from datagen.denoise import Denoiser
 
+                self._denoiser = Denoiser(threads=self.threads)  # same thread budget as Dr.Jit
             albedo = np.where(hit[:, None], g["albedo"], 0.0).reshape(H, W, 3)
-            lin = oidn(lin, albedo, n_world.reshape(H, W, 3), quality=self.denoise_quality)
+            lin = self._denoiser(lin, albedo, n_world.reshape(H, W, 3), quality=self.denoise_quality)
         t4 = time.perf_counter()
         exposure = float(scene.params.get("exposure", 1.0)) if isinstance(scene.params, dict) else 1.0
         if not (math.isfinite(exposure) and exposure > 0):

@@ -331,3 +331,22 @@ def test_missing_llvm_falls_back_to_scalar_with_warning(monkeypatch):
         assert mi.variant() == "scalar_rgb"
     finally:
         mi.set_variant("llvm_ad_rgb")
+
+
+def test_denoiser_removes_noise_and_matches_pyoidn():
+    import pyoidn
+
+    from datagen.denoise import Denoiser
+
+    rng = np.random.default_rng(0)
+    clean = np.full((60, 80, 3), 0.4, np.float32)
+    clean[:, 40:] = 0.1  # an edge the guides explain
+    noisy = (clean * rng.gamma(2.0, 0.5, clean.shape)).astype(np.float32)  # mean-preserving noise
+    albedo = np.where(clean > 0.2, 0.8, 0.2).astype(np.float32)
+    normal = np.broadcast_to(np.array([0, 0, 1], np.float32), clean.shape).copy()
+    out = Denoiser(threads=1)(noisy, albedo, normal, quality="fast")
+    assert np.abs(out - clean).mean() < 0.3 * np.abs(noisy - clean).mean()
+    ref = pyoidn.denoise(noisy, albedo, normal, hdr=True, clean_aux=True, quality="fast")
+    np.testing.assert_allclose(out, ref, atol=1e-6)
+    with pytest.raises(ValueError, match="quality"):
+        Denoiser()(noisy, quality="best")
