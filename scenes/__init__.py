@@ -38,13 +38,12 @@ def _generator(kind: str, scene: str):
 
 def generate(name: str, seed: int, **overrides) -> Scene:
     """Scene `name` for `seed` with config `overrides` (see module docstring)."""
+    import numpy as np
+
     from scenes.config import resolve_config
 
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        import numpy as np
-
-        if not (isinstance(seed, np.integer) and seed >= 0):
-            raise SceneConfigError(f"{name}: seed must be a non-negative int, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise SceneConfigError(f"{name}: seed must be a non-negative int, got {seed!r}")
     cfg = resolve_config(name, overrides)
     return _generator(cfg["generator"], name).generate(name, int(seed), cfg)
 
