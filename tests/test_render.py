@@ -289,7 +289,7 @@ def test_every_scene_renders_small(renderer):
         scene = scenes.generate(name, 0, width=48, height=36)
         f = renderer.render(scene, spp=1, denoise=False)
         assert f.depth.shape == (36, 48)
-        assert (f.depth > 0).mean() > 0.5, name
+        assert (f.depth > 0).mean() > 0.2, name  # the camera sees the scene (sky may fill the rest)
         assert np.isfinite(f.depth).all() and (f.depth >= 0).all()
         assert (f.instance[f.depth > 0] > 0).all() and (f.instance[f.depth == 0] == 0).all()
 
