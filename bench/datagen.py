@@ -60,11 +60,7 @@ def main() -> int:
     # warm-up: compile kernels once (every worker pays this once per process, not per frame)
     maker.renderer.render(scenes_[0], camera=0, spp=spec.spp, denoise=spec.denoise, seed=seeds[0].render)
 
-    t0 = time.perf_counter()
-    for sc, sd in zip(scenes_, seeds):
-        maker.renderer.render(sc, camera=0, spp=spec.spp, denoise=spec.denoise, seed=sd.render)
-    bare_s = time.perf_counter() - t0
-
+    bare_s = 0.0
     from datagen.sample import build_row
 
     stages: dict[str, float] = {}
@@ -77,20 +73,37 @@ def main() -> int:
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-datagen-"))
     try:
-        t0 = time.perf_counter()
+        pipe_s = 0.0
         w = ShardWriter(tmp / "part-00000.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
-        for i in range(args.n):  # exactly SampleMaker.make + the shard writer, stage by stage
+        # Bare and pipeline runs of frame i are interleaved so both see the same machine load; the
+        # pipeline is exactly SampleMaker.make + the shard writer, timed stage by stage.
+        def bare(i):
+            t = time.perf_counter()
+            maker.renderer.render(scenes_[i], camera=0, spp=spec.spp, denoise=spec.denoise, seed=seeds[i].render)
+            return time.perf_counter() - t
+
+        def pipeline(i):
+            t = time.perf_counter()
             sd = seeds[i]
-            sc = timed("scene generation", lambda i=i: maker.scene(i))
-            fr = timed("render (Mitsuba + G-buffer + OIDN)", lambda sc=sc, sd=sd: maker.renderer.render(
+            sc = timed("scene generation", lambda: maker.scene(i))
+            fr = timed("render (Mitsuba + G-buffer + OIDN)", lambda: maker.renderer.render(
                 sc, camera=0, spp=spec.spp, denoise=spec.denoise, seed=sd.render))
-            raws = {name: timed(f"sensor {name}", lambda s=s, fr=fr, sd=sd, name=name: s(fr, sd.sensor_rng(name)))
+            raws = {name: timed(f"sensor {name}", lambda s=s, name=name: s(fr, sd.sensor_rng(name)))
                     for name, s in maker.sensors.items()}
-            row = timed("row encoding (PNG, bytes, JSON)",
-                        lambda i=i, sc=sc, fr=fr, raws=raws: build_row(spec, i, sc, fr, raws, maker.sensors_json))
-            timed("Parquet write (zstd, fsync, sha256)", lambda row=row: w.add(row))
+            row = timed("row encoding (PNG, bytes, JSON)", lambda: build_row(spec, i, sc, fr, raws, maker.sensors_json))
+            timed("Parquet write (zstd, fsync, sha256)", lambda: w.add(row))
+            return time.perf_counter() - t
+
+        for i in range(args.n):  # alternate which goes first, so caches and load favour neither
+            if i % 2 == 0:
+                bare_s += bare(i)
+                pipe_s += pipeline(i)
+            else:
+                pipe_s += pipeline(i)
+                bare_s += bare(i)
+        t0 = time.perf_counter()
         info = timed("Parquet write (zstd, fsync, sha256)", w.commit)
-        pipe_s = time.perf_counter() - t0
+        pipe_s += time.perf_counter() - t0
         rss_self = psutil.Process().memory_info().rss
 
         cli, steady = {}, {}
@@ -101,16 +114,16 @@ def main() -> int:
                 # the local engine + shard writer, as `datagen render` runs them (spawned workers)
                 t0 = time.perf_counter()
                 w = ShardWriter(tmp / f"pool{workers}.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
-                arrivals = []
+                st: dict = {}
                 for row in render_samples(spec, list(range(args.n)), workers=workers,
-                                          threads=max(1, cores // workers)):
+                                          threads=max(1, cores // workers), stats=st):
                     w.add(row)
-                    arrivals.append(time.perf_counter())
                 w.commit()
                 cli[workers] = time.perf_counter() - t0
                 # steady state: after every worker delivered its first frame (start-up + kernel compile)
+                done_at = sorted(st["completed_at"])
                 k = min(workers, args.n - 1)
-                steady[workers] = (args.n - k) / max(arrivals[-1] - arrivals[k - 1], 1e-9)
+                steady[workers] = (args.n - k) / max(done_at[-1] - done_at[k - 1], 1e-9)
             out = tmp / "cli"
             t0 = time.perf_counter()
             with open(os.devnull, "w") as devnull:
@@ -129,7 +142,7 @@ def main() -> int:
     print(f"{'measure':<56} {'value':>12}")
     print("-" * 69)
     print(f"{'bare render_frame (warm, ' + str(cores) + ' threads)':<56} {bare_fps:>9.3f} f/s")
-    print(f"{'pipeline in-process (gen+render+sensors+write)':<56} {pipe_fps:>9.3f} f/s")
+    print(f"{'pipeline in one process (gen+render+sensors+encode+write)':<56} {pipe_fps:>9.3f} f/s")
     print(f"{'pipeline / bare time ratio (target <= 1.10)':<56} {bare_fps / pipe_fps:>12.3f}")
     print(f"{'overhead over bare render':<56} {100 * (bare_fps / pipe_fps - 1):>11.1f} %")
     print(f"{'bytes per sample (zstd Parquet)':<56} {info.bytes / n / 1024:>8.0f} KiB")

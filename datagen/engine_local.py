@@ -17,6 +17,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
+import time
 import traceback
 from collections import deque
 from collections.abc import Iterator
@@ -114,7 +115,8 @@ def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: 
                    stats: dict | None = None) -> Iterator[dict]:
     """Yield the rows of `indices` in that order, rendered by `workers` spawned processes.
 
-    stats (optional dict) receives counters: retries, workers_started, workers_recycled, crashes."""
+    stats (optional dict) receives counters: retries, workers_started, workers_recycled, crashes, and
+    completed_at (time.perf_counter() of each sample's arrival, in arrival order)."""
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
     st = stats if stats is not None else {}
@@ -189,6 +191,7 @@ def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: 
                 if kind == "ok":
                     attempts.pop(index, None)
                     done[index] = payload
+                    st.setdefault("completed_at", []).append(time.perf_counter())
                 else:
                     last = payload.strip().splitlines()[-1] if payload.strip() else "error"
                     st.setdefault("tracebacks", {})[index] = payload
