@@ -6,7 +6,8 @@ least-squares alignment). Repeats are interleaved (DA, A2F, DA, A2F, ...) so mac
 and the median and best (least disturbed) wall times and the median process CPU time are reported.
 Weights are random (no download possible); latency does not depend on values, except the in-patch fill,
 so two depth patterns are timed: sparse random points and a dense map with holes.
-Also printed: FLOPs of one forward of each (torch.utils.flop_counter) and the parameter counts.
+Also printed: FLOPs of one forward of each (torch.utils.flop_counter), FLOP ratios for ViT-S/B/L (meta
+device) and the parameter counts.
 
   python bench/model.py [--encoder vits] [--repeats 5] [--threads 2] [--height 480 --width 640]
 Target (DESIGN.md): Any2Full <= 1.10x DA-v2; the paper reports 1.02x for ViT-L.
@@ -49,6 +50,28 @@ def flops(fn) -> float:
     with sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter:
         fn()
     return counter.get_total_flops()
+
+
+def encoder_flops(encoder: str, mh: int, mw: int) -> tuple[float, float]:
+    """FLOPs of DA-v2 and of the SAPE parts at an (mh, mw) model grid, counted on the meta device (no memory):
+    the three prompt steps (first one unmasked: an upper bound), Local Enrichment, fusion and the patch
+    embedding matmuls (the fill and pooling are a few element-wise ops and not counted)."""
+    from trainer.sape import GRIDS, ScalePromptFusion
+
+    gh, gw = mh // 14, mw // 14
+    with torch.device("meta"):
+        m = Any2Full(encoder)
+        c = m.pretrained.embed_dim
+        n = gh * gw
+        x, t, f = torch.empty(1, 3, mh, mw), torch.empty(1, n + 1, c), torch.empty(1, n, c)
+        base = flops(lambda: m.depth_head(m.pretrained.forward_features(x), gh, gw))
+        blk = m.pretrained.blocks[m.pretrained.prompt_layers[0]]
+        sape = len(m.pretrained.prompt_layers) * flops(lambda: blk.prompt_step(t, t, None))
+        sape += flops(lambda: m.pretrained.prompt_depth_embedding.enrich(t, t))
+        sape += flops(lambda: ScalePromptFusion.apply(m.pretrained_prompt_depth_fusion,
+                                                      m.pretrained_prompt_depth_scale, [(f, None)] * 4, [f] * 3))
+        sape += sum(2 * n * c * 2 * g * g for g in GRIDS)
+    return base, sape
 
 
 def main() -> int:
@@ -107,6 +130,12 @@ def main() -> int:
                               ("CPU median", med(cb), med(ca))):
             print(f"{name:18} {label:13} {xb * 1e3:>11.1f} {xa * 1e3:>14.1f} {xa / xb:>7.3f} {'<=1.10':>7}")
     print(f"{'FLOPs, one forward':32} {f_bare / 1e9:>10.1f}G {f_a2f / 1e9:>13.1f}G {f_a2f / f_bare:>7.3f}")
+    print()
+    print(f"# FLOPs at the {mh}x{mw} model grid per encoder (meta device; SAPE with the first block unmasked)")
+    print(f"{'encoder':8} {'DA-v2':>10} {'SAPE':>10} {'ratio':>7}")
+    for enc in ("vits", "vitb", "vitl"):
+        base, sape = encoder_flops(enc, mh, mw)
+        print(f"{enc:8} {base / 1e9:>9.1f}G {sape / 1e9:>9.1f}G {(base + sape) / base:>7.3f}")
     print()
     print(parameter_table())
     return 0
