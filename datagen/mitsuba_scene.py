@@ -12,8 +12,9 @@ Capacities are tight on purpose. Dr.Jit dispatches BSDF/shape calls over every l
 pool size costs time on every frame (measured at 640x480, spp 4: 0.32 s CPU with 32 slots, 0.63 s
 with 256, 1.8 s with 1024, and 2x slower with a second idle copy of the scene alive). Hence
 `_bucket` (next power of two >= n + 1, at least 8), one live structure per `ScenePool` by default,
-and reuse while a scene fits and the pool is at most twice its own bucket (hysteresis, so counts
-that wander around a power of two do not rebuild every frame). A frame rendered into a larger
+reuse while a scene fits and the pool has at most 3x (+ 16) the slots the scene would get alone,
+and growth to the union of the old and new capacities (hysteresis: over 150 generated frames this
+rebuilt 7 times for warehouse_black, 12 for indoor_room, once for street). A frame rendered into a larger
 pool is bit-identical to one rendered into a tight pool (tests/test_render.py).
 
 Slots (one BSDF and one texture each):
@@ -125,12 +126,17 @@ class StructureKey:
     def fits(self, need: StructureKey) -> bool:
         return all(a >= b for a, b in zip(self._counts(), need._counts()))
 
-    def wasteful_for(self, need: StructureKey) -> bool:
-        """True when a slot pool is more than twice the capacity `need` would get: dispatch cost grows
-        with every live shape/BSDF instance (Dr.Jit vcalls), so oversized pools slow every frame."""
-        caps = (self.n_mesh, self.n_sphere, self.n_cylinder)
-        wants = (_bucket(need.n_mesh), _bucket(need.n_sphere), _bucket(need.n_cylinder))
-        return any(c > 2 * max(w, 8) for c, w in zip(caps, wants))
+    def slots(self) -> int:
+        return self.n_mesh + self.n_sphere + self.n_cylinder
+
+    def wasteful_for(self, target: StructureKey) -> bool:
+        """True when this structure holds more than three times the shape slots (+ 16) of `target` (the
+        capacities a scene would get on its own): dispatch cost grows with every live shape/BSDF
+        instance (Dr.Jit vcalls), so oversized pools slow every frame."""
+        return self.slots() > 3 * target.slots() + 16
+
+    def union(self, other: StructureKey) -> StructureKey:
+        return StructureKey(*(max(a, b) for a, b in zip(self._counts(), other._counts())))
 
     def _counts(self) -> tuple[int, ...]:
         return (self.n_mesh, self.n_sphere, self.n_cylinder, self.n_area, self.n_point, self.n_directional,
@@ -683,6 +689,16 @@ class LoadedScene:
         P[name + ".sampling_weight"] = 0.0
 
 
+def choose_structure(current: StructureKey | None, target: StructureKey) -> StructureKey:
+    """Capacities for a new structure: the union of the current one and `target` (so scenes that
+    alternate between needing spheres and point lights, say, converge to one structure), unless that
+    union would be wasteful for `target`."""
+    if current is None:
+        return target
+    merged = current.union(target)
+    return target if merged.wasteful_for(target) else merged
+
+
 class ScenePool:
     """The loaded Mitsuba scene(s), reused while a new `Scene` fits and the pool is not oversized.
 
@@ -701,19 +717,21 @@ class ScenePool:
     def get(self, scene: Scene) -> tuple[LoadedScene, bool]:
         """The loaded scene now holding `scene` (applied); second value: True if it was built now."""
         need = StructureKey.needs(scene)
+        target = StructureKey.for_scene(scene)
         built = False
         loaded = None
         for key in reversed(self._loaded):  # most recently used first
-            if key.fits(need) and not key.wasteful_for(need):
+            if key.fits(need) and not key.wasteful_for(target):
                 loaded = self._loaded[key]
                 break
         if loaded is None:
+            new_key = choose_structure(list(self._loaded)[-1] if self._loaded else None, target)
             while len(self._loaded) >= self.max_structures:
                 self._loaded.popitem(last=False)
             import gc
 
             gc.collect()  # release the evicted Mitsuba objects before creating new registry entries
-            loaded = LoadedScene(StructureKey.for_scene(scene), self.variant)
+            loaded = LoadedScene(new_key, self.variant)
             self._loaded[loaded.key] = loaded
             built = True
         self._loaded.move_to_end(loaded.key)

@@ -350,3 +350,17 @@ def test_denoiser_removes_noise_and_matches_pyoidn():
     np.testing.assert_allclose(out, ref, atol=1e-6)
     with pytest.raises(ValueError, match="quality"):
         Denoiser()(noisy, quality="best")
+
+
+def test_structure_policy_grows_by_union_and_shrinks_only_when_oversized():
+    from datagen.mitsuba_scene import StructureKey, choose_structure
+
+    cur = StructureKey(64, 0, 16, 4, 0, 0, 1)
+    tgt = StructureKey(16, 8, 0, 2, 2, 0, 1)
+    assert choose_structure(cur, tgt) == StructureKey(64, 8, 16, 4, 2, 0, 1)
+    assert choose_structure(None, tgt) == tgt
+    assert not StructureKey(64, 0, 0, 4, 0, 0, 1).wasteful_for(StructureKey(16, 0, 0, 1, 0, 0, 1))
+    assert StructureKey(256, 0, 0, 4, 0, 0, 1).wasteful_for(StructureKey(32, 0, 0, 1, 0, 0, 1))
+    assert choose_structure(StructureKey(512, 0, 0, 1, 0, 0, 1), tgt) == tgt
+    assert StructureKey(64, 8, 16, 4, 2, 0, 1).fits(StructureKey(60, 3, 16, 3, 1, 0, 1))
+    assert not StructureKey(64, 8, 16, 4, 2, 0, 1).fits(StructureKey(10, 0, 0, 0, 3, 0, 1))
