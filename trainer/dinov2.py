@@ -39,7 +39,9 @@ ENCODERS: dict[str, dict] = {
 
 PATCH = 14
 IMG_SIZE = 518  # DINOv2 training resolution: pos_embed covers a 37x37 grid
-LN_EPS = 1e-6  # DINOv2 LayerNorm epsilon
+# DINOv2 LayerNorm epsilon. The prompt LayerNorms use it too: an assumption (the reference notes do not
+# give their epsilon); with unit-scale tokens 1e-6 vs PyTorch's default 1e-5 changes outputs by ~1e-6.
+LN_EPS = 1e-6
 
 
 def interpolate_pos_embed(pos_embed: torch.Tensor, grid_h: int, grid_w: int, offset: float = 0.1) -> torch.Tensor:
