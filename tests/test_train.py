@@ -175,8 +175,8 @@ def test_torchrun_ddp_two_ranks(data, tmp_path):
     import sys
 
     shards, hs = data
-    cfg = tiny_config(shards, hs, tmp_path / "ddp", optim={"steps": 3, "warmup_steps": 1, "grad_accum": 1}, checkpoint={"every": 2},
-                      val={"every": 0, "max_samples": 1},
+    cfg = tiny_config(shards, hs, tmp_path / "ddp", optim={"steps": 3, "warmup_steps": 1, "grad_accum": 1},
+                      checkpoint={"every": 2}, val={"every": 0, "max_samples": 1},
                       log={"every": 1, "image_every": 0, "tensorboard": False, "progress": False})
     path = tmp_path / "ddp.yaml"
     path.write_text(yaml.safe_dump(cfg))

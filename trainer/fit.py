@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -189,6 +190,11 @@ class Trainer:
                     raise ResumeError(f"{ckpts.dir}: --resume given but no checkpoint found")
                 st = read_state(resumed_from)
                 start_step, best = int(st["step"]), float(st.get("best_absrel", float("inf")))
+                if int(st.get("world", 1)) != dist.world and dist.main:
+                    # each rank's data slice depends on the world size: training continues correctly
+                    # from an exact position, but samples of the current epoch may repeat or be skipped
+                    print(f"trainer fit: warning: {resumed_from} was written with world size {st.get('world')}, "
+                          f"resuming with {dist.world}; the data order changes from here", file=sys.stderr)
             model = build_model(cfg, dist.device)
             params = model.trainable_parameters()
             opt = torch.optim.Adam(params, lr=cfg.optim.lr, betas=tuple(cfg.optim.betas),

@@ -1,5 +1,5 @@
 # A tiny SAPE on the tiny "vitt" encoder that trains in minutes on a laptop CPU.
-# Data: rendered warehouse_black shards (`datagen render --scene warehouse_black --n 400 --out out/warehouse_black`).
+# Data: rendered warehouse_black shards at 224x168 (render command in configs/train/tiny_cpu_render.yaml).
 # Held-out 10 % by sample id for validation / `trainer eval --split val`.
 out_dir: runs/tiny_cpu
 seed: 0
@@ -13,7 +13,7 @@ model:
   backbone_weights: null   # no tiny DA-v2 weights exist: random frozen backbone, the SAPE must do the work
 data:
   sources:
-    - path: out/warehouse_black/shards
+    - path: out/warehouse_black_224/shards
       kind: shards
       name: warehouse_black
       weight: 1.0
@@ -31,8 +31,8 @@ data:
 optim:
   lr: 1.0e-3
   betas: [0.9, 0.999]
-  steps: 1500
-  warmup_steps: 100
+  steps: 400           # ~15 min on 2 shared cores here (0.2 s/step on an idle machine)
+  warmup_steps: 40
   schedule: cosine
   min_lr_ratio: 0.05
   batch_size: 4
@@ -40,14 +40,14 @@ optim:
   clip_grad_norm: 1.0
 loss: {ssi: 0.5, gm: 0.5, anchor: 0.5, rssim: 0.5}
 checkpoint:
-  every: 250
+  every: 100
   keep_last: 2
 log:
   every: 10
-  image_every: 250
+  image_every: 100
   tensorboard: true
   progress: true
 val:
-  every: 250
+  every: 100
   max_samples: 16
   patterns: [paper]
