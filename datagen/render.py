@@ -148,6 +148,11 @@ class Renderer:
             raise ValueError(f"spp must be an integer >= 1, got {spp!r}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        exposure = scene.params.get("exposure", 1.0) if isinstance(scene.params, dict) else 1.0
+        if isinstance(exposure, bool) or not isinstance(exposure, (int, float)) or not (
+                math.isfinite(exposure) and exposure > 0):
+            raise ValueError(f"scene {scene.name!r}: params['exposure'] must be a positive number, got {exposure!r}")
+        exposure = float(exposure)
         cam = scene.cameras[int(camera)]
         check_camera(cam)
         mi.set_variant(self.variant)
@@ -185,9 +190,6 @@ class Renderer:
             albedo = np.where(hit[:, None], g["albedo"], 0.0).reshape(H, W, 3)
             lin = self._denoiser(lin, albedo, n_world.reshape(H, W, 3), quality=self.denoise_quality)
         t4 = time.perf_counter()
-        exposure = float(scene.params.get("exposure", 1.0)) if isinstance(scene.params, dict) else 1.0
-        if not (math.isfinite(exposure) and exposure > 0):
-            raise ValueError(f"scene {scene.name!r}: params['exposure'] must be a positive number, got {exposure!r}")
         rgb = linear_to_srgb8(lin * exposure)
         self.last_timings = {"scene_build": t1 - t0, "gbuffer": t2 - t1, "path_trace": t3 - t2, "denoise": t4 - t3,
                              "total": time.perf_counter() - t0, "structure_built": built}
