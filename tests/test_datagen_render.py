@@ -244,7 +244,7 @@ def test_overwrite_preview_and_export(tiny_config, tmp_path):
     assert cv2.imread(str(tmp_path / "png" / "rgb" / "000000.png")).shape == (24, 32, 3)
 
 
-def test_worker_recycling_and_retry_keep_rows_identical(dataset_a):
+def test_worker_recycling_crash_and_retry_keep_rows_identical(dataset_a):
     from datagen.engine_local import render_samples
     from datagen.sample import SampleError, SampleMaker, SampleSpec
 
@@ -257,6 +257,22 @@ def test_worker_recycling_and_retry_keep_rows_identical(dataset_a):
     for r in rows:
         got = pq.read_table(_one_row_shard(r, dataset_a)).to_pylist()[0]
         assert got == ref[r["index"]]
+
+    # a worker killed mid-run (SIGKILL, as the OOM killer would) is replaced and its samples redone
+    import psutil
+
+    stats = {}
+    rows = []
+    for r in render_samples(spec, [0, 1, 2, 3, 4, 5], workers=1, threads=1, stats=stats):
+        rows.append(r)
+        if len(rows) == 1:
+            workers = [c for c in psutil.Process().children() if "spawn_main" in " ".join(c.cmdline())]
+            assert len(workers) == 1
+            workers[0].kill()
+    assert stats["crashes"] == 1 and stats["workers_started"] == 2
+    assert [r["index"] for r in rows] == list(range(6))
+    for r in rows[1:3]:
+        assert pq.read_table(_one_row_shard(r, dataset_a)).to_pylist()[0] == ref[r["index"]]
 
     maker = SampleMaker(spec)
     real = maker.renderer
