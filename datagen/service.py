@@ -104,25 +104,24 @@ class RenderRequest:
 
 @dataclass
 class Plan:
+    """A checked render request: resolved defaults, the dataset identity and this run's shards."""
+
     req: RenderRequest
     spec: SampleSpec
     out: Path
-    dataset: dict
+    dataset: dict  # identity recorded in (and compared with) the manifest
+    n: int
     total_shards: int
     shard_size: int
     row_group_size: int
-    mine: list[int]
+    mine: list[int]  # shard ids of this slice (j % num_shards == shard_index)
     workers: int
     threads: int
-    existing: dict | None
     defaults: dict
 
     def shard_range(self, j: int) -> tuple[int, int]:
-        return j * self.shard_size, min((j + 1) * self.shard_size, self.spec_n)
-
-    @property
-    def spec_n(self) -> int:
-        return int(self.dataset["n"])
+        """Samples [start, stop) of shard j."""
+        return j * self.shard_size, min((j + 1) * self.shard_size, self.n)
 
     @property
     def shards_dir(self) -> Path:
@@ -236,8 +235,7 @@ def plan(req: RenderRequest) -> Plan:
             if have:
                 raise DatagenError(f"--out {out}: already holds {len(have)} shard(s) of this dataset "
                                    f"(e.g. {have[0]}); pass --resume to keep them or --overwrite to start over")
-    return Plan(req, spec, out, dataset, total, shard_size, rgs, mine, workers, threads,
-                None if req.overwrite else existing, defaults)
+    return Plan(req, spec, out, dataset, n, total, shard_size, rgs, mine, workers, threads, defaults)
 
 
 def _foreign_content(out: Path) -> bool:
