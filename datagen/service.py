@@ -219,11 +219,11 @@ def plan(req: RenderRequest) -> Plan:
         if not req.overwrite:
             raise DatagenError(f"{e}; pass --overwrite to replace it") from None
         existing = None
-    if existing is None and out.is_dir() and any(out.iterdir()) and not req.overwrite:
-        raise DatagenError(f"--out {out}: directory is not empty and holds no datagen manifest; "
-                           "choose an empty directory or pass --overwrite")
-    if existing is None and out.is_dir() and req.overwrite and _foreign_content(out):
-        raise DatagenError(f"--out {out}: holds files that are not a datagen dataset; refusing to overwrite them")
+    # A directory holding only datagen artefacts but no manifest yet is a dataset being created by a
+    # concurrent run (e.g. another Slurm array task); anything else is somebody's data: never touch it.
+    if existing is None and out.is_dir() and _foreign_content(out):
+        raise DatagenError(f"--out {out}: directory holds files that are not a datagen dataset; "
+                           "choose an empty or new directory")
     if existing is not None and not req.overwrite:
         if existing["dataset"] != dataset:
             diff = manifest.describe_dataset_difference(existing["dataset"], dataset)

@@ -307,3 +307,20 @@ def _one_row_shard(row: dict, like: Path) -> Path:
     w.add(row)
     w.commit()
     return path
+
+
+def test_two_concurrent_runs_never_write_the_same_shard(dataset_a, tiny_config, tmp_path):
+    out = tmp_path / "concurrent"
+    args = ["render", "--scene", SCENE, "--n", "6", "--out", str(out), "--config", str(tiny_config),
+            "--shard-size", "1", "--workers", "1", "--resume", *COMMON]
+    procs = [subprocess.Popen([sys.executable, "-m", "datagen.cli", *args], cwd=REPO, env=_env(), text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
+    outs = [p.communicate(timeout=240) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    written = []
+    for stdout, _ in outs:
+        line = next(x for x in stdout.splitlines() if x.strip().startswith("shards"))
+        written.append(int(line.split()[1]))
+    assert sum(written) == 6, outs  # every shard written exactly once, by one of the two runs
+    assert manifest.read(out)["complete"] and len(manifest.read(out)["runs"]) == 2
+    assert rows_by_index(out) == rows_by_index(dataset_a)
