@@ -175,7 +175,8 @@ def test_shard_slices_for_slurm_arrays_are_disjoint_and_complete(dataset_a, tiny
     assert manifest.read(out)["complete"] and rows_by_index(out) == rows_by_index(dataset_a)
 
 
-@pytest.mark.parametrize("case", ["unknown scene", "n <= 0", "unwritable out", "other dataset", "bad config key"])
+@pytest.mark.parametrize("case", ["unknown scene", "n <= 0", "unwritable out", "other dataset", "bad config key",
+                                  "foreign files"])
 def test_bad_arguments_give_one_clear_error_and_write_nothing(case, dataset_a, tiny_config, tmp_path):
     out = tmp_path / "out"
     args = ["render", "--scene", SCENE, "--n", "2", "--out", str(out), "--config", str(tiny_config), *COMMON]
@@ -192,6 +193,11 @@ def test_bad_arguments_give_one_clear_error_and_write_nothing(case, dataset_a, t
         bad = tmp_path / "bad.yaml"
         bad.write_text("width: 32\nno_such_key: 1\n")
         args[8], expect = str(bad), "no_such_key"
+    elif case == "foreign files":
+        out.mkdir()
+        (out / "notes.txt").write_text("not a dataset")
+        expect = "not a datagen dataset"
+        before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
     else:
         out = tmp_path / "copy"
         shutil.copytree(dataset_a, out)
@@ -205,6 +211,7 @@ def test_bad_arguments_give_one_clear_error_and_write_nothing(case, dataset_a, t
         assert not out.exists()
     else:
         assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+        assert sorted(p.name for p in out.iterdir()) == sorted({p.relative_to(out).parts[0] for p in before})
 
 
 def test_overwrite_preview_and_export(tiny_config, tmp_path):
