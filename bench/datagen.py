@@ -9,8 +9,10 @@ In one run, on the same frames (samples 0..n-1 of seed 0, the scene's default se
   datagen   `datagen render` end to end (spawned workers, including their start-up and kernel
             compilation) with 1 worker x C threads and with 2 workers x C/2 threads
 plus bytes per sample on disk and peak RSS (this process, and the largest worker).
-Target (issue 4 / DESIGN.md): pipeline overhead <= 10 %. The machine is shared, so compare the
-columns of one run with each other, not with other runs.
+Target (issue 4 / DESIGN.md): pipeline overhead <= 10 %. The stage table shows where the in-process
+overhead goes (the sensor models dominate); the default run (workers = cores) overlaps the sensors
+and the Parquet writes of one frame with the render of another. The machine is shared, so compare the
+lines of one run with each other, not with other runs.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="warehouse_black")
-    ap.add_argument("--n", type=int, default=6, help="frames per measurement (>= 3)")
+    ap.add_argument("--n", type=int, default=6, help="frames of the bare-vs-pipeline comparison (>= 3)")
+    ap.add_argument("--pool-n", type=int, default=12,
+                    help="frames of each local-engine run (its workers warm up on the first ones)")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--skip-cli", action="store_true", help="skip the 1- vs 2-worker datagen render runs")
@@ -73,6 +77,13 @@ def main() -> int:
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-datagen-"))
     try:
+        # warm-up of the writer too: pyarrow's first row groups in a process pay its allocator and codec
+        # set-up (~100 ms/row once); a long run pays that once, so it is not part of the per-frame cost
+        row0 = maker.make(0)
+        w0 = ShardWriter(tmp / "warmup.parquet", sensors, 0, args.n, args.n)
+        for i in range(args.n):
+            w0.add(dict(row0, index=i))
+        w0.commit()
         pipe_s = 0.0
         w = ShardWriter(tmp / "part-00000.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
         # Bare and pipeline runs of frame i are interleaved so both see the same machine load; the
@@ -113,22 +124,23 @@ def main() -> int:
             for workers in (1, 2):
                 # the local engine + shard writer, as `datagen render` runs them (spawned workers)
                 t0 = time.perf_counter()
-                w = ShardWriter(tmp / f"pool{workers}.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
+                pn = args.pool_n
+                w = ShardWriter(tmp / f"pool{workers}.parquet", sensors, 0, pn, int(defaults["row_group_size"]))
                 st: dict = {}
-                for row in render_samples(spec, list(range(args.n)), workers=workers,
+                for row in render_samples(spec, list(range(pn)), workers=workers,
                                           threads=max(1, cores // workers), stats=st):
                     w.add(row)
                 w.commit()
                 cli[workers] = time.perf_counter() - t0
                 # steady state: after every worker delivered its first frame (start-up + kernel compile)
                 done_at = sorted(st["completed_at"])
-                k = min(workers, args.n - 1)
-                steady[workers] = (args.n - k) / max(done_at[-1] - done_at[k - 1], 1e-9)
+                k = min(workers, pn - 1)
+                steady[workers] = (pn - k) / max(done_at[-1] - done_at[k - 1], 1e-9)
             out = tmp / "cli"
             t0 = time.perf_counter()
             with open(os.devnull, "w") as devnull:
-                render(RenderRequest(scene=args.scene, n=args.n, out=str(out), config=cfg, workers=1,
-                                     threads=cores, shard_size=args.n, progress=False), out_stream=devnull)
+                render(RenderRequest(scene=args.scene, n=args.pool_n, out=str(out), config=cfg, workers=1,
+                                     threads=cores, shard_size=args.pool_n, progress=False), out_stream=devnull)
             cli["cli"] = time.perf_counter() - t0
         peak_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         peak_child = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
@@ -152,13 +164,15 @@ def main() -> int:
         print(f"{'    ' + name:<56} {s / n:>7.3f} s ({100 * s / render_s:>5.1f} %)")
     if cli:
         c2 = max(1, cores // 2)
-        print(f"{'local engine 1 worker x ' + str(cores) + ' threads, incl. start-up':<56} {n / cli[1]:>9.3f} f/s")
+        pn = args.pool_n
+        print(f"{'local engine 1 worker x ' + str(cores) + ' threads, incl. start-up':<56} {pn / cli[1]:>9.3f} f/s")
         print(f"{'local engine 1 worker x ' + str(cores) + ' threads, steady state':<56} {steady[1]:>9.3f} f/s")
-        print(f"{'local engine 2 workers x ' + str(c2) + ' threads, incl. start-up':<56} {n / cli[2]:>9.3f} f/s")
+        print(f"{'local engine 2 workers x ' + str(c2) + ' threads, incl. start-up':<56} {pn / cli[2]:>9.3f} f/s")
         print(f"{'local engine 2 workers x ' + str(c2) + ' threads, steady state':<56} {steady[2]:>9.3f} f/s")
         print(f"{'2-worker / 1-worker throughput (steady state)':<56} {steady[2] / steady[1]:>12.3f}")
         print(f"{'steady 1-worker pipeline / bare time ratio':<56} {bare_fps / steady[1]:>12.3f}")
-        print(f"{'datagen render end to end (manifest, locks, 1 worker)':<56} {n / cli['cli']:>9.3f} f/s")
+        print(f"{'steady 2-worker pipeline / bare time ratio (default run)':<56} {bare_fps / steady[2]:>12.3f}")
+        print(f"{'datagen render end to end (manifest, locks, 1 worker)':<56} {pn / cli['cli']:>9.3f} f/s")
     print(f"{'RSS this process after pipeline':<56} {rss_self / 2**20:>8.0f} MiB")
     print(f"{'peak RSS this process':<56} {peak_self:>8.0f} MiB")
     if cli:
