@@ -1,4 +1,4 @@
-"""Shared test fixtures. `shared_dir` finds the project's shared/ folder (beside the checkout in CI and for developers)."""
+"""Shared test fixtures: `shared_dir` finds the shared/ folder beside the checkout (CI, developers)."""
 
 from __future__ import annotations
 
