@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 
-def _rate(fn, n: int) -> tuple[float, float]:
+def _rate(fn, n: int, _ds=None) -> tuple[float, float]:
     """(samples per wall-clock second, samples per CPU second of this process). With one thread the
     second is the rate of one dedicated core; it is what to read when other jobs share the machine."""
     t, c = time.perf_counter(), time.process_time()
@@ -54,8 +54,14 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
     aug = AugmentConfig()
     n = min(n, len(ds))
     order = np.random.default_rng(0).permutation(len(ds))[:n]
-    for g in order[: min(8, n)]:  # warm the page cache / row-group cache like a steady-state epoch
-        ds[int(g)]
+    for g in range(len(ds)):  # warm the OS page cache (file bytes), not the decoded row groups
+        ds[g]
+
+    # Each stage starts with an empty row-group cache, so its rate includes reading and decompressing
+    # every row group once (the steady state of a shuffled epoch), not just PNG decoding.
+    def fresh(d):
+        d._cache.clear()
+        return d
 
     def decode(i):
         ds[int(order[i])]
@@ -75,16 +81,18 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
         rng = np.random.default_rng(i)
         paper(ds[int(order[i])], rng)
 
-    rows = [("decode only", _rate(decode, n)), (f"+ augment -> {crop[0]}x{crop[1]}", _rate(augmented, n)),
-            ("+ augment + paper recipe (sensors)", _rate(with_sensor, n)),
-            ("decode + paper recipe at full res", _rate(sensor_native, n))]
+    rows = [("read + decode", _rate(decode, n, fresh(ds))),
+            (f"+ augment -> {crop[0]}x{crop[1]}", _rate(augmented, n, fresh(ds))),
+            ("+ augment + paper recipe (sensors)", _rate(with_sensor, n, fresh(ds))),
+            ("read + decode + paper recipe at full res", _rate(sensor_native, n, fresh(ds)))]
     if baked is not None:
         def with_baked(i):
             rng = np.random.default_rng(i)
             s = random_geometry(ds_b[int(order[i])], crop, aug, rng)
             baked(s, rng)
 
-        rows.append((f"+ augment + baked {baked.column}", _rate(with_baked, n)))
+        ds_b.drop_labels()  # what build.py does when only baked columns are used
+        rows.append((f"+ augment + baked {baked.column} (no label maps read)", _rate(with_baked, n, fresh(ds_b))))
     return rows
 
 
@@ -169,9 +177,9 @@ def main() -> int:
         srows, device = step_rows(shards, args.encoder, tuple(args.crop), args.batch, args.steps)
     target = 100.0
     print(f"\n## Loader throughput, one core ({src})\n")
-    print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU rate vs target 100/s | vs decode only |")
+    print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU rate vs target 100/s | vs read + decode |")
     print("|---|---:|---:|---:|---:|")
-    base = rows[0][1][1]
+    base = rows[0][1][1]  # read + decode
     for name, (wall, cpu) in rows:
         print(f"| {name} | {wall:.1f} | {cpu:.1f} | {cpu / target:.2f}x | {cpu / base:.2f} |")
     print(f"\n## Training step split: {args.encoder}, batch {args.batch}, crop {args.crop[0]}x{args.crop[1]}, "

@@ -17,6 +17,8 @@ def open_source(sc: SourceConfig, split: str, val_fraction: float, raw_inputs: l
         cols = [c for ri in raw_inputs for c in ri.columns(ds.available_raw)]
         if cols:
             ds.set_raw_columns(cols)
+        if not any(ri.needs_frame(ds.available_raw) for ri in raw_inputs):
+            ds.drop_labels()
         return ds
     for ri in raw_inputs:
         if ri.column is not None:

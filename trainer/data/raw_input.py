@@ -82,6 +82,10 @@ class RawInput:
             return [self.prefer_column]
         return []
 
+    def needs_frame(self, available: set[str] | None) -> bool:
+        """True when the spec runs a sensor model on the decoded sample (so label maps are needed)."""
+        return self._fn is not None and not self.columns(available)
+
     def __call__(self, sample: Sample, rng: np.random.Generator) -> np.ndarray:
         if self.column is not None:
             if self.column not in sample.raw:

@@ -63,10 +63,13 @@ class ShardDataset:
 
     split: "train" (rows not held out), "val" (rows held out by `is_validation`) or "all".
     raw_columns: baked sensor columns (e.g. "raw_tof_ds77c") to load; missing ones are an error.
+    labels: also read instance / semantic (needed by on-the-fly hole masks; skipping them saves
+        decompressing two HxW int32 arrays per row when only baked sensor columns are used).
     """
 
     def __init__(self, path: str | Path, split: str = "train", val_fraction: float = 0.0,
-                 raw_columns: tuple[str, ...] | list[str] = (), name: str = "", cache_row_groups: int = 8):
+                 raw_columns: tuple[str, ...] | list[str] = (), name: str = "", cache_row_groups: int = 8,
+                 labels: bool = True):
         if split not in ("train", "val", "all"):
             raise ValueError(f"split must be train, val or all, got {split!r}")
         self.path = Path(path)
@@ -91,7 +94,8 @@ class ShardDataset:
             raws = {n for n in names if n.startswith(schema.RAW_PREFIX)}
             self.available_raw = raws if self.available_raw is None else self.available_raw & raws
             if not self.columns:
-                self.columns = list(CORE_COLUMNS) + [c for c in OPTIONAL_COLUMNS if c in names] + list(self.raw_columns)
+                optional = [c for c in OPTIONAL_COLUMNS if c in names] if labels else []
+                self.columns = list(CORE_COLUMNS) + optional + list(self.raw_columns)
             ids = pf.read(columns=["sample_id"]).column("sample_id").to_pylist()
             start = 0
             for rg in range(pf.metadata.num_row_groups):
@@ -212,6 +216,11 @@ class ShardDataset:
         base = [c for c in self.columns if c not in self.raw_columns]
         self.raw_columns = columns
         self.columns = base + list(columns)
+        self._cache.clear()
+
+    def drop_labels(self) -> None:
+        """Stop reading instance / semantic (no on-the-fly sensor model needs them)."""
+        self.columns = [c for c in self.columns if c not in OPTIONAL_COLUMNS]
         self._cache.clear()
 
     def sensor_params(self) -> dict:
