@@ -478,6 +478,17 @@ class LoadedScene:
         self._tensor = mi.TensorXf
         self._used = dict.fromkeys(SLOT_KINDS, 0)
         self.jit = not variant.startswith("scalar")
+        # what was last written per Mitsuba shape, for geometric normals computed without Mitsuba's
+        # surface-interaction vcall (datagen.raycaster): mesh name -> (float32 world positions (V, 3),
+        # faces (F, 3)); `<shape>.to_world` key -> 4x4 float64 object-to-world of analytic shapes
+        self.mesh_geometry: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.to_world: dict[str, np.ndarray] = {}
+        for kind in ("sphere", "cylinder"):
+            for name in self.slot_names[kind]:
+                self.to_world[name + ".to_world"] = self._park_matrix()
+        for pair in self.cap_names:
+            for name in pair:
+                self.to_world[name + ".to_world"] = self._park_matrix()
         for name in self.slot_names["mesh"]:
             self._park_mesh(name)
         self.params.update()
@@ -500,12 +511,14 @@ class LoadedScene:
         for name in self.light_names["area"]:
             index[name] = ("light", -1)
         self.shape_slot: dict = {}
+        self.shape_name: dict = {}  # same keys -> the Mitsuba shape's id (cylinder caps have their own)
         for s in self.mi_scene.shapes():
             sid = s.id()
             if sid not in index:
                 raise RuntimeError(f"Mitsuba shape {sid!r} has no slot (renderer bug)")
             k = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) if self.jit else sid
             self.shape_slot[k] = index[sid]
+            self.shape_name[k] = sid
         self.n_slots = {k: len(v) for k, v in self.slot_names.items()}
         self._slot_offset = {"mesh": 0, "sphere": self.key.n_mesh, "cylinder": self.key.n_mesh + self.key.n_sphere}
         if self.jit:
@@ -524,10 +537,14 @@ class LoadedScene:
 
     # -- writing a scene -----------------------------------------------------------------------
     @staticmethod
+    def _park_matrix() -> np.ndarray:
+        return _rigid_scale(_translate(*PARK_POINT), PARK_SIZE, PARK_SIZE, PARK_SIZE)
+
+    @staticmethod
     def _park_transform():
         import mitsuba as mi
 
-        return mi.ScalarTransform4f(_rigid_scale(_translate(*PARK_POINT), PARK_SIZE, PARK_SIZE, PARK_SIZE))
+        return mi.ScalarTransform4f(LoadedScene._park_matrix())
 
     def _park_mesh(self, name: str) -> None:
         p = PARK_POINT + np.array([[0, 0, 0], [PARK_SIZE, 0, 0], [0, PARK_SIZE, 0]])
@@ -549,7 +566,9 @@ class LoadedScene:
             self.params.set_property(cur, value_type, value)
 
     def _set_mesh(self, name: str, m: MeshData) -> None:
-        self._set_buffer(name + ".vertex_positions", self._float(np.ascontiguousarray(m.positions, np.float32).ravel()))
+        pos32 = np.ascontiguousarray(m.positions, np.float32)
+        self.mesh_geometry[name] = (pos32, np.asarray(m.faces, np.int64))
+        self._set_buffer(name + ".vertex_positions", self._float(pos32.ravel()))
         self._set_buffer(name + ".vertex_normals", self._float(np.ascontiguousarray(m.normals, np.float32).ravel()))
         self._set_buffer(name + ".vertex_texcoords", self._float(np.ascontiguousarray(m.uv, np.float32).ravel()))
         self._set_buffer(name + ".faces", self._uint(np.ascontiguousarray(m.faces, np.uint32).ravel()))
@@ -564,7 +583,9 @@ class LoadedScene:
     def _set_transform(self, key: str, M: np.ndarray) -> None:
         import mitsuba as mi
 
-        self.params[key] = mi.Transform4f(np.asarray(M, np.float64))
+        M = np.array(M, np.float64)
+        self.params[key] = mi.Transform4f(M)
+        self.to_world[key] = M
 
     def apply(self, scene: Scene) -> None:
         """Write `scene` (shapes, materials, lights) into the slots and rebuild the id tables."""

@@ -8,8 +8,17 @@ registry id (sec. 6), the geometric normal turned to face the ray, and optionall
 reflectance (the denoiser's albedo guide). Hits on area-light panels are looked through (the panel
 is not a `Scene` shape); hits on parked pool slots count as misses.
 
-JIT variants (llvm_ad_rgb) trace all rays in one vectorized call (~0.05-0.1 s for 640x480,
-sec. 8.2); the scalar fallback loops in Python (~10-20 us per ray) and gives the same answers.
+JIT variants (llvm_ad_rgb) trace all rays in one vectorized call. Without albedo only Mitsuba's
+*preliminary* intersection runs (t, primitive index, shape pointer), and the geometric normal is
+computed here in numpy from the geometry the `LoadedScene` last wrote (mesh face normals from the
+same float32 vertices; analytic sphere / cylinder / disk normals from the object-space hit point).
+Why: the full `ray_intersect` builds the SurfaceInteraction through a Dr.Jit virtual call over every
+shape, whose cost is fixed per call and grows with the number of live shapes (measured on a
+generated street, ~1,300 Mitsuba shapes, 2 cores: 150 ms for 1,000 rays, vs 0.6 ms for the
+preliminary path). The albedo guide still needs the full interaction (uv, BSDF vcall). Both paths
+give the same hits, ranges and ids; normals agree to 1e-6 on meshes and ~1e-4 on thin analytic
+shapes, where Mitsuba's float32 hit point limits its own normal (tests/test_raycaster_fast.py).
+The scalar fallback loops in Python (~10-20 us per ray) and gives the same answers.
 """
 
 from __future__ import annotations
@@ -63,17 +72,30 @@ def intersect(loaded: LoadedScene, origins: np.ndarray, directions: np.ndarray, 
         res["albedo"] = np.zeros((n, 3), np.float32)
     if n == 0:
         return res
+    one = _intersect_jit if loaded.jit else _intersect_scalar
+    keys = ("instance", "semantic", "nir", "normal") + (("albedo",) if with_albedo else ())
+    # first pass over all rays: whole-array selects (cheaper than scattering 300k rows by index)
+    r = one(loaded, o, d, coherent, with_albedo)
+    obj = r["cls"] == CLS_OBJECT
+    res["hit"] = obj
+    res["range"] = np.where(obj, r["t"], 0.0)
+    for key in keys:
+        res[key] = np.where(obj if r[key].ndim == 1 else obj[:, None], r[key], 0).astype(res[key].dtype)
+    todo = np.flatnonzero(r["cls"] == CLS_PASS)
+    if len(todo) == 0:
+        return res
+    step = r["t"][todo] + PASS_EPS
     offset = np.zeros(n, np.float64)  # distance already travelled through light panels
-    todo = np.arange(n)
     cur_o = np.array(o, np.float64)
-    for _ in range(MAX_PASS_THROUGH + 1):
-        one = _intersect_jit if loaded.jit else _intersect_scalar
+    cur_o[todo] += d[todo] * step[:, None]
+    offset[todo] += step
+    for _ in range(MAX_PASS_THROUGH):
         r = one(loaded, cur_o[todo], d[todo], coherent, with_albedo)
         obj = r["cls"] == CLS_OBJECT
         idx = todo[obj]
         res["hit"][idx] = True
         res["range"][idx] = offset[idx] + r["t"][obj]
-        for key in ("instance", "semantic", "nir", "normal") + (("albedo",) if with_albedo else ()):
+        for key in keys:
             res[key][idx] = r[key][obj]
         again = r["cls"] == CLS_PASS
         if not again.any():
@@ -98,14 +120,136 @@ def _aligned(a: np.ndarray, alignment: int = 64) -> np.ndarray:
     return out
 
 
-def _intersect_jit(loaded, o, d, coherent, with_albedo):
+def _rays(o: np.ndarray, d: np.ndarray):
+    import mitsuba as mi
+
+    ox, oy, oz, dx, dy, dz = (_aligned(a) for a in (o[:, 0], o[:, 1], o[:, 2], d[:, 0], d[:, 1], d[:, 2]))
+    return mi.Ray3f(mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(oz)),
+                    mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
+
+
+PART_MESH, PART_SPHERE, PART_CYLINDER, PART_DISK = 0, 1, 2, 3  # how a registry id's normal is computed
+
+
+def _geometry(loaded: LoadedScene) -> dict[str, np.ndarray]:
+    """Registry-id indexed geometry of the current scene for `_intersect_jit_fast`, cached per
+    generation: per mesh face its unit geometric normal (cross(p1 - p0, p2 - p0), the winding Mitsuba's
+    mesh uses for `si.n`, from the same float32 vertices), each mesh slot's first face in that table,
+    and for analytic shapes the world-to-object affine map (A, b) and the part kind."""
+    cache = getattr(loaded, "_geom_cache", None)
+    if cache is not None and cache[0] == loaded.generation:
+        return cache[1]
+    cls = loaded.id_tables()["cls"]
+    tris, first = [], np.zeros(loaded.key.n_mesh + 1, np.int64)
+    for i, name in enumerate(loaded.slot_names["mesh"]):
+        count = 0
+        if cls[i] == CLS_OBJECT:
+            pos, faces = loaded.mesh_geometry[name]
+            tris.append(pos[faces])
+            count = len(faces)
+        first[i + 1] = first[i] + count
+    if tris:
+        tri = np.concatenate(tris).astype(np.float64)
+        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    else:
+        fn = np.zeros((1, 3))
+    flat = loaded.rid_flat
+    n_rid = len(flat)
+    part = np.zeros(n_rid, np.int8)
+    face0 = np.zeros(n_rid, np.int64)
+    A = np.zeros((n_rid, 3, 3))
+    b = np.zeros((n_rid, 3))
+    rids, mats = [], []
+    for rid, (kind, i) in loaded.shape_slot.items():
+        if kind == "mesh":
+            face0[rid] = first[i]
+        elif kind in ("sphere", "cylinder"):
+            name = loaded.shape_name[rid]
+            part[rid] = PART_SPHERE if kind == "sphere" else (
+                PART_CYLINDER if name == loaded.slot_names["cylinder"][i] else PART_DISK)
+            rids.append(rid)
+            mats.append(loaded.to_world[name + ".to_world"])
+    if rids:
+        inv = np.linalg.inv(np.stack(mats))
+        A[rids] = inv[:, :3, :3]
+        b[rids] = inv[:, :3, 3]
+    out = {"face_normal": fn, "face0": face0, "n_faces": np.diff(first), "part": part, "A": A, "b": b}
+    loaded._geom_cache = (loaded.generation, out)
+    return out
+
+
+def _normals(loaded: LoadedScene, rid: np.ndarray, prim: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Unit geometric normals (N, 3) float64 (not yet turned toward the ray) of hits on scene objects:
+    registry ids `rid`, primitive index `prim`, world hit points `p`. Meshes: the face normal.
+    Analytic shapes (object space: unit sphere, cylinder x^2 + y^2 = 1, disk in z = 0) from the
+    object-space hit point q = A p + b: local normal q, (q_x, q_y, 0) or (0, 0, 1), taken to world with
+    the inverse transpose A^T (exact for Mitsuba's scaled to_world matrices)."""
+    g = _geometry(loaded)
+    part = g["part"][rid]
+    n = np.zeros((len(rid), 3))
+    m = part == PART_MESH
+    if m.any():
+        slot = loaded.rid_flat[rid[m]]
+        # a stale prim index cannot occur (Mitsuba and the table hold the same faces); clip for safety
+        face = g["face0"][rid[m]] + np.minimum(prim[m], np.maximum(g["n_faces"][slot] - 1, 0))
+        n[m] = g["face_normal"][face]
+    a = ~m
+    if a.any():
+        ra = rid[a]
+        A = g["A"][ra]
+        q = np.einsum("nij,nj->ni", A, p[a]) + g["b"][ra]
+        pa = part[a]
+        q[pa == PART_CYLINDER, 2] = 0.0
+        q[pa == PART_DISK] = (0.0, 0.0, 1.0)
+        w = np.einsum("nji,nj->ni", A, q)  # A^T q
+        n[a] = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+    return n
+
+
+def _intersect_jit_fast(loaded, o, d, coherent):
+    """Preliminary intersection only (t, primitive, shape; no per-shape surface-interaction vcall,
+    whose fixed cost grows with the number of shapes: ~150 ms for ~1,300 Mitsuba shapes) plus
+    numpy normals from `_geometry`."""
     import drjit as dr
     import mitsuba as mi
 
     tabs = _rid_tables(loaded)
-    ox, oy, oz, dx, dy, dz = (_aligned(a) for a in (o[:, 0], o[:, 1], o[:, 2], d[:, 0], d[:, 1], d[:, 2]))
-    ray = mi.Ray3f(mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(oz)),
-                   mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
+    pi = loaded.mi_scene.ray_intersect_preliminary(_rays(o, d), bool(coherent))
+    valid = pi.is_valid()
+    rid = dr.reinterpret_array(mi.UInt32, pi.shape)
+    t = dr.select(valid, pi.t, 0.0)
+    prim = pi.prim_index
+    dr.eval(t, rid, prim, valid)
+    valid_np = np.array(valid, dtype=bool)
+    rid_np = np.array(rid, dtype=np.int64)
+    rid_np = np.where(valid_np & (rid_np < len(tabs["cls"])), rid_np, 0)
+    cls = np.where(valid_np, tabs["cls"][rid_np], 0)
+    t_np = np.array(t, np.float64)
+    nrm = np.zeros((len(d), 3), np.float32)
+    obj = np.flatnonzero(cls == CLS_OBJECT)
+    if len(obj):
+        d_obj = d[obj]
+        p = o[obj] + d_obj * t_np[obj, None]
+        nrm[obj] = _facing(_normals(loaded, rid_np[obj], np.array(prim, np.int64)[obj], p), d_obj)
+    return {"cls": cls, "t": t_np, "instance": tabs["instance"][rid_np], "semantic": tabs["semantic"][rid_np],
+            "nir": tabs["nir"][rid_np], "normal": nrm}
+
+
+def _intersect_jit(loaded, o, d, coherent, with_albedo):
+    if with_albedo:  # the BSDF's diffuse reflectance needs the full surface interaction (uv, frame)
+        return _intersect_jit_full(loaded, o, d, coherent, with_albedo)
+    return _intersect_jit_fast(loaded, o, d, coherent)
+
+
+def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
+    """Mitsuba's full `SurfaceInteraction` (a vcall over every shape for t, n, uv, frames; then a BSDF
+    vcall for the albedo)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    tabs = _rid_tables(loaded)
+    ray = _rays(o, d)
     si = loaded.mi_scene.ray_intersect(ray, mi.RayFlags.All, bool(coherent))
     valid = si.is_valid()
     rid = dr.reinterpret_array(mi.UInt32, si.shape)

@@ -1,0 +1,109 @@
+"""datagen.raycaster: the preliminary-intersection fast path (numpy normals from the slot geometry)
+gives the same hits, ranges, ids and normals as Mitsuba's full surface interaction, on generated
+scenes with every Mitsuba shape type (meshes, spheres, cylinders with disk caps, light panels) and
+after a pool slot has been parked."""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+import pytest
+
+import scenes
+from datagen.mitsuba_scene import CLS_OBJECT, CLS_PASS, ScenePool, camera_rays
+
+MESH_NORMAL_TOL = 1e-6  # same float32 vertices and winding; only the rounding of the cross product differs
+# analytic shapes: Mitsuba evaluates the normal in float32 from the float32 hit point (error ~ 1e-6 m / radius,
+# up to ~1e-4 on the thin street poles); the fast path uses the same t in float64
+ANALYTIC_NORMAL_TOL = 2e-4
+
+
+@pytest.fixture(scope="module")
+def pool():
+    p = ScenePool("llvm_ad_rgb")
+    yield p
+    del p
+    gc.collect()  # do not leave a large live Mitsuba scene slowing later tests' kernels
+
+
+def _rays(scene, n_random: int, seed: int):
+    """Every 3rd pixel ray of camera 0 plus random directions from the camera and from points around it
+    (these reach ceilings, light panels, pole sides and caps)."""
+    o, d = camera_rays(scene.cameras[0])
+    d = d[::3]
+    rng = np.random.default_rng(seed)
+    dr = rng.standard_normal((n_random, 3))
+    dr /= np.linalg.norm(dr, axis=1, keepdims=True)
+    orr = o + rng.uniform(-3.0, 3.0, (n_random, 3)) * (1.0, 1.0, 0.3)
+    return np.concatenate([np.broadcast_to(o, d.shape), orr]), np.concatenate([d, dr])
+
+
+def _compare(loaded, o, d):
+    from datagen.raycaster import PART_MESH, _geometry, _intersect_jit_fast, _intersect_jit_full
+
+    fast = _intersect_jit_fast(loaded, o, d, False)
+    full = _intersect_jit_full(loaded, o, d, False, False)
+    np.testing.assert_array_equal(fast["cls"], full["cls"])
+    np.testing.assert_array_equal(fast["t"], full["t"])
+    obj = fast["cls"] == CLS_OBJECT
+    for key in ("instance", "semantic", "nir"):
+        np.testing.assert_array_equal(fast[key], full[key])
+    assert (fast["normal"][~obj] == 0).all()
+    nf, nm = fast["normal"][obj], full["normal"][obj]
+    np.testing.assert_allclose(np.linalg.norm(nf, axis=1), 1.0, atol=1e-6)
+    assert (np.einsum("ij,ij->i", nf.astype(np.float64), d[obj]) <= 0).all()  # facing the ray
+    # which part kind each hit is on, from the same registry ids
+    import drjit as dr
+    import mitsuba as mi
+
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[obj, k].astype(np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[obj, k].astype(np.float32)) for k in range(3)]))
+    pi = loaded.mi_scene.ray_intersect_preliminary(ray, False)
+    part = _geometry(loaded)["part"][np.array(dr.reinterpret_array(mi.UInt32, pi.shape), np.int64)]
+    err = np.abs(nf - nm).max(axis=1)
+    mesh = part == PART_MESH
+    assert err[mesh].max() <= MESH_NORMAL_TOL
+    if (~mesh).any():
+        assert err[~mesh].max() <= ANALYTIC_NORMAL_TOL
+    return part, fast
+
+
+@pytest.mark.parametrize("name", ["street", "warehouse_black"])
+def test_fast_path_equals_full_interaction(pool, name):
+    from datagen.raycaster import PART_CYLINDER, PART_DISK, PART_MESH, PART_SPHERE
+
+    scene = scenes.generate(name, 0)
+    loaded, _ = pool.get(scene)
+    o, d = _rays(scene, 20000, 1)
+    part, fast = _compare(loaded, o, d)
+    kinds = {s.kind for s in scene.shapes}
+    assert (part == PART_MESH).sum() > 1000
+    if "sphere" in kinds:
+        assert (part == PART_SPHERE).sum() > 20
+    if "cylinder" in kinds:
+        assert (part == PART_CYLINDER).sum() > 20 and (part == PART_DISK).sum() > 5
+    if any(light.kind == "area" for light in scene.lights):
+        assert (fast["cls"] == CLS_PASS).sum() > 10  # light panels are reported for look-through
+
+
+@pytest.mark.parametrize("name", ["street", "warehouse_black"])
+def test_intersect_with_pass_through_and_parked_slots_matches_full_path(pool, name, monkeypatch):
+    """A smaller scene written into the same pool (parked slots), through the public `intersect`
+    (light-panel pass-through included): identical output to the full-interaction path."""
+    import datagen.raycaster as rc
+
+    big = scenes.generate(name, 0)
+    small = scenes.generate(name, 1)
+    small.shapes = small.shapes[: len(small.shapes) // 2]
+    pool.get(big)
+    loaded, _ = pool.get(small)
+    assert loaded._used["mesh"] < loaded.key.n_mesh
+    o, d = _rays(small, 20000, 2)
+    fast = rc.intersect(loaded, o, d)
+    monkeypatch.setattr(rc, "_intersect_jit_fast", lambda L, o, d, c: rc._intersect_jit_full(L, o, d, c, False))
+    full = rc.intersect(loaded, o, d)
+    for key in ("hit", "range", "instance", "semantic", "nir"):
+        np.testing.assert_array_equal(fast[key], full[key], err_msg=key)
+    np.testing.assert_allclose(fast["normal"], full["normal"], atol=ANALYTIC_NORMAL_TOL)
+    assert fast["hit"].mean() > 0.3
