@@ -16,9 +16,11 @@ raycast = pytest.importorskip("scenes.raycast")
 
 @pytest.fixture(scope="module")
 def warehouse():
-    # seed 3: black packages ~1.6 m below the camera (closer than ~1.2 m a NIR 0.03 mailer still
-    # returns under the DS77C calibration: rho_min = 0.02 R^2)
-    sc = scenes.generate("warehouse_black", seed=3, width=320, height=240)
+    # The camera is pinned 1.8-2.2 m above the support so every package lies beyond ~1.2 m, the
+    # range inside which a NIR 0.03 mailer still returns under the DS77C calibration
+    # (rho_min = 0.02 R^2); all packages black, a bag share so both boxes and bags are covered.
+    sc = scenes.generate("warehouse_black", seed=3, width=320, height=240, camera={"height": [1.8, 2.2]},
+                         packages={"black_fraction": 1.0, "bag_fraction": 0.6, "count": [8, 12]})
     return raycast.TrimeshRayCaster(sc).frame(0)
 
 
