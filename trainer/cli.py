@@ -10,15 +10,13 @@ import argparse
 import importlib
 import sys
 
+from trainer.errors import CLIError
+
 SUBCOMMANDS = {
     "predict": "trainer.predict",
     "fit": "trainer.fit",
     "eval": "trainer.evaluate",
 }
-
-
-class CLIError(Exception):
-    """A user-facing error: printed as one line, exit status 2."""
 
 
 def main(argv: list[str] | None = None) -> int:

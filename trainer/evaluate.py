@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from trainer.cli import CLIError
 from trainer.config import ConfigError, config_from_dict
 from trainer.data.errors import DataError
 from trainer.data.raw_input import RawInput, eval_rng
+from trainer.errors import CLIError
 from trainer.train_state import ResumeError, load_trainable, read_state
 
 IMAGE_SPACE_PATTERNS = ["holes", "range_20_80", "random_500", "sfm_orb"]

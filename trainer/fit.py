@@ -30,9 +30,9 @@ import numpy as np
 import torch
 import yaml
 
-from trainer.cli import CLIError
 from trainer.config import ConfigError, TrainConfig, load_config, merge, parse_set, to_dict
 from trainer.data.errors import DataError
+from trainer.errors import CLIError
 from trainer.train_state import (
     CheckpointManager,
     ResumeError,

@@ -47,8 +47,8 @@ def add_parser(subparsers) -> None:
 
 
 def _pairs(args) -> list[tuple[str, Path, Path]]:
-    from trainer.cli import CLIError
     from trainer.depth_io import DEPTH_SUFFIXES
+    from trainer.errors import CLIError
 
     single = args.rgb is not None or args.depth is not None
     multi = args.rgb_dir is not None or args.depth_dir is not None
@@ -89,8 +89,8 @@ def run(args) -> int:
 
     from datagen import viz
     from trainer.checkpoint import model_from_checkpoint
-    from trainer.cli import CLIError
     from trainer.depth_io import backproject, parse_intrinsics, read_depth, read_rgb, write_npy, write_ply
+    from trainer.errors import CLIError
     from trainer.preprocess import normalize_rgb
 
     pairs = _pairs(args)
