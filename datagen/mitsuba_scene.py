@@ -478,11 +478,13 @@ class LoadedScene:
         self._tensor = mi.TensorXf
         self._used = dict.fromkeys(SLOT_KINDS, 0)
         self.jit = not variant.startswith("scalar")
-        # what was last written per Mitsuba shape, for geometric normals computed without Mitsuba's
-        # surface-interaction vcall (datagen.raycaster): mesh name -> (float32 world positions (V, 3),
-        # faces (F, 3)); `<shape>.to_world` key -> 4x4 float64 object-to-world of analytic shapes
-        self.mesh_geometry: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        # what was last written per Mitsuba shape, for normals and albedo computed without Mitsuba's
+        # surface-interaction and BSDF vcalls (datagen.raycaster): mesh name -> (float32 world positions
+        # (V, 3), faces (F, 3), float32 texture coordinates (V, 2)); `<shape>.to_world` key -> 4x4 float64
+        # object-to-world of analytic shapes; slot name -> (base-colour bitmap, True if it is uniform)
+        self.mesh_geometry: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.to_world: dict[str, np.ndarray] = {}
+        self.base_color: dict[str, tuple[np.ndarray, bool]] = {}
         for kind in ("sphere", "cylinder"):
             for name in self.slot_names[kind]:
                 self.to_world[name + ".to_world"] = self._park_matrix()
@@ -567,15 +569,17 @@ class LoadedScene:
 
     def _set_mesh(self, name: str, m: MeshData) -> None:
         pos32 = np.ascontiguousarray(m.positions, np.float32)
-        self.mesh_geometry[name] = (pos32, np.asarray(m.faces, np.int64))
+        uv32 = np.ascontiguousarray(m.uv, np.float32)
+        self.mesh_geometry[name] = (pos32, np.asarray(m.faces, np.int64), uv32)
         self._set_buffer(name + ".vertex_positions", self._float(pos32.ravel()))
         self._set_buffer(name + ".vertex_normals", self._float(np.ascontiguousarray(m.normals, np.float32).ravel()))
-        self._set_buffer(name + ".vertex_texcoords", self._float(np.ascontiguousarray(m.uv, np.float32).ravel()))
+        self._set_buffer(name + ".vertex_texcoords", self._float(uv32.ravel()))
         self._set_buffer(name + ".faces", self._uint(np.ascontiguousarray(m.faces, np.uint32).ravel()))
 
     def _set_material(self, name: str, material: Material, tile: np.ndarray) -> None:
         P = self.params
         prefix = name + ".bsdf."
+        self.base_color[name] = (tile, not material.texture)
         P[prefix + "base_color.data"] = self._tensor(tile)
         P[prefix + "roughness.value"] = float(np.clip(material.roughness, MIN_ROUGHNESS, 1.0))
         P[prefix + "metallic.value"] = float(np.clip(material.metallic, 0.0, 1.0))

@@ -8,29 +8,37 @@ registry id (sec. 6), the geometric normal turned to face the ray, and optionall
 reflectance (the denoiser's albedo guide). Hits on area-light panels are looked through (the panel
 is not a `Scene` shape); hits on parked pool slots count as misses.
 
-JIT variants (llvm_ad_rgb) trace all rays in one vectorized call. Without albedo only Mitsuba's
-*preliminary* intersection runs (t, primitive index, shape pointer), and the geometric normal is
-computed here in numpy from the geometry the `LoadedScene` last wrote (mesh face normals from the
-same float32 vertices; analytic sphere / cylinder / disk normals from the object-space hit point).
+JIT variants (llvm_ad_rgb) trace all rays in one vectorized call. Normally only Mitsuba's
+*preliminary* intersection runs (t, primitive index, barycentrics, shape pointer), and the geometric
+normal and albedo are computed here in numpy from what the `LoadedScene` last wrote: mesh face
+normals from the same float32 vertices, analytic sphere / cylinder / disk normals and uv from the
+object-space hit point, and the principled BSDF's base-colour bitmap looked up bilinearly at uv.
 Why: the full `ray_intersect` builds the SurfaceInteraction through a Dr.Jit virtual call over every
-shape, whose cost is fixed per call and grows with the number of live shapes (measured on a
-generated street, ~1,300 Mitsuba shapes, 2 cores: 150 ms for 1,000 rays, vs 0.6 ms for the
-preliminary path). The albedo guide still needs the full interaction (uv, BSDF vcall). Both paths
-give the same hits, ranges and ids; normals agree to 1e-6 on meshes and ~1e-4 on thin analytic
-shapes, where Mitsuba's float32 hit point limits its own normal (tests/test_raycaster_fast.py).
-The scalar fallback loops in Python (~10-20 us per ray) and gives the same answers.
+shape (and the albedo through a second one over every BSDF), whose cost is fixed per call and grows
+with the number of live shapes (measured on a generated street, ~1,300 Mitsuba shapes, 2 cores:
+150 ms for 1,000 rays, vs 0.6 ms for the preliminary path). Only for albedo on many rays in a scene
+with few shapes (the warehouse G-buffer) is Mitsuba's own evaluation faster, so it is used there
+(`ALBEDO_RAYS_PER_SHAPE`). Both paths give the same hits, ranges and ids; normals agree to 1e-6 on
+meshes and ~1e-4 on thin analytic shapes, where Mitsuba's float32 hit point limits its own normal,
+albedo to ~1e-4 (tests/test_raycaster_fast.py). The scalar fallback loops in Python (~10-20 us per
+ray) and gives the same answers.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from datagen.mitsuba_scene import CLS_OBJECT, CLS_PASS, LoadedScene
+from datagen.mitsuba_scene import CLS_OBJECT, CLS_PASS, SLOT_KINDS, LoadedScene
 from scenes.frame import RayHits
 from scenes.scene import Scene
 
 MAX_PASS_THROUGH = 4  # stacked light panels looked through before giving up (then: miss)
 PASS_EPS = 1e-4  # metres: restart offset behind a light panel
+# Albedo path choice. Mitsuba's full interaction + BSDF call costs ~0.13 ms per Mitsuba shape per call
+# (fixed, the vcalls) plus ~0.14 us per ray; the numpy uv/bitmap lookup costs ~0.3 us per ray more than
+# that (measured on 2 shared cores: generated street, 1,344 shapes; warehouse_black, 68 shapes; 640x480).
+# Break-even: n_rays ~ 0.13 ms / 0.3 us ~ 400 rays per shape.
+ALBEDO_RAYS_PER_SHAPE = 400
 
 
 def _rid_tables(loaded: LoadedScene) -> dict[str, np.ndarray]:
@@ -128,32 +136,35 @@ def _rays(o: np.ndarray, d: np.ndarray):
                     mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
 
 
-PART_MESH, PART_SPHERE, PART_CYLINDER, PART_DISK = 0, 1, 2, 3  # how a registry id's normal is computed
+PART_MESH, PART_SPHERE, PART_CYLINDER, PART_DISK = 0, 1, 2, 3  # how a registry id's surface is evaluated
 
 
 def _geometry(loaded: LoadedScene) -> dict[str, np.ndarray]:
     """Registry-id indexed geometry of the current scene for `_intersect_jit_fast`, cached per
     generation: per mesh face its unit geometric normal (cross(p1 - p0, p2 - p0), the winding Mitsuba's
-    mesh uses for `si.n`, from the same float32 vertices), each mesh slot's first face in that table,
-    and for analytic shapes the world-to-object affine map (A, b) and the part kind."""
+    mesh uses for `si.n`, from the same float32 vertices) and its corners' texture coordinates, each
+    mesh slot's first face in those tables, and for analytic shapes the world-to-object affine map
+    (A, b) and the part kind."""
     cache = getattr(loaded, "_geom_cache", None)
     if cache is not None and cache[0] == loaded.generation:
         return cache[1]
     cls = loaded.id_tables()["cls"]
-    tris, first = [], np.zeros(loaded.key.n_mesh + 1, np.int64)
+    tris, tri_uvs, first = [], [], np.zeros(loaded.key.n_mesh + 1, np.int64)
     for i, name in enumerate(loaded.slot_names["mesh"]):
         count = 0
         if cls[i] == CLS_OBJECT:
-            pos, faces = loaded.mesh_geometry[name]
+            pos, faces, uv = loaded.mesh_geometry[name]
             tris.append(pos[faces])
+            tri_uvs.append(uv[faces])
             count = len(faces)
         first[i + 1] = first[i] + count
     if tris:
         tri = np.concatenate(tris).astype(np.float64)
         fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        tri_uv = np.concatenate(tri_uvs).astype(np.float64)
     else:
-        fn = np.zeros((1, 3))
+        fn, tri_uv = np.zeros((1, 3)), np.zeros((1, 3, 2))
     flat = loaded.rid_flat
     n_rid = len(flat)
     part = np.zeros(n_rid, np.int8)
@@ -161,9 +172,11 @@ def _geometry(loaded: LoadedScene) -> dict[str, np.ndarray]:
     A = np.zeros((n_rid, 3, 3))
     b = np.zeros((n_rid, 3))
     rids, mats = [], []
+    last = np.zeros(n_rid, np.int64)
     for rid, (kind, i) in loaded.shape_slot.items():
         if kind == "mesh":
             face0[rid] = first[i]
+            last[rid] = max(first[i + 1] - first[i] - 1, 0)
         elif kind in ("sphere", "cylinder"):
             name = loaded.shape_name[rid]
             part[rid] = PART_SPHERE if kind == "sphere" else (
@@ -174,43 +187,128 @@ def _geometry(loaded: LoadedScene) -> dict[str, np.ndarray]:
         inv = np.linalg.inv(np.stack(mats))
         A[rids] = inv[:, :3, :3]
         b[rids] = inv[:, :3, 3]
-    out = {"face_normal": fn, "face0": face0, "n_faces": np.diff(first), "part": part, "A": A, "b": b}
+    out = {"face_normal": fn, "face_uv": tri_uv, "face0": face0, "last_face": last, "part": part,
+           "A": A, "b": b}
     loaded._geom_cache = (loaded.generation, out)
     return out
 
 
-def _normals(loaded: LoadedScene, rid: np.ndarray, prim: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Unit geometric normals (N, 3) float64 (not yet turned toward the ray) of hits on scene objects:
-    registry ids `rid`, primitive index `prim`, world hit points `p`. Meshes: the face normal.
-    Analytic shapes (object space: unit sphere, cylinder x^2 + y^2 = 1, disk in z = 0) from the
-    object-space hit point q = A p + b: local normal q, (q_x, q_y, 0) or (0, 0, 1), taken to world with
-    the inverse transpose A^T (exact for Mitsuba's scaled to_world matrices)."""
+def _base_colors(loaded: LoadedScene) -> dict[str, np.ndarray]:
+    """Per flat slot of the current scene: a uniform base colour (N_slots, 3) or an index into a stack of
+    the textured slots' bitmaps (N_tex, H, W, 3) float32 (-1: uniform), cached per generation."""
+    cache = getattr(loaded, "_color_cache", None)
+    if cache is not None and cache[0] == loaded.generation:
+        return cache[1]
+    cls = loaded.id_tables()["cls"]
+    names = [n for kind in SLOT_KINDS for n in loaded.slot_names[kind]]  # flat slot order
+    const = np.zeros((len(names), 3), np.float32)
+    tex = np.full(len(names), -1, np.int64)
+    stack = []
+    for f, name in enumerate(names):
+        if cls[f] != CLS_OBJECT:
+            continue
+        tile, uniform = loaded.base_color[name]
+        if uniform:
+            const[f] = tile[0, 0]
+        else:
+            tex[f] = len(stack)
+            stack.append(tile)
+    out = {"const": const, "tex": tex, "tiles": np.stack(stack) if stack else np.zeros((1, 1, 1, 3), np.float32)}
+    loaded._color_cache = (loaded.generation, out)
+    return out
+
+
+def _bilinear_repeat(tiles: np.ndarray, k: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear lookup in bitmaps `tiles[k]` (H, W, 3) at texture coordinates uv (N, 2) with repeat
+    wrapping, texel centres at (i + 0.5) / W: Mitsuba's `bitmap` (filter_type bilinear, wrap_mode
+    repeat; row index = v). Returns (N, 3) float32."""
+    Hh, Ww = tiles.shape[1:3]
+    flat = tiles.reshape(-1, 3)
+    x = uv[:, 0] * Ww - 0.5
+    y = uv[:, 1] * Hh - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    wx = (x - x0).astype(np.float32)[:, None]
+    wy = (y - y0).astype(np.float32)[:, None]
+    x0, y0 = x0.astype(np.int64) % Ww, y0.astype(np.int64) % Hh
+    x1, y1 = (x0 + 1) % Ww, (y0 + 1) % Hh
+    r0, r1 = k * (Hh * Ww) + y0 * Ww, k * (Hh * Ww) + y1 * Ww
+    top = np.take(flat, r0 + x0, axis=0) * (1.0 - wx) + np.take(flat, r0 + x1, axis=0) * wx
+    bottom = np.take(flat, r1 + x0, axis=0) * (1.0 - wx) + np.take(flat, r1 + x1, axis=0) * wx
+    return top * (1.0 - wy) + bottom * wy
+
+
+def _surface(loaded: LoadedScene, rid: np.ndarray, prim: np.ndarray, p: np.ndarray,
+             prim_uv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Geometric normals (N, 3) float64, unit, not yet turned toward the ray, and with `prim_uv` the
+    texture coordinates (N, 2), of hits on scene objects: registry ids `rid`, primitive index `prim`,
+    world hit points `p`, barycentrics `prim_uv` (Mitsuba's preliminary intersection: b1, b2).
+
+    Meshes: the face normal; uv = b0 uv0 + b1 uv1 + b2 uv2. Analytic shapes (object space: unit sphere,
+    cylinder x^2 + y^2 = 1 for z in [0, 1], unit disk in z = 0) from the object-space hit point
+    q = A p + b: local normal q, (q_x, q_y, 0) or (0, 0, 1), taken to world with the inverse transpose
+    A^T (exact for Mitsuba's scaled to_world matrices); uv as Mitsuba parametrizes them, with
+    phi = atan2(q_y, q_x) in [0, 2 pi): sphere (phi / 2 pi, theta / pi), cylinder (phi / 2 pi, q_z),
+    disk (|q_xy|, phi / 2 pi)."""
     g = _geometry(loaded)
     part = g["part"][rid]
     n = np.zeros((len(rid), 3))
+    uv = None if prim_uv is None else np.zeros((len(rid), 2))
     m = part == PART_MESH
+    all_mesh = bool(m.all())  # the common case: skip the boolean-mask copies
     if m.any():
-        slot = loaded.rid_flat[rid[m]]
+        rm = rid if all_mesh else rid[m]
+        pm = prim if all_mesh else prim[m]
         # a stale prim index cannot occur (Mitsuba and the table hold the same faces); clip for safety
-        face = g["face0"][rid[m]] + np.minimum(prim[m], np.maximum(g["n_faces"][slot] - 1, 0))
-        n[m] = g["face_normal"][face]
+        face = g["face0"][rm] + np.minimum(pm, g["last_face"][rm])
+        fn = np.take(g["face_normal"], face, axis=0)
+        if uv is not None:
+            bu = prim_uv if all_mesh else prim_uv[m]
+            c = np.take(g["face_uv"], face, axis=0)
+            muv = c[:, 0] + (c[:, 1] - c[:, 0]) * bu[:, 0:1] + (c[:, 2] - c[:, 0]) * bu[:, 1:2]
+        if all_mesh:
+            return fn, (muv if uv is not None else None)
+        n[m] = fn
+        if uv is not None:
+            uv[m] = muv
     a = ~m
     if a.any():
         ra = rid[a]
         A = g["A"][ra]
         q = np.einsum("nij,nj->ni", A, p[a]) + g["b"][ra]
         pa = part[a]
+        if uv is not None:
+            phi = np.arctan2(q[:, 1], q[:, 0])
+            u = np.where(phi < 0, phi + 2.0 * np.pi, phi) / (2.0 * np.pi)
+            theta = np.arccos(np.clip(q[:, 2] / np.maximum(np.linalg.norm(q, axis=1), 1e-300), -1.0, 1.0))
+            uv[a, 0] = np.where(pa == PART_DISK, np.hypot(q[:, 0], q[:, 1]), u)
+            uv[a, 1] = np.where(pa == PART_SPHERE, theta / np.pi, np.where(pa == PART_CYLINDER, q[:, 2], u))
         q[pa == PART_CYLINDER, 2] = 0.0
         q[pa == PART_DISK] = (0.0, 0.0, 1.0)
         w = np.einsum("nji,nj->ni", A, q)  # A^T q
         n[a] = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
-    return n
+    return n, uv
 
 
-def _intersect_jit_fast(loaded, o, d, coherent):
-    """Preliminary intersection only (t, primitive, shape; no per-shape surface-interaction vcall,
-    whose fixed cost grows with the number of shapes: ~150 ms for ~1,300 Mitsuba shapes) plus
-    numpy normals from `_geometry`."""
+def _albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """The principled BSDF's diffuse reflectance = its bitmap base colour at uv (Mitsuba's
+    `eval_diffuse_reflectance` of `principled` returns base_color regardless of metallic,
+    shared/reference/mitsuba.md sec. 9), (N, 3) float32."""
+    c = _base_colors(loaded)
+    flat = loaded.rid_flat[rid]
+    k = c["tex"][flat]
+    out = np.take(c["const"], flat, axis=0)
+    t = k >= 0
+    if t.all():
+        return _bilinear_repeat(c["tiles"], k, uv)
+    if t.any():
+        out[t] = _bilinear_repeat(c["tiles"], k[t], uv[t])
+    return out
+
+
+def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
+    """Preliminary intersection only (t, primitive, shape, barycentrics; no surface-interaction or BSDF
+    vcall, whose fixed cost grows with the number of shapes: ~150 ms for ~1,300 Mitsuba shapes) plus
+    numpy normals and albedo from `_geometry` / `_base_colors`."""
     import drjit as dr
     import mitsuba as mi
 
@@ -220,26 +318,38 @@ def _intersect_jit_fast(loaded, o, d, coherent):
     rid = dr.reinterpret_array(mi.UInt32, pi.shape)
     t = dr.select(valid, pi.t, 0.0)
     prim = pi.prim_index
-    dr.eval(t, rid, prim, valid)
+    outs = [t, rid, prim, valid] + ([pi.prim_uv] if with_albedo else [])
+    dr.eval(*outs)
     valid_np = np.array(valid, dtype=bool)
     rid_np = np.array(rid, dtype=np.int64)
     rid_np = np.where(valid_np & (rid_np < len(tabs["cls"])), rid_np, 0)
     cls = np.where(valid_np, tabs["cls"][rid_np], 0)
     t_np = np.array(t, np.float64)
     nrm = np.zeros((len(d), 3), np.float32)
+    out = {"cls": cls, "t": t_np, "instance": tabs["instance"][rid_np], "semantic": tabs["semantic"][rid_np],
+           "nir": tabs["nir"][rid_np], "normal": nrm}
+    if with_albedo:
+        out["albedo"] = np.zeros((len(d), 3), np.float32)
     obj = np.flatnonzero(cls == CLS_OBJECT)
     if len(obj):
-        d_obj = d[obj]
+        d_obj, r_obj = d[obj], rid_np[obj]
         p = o[obj] + d_obj * t_np[obj, None]
-        nrm[obj] = _facing(_normals(loaded, rid_np[obj], np.array(prim, np.int64)[obj], p), d_obj)
-    return {"cls": cls, "t": t_np, "instance": tabs["instance"][rid_np], "semantic": tabs["semantic"][rid_np],
-            "nir": tabs["nir"][rid_np], "normal": nrm}
+        puv = None
+        if with_albedo:
+            puv = np.stack([np.array(pi.prim_uv.x), np.array(pi.prim_uv.y)], axis=1)[obj].astype(np.float64)
+        n_obj, uv = _surface(loaded, r_obj, np.array(prim, np.int64)[obj], p, puv)
+        nrm[obj] = _facing(n_obj, d_obj)
+        if with_albedo:
+            out["albedo"][obj] = _albedo(loaded, r_obj, uv)
+    return out
 
 
 def _intersect_jit(loaded, o, d, coherent, with_albedo):
-    if with_albedo:  # the BSDF's diffuse reflectance needs the full surface interaction (uv, frame)
+    """The fast path, except for albedo on many rays in a scene with few shapes: there Mitsuba's own
+    vectorized uv + bitmap evaluation beats the numpy texture lookup (see ALBEDO_RAYS_PER_SHAPE)."""
+    if with_albedo and len(d) > ALBEDO_RAYS_PER_SHAPE * len(loaded.shape_slot):
         return _intersect_jit_full(loaded, o, d, coherent, with_albedo)
-    return _intersect_jit_fast(loaded, o, d, coherent)
+    return _intersect_jit_fast(loaded, o, d, coherent, with_albedo)
 
 
 def _intersect_jit_full(loaded, o, d, coherent, with_albedo):

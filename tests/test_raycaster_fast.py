@@ -1,5 +1,5 @@
-"""datagen.raycaster: the preliminary-intersection fast path (numpy normals from the slot geometry)
-gives the same hits, ranges, ids and normals as Mitsuba's full surface interaction, on generated
+"""datagen.raycaster: the preliminary-intersection fast path (numpy normals and albedo from the slot data)
+gives the same hits, ranges, ids, normals and albedo as Mitsuba's full surface interaction, on generated
 scenes with every Mitsuba shape type (meshes, spheres, cylinders with disk caps, light panels) and
 after a pool slot has been parked."""
 
@@ -17,6 +17,7 @@ MESH_NORMAL_TOL = 1e-6  # same float32 vertices and winding; only the rounding o
 # analytic shapes: Mitsuba evaluates the normal in float32 from the float32 hit point (error ~ 1e-6 m / radius,
 # up to ~1e-4 on the thin street poles); the fast path uses the same t in float64
 ANALYTIC_NORMAL_TOL = 2e-4
+ALBEDO_TOL = 2e-4  # bilinear texture lookups at uv that differ by float32 rounding (measured max 5e-5)
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +43,8 @@ def _rays(scene, n_random: int, seed: int):
 def _compare(loaded, o, d):
     from datagen.raycaster import PART_MESH, _geometry, _intersect_jit_fast, _intersect_jit_full
 
-    fast = _intersect_jit_fast(loaded, o, d, False)
-    full = _intersect_jit_full(loaded, o, d, False, False)
+    fast = _intersect_jit_fast(loaded, o, d, False, True)
+    full = _intersect_jit_full(loaded, o, d, False, True)
     np.testing.assert_array_equal(fast["cls"], full["cls"])
     np.testing.assert_array_equal(fast["t"], full["t"])
     obj = fast["cls"] == CLS_OBJECT
@@ -66,6 +67,9 @@ def _compare(loaded, o, d):
     assert err[mesh].max() <= MESH_NORMAL_TOL
     if (~mesh).any():
         assert err[~mesh].max() <= ANALYTIC_NORMAL_TOL
+    # albedo: same bitmaps, uv from the barycentrics / object-space hit point in float64 instead of float32
+    assert (fast["albedo"][~obj] == 0).all()
+    np.testing.assert_allclose(fast["albedo"][obj], full["albedo"][obj], atol=ALBEDO_TOL)
     return part, fast
 
 
@@ -100,10 +104,12 @@ def test_intersect_with_pass_through_and_parked_slots_matches_full_path(pool, na
     loaded, _ = pool.get(small)
     assert loaded._used["mesh"] < loaded.key.n_mesh
     o, d = _rays(small, 20000, 2)
-    fast = rc.intersect(loaded, o, d)
-    monkeypatch.setattr(rc, "_intersect_jit_fast", lambda L, o, d, c: rc._intersect_jit_full(L, o, d, c, False))
-    full = rc.intersect(loaded, o, d)
+    o, d = o[-20000:], d[-20000:]  # few enough rays that the albedo also takes the numpy path
+    fast = rc.intersect(loaded, o, d, with_albedo=True)
+    monkeypatch.setattr(rc, "_intersect_jit_fast", lambda L, o, d, c, a=False: rc._intersect_jit_full(L, o, d, c, a))
+    full = rc.intersect(loaded, o, d, with_albedo=True)
     for key in ("hit", "range", "instance", "semantic", "nir"):
         np.testing.assert_array_equal(fast[key], full[key], err_msg=key)
     np.testing.assert_allclose(fast["normal"], full["normal"], atol=ANALYTIC_NORMAL_TOL)
+    np.testing.assert_allclose(fast["albedo"], full["albedo"], atol=ALBEDO_TOL)
     assert fast["hit"].mean() > 0.3
