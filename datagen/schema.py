@@ -72,9 +72,13 @@ def encode_array(a: np.ndarray, dtype: str) -> bytes:
 
 
 def decode_array(buf: bytes, dtype: str, height: int, width: int) -> np.ndarray:
+    """Zero-copy (read-only) view of the stored bytes as an (height, width) array of `dtype`; copied
+    only when the bytes are not aligned to the element size (OpenCV and some numpy paths need it)."""
     a = np.frombuffer(buf, dtype=np.dtype(dtype))
     if a.size != height * width:
         raise ValueError(f"array has {a.size} elements, expected {height}x{width}")
+    if not a.flags.aligned:
+        a = a.copy()
     return a.reshape(height, width)
 
 

@@ -53,9 +53,27 @@ def find_shards(path: str | Path) -> list[Path]:
     return files
 
 
-def _buf(arr: pa.Array, i: int) -> memoryview:
-    """Zero-copy view of binary element i of a (chunk-combined) binary array."""
-    return memoryview(arr[i].as_buffer())
+def _buf(arr: pa.Array, i: int) -> np.ndarray | None:
+    """Zero-copy uint8 view of binary element i of a binary / large_binary array (None when null).
+
+    Reads the offsets and data buffers directly: `arr[i].as_buffer()` goes through a Scalar, which
+    copies the value (1.2 MB per 640x480 float32 map, the largest single cost of decoding a row)."""
+    if arr.null_count and not arr[i].is_valid:
+        return None
+    _, offsets, data = arr.buffers()[:3]
+    wide = pa.types.is_large_binary(arr.type)
+    item = 8 if wide else 4
+    lo, hi = np.frombuffer(offsets, np.int64 if wide else np.int32, count=2, offset=(arr.offset + i) * item)
+    if data is None:  # every value of the array is empty
+        return np.zeros(0, np.uint8)
+    return np.frombuffer(data, np.uint8, count=int(hi - lo), offset=int(lo))
+
+
+def _check_depth(a: np.ndarray, where: str, name: str) -> None:
+    """Depth-convention guard (finite, >= 0) in two reductions: NaN propagates through min and max,
+    +inf shows in the max and -inf or a negative value in the min."""
+    if a.size and not (a.min() >= 0 and a.max() < np.inf):
+        raise DataError(f"{where}: {name} holds NaN, inf or negative values")
 
 
 class ShardDataset:
@@ -172,23 +190,24 @@ class ShardDataset:
         sid = col("sample_id")[row].as_py()
         h, w = int(col("height")[row].as_py()), int(col("width")[row].as_py())
         where = f"{where}: sample {sid}"
-        rgb_buf = col("rgb").field("bytes")[row].as_buffer()
-        if rgb_buf is None:
+        rgb_buf = _buf(col("rgb").field("bytes"), row)
+        if rgb_buf is None or rgb_buf.size == 0:
             raise DataError(f"{where}: rgb has no PNG bytes")
-        bgr = cv2.imdecode(np.frombuffer(rgb_buf, np.uint8), cv2.IMREAD_COLOR)
-        if bgr is None or bgr.shape[:2] != (h, w):
+        rgb = cv2.imdecode(rgb_buf, cv2.IMREAD_COLOR_RGB)  # decodes straight to RGB order (no cvtColor pass)
+        if rgb is None or rgb.shape[:2] != (h, w):
             raise DataError(f"{where}: rgb is not a {h}x{w} colour PNG")
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
         def array(name: str) -> np.ndarray:
+            buf = _buf(col(name), row)
+            if buf is None:
+                raise DataError(f"{where}: column {name} is null")
             try:
-                return schema.decode_array(_buf(col(name), row), schema.dtype_of(name), h, w)
+                return schema.decode_array(buf, schema.dtype_of(name), h, w)
             except ValueError as e:
                 raise DataError(f"{where}: column {name}: {e}") from None
 
         depth = array("depth")
-        if not np.isfinite(depth).all() or (depth < 0).any():
-            raise DataError(f"{where}: depth holds NaN, inf or negative values")
+        _check_depth(depth, where, "depth")
         K = np.asarray(col("K")[row].as_py(), np.float64)
         if K.shape != (9,):
             raise DataError(f"{where}: K must have 9 values, got {K.shape}")
@@ -196,8 +215,7 @@ class ShardDataset:
         raw = {}
         for c in self.raw_columns:
             r = array(c)
-            if not np.isfinite(r).all() or (r < 0).any():
-                raise DataError(f"{where}: {c} holds NaN, inf or negative values")
+            _check_depth(r, where, c)
             raw[c] = r
         return Sample(
             key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3),
