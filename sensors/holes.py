@@ -78,23 +78,79 @@ class HoleParams:
 
 
 def highlight_mask(rgb: np.ndarray, threshold: float = 210.0) -> np.ndarray:
-    c = rgb.astype(np.float32)
-    r, g, b = c[..., 0], c[..., 1], c[..., 2]
-    e = 0.2989 * r + 0.5870 * g + 0.1140 * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return (e > threshold) & (g > g / e * threshold) & (b > b / e * threshold)
+    """RDF-GAN's highlight rule. With E > T1 > 0, `G > (G/E) T1` holds exactly when G > 0 (and the
+    same for B), so the mask is E > T1 & G > 0 & B > 0. E <= 0.9999 max(R, G, B), so only pixels
+    whose brightest channel exceeds T1 - 1 can pass: those few are found with one OpenCV pass and E
+    is evaluated (float64) on them alone instead of on the whole frame."""
+    rgb = np.ascontiguousarray(rgb)
+    h, w = rgb.shape[:2]
+    out = np.zeros(h * w, bool)
+    if threshold >= 256:
+        return out.reshape(h, w)
+    r, g, b = cv2.split(rgb)
+    brightest = cv2.max(cv2.max(r, g), b)
+    idx = np.flatnonzero(brightest.reshape(-1) > threshold - 1.0)
+    if idx.size:
+        c = rgb.reshape(-1, 3)[idx].astype(np.float64)
+        e = 0.2989 * c[:, 0] + 0.5870 * c[:, 1] + 0.1140 * c[:, 2]
+        out[idx] = (e > threshold) & (c[:, 1] > 0) & (c[:, 2] > 0)
+    return out.reshape(h, w)
 
 
 def black_mask(rgb: np.ndarray, vmax: int = 5) -> np.ndarray:
-    return (rgb <= vmax).all(axis=-1)
+    """All three channels in [0, vmax] (one `cv2.inRange` pass over the interleaved image)."""
+    v = int(vmax)
+    return cv2.inRange(np.ascontiguousarray(rgb), (0, 0, 0), (v, v, v)).astype(bool)
+
+
+def _spatter_factor(granularity: float) -> int:
+    """Grid coarsening for the spatter field: the blur sigma stays >= 2 coarse pixels."""
+    return max(1, int(granularity // 2))
+
+
+def spatter_field(shape: tuple[int, int], rng: np.random.Generator, granularity: float = 8.0) -> np.ndarray:
+    """Smooth random field: uniform noise blurred by a Gaussian of sigma `granularity` px.
+
+    A Gaussian of sigma s has a frequency response exp(-2 (pi s f)^2), about 1e-3 at f = 1/(2s)
+    cycles/px, so the blurred field carries nothing a grid of spacing s/2 cannot hold. It is drawn on
+    such a grid (factor `_spatter_factor`, 4 for sigma 8: 16x fewer noise samples and blur work) with
+    sigma s/factor, and bilinearly upsampled; the interpolation adds only a sub-pixel extra smoothing,
+    so the blob size stays the full-resolution one."""
+    h, w = shape
+    f = _spatter_factor(granularity)
+    hl, wl = -(-h // f), -(-w // f)
+    noise = rng.random((hl, wl), dtype=np.float32)
+    blur = cv2.GaussianBlur(noise, (0, 0), sigmaX=granularity / f, sigmaY=granularity / f,
+                            borderType=cv2.BORDER_REFLECT)
+    if f == 1:
+        return blur
+    return cv2.resize(blur, (wl * f, hl * f), interpolation=cv2.INTER_LINEAR)[:h, :w]
+
+
+def _upper_quantile(field: np.ndarray, q: int, coarse_hint: float) -> float:
+    """The q-th smallest value of `field` (what `np.partition(field.ravel(), q)[q]` gives), found by
+    partitioning only the values above `coarse_hint` when they hold every rank from q up (exact:
+    all values above the hint are above all the others); otherwise by partitioning everything."""
+    flat = field.reshape(-1)
+    cand = flat[flat > coarse_hint]
+    below = flat.size - cand.size
+    if below <= q:
+        return float(np.partition(cand, q - below)[q - below])
+    return float(np.partition(flat, q)[q])
 
 
 def spatter_mask(shape: tuple[int, int], rng: np.random.Generator, granularity: float = 8.0,
                  fraction: float = 0.05) -> np.ndarray:
-    noise = rng.random(shape, dtype=np.float32)
-    blur = cv2.GaussianBlur(noise, (0, 0), sigmaX=granularity, sigmaY=granularity, borderType=cv2.BORDER_REFLECT)
-    thr = np.partition(blur.ravel(), int((1 - fraction) * (blur.size - 1)))[int((1 - fraction) * (blur.size - 1))]
-    return blur > thr
+    """`spatter_field` above its (1 - fraction) quantile: the masked fraction is `fraction` (up to
+    ties), as RDF-GAN's percentile rule."""
+    field = spatter_field(shape, rng, granularity)
+    q = int((1 - fraction) * (field.size - 1))
+    # The full-resolution quantile is close to the coarse one; start from a lower, safe cut-off
+    # (3x the tail of a 1/64 subsample) so only a few percent of the pixels are partitioned.
+    sub = field[::8, ::8].ravel()
+    hint = float(np.partition(sub, int(max(0.0, 1 - 3 * fraction) * (sub.size - 1)))[
+        int(max(0.0, 1 - 3 * fraction) * (sub.size - 1))]) if fraction < 1 / 3 else -np.inf
+    return field > _upper_quantile(field, q, hint)
 
 
 def block_rects(shape: tuple[int, int], rng: np.random.Generator, count: int, min_frac: float,
@@ -136,6 +192,24 @@ def semantic_labels(labels: np.ndarray, rng: np.random.Generator, fixed: tuple[i
     return np.array(sorted(chosen), dtype=labels.dtype)
 
 
+def label_mask(labels: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """Pixels whose label is one of `chosen` (a few equality passes; `np.isin` for many labels)."""
+    if chosen.size > 4:
+        return np.isin(labels, chosen)
+    m = np.zeros(labels.shape, bool)
+    for c in chosen.tolist():
+        m |= labels == c
+    return m
+
+
+def label_maps_read(p: HoleParams) -> tuple[str, ...]:
+    """The frame label maps `simulate_holes` reads with these parameters ("instance" / "semantic"),
+    so a loader can skip decoding the others."""
+    if p.p_semantic <= 0:
+        return ()
+    return ("instance",) if p.semantic_by == "instance" else ("semantic",)
+
+
 def simulate_holes(frame, p: HoleParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
     d = input_depth(frame, depth)
     probs = np.array([getattr(p, f"p_{k}") for k in KINDS])
@@ -155,6 +229,6 @@ def simulate_holes(frame, p: HoleParams, rng: np.random.Generator, depth: np.nda
         labels = frame.instance if p.semantic_by == "instance" else frame.semantic
         chosen = semantic_labels(labels, rng, p.semantic_classes, p.semantic_random, p.semantic_max_area)
         if chosen.size:
-            mask |= np.isin(labels, chosen)
+            mask |= label_mask(labels, chosen)
     out = np.where(mask, 0, d)
     return RawDepth(finalize_depth(out), {"mask": mask, "kinds": apply})
