@@ -45,12 +45,13 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
     from trainer.data.raw_input import RawInput
     from trainer.data.shards import ShardDataset
 
+    paper = RawInput("paper")
     ds = ShardDataset(shards, split="all")
+    ds.keep_labels(paper.label_maps(ds.available_raw))  # what build.py reads for the paper recipe
     cols = sorted(ds.available_raw or [])
     baked = RawInput(cols[0]) if cols else None
     if baked is not None:
         ds_b = ShardDataset(shards, split="all", raw_columns=[baked.column])
-    paper = RawInput("paper")
     aug = AugmentConfig()
     n = min(n, len(ds))
     order = np.random.default_rng(0).permutation(len(ds))[:n]
@@ -81,7 +82,8 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
         rng = np.random.default_rng(i)
         paper(ds[int(order[i])], rng)
 
-    rows = [("read + decode", _rate(decode, n, fresh(ds))),
+    labels = "+".join(c for c in ("instance", "semantic") if c in ds.columns) or "no labels"
+    rows = [(f"read + decode (rgb, depth, {labels})", _rate(decode, n, fresh(ds))),
             (f"+ augment -> {crop[0]}x{crop[1]}", _rate(augmented, n, fresh(ds))),
             ("+ augment + paper recipe (sensors)", _rate(with_sensor, n, fresh(ds))),
             ("read + decode + paper recipe at full res", _rate(sensor_native, n, fresh(ds)))]
@@ -91,7 +93,7 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
             s = random_geometry(ds_b[int(order[i])], crop, aug, rng)
             baked(s, rng)
 
-        ds_b.drop_labels()  # what build.py does when only baked columns are used
+        ds_b.keep_labels(baked.label_maps(ds_b.available_raw))  # none: what build.py reads for a baked column
         rows.append((f"+ augment + baked {baked.column} (no label maps read)", _rate(with_baked, n, fresh(ds_b))))
     return rows
 

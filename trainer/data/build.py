@@ -17,8 +17,7 @@ def open_source(sc: SourceConfig, split: str, val_fraction: float, raw_inputs: l
         cols = [c for ri in raw_inputs for c in ri.columns(ds.available_raw)]
         if cols:
             ds.set_raw_columns(cols)
-        if not any(ri.needs_frame(ds.available_raw) for ri in raw_inputs):
-            ds.drop_labels()
+        ds.keep_labels({m for ri in raw_inputs for m in ri.label_maps(ds.available_raw)})
         return ds
     for ri in raw_inputs:
         if ri.column is not None:

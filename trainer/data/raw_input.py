@@ -86,6 +86,22 @@ class RawInput:
         """True when the spec runs a sensor model on the decoded sample (so label maps are needed)."""
         return self._fn is not None and not self.columns(available)
 
+    def label_maps(self, available: set[str] | None) -> tuple[str, ...]:
+        """The label maps ("instance", "semantic") the on-the-fly sensor model reads; () when the
+        spec uses a baked column. Only the hole model reads labels (`sensors.holes.label_maps_read`);
+        every other image-space model acts on rgb, depth and K alone."""
+        if not self.needs_frame(available):
+            return ()
+        from sensors.holes import label_maps_read
+
+        chains = self._fn.terms if hasattr(self._fn, "terms") else ((self._fn,),)
+        out: set[str] = set()
+        for chain in chains:
+            for sensor in chain:
+                if sensor.model == "holes":
+                    out.update(label_maps_read(sensor.params))
+        return tuple(sorted(out))
+
     def __call__(self, sample: Sample, rng: np.random.Generator) -> np.ndarray:
         if self.column is not None:
             if self.column not in sample.raw:

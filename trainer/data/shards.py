@@ -81,13 +81,13 @@ class ShardDataset:
 
     split: "train" (rows not held out), "val" (rows held out by `is_validation`) or "all".
     raw_columns: baked sensor columns (e.g. "raw_tof_ds77c") to load; missing ones are an error.
-    labels: also read instance / semantic (needed by on-the-fly hole masks; skipping them saves
-        decompressing two HxW int32 arrays per row when only baked sensor columns are used).
+    labels: True: also read instance / semantic (needed by on-the-fly hole masks); False: neither;
+        or the names of the ones to read (skipping one saves decompressing an HxW int32 array per row).
     """
 
     def __init__(self, path: str | Path, split: str = "train", val_fraction: float = 0.0,
                  raw_columns: tuple[str, ...] | list[str] = (), name: str = "", cache_row_groups: int = 8,
-                 labels: bool = True):
+                 labels: bool | tuple[str, ...] | list[str] = True):
         if split not in ("train", "val", "all"):
             raise ValueError(f"split must be train, val or all, got {split!r}")
         self.path = Path(path)
@@ -101,6 +101,10 @@ class ShardDataset:
         self._pf: dict[int, pq.ParquetFile] = {}
         self.available_raw: set[str] | None = None
         self.columns: list[str] = []
+        self._optional_present: list[str] = []
+        if not isinstance(labels, bool) and set(labels) - set(OPTIONAL_COLUMNS):
+            raise ValueError(f"labels must be True, False or names among {', '.join(OPTIONAL_COLUMNS)}, "
+                             f"got {list(labels)}")
         units_file, units_rg, units_rows = [], [], []
         for fi, f in enumerate(self.files):
             pf = self._open(fi)
@@ -112,7 +116,9 @@ class ShardDataset:
             raws = {n for n in names if n.startswith(schema.RAW_PREFIX)}
             self.available_raw = raws if self.available_raw is None else self.available_raw & raws
             if not self.columns:
-                optional = [c for c in OPTIONAL_COLUMNS if c in names] if labels else []
+                self._optional_present = [c for c in OPTIONAL_COLUMNS if c in names]
+                wanted = OPTIONAL_COLUMNS if labels is True else (() if labels is False else tuple(labels))
+                optional = [c for c in self._optional_present if c in wanted]
                 self.columns = list(CORE_COLUMNS) + optional + list(self.raw_columns)
             ids = pf.read(columns=["sample_id"]).column("sample_id").to_pylist()
             start = 0
@@ -238,7 +244,18 @@ class ShardDataset:
 
     def drop_labels(self) -> None:
         """Stop reading instance / semantic (no on-the-fly sensor model needs them)."""
+        self.keep_labels(())
+
+    def keep_labels(self, names) -> None:
+        """Read only these label maps ("instance", "semantic"; those a shard lacks are skipped): each
+        one skipped saves decompressing an HxW int32 array per row."""
+        names = set(names)
+        unknown = names - set(OPTIONAL_COLUMNS)
+        if unknown:
+            raise ValueError(f"label maps are {', '.join(OPTIONAL_COLUMNS)}, got {', '.join(sorted(unknown))}")
+        present = set(self._optional_present)
         self.columns = [c for c in self.columns if c not in OPTIONAL_COLUMNS]
+        self.columns[len(CORE_COLUMNS):len(CORE_COLUMNS)] = [c for c in OPTIONAL_COLUMNS if c in names & present]
         self._cache.clear()
 
     def sensor_params(self) -> dict:
