@@ -22,32 +22,39 @@ from trainer.config import AugmentConfig
 from trainer.data.sample import Sample
 
 
-def resize_sparse(raw: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+def resize_sparse(raw: np.ndarray, out_h: int, out_w: int, window: tuple[int, int, int, int] | None = None,
+                  flip: bool = False) -> np.ndarray:
     """Scatter-resample a sparse depth map: each valid pixel centre maps to its scaled position;
     where several land on one pixel the nearest (smallest depth) wins. Growing keeps points
-    isolated (no duplication)."""
+    isolated (no duplication).
+
+    window (y0, x0, h, w): return only that crop of the (out_h, out_w) result (mirrored when `flip`),
+    placing just the points that land in it instead of building the whole resized map."""
     h, w = raw.shape
-    out = np.zeros((out_h, out_w), np.float32)
+    y0, x0, ch, cw = window if window is not None else (0, 0, out_h, out_w)
+    out = np.zeros((ch, cw), np.float32)
     r, c = np.nonzero(raw > 0)
     if r.size == 0:
         return out
     z = raw[r, c]
-    rr = np.minimum(((r + 0.5) * (out_h / h)).astype(np.int64), out_h - 1)
-    cc = np.minimum(((c + 0.5) * (out_w / w)).astype(np.int64), out_w - 1)
-    flat = rr * out_w + cc
+    rr = np.minimum(((r + 0.5) * (out_h / h)).astype(np.int64), out_h - 1) - y0
+    cc = np.minimum(((c + 0.5) * (out_w / w)).astype(np.int64), out_w - 1) - x0
+    inside = (rr >= 0) & (rr < ch) & (cc >= 0) & (cc < cw)
+    if not inside.all():
+        rr, cc, z = rr[inside], cc[inside], z[inside]
+    if flip:
+        cc = cw - 1 - cc
+    flat = rr * cw + cc
+    if out_h >= h and out_w >= w:  # growing maps distinct pixels to distinct pixels: no collisions
+        out.reshape(-1)[flat] = z
+        return out
     order = np.argsort(-z, kind="stable")  # far first, so the nearest is written last and wins
     out.reshape(-1)[flat[order]] = z[order]
     return out
 
 
 def _is_dense(raw: np.ndarray) -> bool:
-    return float((raw > 0).mean()) > 0.3 if raw.size else False
-
-
-def _resize_raw(raw: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
-    if _is_dense(raw):  # ToF-like dense maps with holes: nearest keeps holes as holes
-        return cv2.resize(raw, (out_w, out_h), interpolation=cv2.INTER_NEAREST)
-    return resize_sparse(raw, out_h, out_w)
+    return float(np.count_nonzero(raw > 0) / raw.size) > 0.3 if raw.size else False
 
 
 def random_geometry(sample: Sample, crop: tuple[int, int], aug: AugmentConfig | None,
@@ -67,7 +74,9 @@ def random_geometry(sample: Sample, crop: tuple[int, int], aug: AugmentConfig | 
         if (nh, nw) != (h, w):
             a = cv2.resize(a, (nw, nh), interpolation=interp)
         a = a[y0:y0 + ch, x0:x0 + cw]
-        return np.ascontiguousarray(a[:, ::-1] if flip else a)
+        # cv2.flip reads the strided crop and writes the mirror in one pass (numpy's [:, ::-1] copy
+        # of an interleaved RGB crop is ~50x slower)
+        return cv2.flip(a, 1) if flip else np.ascontiguousarray(a)
 
     shrink = nh < h or nw < w
     rgb = geo(sample.rgb, cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
@@ -76,9 +85,10 @@ def random_geometry(sample: Sample, crop: tuple[int, int], aug: AugmentConfig | 
     sem = geo(sample.semantic, cv2.INTER_NEAREST) if sample.semantic is not None else None
     raw = {}
     for k, r in sample.raw.items():
-        r = _resize_raw(r, nh, nw) if (nh, nw) != (h, w) else r
-        r = r[y0:y0 + ch, x0:x0 + cw]
-        raw[k] = np.ascontiguousarray(r[:, ::-1] if flip else r)
+        if _is_dense(r):  # ToF-like dense maps with holes: nearest keeps holes as holes
+            raw[k] = geo(r, cv2.INTER_NEAREST)
+        else:
+            raw[k] = resize_sparse(r, nh, nw, (y0, x0, ch, cw), flip)
     K = sample.K.astype(np.float64).copy()
     K[0, :] *= sx
     K[1, :] *= sy
