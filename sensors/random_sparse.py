@@ -44,9 +44,10 @@ def point_count(p: RandomParams, n_valid: int, n_pixels: int, rng: np.random.Gen
     return n
 
 
-def sample_valid(d: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Flat indices of min(n, N_valid) distinct valid pixels, uniformly at random."""
-    valid = np.flatnonzero(d > 0)
+def sample_valid(d: np.ndarray, n: int, rng: np.random.Generator, valid: np.ndarray | None = None) -> np.ndarray:
+    """Flat indices of min(n, N_valid) distinct valid pixels, uniformly at random.
+    valid: `np.flatnonzero(d > 0)` when the caller has it already (saves a full-frame pass)."""
+    valid = np.flatnonzero(d > 0) if valid is None else valid
     n = min(n, valid.size)
     if n <= 0:
         return np.zeros(0, np.int64)
@@ -55,8 +56,10 @@ def sample_valid(d: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
 
 def simulate_random(frame, p: RandomParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
     d = input_depth(frame, depth)
-    n = point_count(p, int(np.count_nonzero(d > 0)), d.size, rng)
-    idx = sample_valid(d, n, rng)
+    valid = np.flatnonzero(d > 0)
+    n = point_count(p, int(valid.size), d.size, rng)
+    idx = sample_valid(d, n, rng, valid)
     out = np.zeros(d.shape, np.float32)
     out.ravel()[idx] = d.ravel()[idx]
-    return RawDepth(finalize_depth(out), {"mask": out > 0})
+    out = finalize_depth(out)
+    return RawDepth(out, {"mask": out > 0})
