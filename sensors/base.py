@@ -52,6 +52,10 @@ def finalize_depth(depth: np.ndarray) -> np.ndarray:
     """Enforce the depth convention on a model's output: float32, and 0 wherever a value is not a
     finite positive number (a guard: models are written not to produce such values)."""
     d = np.asarray(depth, dtype=np.float32)
+    # fast path (two reductions): NaN propagates through min and max, so min >= 0 and a finite max
+    # mean every value is already 0 or finite positive (the normal case)
+    if d.size == 0 or (d.min() >= 0 and d.max() < np.inf):
+        return d
     bad = ~(d > 0) | ~np.isfinite(d)
     if bad.any():
         d = d.copy() if d is depth else d

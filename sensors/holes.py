@@ -79,17 +79,16 @@ class HoleParams:
 
 def highlight_mask(rgb: np.ndarray, threshold: float = 210.0) -> np.ndarray:
     """RDF-GAN's highlight rule. With E > T1 > 0, `G > (G/E) T1` holds exactly when G > 0 (and the
-    same for B), so the mask is E > T1 & G > 0 & B > 0. E <= 0.9999 max(R, G, B), so only pixels
-    whose brightest channel exceeds T1 - 1 can pass: those few are found with one OpenCV pass and E
-    is evaluated (float64) on them alone instead of on the whole frame."""
+    same for B), so the mask is E > T1 & G > 0 & B > 0. OpenCV's grey level is E + 0.0001 R rounded
+    in fixed point (error < 1), so only pixels with grey > T1 - 1 can pass: those few are found with
+    one `cv2.cvtColor` pass and E is evaluated (float64) on them alone instead of on the whole frame."""
     rgb = np.ascontiguousarray(rgb)
     h, w = rgb.shape[:2]
     out = np.zeros(h * w, bool)
     if threshold >= 256:
         return out.reshape(h, w)
-    r, g, b = cv2.split(rgb)
-    brightest = cv2.max(cv2.max(r, g), b)
-    idx = np.flatnonzero(brightest.reshape(-1) > threshold - 1.0)
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    idx = np.flatnonzero(grey.reshape(-1) > threshold - 1.0)
     if idx.size:
         c = rgb.reshape(-1, 3)[idx].astype(np.float64)
         e = 0.2989 * c[:, 0] + 0.5870 * c[:, 1] + 0.1140 * c[:, 2]
