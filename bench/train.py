@@ -11,7 +11,7 @@ Shards: real rendered ones when `--shards DIR` is given, else synthetic 640x480 
 pyarrow in the datagen schema (tests/shard_fixtures.py). Other processes on the machine skew
 absolute numbers; the ratios in the table are measured in the same run.
 
-    python bench/train.py [--shards DIR] [--n 96] [--encoder vitt] [--crop 126 168] [--batch 4]
+    python bench/train.py [--shards DIR] [--n 96] [--encoder vitt] [--crop 126 168] [--batch 4] [--steps 5]
 """
 
 from __future__ import annotations
@@ -52,11 +52,15 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
     baked = RawInput(cols[0]) if cols else None
     if baked is not None:
         ds_b = ShardDataset(shards, split="all", raw_columns=[baked.column])
+        ds_b.keep_labels(baked.label_maps(ds_b.available_raw))  # none: what build.py reads for a baked column
     aug = AugmentConfig()
     n = min(n, len(ds))
     order = np.random.default_rng(0).permutation(len(ds))[:n]
-    for g in range(len(ds)):  # warm the OS page cache (file bytes), not the decoded row groups
-        ds[g]
+    # Warm the OS page cache (file bytes) and the allocator, not the decoded row groups: every
+    # dataset once, so no stage pays for the first touch of its columns (the baked column used to).
+    for d in (ds, ds_b) if baked is not None else (ds,):
+        for g in range(len(d)):
+            d[g]
 
     # Each stage starts with an empty row-group cache, so its rate includes reading and decompressing
     # every row group once (the steady state of a shuffled epoch), not just PNG decoding.
@@ -82,8 +86,21 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
         rng = np.random.default_rng(i)
         paper(ds[int(order[i])], rng)
 
+    # the floor every stage pays: decoding the PNG alone (bytes already in memory)
+    import cv2
+    import pyarrow.parquet as pq
+
+    pngs = []
+    for f in ds.files:
+        col = pq.read_table(f, columns=["rgb"]).column("rgb").combine_chunks().field("bytes")
+        pngs += [np.frombuffer(col[i].as_buffer(), np.uint8) for i in range(len(col))]
+
+    def png_only(i):
+        cv2.imdecode(pngs[int(order[i]) % len(pngs)], cv2.IMREAD_COLOR_RGB)
+
     labels = "+".join(c for c in ("instance", "semantic") if c in ds.columns) or "no labels"
     rows = [(f"read + decode (rgb, depth, {labels})", _rate(decode, n, fresh(ds))),
+            ("  of which RGB PNG decode alone (floor)", _rate(png_only, n)),
             (f"+ augment -> {crop[0]}x{crop[1]}", _rate(augmented, n, fresh(ds))),
             ("+ augment + paper recipe (sensors)", _rate(with_sensor, n, fresh(ds))),
             ("read + decode + paper recipe at full res", _rate(sensor_native, n, fresh(ds)))]
@@ -93,7 +110,7 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
             s = random_geometry(ds_b[int(order[i])], crop, aug, rng)
             baked(s, rng)
 
-        ds_b.keep_labels(baked.label_maps(ds_b.available_raw))  # none: what build.py reads for a baked column
+
         rows.append((f"+ augment + baked {baked.column} (no label maps read)", _rate(with_baked, n, fresh(ds_b))))
     return rows
 
@@ -157,7 +174,7 @@ def main() -> int:
     ap.add_argument("--crop", type=int, nargs=2, default=[126, 168])
     ap.add_argument("--loader-crop", type=int, nargs=2, default=[476, 630])
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=5, help="training steps timed (0: loader table only)")
     args = ap.parse_args()
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -176,14 +193,17 @@ def main() -> int:
             src = f"synthetic 640x480 shards ({args.n} rows, written in {time.perf_counter() - t:.1f} s)"
         rows = loader_rows(shards, args.n, tuple(args.loader_crop))
         torch.set_num_threads(threads)  # the model step uses the machine; the loader above used one core
-        srows, device = step_rows(shards, args.encoder, tuple(args.crop), args.batch, args.steps)
+        srows, device = (step_rows(shards, args.encoder, tuple(args.crop), args.batch, args.steps)
+                         if args.steps > 0 else ([], None))
     target = 100.0
-    print(f"\n## Loader throughput, one core ({src})\n")
+    print(f"\n## Loader throughput, one core ({src}); target >= {target:.0f} samples/s per CPU-s\n")
     print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU rate vs target 100/s | vs read + decode |")
     print("|---|---:|---:|---:|---:|")
     base = rows[0][1][1]  # read + decode
     for name, (wall, cpu) in rows:
         print(f"| {name} | {wall:.1f} | {cpu:.1f} | {cpu / target:.2f}x | {cpu / base:.2f} |")
+    if not srows:
+        return 0
     print(f"\n## Training step split: {args.encoder}, batch {args.batch}, crop {args.crop[0]}x{args.crop[1]}, "
           f"device {device}, {threads} torch threads\n")
     step = srows[-1][1]
