@@ -57,15 +57,19 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
     n = min(n, len(ds))
     order = np.random.default_rng(0).permutation(len(ds))[:n]
     # Warm the OS page cache (file bytes) and the allocator, not the decoded row groups: every
-    # dataset once, so no stage pays for the first touch of its columns (the baked column used to).
-    for d in (ds, ds_b) if baked is not None else (ds,):
+    # dataset once. The process's first few hundred MB of row groups cost ~10 us of kernel time per
+    # fresh 4 KB page (allocator growth), which a training run pays once; the baked stage used to pay
+    # it inside its timing (it grew memory while the other dataset still held its row groups).
+    datasets = (ds, ds_b) if baked is not None else (ds,)
+    for d in datasets:
         for g in range(len(d)):
             d[g]
 
     # Each stage starts with an empty row-group cache, so its rate includes reading and decompressing
     # every row group once (the steady state of a shuffled epoch), not just PNG decoding.
     def fresh(d):
-        d._cache.clear()
+        for other in datasets:  # each stage holds only its own row groups (bounded memory, as training)
+            other._cache.clear()
         return d
 
     def decode(i):

@@ -9,7 +9,8 @@ depth_models.md 5). Each mask models one real failure of indoor RGB-D sensors:
   rarely this dark in RGB; the ToF model produces absorption holes physically from NIR reflectance.
 - spatter: irregular blobs (dust, speckle dropout): uniform noise blurred by a Gaussian of sigma
   `spatter_granularity` px, masked above its (1 - spatter_fraction) quantile (RDF-GAN `Spatter`,
-  granularity 8, 5 %).
+  granularity 8, 5 %). The blurred field is band-limited, so it is drawn on a grid granularity/2
+  times coarser and upsampled (`spatter_field`); the quantile is taken at full resolution.
 - blocks: `blocks_count` non-overlapping axis-aligned rectangles with sides uniform in
   [block_min_frac, block_max_frac] of the image side (RDF-GAN `RandomPseudoHole`, which ships no
   size defaults; ours are documented here).
@@ -110,11 +111,12 @@ def _spatter_factor(granularity: float) -> int:
 def spatter_field(shape: tuple[int, int], rng: np.random.Generator, granularity: float = 8.0) -> np.ndarray:
     """Smooth random field: uniform noise blurred by a Gaussian of sigma `granularity` px.
 
-    A Gaussian of sigma s has a frequency response exp(-2 (pi s f)^2), about 1e-3 at f = 1/(2s)
-    cycles/px, so the blurred field carries nothing a grid of spacing s/2 cannot hold. It is drawn on
-    such a grid (factor `_spatter_factor`, 4 for sigma 8: 16x fewer noise samples and blur work) with
-    sigma s/factor, and bilinearly upsampled; the interpolation adds only a sub-pixel extra smoothing,
-    so the blob size stays the full-resolution one."""
+    A Gaussian of sigma s has the frequency response exp(-2 (pi s f)^2): 3e-9 at f = 1/s cycles/px,
+    the Nyquist limit of a grid of spacing s/2, so the blurred field carries nothing such a grid
+    cannot hold. It is drawn on that grid (factor `_spatter_factor`, 4 for sigma 8: 16x fewer noise
+    samples and blur work) with sigma s/factor and bilinearly upsampled; the interpolation adds only a
+    sub-pixel extra smoothing, so blob sizes stay those of the full-resolution rule (measured at
+    640x480 over 20 seeds: 66 vs 70 blobs, median 153 vs 144 px). Granularity < 4 px: full resolution."""
     h, w = shape
     f = _spatter_factor(granularity)
     hl, wl = -(-h // f), -(-w // f)
@@ -144,11 +146,14 @@ def spatter_mask(shape: tuple[int, int], rng: np.random.Generator, granularity: 
     ties), as RDF-GAN's percentile rule."""
     field = spatter_field(shape, rng, granularity)
     q = int((1 - fraction) * (field.size - 1))
-    # The full-resolution quantile is close to the coarse one; start from a lower, safe cut-off
-    # (3x the tail of a 1/64 subsample) so only a few percent of the pixels are partitioned.
-    sub = field[::8, ::8].ravel()
-    hint = float(np.partition(sub, int(max(0.0, 1 - 3 * fraction) * (sub.size - 1)))[
-        int(max(0.0, 1 - 3 * fraction) * (sub.size - 1))]) if fraction < 1 / 3 else -np.inf
+    # The quantile of a 1/64 subsample at 3x the tail is a cut-off just below the full-resolution one
+    # (smooth field), so only ~15 % of the pixels are partitioned; `_upper_quantile` falls back to
+    # the whole frame in the rare case it is not below.
+    hint = -np.inf
+    if fraction < 1 / 3:
+        sub = field[::8, ::8].ravel()
+        k = int((1 - 3 * fraction) * (sub.size - 1))
+        hint = float(np.partition(sub, k)[k])
     return field > _upper_quantile(field, q, hint)
 
 

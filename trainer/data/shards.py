@@ -60,6 +60,8 @@ def _buf(arr: pa.Array, i: int) -> np.ndarray | None:
     copies the value (1.2 MB per 640x480 float32 map, the largest single cost of decoding a row)."""
     if arr.null_count and not arr[i].is_valid:
         return None
+    if not (pa.types.is_binary(arr.type) or pa.types.is_large_binary(arr.type)):  # e.g. binary_view
+        return np.frombuffer(arr[i].as_buffer(), np.uint8)
     _, offsets, data = arr.buffers()[:3]
     wide = pa.types.is_large_binary(arr.type)
     item = 8 if wide else 4
