@@ -33,10 +33,11 @@ def resize_sparse(raw: np.ndarray, out_h: int, out_w: int, window: tuple[int, in
     h, w = raw.shape
     y0, x0, ch, cw = window if window is not None else (0, 0, out_h, out_w)
     out = np.zeros((ch, cw), np.float32)
-    r, c = np.nonzero(raw > 0)
-    if r.size == 0:
+    flat_in = np.flatnonzero(raw > 0)  # 1-D nonzero + divmod: ~2x cheaper than 2-D np.nonzero
+    if flat_in.size == 0:
         return out
-    z = raw[r, c]
+    z = raw.reshape(-1)[flat_in]
+    r, c = np.divmod(flat_in, w)
     rr = np.minimum(((r + 0.5) * (out_h / h)).astype(np.int64), out_h - 1) - y0
     cc = np.minimum(((c + 0.5) * (out_w / w)).astype(np.int64), out_w - 1) - x0
     inside = (rr >= 0) & (rr < ch) & (cc >= 0) & (cc < cw)
