@@ -42,9 +42,11 @@ def _rate(fn, n: int, _ds=None) -> tuple[float, float]:
 def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, tuple[float, float]]]:
     from trainer.config import AugmentConfig
     from trainer.data.augment import color_jitter, random_geometry
+    from trainer.data.malloc import keep_freed_memory
     from trainer.data.raw_input import RawInput
     from trainer.data.shards import ShardDataset
 
+    keep_freed_memory()  # as TrainStream does in the decoding process (trainer/data/malloc.py)
     paper = RawInput("paper")
     ds = ShardDataset(shards, split="all")
     ds.keep_labels(paper.label_maps(ds.available_raw))  # what build.py reads for the paper recipe

@@ -17,6 +17,7 @@ import torch
 
 from trainer.config import AugmentConfig
 from trainer.data.augment import color_jitter, random_geometry
+from trainer.data.malloc import keep_freed_memory
 from trainer.data.mixing import SourceMix
 from trainer.data.order import StreamOrder
 from trainer.data.raw_input import RawInput
@@ -77,6 +78,7 @@ class TrainStream(torch.utils.data.IterableDataset):
         return collate([self.example(k) for k in range(b * self.micro_batch, (b + 1) * self.micro_batch)])
 
     def __iter__(self):
+        keep_freed_memory()  # this process decodes samples (a worker, or the main one with 0 workers)
         info = torch.utils.data.get_worker_info()
         w, n = (info.id, info.num_workers) if info is not None else (0, 1)
         b = self.start_batch + w
@@ -91,3 +93,4 @@ def worker_init(_worker_id: int) -> None:
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
+    keep_freed_memory()
