@@ -77,6 +77,11 @@ def test_fit_learns_checkpoints_and_logs(data, tmp_path, capsys):
     r1 = json.loads((tmp_path / "e1" / "eval.json").read_text())
     r2 = json.loads((tmp_path / "e2" / "eval.json").read_text())
     assert r1["results"] == r2["results"]
+    # the run's final weights file evaluates on the same held-out split (val_fraction from config.yaml beside it)
+    assert trainer_main(["eval", "--checkpoint", str(out / "model.safetensors"), "--data", str(shards),
+                         "--split", "val", "--out", str(tmp_path / "e3")]) == 0
+    r3 = json.loads((tmp_path / "e3" / "eval.json").read_text())
+    assert r3["n_samples"] == r1["n_samples"] > 0
     md = (tmp_path / "e1" / "eval.md").read_text()
     assert "| Any2Full |" in md and "| MDE + LS |" in md and "Sparse-LiDAR 64L AbsREL" in md
     assert r1["patterns"] == ["holes", "range_20_80", "random_500", "sfm_orb", "raw_lidar_hdl64", "raw_tof_ds77c"]

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
 from trainer.config import ConfigError, config_from_dict
 from trainer.data.errors import DataError
@@ -270,6 +271,8 @@ def run(args) -> int:
                     val_fraction = _run_val_fraction(Path(args.checkpoint))
                 except ResumeError:
                     pass
+            else:
+                val_fraction = _sibling_config_val_fraction(Path(args.checkpoint), val_fraction)
         pats = split_patterns(args.patterns) if args.patterns else None
         ds, pats = open_eval_data(args.data, args.split, val_fraction, pats)
         if len(ds) == 0:
@@ -289,6 +292,19 @@ def run(args) -> int:
         _atomic_write(out / "eval.md", table + "\n")
         print(f"\nwrote {out / 'eval.json'} and {out / 'eval.md'}")
     return 0
+
+
+def _sibling_config_val_fraction(weights: Path, default: float) -> float:
+    """A run's final `model.safetensors` sits in its out_dir beside the `config.yaml` that `trainer fit`
+    wrote: its held-out fraction defines that run's validation split."""
+    cfg = weights.parent / "config.yaml"
+    if not cfg.is_file():
+        return default
+    try:
+        frac = (yaml.safe_load(cfg.read_text()) or {}).get("data", {}).get("val_fraction")
+    except (OSError, yaml.YAMLError, AttributeError):
+        return default
+    return float(frac) if isinstance(frac, int | float) else default
 
 
 def _run_val_fraction(p: Path) -> float:
