@@ -35,7 +35,8 @@ def _add_render(sub) -> None:
     p = sub.add_parser("render", help="render a sharded Parquet dataset")
     p.add_argument("--scene", required=True, help="scene generator name (configs/scenes/<name>.yaml)")
     p.add_argument("--n", type=int, required=True, help="number of samples")
-    p.add_argument("--out", required=True, help="dataset directory (DIR/shards, DIR/manifest.json)")
+    p.add_argument("--out", default=None,
+                   help="dataset directory (DIR/shards, DIR/manifest.json); default data/<scene> in the current folder")
     p.add_argument("--config", help="YAML of scene-config overrides merged over the scene defaults")
     p.add_argument("--sensors", type=_sensor_list, help="comma-separated sensor presets (default: per scene)")
     p.add_argument("--seed", type=int, help="global seed S (default from configs/datagen.yaml)")
@@ -61,7 +62,8 @@ def _run_render(args) -> int:
 
     try:
         config = load_scene_config(args.config)
-        req = RenderRequest(scene=args.scene, n=args.n, out=args.out, config=config, config_path=args.config,
+        out = args.out if args.out is not None else str(Path("data") / args.scene)
+        req = RenderRequest(scene=args.scene, n=args.n, out=out, config=config, config_path=args.config,
                             sensors=args.sensors, seed=args.seed, workers=args.workers, threads=args.threads,
                             shard_size=args.shard_size, row_group_size=args.row_group_size, spp=args.spp,
                             denoise=args.denoise, resume=args.resume, overwrite=args.overwrite,

@@ -331,3 +331,16 @@ def test_two_concurrent_runs_never_write_the_same_shard(dataset_a, tiny_config, 
     assert sum(written) == 6, outs  # every shard written exactly once, by one of the two runs
     assert manifest.read(out)["complete"] and len(manifest.read(out)["runs"]) == 2
     assert rows_by_index(out) == rows_by_index(dataset_a)
+
+
+def test_default_out_dir_is_data_scene_in_the_working_folder(dataset_a, tiny_config, tmp_path):
+    """`datagen render --scene warehouse_black --n N` (the main job, no --out) writes data/<scene>."""
+    res = subprocess.run([sys.executable, "-m", "datagen.cli", "render", "--scene", SCENE, "--n", "6",
+                          "--config", str(tiny_config), "--shard-size", "4", "--workers", "1", *COMMON],
+                         cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, res.stdout + res.stderr
+    out = tmp_path / "data" / SCENE
+    assert manifest.read(out)["complete"]
+    a, b = rows_by_index(out), rows_by_index(dataset_a)
+    assert sorted(a) == sorted(b) == list(range(6))
+    assert all(a[i]["depth"] == b[i]["depth"] and a[i]["rgb"] == b[i]["rgb"] for i in a)
