@@ -68,7 +68,21 @@ def _check(pred: torch.Tensor, *others: torch.Tensor) -> None:
             raise ValueError(f"loss input size mismatch: {tuple(pred.shape)} vs {tuple(t.shape)}")
 
 
-class SSIL1Loss(nn.Module):
+class _DenseDisparityLoss(nn.Module):
+    """A loss over all valid ground-truth pixels in standardized disparity: `forward(pred_disparity,
+    gt_depth)` converts the metric ground truth to disparity, standardizes both over the valid mask
+    and hands them to the subclass's `term(pred_n, gt_n, mask)`."""
+
+    def term(self, pred_n: torch.Tensor, gt_n: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def forward(self, pred_disparity: torch.Tensor, gt_depth: torch.Tensor) -> torch.Tensor:
+        _check(pred_disparity, gt_depth)
+        mask = valid_depth(gt_depth)
+        return self.term(standardize(pred_disparity, mask), standardize(inverse_depth(gt_depth, mask), mask), mask)
+
+
+class SSIL1Loss(_DenseDisparityLoss):
     """L_ssi = 1/|Omega| sum_Omega |p~ - g~| (scale-and-shift-invariant L1 on standardized disparity)."""
 
     def term(self, pred_n: torch.Tensor, gt_n: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -77,13 +91,8 @@ class SSIL1Loss(nn.Module):
         per = ((pred_n - gt_n).abs() * m).flatten(1).sum(1) / n.clamp(min=1)
         return _batch_mean(per, n > 0)
 
-    def forward(self, pred_disparity: torch.Tensor, gt_depth: torch.Tensor) -> torch.Tensor:
-        _check(pred_disparity, gt_depth)
-        mask = valid_depth(gt_depth)
-        return self.term(standardize(pred_disparity, mask), standardize(inverse_depth(gt_depth, mask), mask), mask)
 
-
-class GradientMatchingLoss(nn.Module):
+class GradientMatchingLoss(_DenseDisparityLoss):
     """L_gm = 1/|Omega| sum (|dx p~ - dx g~| + |dy p~ - dy g~|), forward differences whose two pixels are
     both valid; `scales` > 1 adds the MiDaS multi-scale variant (every 2^k-th pixel), averaged."""
 
@@ -112,11 +121,6 @@ class GradientMatchingLoss(nn.Module):
             total = total + _batch_mean(per, present)
         return total / self.scales
 
-    def forward(self, pred_disparity: torch.Tensor, gt_depth: torch.Tensor) -> torch.Tensor:
-        _check(pred_disparity, gt_depth)
-        mask = valid_depth(gt_depth)
-        return self.term(standardize(pred_disparity, mask), standardize(inverse_depth(gt_depth, mask), mask), mask)
-
 
 class AnchorL1Loss(nn.Module):
     """L_anchor = 1/|Omega_s| sum_Omega_s |p^ - s^|, prediction and sparse-input disparity both standardized
@@ -137,7 +141,7 @@ class AnchorL1Loss(nn.Module):
         return _batch_mean(per, n >= 2)
 
 
-class RelativeSSIMLoss(nn.Module):
+class RelativeSSIMLoss(_DenseDisparityLoss):
     """L_rssim = 1/|Omega| sum_Omega (1 - SSIM(g~, p~)) in 3x3 windows; local means/variances/covariance use only
     the valid pixels of each window (mask-weighted), so invalid ground truth never enters the statistics."""
 
@@ -165,11 +169,6 @@ class RelativeSSIMLoss(nn.Module):
         # SSIM <= 1; the clamp only removes rounding below zero.
         per = ((1 - ssim).clamp(min=0) * w).flatten(1).sum(1) / n.clamp(min=1)
         return _batch_mean(per, n > 0)
-
-    def forward(self, pred_disparity: torch.Tensor, gt_depth: torch.Tensor) -> torch.Tensor:
-        _check(pred_disparity, gt_depth)
-        mask = valid_depth(gt_depth)
-        return self.term(standardize(pred_disparity, mask), standardize(inverse_depth(gt_depth, mask), mask), mask)
 
 
 class Any2FullLoss(nn.Module):
