@@ -146,11 +146,15 @@ def check_value(cfg: dict, key: str, lo: float, hi: float, scene: str) -> float:
     return v
 
 
-def check_weights(cfg: dict, key: str, scene: str) -> dict[str, float]:
+def check_weights(cfg: dict, key: str, scene: str, valid: tuple[str, ...] | None = None) -> dict[str, float]:
+    """Non-negative weights with a positive sum, keyed by names from `valid` (when given)."""
     w = get(cfg, key)
     if any((not _is_number(v)) or v < 0 for v in w.values()) or sum(w.values()) <= 0:
         raise SceneConfigError(f"{scene}: config key {key!r} must map names to non-negative weights with a "
                                f"positive sum, got {w!r}")
+    bad = sorted(set(w) - set(valid)) if valid is not None else []
+    if bad:
+        raise SceneConfigError(f"{scene}: config key {key!r} has unknown name(s) {bad}; valid: {list(valid)}")
     return w
 
 

@@ -60,11 +60,7 @@ def validate(cfg: dict, scene: str) -> None:
     if not 0 < near < far:
         raise C.SceneConfigError(f"{scene}: config keys 'camera.near'/'camera.far' need 0 < near < far, "
                                  f"got {near}, {far}")
-    w = C.check_weights(cfg, "support.weights", scene)
-    bad = sorted(set(w) - set(SUPPORTS))
-    if bad:
-        raise C.SceneConfigError(f"{scene}: config key 'support.weights' has unknown support(s) {bad}; "
-                                 f"valid: {list(SUPPORTS)}")
+    C.check_weights(cfg, "support.weights", scene, valid=SUPPORTS)
     C.check_range(cfg, "support.conveyor_width", 0.3, 2.0, scene)
     C.check_range(cfg, "support.conveyor_height", 0.2, 1.5, scene)
     C.check_range(cfg, "support.tote_length", 0.3, 1.2, scene)
@@ -80,11 +76,7 @@ def validate(cfg: dict, scene: str) -> None:
                                  f"height 'camera.height'[0] minus 'camera.near'")
     for key in ("black_fraction", "bag_fraction", "label_probability", "tape_probability", "stack_probability"):
         C.check_value(cfg, f"packages.{key}", 0.0, 1.0, scene)
-    cw = C.check_weights(cfg, "packages.class_weights", scene)
-    bad = sorted(set(cw) - set(SIZE_CLASSES))
-    if bad:
-        raise C.SceneConfigError(f"{scene}: config key 'packages.class_weights' has unknown class(es) {bad}; "
-                                 f"valid: {list(SIZE_CLASSES)}")
+    C.check_weights(cfg, "packages.class_weights", scene, valid=SIZE_CLASSES)
     C.check_range(cfg, "lights.panels", 1, 8, scene)
     C.check_range(cfg, "lights.panel_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.ceiling_clearance", 0.1, 10.0, scene)
