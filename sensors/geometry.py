@@ -47,14 +47,6 @@ def ray_grid(K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.nda
     return x.astype(np.float32), y.astype(np.float32)
 
 
-def pixel_dirs(K: np.ndarray, width: int, height: int) -> np.ndarray:
-    """(H*W, 3) float64 unit-z ray directions in the sensor frame, row-major pixel order."""
-    x, y = ray_grid(K, width, height)
-    x = np.broadcast_to(x, (height, width)).astype(np.float64)
-    y = np.broadcast_to(y, (height, width)).astype(np.float64)
-    return np.stack([x.ravel(), y.ravel(), np.ones(height * width)], axis=1)
-
-
 def rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R @ v for (N, 3) vectors, written out per component: a skinny (N, 3) x (3, 3) matmul goes
     through multithreaded OpenBLAS, which costs ~15x more CPU here than this (measured 118 ms vs

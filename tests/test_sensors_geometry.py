@@ -36,8 +36,10 @@ def test_zbuffer_keeps_the_nearest_point_in_the_containing_pixel():
     assert not empty.any() and w2.size == 0
 
 
-def test_pixel_dirs_match_the_frame_contract():
+def test_ray_grid_matches_the_frame_contract():
     from scenes.frame import pixel_rays
 
     K = np.array([[300.0, 0.5, 101], [0, 280.0, 77], [0, 0, 1]])
-    np.testing.assert_allclose(geometry.pixel_dirs(K, 200, 150), pixel_rays(K, 200, 150).reshape(-1, 3), atol=1e-6)
+    x, y = geometry.ray_grid(K, 200, 150)
+    dirs = np.stack(np.broadcast_arrays(x, y, np.ones_like(x)), axis=-1).reshape(-1, 3)
+    np.testing.assert_allclose(dirs, pixel_rays(K, 200, 150).reshape(-1, 3), atol=1e-6)
