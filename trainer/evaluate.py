@@ -19,7 +19,6 @@ Sparse-SfM plus every raw_* column the shards carry (Sparse-LiDAR 64/16/4 L, Mix
 from __future__ import annotations
 
 import json
-import os
 from collections import defaultdict
 from pathlib import Path
 
@@ -31,7 +30,7 @@ from trainer.config import ConfigError, config_from_dict
 from trainer.data.errors import DataError
 from trainer.data.raw_input import RawInput, eval_rng
 from trainer.errors import CLIError
-from trainer.train_state import ResumeError, load_trainable, read_state
+from trainer.train_state import ResumeError, atomic_write_text, load_trainable, read_state
 
 IMAGE_SPACE_PATTERNS = ["holes", "range_20_80", "random_500", "sfm_orb"]
 LABELS = {
@@ -251,12 +250,6 @@ def markdown_table(res: dict) -> str:
     return "\n".join(lines + ([""] + notes if notes else []))
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def run(args) -> int:
     from trainer.fit import Dist
 
@@ -288,8 +281,8 @@ def run(args) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        _atomic_write(out / "eval.json", json.dumps(res, indent=1, allow_nan=True))
-        _atomic_write(out / "eval.md", table + "\n")
+        atomic_write_text(out / "eval.json", json.dumps(res, indent=1, allow_nan=True))
+        atomic_write_text(out / "eval.md", table + "\n")
         print(f"\nwrote {out / 'eval.json'} and {out / 'eval.md'}")
     return 0
 

@@ -38,7 +38,8 @@ class ResumeError(ValueError):
     """A checkpoint that cannot be resumed from (missing, corrupt or from another model)."""
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text under a temporary name, then rename it into place (readers never see half a file)."""
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     tmp.write_text(text)
     os.replace(tmp, path)
@@ -118,7 +119,7 @@ class CheckpointManager:
     def save(self, step: int, model, optimizer, scheduler, state: dict) -> Path:
         name = f"step_{step:08d}"
         path = self._write_dir(name, model, optimizer, scheduler, state)
-        _atomic_write_text(self.dir / LATEST, json.dumps({"step": step, "dir": name}))
+        atomic_write_text(self.dir / LATEST, json.dumps({"step": step, "dir": name}))
         self._prune()
         return path
 
