@@ -55,6 +55,7 @@ def main() -> int:
     sensors = default_sensors(args.scene, defaults)
     spec = SampleSpec(scene=args.scene, seed=0, config=cfg, sensors=tuple(sensors), spp=int(defaults["spp"]),
                       denoise=bool(defaults["denoise"]))
+    sensors = spec.sensor_models()  # {name: model}: the writer's schema includes each model's aux columns
     maker = SampleMaker(spec, threads=cores)
     import drjit
 
@@ -101,7 +102,8 @@ def main() -> int:
                 sc, camera=0, spp=spec.spp, denoise=spec.denoise, seed=sd.render))
             raws = {name: timed(f"sensor {name}", lambda s=s, name=name: s(fr, sd.sensor_rng(name)))
                     for name, s in maker.sensors.items()}
-            row = timed("row encoding (PNG, bytes, JSON)", lambda: build_row(spec, i, sc, fr, raws, maker.sensors_json))
+            row = timed("row encoding (PNG, bytes, JSON)", lambda: build_row(spec, i, sc, fr, raws, maker.sensors_json,
+                                                                                 maker.models))
             timed("Parquet write (zstd, fsync, sha256)", lambda: w.add(row))
             return time.perf_counter() - t
 

@@ -124,8 +124,8 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
 def step_rows(shards: Path, encoder: str, crop: tuple[int, int], batch: int, steps: int) -> list[tuple[str, float]]:
     from trainer.config import config_from_dict
     from trainer.data.build import build_train_stream
-    from trainer.fit import build_model, to_model_inputs
     from trainer.losses import Any2FullLoss
+    from trainer.runtime import build_model, to_model_inputs
 
     cfg = config_from_dict({
         "model": {"encoder": encoder, "mode": "fixed", "input_size": min(crop)},

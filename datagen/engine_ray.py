@@ -46,7 +46,7 @@ def render_shard(spec_dict: dict, threads: int, shards_dir: str, name: str, star
         return {"status": "busy", "name": name}
     try:
         remove_temporaries(path)
-        writer = ShardWriter(path, list(maker.spec.sensors), start, stop, row_group_size)
+        writer = ShardWriter(path, maker.spec.sensor_models(), start, stop, row_group_size)
         try:
             for i in range(start, stop):
                 writer.add(maker.make_with_retry(i))

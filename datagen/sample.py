@@ -45,6 +45,12 @@ class SampleSpec:
     spp: int = 4
     denoise: bool = True
 
+    def sensor_models(self) -> dict[str, str]:
+        """{sensor name: model name} of the presets (selects each sensor's auxiliary shard columns)."""
+        import sensors
+
+        return {name: sensors.get(name).model for name in self.sensors}
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["sensors"] = list(self.sensors)
@@ -63,8 +69,31 @@ def _finite_nonneg(name: str, a: np.ndarray, index: int) -> None:
         raise ValueError(f"sample {index}: {name} has {int(bad.sum())} non-finite or negative pixels")
 
 
-def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_json: str) -> dict:
-    """Encode one rendered sample as a shard row (`datagen.schema`); rejects NaN/inf/negative depth."""
+def _aux_values(name: str, model: str | None, raw, h: int, w: int, index: int) -> dict:
+    """The auxiliary columns (`schema.AUX_COLUMNS`) of sensor `name` from its RawDepth extras."""
+    out = {}
+    for col, (kind, dt) in schema.aux_columns(name, model).items():
+        ex = raw.extras
+        if kind == "map":
+            a = np.asarray(ex.get("amplitude"))
+            if "amplitude" not in ex or a.shape != (h, w):
+                raise ValueError(f"sample {index}: sensor {name} ({model}) must return an (H, W) 'amplitude' extra")
+            _finite_nonneg(f"amplitude of {name}", a, index)
+            out[col] = schema.encode_array(a, dt)
+        elif kind == "points":
+            pts = np.asarray(ex["points_sensor"], np.float32).reshape(-1, 3)
+            table = np.column_stack([pts, np.asarray(ex["intensity"], np.float32),
+                                     np.asarray(ex["ring"], np.float32)])
+            out[col] = schema.encode_array(table, dt)
+        else:  # pose
+            out[col] = [float(x) for x in np.asarray(ex["T_cam_sensor"], np.float64).reshape(16)]
+    return out
+
+
+def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_json: str,
+              models: dict[str, str] | None = None) -> dict:
+    """Encode one rendered sample as a shard row (`datagen.schema`); rejects NaN/inf/negative depth.
+    `models` ({sensor name: model}) selects each sensor's auxiliary columns (amplitude, points)."""
     h, w = frame.depth.shape
     _finite_nonneg("depth", frame.depth, index)
     row = {
@@ -73,6 +102,7 @@ def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_js
         "seed": int(spec.seed),
         "scene": spec.scene,
         "scene_json": scene.to_json(),
+        "rig_json": schema.encode_rig(getattr(frame, "rig", {}), frame.T_world_cam),
         "sensors_json": sensors_json,
         "height": int(h),
         "width": int(w),
@@ -81,6 +111,7 @@ def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_js
         "instance": schema.encode_array(frame.instance, schema.dtype_of("instance")),
         "semantic": schema.encode_array(frame.semantic, schema.dtype_of("semantic")),
         "nir": schema.encode_array(frame.nir_reflectance, schema.dtype_of("nir")),
+        "normal": schema.encode_array(frame.normal, schema.dtype_of("normal")),
         "K": [float(x) for x in np.asarray(frame.K, np.float64).reshape(9)],
         "T_world_cam": [float(x) for x in np.asarray(frame.T_world_cam, np.float64).reshape(16)],
     }
@@ -90,6 +121,7 @@ def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_js
             raise ValueError(f"sample {index}: sensor {name} returned {d.shape}, expected {(h, w)}")
         _finite_nonneg(f"raw depth of {name}", d, index)
         row[schema.raw_column(name)] = schema.encode_array(d, schema.RAW_DTYPE)
+        row.update(_aux_values(name, (models or {}).get(name), raw, h, w, index))
     return row
 
 
@@ -103,6 +135,7 @@ class SampleMaker:
         self.spec = spec
         self._generate = scenes.generate
         self.sensors = {name: sensors.get(name) for name in spec.sensors}
+        self.models = {name: s.model for name, s in self.sensors.items()}
         self.sensors_json = json.dumps({schema.raw_column(n): s.to_dict() for n, s in self.sensors.items()},
                                        sort_keys=True, separators=(",", ":"))
         if renderer is None:
@@ -129,7 +162,7 @@ class SampleMaker:
     def make(self, index: int) -> dict:
         scene, frame = self.render(index)
         raws = self.apply_sensors(index, frame)
-        return build_row(self.spec, index, scene, frame, raws, self.sensors_json)
+        return build_row(self.spec, index, scene, frame, raws, self.sensors_json, self.models)
 
     def make_with_retry(self, index: int) -> dict:
         """`make`, retried once; a second failure raises SampleError (no silent holes)."""

@@ -6,12 +6,14 @@ columns, with the image size in `height`/`width`; the RGB image uses the Hugging
 convention (struct<bytes, path> holding PNG bytes) and the schema carries the `huggingface`
 metadata so `datasets.load_dataset("parquet", ...)` decodes it. pyarrow alone reads everything.
 
-Columns (SCHEMA_VERSION 1):
+Columns (SCHEMA_VERSION 2; version 1 had no `normal` and no per-sensor auxiliary columns):
     sample_id     string   "<scene>/<global_seed>/<index>", unique and stable
     index         int64    global sample index i
     seed          int64    global seed S of the run (sample i depends only on (S, i))
     scene         string   scene generator name
     scene_json    string   Scene.to_json() of what was rendered
+    rig_json      string   {sensor: row-major 4x4 T_cam_sensor} of the scene's sensor rig, relative to
+                           camera 0 (what a ToF with a baseline needs again at training time)
     sensors_json  string   {sensor column name: {"model": ..., "params": {...}}}
     height, width int32
     rgb           struct<bytes: binary, path: string>   PNG, uint8 sRGB HxWx3
@@ -19,11 +21,19 @@ Columns (SCHEMA_VERSION 1):
     instance      binary   int32 HxW, 0 = background
     semantic      binary   int32 HxW, 0 = background
     nir           binary   float32 HxW NIR reflectance
+    normal        binary   float32 HxWx3 unit surface normal in camera 0's frame (OpenCV axes), 0 = no hit
     K             list<float64>[9]   row-major 3x3
     T_world_cam   list<float64>[16]  row-major 4x4
     raw_<name>    binary   float32 HxW raw depth of sensor <name>, 0 = no return
+  per sensor, by its model (`AUX_COLUMNS`), what geometry-aware sensors need again at training time:
+    amp_<name>    binary   float32 HxW ToF return amplitude in camera 0's grid (tof, mixed models;
+                           the model's normalised unit, 0 where nothing was hit)
+    points_<name> binary   float32 Nx5 LiDAR returns [x, y, z, intensity, ring] in the LiDAR's own
+                           frame (x forward, y left, z up; metres), N from the byte length
+    pose_<name>   list<float64>[16]  row-major T_cam_sensor (LiDAR frame -> camera 0 frame)
 
-The file-level metadata key b"any2full" holds JSON {"schema_version", "sensors": [names]}.
+The file-level metadata key b"any2full" holds JSON {"schema_version", "sensors": [names],
+"sensor_models": {name: model}}.
 """
 
 from __future__ import annotations
@@ -32,24 +42,37 @@ import json
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # the trainer still reads version-1 shards (they lack `normal` and aux columns)
 META_KEY = b"any2full"
 RAW_PREFIX = "raw_"
 
-# column -> numpy dtype of the HxW array it stores
+# column -> numpy dtype of the HxW(xC) array it stores
 ARRAY_COLUMNS: dict[str, str] = {
     "depth": "<f4",
     "instance": "<i4",
     "semantic": "<i4",
     "nir": "<f4",
+    "normal": "<f4",
 }
+CHANNELS: dict[str, int] = {"normal": 3}  # columns storing HxWxC; every other array is HxW
 RAW_DTYPE = "<f4"
+
+# Per-sensor auxiliary columns, by sensor model: prefix -> (kind, dtype). "map" is HxW in camera 0's
+# grid, "points" a variable-length Nx5 float32 list, "pose" a 4x4 float64 matrix.
+AUX_COLUMNS: dict[str, dict[str, tuple[str, str]]] = {
+    "tof": {"amp_": ("map", "<f4")},
+    "mixed": {"amp_": ("map", "<f4")},
+    "lidar": {"points_": ("points", "<f4"), "pose_": ("pose", "<f8")},
+}
+POINT_FIELDS = ("x", "y", "z", "intensity", "ring")
 BASE_COLUMNS = (
     "sample_id",
     "index",
     "seed",
     "scene",
     "scene_json",
+    "rig_json",
     "sensors_json",
     "height",
     "width",
@@ -58,6 +81,7 @@ BASE_COLUMNS = (
     "instance",
     "semantic",
     "nir",
+    "normal",
     "K",
     "T_world_cam",
 )
@@ -67,33 +91,80 @@ def raw_column(sensor_name: str) -> str:
     return RAW_PREFIX + sensor_name
 
 
+def aux_columns(sensor_name: str, model: str | None) -> dict[str, tuple[str, str]]:
+    """{column: (kind, dtype)} of the auxiliary columns stored for sensor `sensor_name` of `model`."""
+    return {prefix + sensor_name: spec for prefix, spec in AUX_COLUMNS.get(model or "", {}).items()}
+
+
+def sensor_models(sensors) -> dict[str, str | None]:
+    """{name: model} from a list of names (models unknown: no aux columns) or a {name: model} mapping."""
+    if isinstance(sensors, dict):
+        return {str(k): (None if v is None else str(v)) for k, v in sensors.items()}
+    return {str(s): None for s in sensors}
+
+
 def encode_array(a: np.ndarray, dtype: str) -> bytes:
     return np.ascontiguousarray(a, dtype=np.dtype(dtype)).tobytes()
 
 
-def decode_array(buf: bytes, dtype: str, height: int, width: int) -> np.ndarray:
-    """Zero-copy (read-only) view of the stored bytes as an (height, width) array of `dtype`; copied
-    only when the bytes are not aligned to the element size (OpenCV and some numpy paths need it)."""
-    a = np.frombuffer(buf, dtype=np.dtype(dtype))
-    if a.size != height * width:
-        raise ValueError(f"array has {a.size} elements, expected {height}x{width}")
+def decode_array(buf: bytes, dtype: str, height: int, width: int, channels: int = 1) -> np.ndarray:
+    """Zero-copy (read-only) view of the stored bytes as an (height, width[, channels]) array of
+    `dtype`; copied only when the bytes are not aligned to the element size (OpenCV and some numpy
+    paths need it). The byte length is checked before any view is made."""
+    dt = np.dtype(dtype)
+    want = height * width * channels
+    if len(buf) != want * dt.itemsize:
+        shape = f"{height}x{width}" + (f"x{channels}" if channels > 1 else "")
+        raise ValueError(f"array has {len(buf)} bytes, expected {shape} {dt.name} ({want * dt.itemsize} bytes)")
+    a = np.frombuffer(buf, dtype=dt)
     if not a.flags.aligned:
         a = a.copy()
-    return a.reshape(height, width)
+    return a.reshape((height, width, channels) if channels > 1 else (height, width))
+
+
+def encode_rig(rig: dict, T_world_cam: np.ndarray) -> str:
+    """{sensor: T_world_sensor} -> the rig_json column: {sensor: row-major T_cam_sensor}."""
+    T_cw = np.linalg.inv(np.asarray(T_world_cam, np.float64))
+    return json.dumps({k: [float(x) for x in (T_cw @ np.asarray(v, np.float64)).reshape(16)]
+                       for k, v in sorted((rig or {}).items())}, separators=(",", ":"))
+
+
+def decode_rig(text: str | None) -> dict[str, np.ndarray]:
+    """The rig_json column -> {sensor: (4, 4) float64 T_cam_sensor}."""
+    return {k: np.asarray(v, np.float64).reshape(4, 4) for k, v in json.loads(text or "{}").items()}
+
+
+def decode_points(buf: bytes) -> np.ndarray:
+    """A `points_<name>` column -> (N, 5) float32 [x, y, z, intensity, ring] (LiDAR frame, metres)."""
+    a = np.frombuffer(buf, dtype=np.dtype("<f4"))
+    if a.size % len(POINT_FIELDS):
+        raise ValueError(f"point list has {a.size} floats, not a multiple of {len(POINT_FIELDS)}")
+    return a.reshape(-1, len(POINT_FIELDS))
 
 
 def dtype_of(column: str) -> str:
     if column.startswith(RAW_PREFIX):
         return RAW_DTYPE
+    for specs in AUX_COLUMNS.values():
+        for prefix, (_, dt) in specs.items():
+            if column.startswith(prefix):
+                return dt
     return ARRAY_COLUMNS[column]
+
+
+def channels_of(column: str) -> int:
+    return CHANNELS.get(column, 1)
 
 
 def sample_id(scene: str, seed: int, index: int) -> str:
     return f"{scene}/{int(seed)}/{int(index)}"
 
 
-def file_metadata(sensors: list[str]) -> dict[bytes, bytes]:
-    return {META_KEY: json.dumps({"schema_version": SCHEMA_VERSION, "sensors": list(sensors)}).encode()}
+def file_metadata(sensors) -> dict[bytes, bytes]:
+    """b"any2full" metadata of a shard of `sensors` (names, or a {name: model} mapping)."""
+    models = sensor_models(sensors)
+    return {META_KEY: json.dumps({"schema_version": SCHEMA_VERSION, "sensors": list(models),
+                                  "sensor_models": models}).encode()}
 
 
 # --- Arrow schema and Hugging Face features (added by datagen-service) ------------------------------
@@ -107,6 +178,7 @@ _HF_COLUMNS: dict[str, dict] = {
     "seed": {"dtype": "int64", "_type": "Value"},
     "scene": {"dtype": "string", "_type": "Value"},
     "scene_json": {"dtype": "string", "_type": "Value"},
+    "rig_json": {"dtype": "string", "_type": "Value"},
     "sensors_json": {"dtype": "string", "_type": "Value"},
     "height": {"dtype": "int32", "_type": "Value"},
     "width": {"dtype": "int32", "_type": "Value"},
@@ -115,27 +187,41 @@ _HF_COLUMNS: dict[str, dict] = {
     "instance": _HF_BINARY,
     "semantic": _HF_BINARY,
     "nir": _HF_BINARY,
+    "normal": _HF_BINARY,
     "K": {"feature": {"dtype": "float64", "_type": "Value"}, "length": 9, "_type": "List"},
     "T_world_cam": {"feature": {"dtype": "float64", "_type": "Value"}, "length": 16, "_type": "List"},
 }
 HF_META_KEY = b"huggingface"
 
 
-def column_names(sensors: list[str]) -> list[str]:
-    """All columns of a shard holding raw depth of `sensors`, in file order."""
-    return list(BASE_COLUMNS) + [raw_column(s) for s in sensors]
+def _sensor_columns(sensors) -> dict[str, str]:
+    """{column: kind} of the per-sensor columns ("raw", "map", "points", "pose"), in file order."""
+    out: dict[str, str] = {}
+    for name, model in sensor_models(sensors).items():
+        out[raw_column(name)] = "raw"
+        out.update({c: kind for c, (kind, _) in aux_columns(name, model).items()})
+    return out
 
 
-def hf_features(sensors: list[str]) -> dict:
+def column_names(sensors) -> list[str]:
+    """All columns of a shard of `sensors` (names, or {name: model} to include aux columns), in file order."""
+    return list(BASE_COLUMNS) + list(_sensor_columns(sensors))
+
+
+_HF_POSE = {"feature": {"dtype": "float64", "_type": "Value"}, "length": 16, "_type": "List"}
+
+
+def hf_features(sensors) -> dict:
     """The Hugging Face `Features.to_dict()` of a shard (JSON-able)."""
     feats = {c: dict(_HF_COLUMNS[c]) for c in BASE_COLUMNS}
-    for s in sensors:
-        feats[raw_column(s)] = dict(_HF_BINARY)
+    for c, kind in _sensor_columns(sensors).items():
+        feats[c] = dict(_HF_POSE if kind == "pose" else _HF_BINARY)
     return feats
 
 
-def arrow_schema(sensors: list[str]):
-    """The exact pyarrow schema of a shard, carrying both the any2full and the huggingface metadata."""
+def arrow_schema(sensors):
+    """The exact pyarrow schema of a shard, carrying both the any2full and the huggingface metadata.
+    `sensors`: names, or a {name: model} mapping (then each model's `AUX_COLUMNS` are included)."""
     import pyarrow as pa
 
     types = {
@@ -144,6 +230,7 @@ def arrow_schema(sensors: list[str]):
         "seed": pa.int64(),
         "scene": pa.string(),
         "scene_json": pa.string(),
+        "rig_json": pa.string(),
         "sensors_json": pa.string(),
         "height": pa.int32(),
         "width": pa.int32(),
@@ -151,7 +238,9 @@ def arrow_schema(sensors: list[str]):
         "K": pa.list_(pa.float64(), 9),
         "T_world_cam": pa.list_(pa.float64(), 16),
     }
-    fields = [pa.field(c, types.get(c, pa.binary())) for c in column_names(sensors)]
+    kinds = _sensor_columns(sensors)
+    fields = [pa.field(c, pa.list_(pa.float64(), 16) if kinds.get(c) == "pose" else types.get(c, pa.binary()))
+              for c in column_names(sensors)]
     meta = dict(file_metadata(sensors))
     meta[HF_META_KEY] = json.dumps({"info": {"features": hf_features(sensors)}}).encode()
     return pa.schema(fields, metadata=meta)
@@ -163,6 +252,13 @@ def sensors_of_schema(schema) -> list[str]:
     if META_KEY not in meta:
         raise ValueError("no any2full metadata in the Parquet schema (not a datagen shard)")
     return list(json.loads(meta[META_KEY])["sensors"])
+
+
+def sensor_models_of_schema(schema) -> dict[str, str | None]:
+    """{sensor name: model} recorded in a shard's metadata (models None for version-1 shards)."""
+    meta = json.loads((schema.metadata or {})[META_KEY])
+    models = meta.get("sensor_models")
+    return sensor_models(models if isinstance(models, dict) else meta["sensors"])
 
 
 def schema_version_of(schema) -> int | None:
@@ -203,13 +299,26 @@ def decode_row(row: dict) -> dict:
     raw: {sensor name: (H, W) float32}, scene_json, sensors (parsed sensors_json)."""
     h, w = int(row["height"]), int(row["width"])
     out = {k: row[k] for k in ("index", "seed", "sample_id", "scene", "scene_json") if k in row}
+    out["rig"] = decode_rig(row.get("rig_json"))
     out["height"], out["width"] = h, w
     out["rgb"] = decode_png(row["rgb"]["bytes"])
     for c, dt in ARRAY_COLUMNS.items():
-        out[c] = decode_array(row[c], dt, h, w)
+        if c in row:  # version-1 shards have no normal
+            out[c] = decode_array(row[c], dt, h, w, channels_of(c))
     out["K"] = np.asarray(row["K"], np.float64).reshape(3, 3)
     out["T_world_cam"] = np.asarray(row["T_world_cam"], np.float64).reshape(4, 4)
     out["raw"] = {c[len(RAW_PREFIX):]: decode_array(row[c], RAW_DTYPE, h, w) for c in row if c.startswith(RAW_PREFIX)}
+    out["aux"] = {}
+    for c, v in row.items():
+        for specs in AUX_COLUMNS.values():
+            for prefix, (kind, dt) in specs.items():
+                if c.startswith(prefix) and v is not None:
+                    if kind == "map":
+                        out["aux"][c] = decode_array(v, dt, h, w)
+                    elif kind == "points":
+                        out["aux"][c] = decode_points(v)
+                    else:
+                        out["aux"][c] = np.asarray(v, np.float64).reshape(4, 4)
     out["sensors"] = json.loads(row["sensors_json"]) if "sensors_json" in row else {}
     return out
 

@@ -372,7 +372,8 @@ def _run_local(p: Plan, todo: list[int], locks: dict[int, ShardLock], summary: S
             if writer is None:
                 j = next(shard_iter)
                 start, stop = p.shard_range(j)
-                writer = ShardWriter(p.shards_dir / shard_name(j), list(p.spec.sensors), start, stop, p.row_group_size)
+                writer = ShardWriter(p.shards_dir / shard_name(j), p.spec.sensor_models(), start, stop,
+                                     p.row_group_size)
             writer.add(row)
             summary.samples_rendered += 1
             bar.update(1)

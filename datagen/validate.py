@@ -40,7 +40,7 @@ class Problem:
         return f"{where}: {self.message}"
 
 
-def _check_rows(table, name: str, start: int, sensors: list[str], dataset: dict) -> list[Problem]:
+def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], dataset: dict) -> list[Problem]:
     out: list[Problem] = []
     cols = {c: table.column(c).to_pylist() for c in table.column_names}
     n = table.num_rows
@@ -70,14 +70,23 @@ def _check_rows(table, name: str, start: int, sensors: list[str], dataset: dict)
                 bad(f"rgb is {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
         except ValueError as e:
             bad(f"rgb: {e}")
-        array_cols = list(schema.ARRAY_COLUMNS) + [schema.raw_column(s) for s in sensors]
+        aux = {c: spec for sname, model in sensors.items() for c, spec in schema.aux_columns(sname, model).items()}
+        array_cols = list(schema.ARRAY_COLUMNS) + [schema.raw_column(s) for s in sensors] + list(aux)
         for c in array_cols:
             buf = cols[c][r]
             if buf is None:
                 bad(f"{c} is null")
                 continue
+            kind = aux.get(c, ("map", ""))[0]
             try:
-                a = schema.decode_array(buf, schema.dtype_of(c), h, w)
+                if kind == "points":
+                    a = schema.decode_points(buf)
+                elif kind == "pose":
+                    a = np.asarray(buf, np.float64)
+                    if a.shape != (16,):
+                        raise ValueError(f"must be 16 numbers, got {a.shape}")
+                else:
+                    a = schema.decode_array(buf, schema.dtype_of(c), h, w, schema.channels_of(c))
             except ValueError as e:
                 bad(f"{c}: {e}")
                 continue
@@ -97,13 +106,15 @@ def _check_rows(table, name: str, start: int, sensors: list[str], dataset: dict)
             json.loads(cols["scene_json"][r])
             sj = json.loads(cols["sensors_json"][r])
             if sorted(sj) != sorted(schema.raw_column(s) for s in sensors):
-                bad(f"sensors_json names {sorted(sj)}, expected the raw columns of {sensors}")
+                bad(f"sensors_json names {sorted(sj)}, expected the raw columns of {list(sensors)}")
         except (TypeError, json.JSONDecodeError) as e:
             bad(f"scene_json/sensors_json is not JSON ({e})")
     return out
 
 
-def check_shard(path: Path, entry: dict | None, sensors: list[str], dataset: dict) -> list[Problem]:
+def check_shard(path: Path, entry: dict | None, sensors: dict[str, str | None], dataset: dict) -> list[Problem]:
+    """Problems of one shard file; `sensors` is {name: model} as the manifest records them (or names)."""
+    sensors = schema.sensor_models(sensors)
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -130,8 +141,8 @@ def check_shard(path: Path, entry: dict | None, sensors: list[str], dataset: dic
     except (ValueError, KeyError) as e:
         out.append(Problem(name, str(e)))
         return out
-    if file_sensors != sensors:
-        out.append(Problem(name, f"sensors {file_sensors}, manifest says {sensors}"))
+    if file_sensors != list(sensors):
+        out.append(Problem(name, f"sensors {file_sensors}, manifest says {list(sensors)}"))
     expected = schema.arrow_schema(sensors)
     for f in expected:
         if f.name not in file_schema.names:
@@ -182,7 +193,7 @@ def validate_dataset(out_dir: str | Path) -> list[Problem]:
         problems.append(Problem(manifest.MANIFEST_NAME, f"schema version {m.get('schema_version')}, "
                                 f"this reader expects {schema.SCHEMA_VERSION}"))
     dataset = m["dataset"]
-    sensors = [s["name"] for s in dataset.get("sensors", [])]
+    sensors = {s["name"]: s.get("model") for s in dataset.get("sensors", [])}
     shards_dir = out_dir / SHARDS_DIR
     expected = manifest.expected_shard_names(m)
     on_disk = {p.name for p in shards_dir.glob("part-*.parquet")} if shards_dir.is_dir() else set()

@@ -131,7 +131,7 @@ class ShardWriter:
     every `row_group_size` rows so memory stays bounded by one row group.
     """
 
-    def __init__(self, final_path: str | os.PathLike, sensors: list[str], start: int, stop: int,
+    def __init__(self, final_path: str | os.PathLike, sensors: list[str] | dict[str, str], start: int, stop: int,
                  row_group_size: int = 32):
         import pyarrow.parquet as pq
 
@@ -139,7 +139,7 @@ class ShardWriter:
             raise ValueError(f"row_group_size must be >= 1, got {row_group_size}")
         self.final_path = Path(final_path)
         self.tmp_path = self.final_path.with_name(f"{self.final_path.name}.tmp-{os.getpid()}")
-        self.sensors = list(sensors)
+        self.sensors = schema.sensor_models(sensors)  # {name: model}: the model selects the aux columns
         self.start, self.stop = int(start), int(stop)
         self.row_group_size = int(row_group_size)
         self.schema = schema.arrow_schema(self.sensors)

@@ -106,6 +106,14 @@ class Sensor:
 
         return is_source_model(self.model)
 
+    @property
+    def reads(self) -> tuple[str, ...]:
+        """The `Frame` fields this sensor reads beyond rgb, depth and K (`sensors.registry.FRAME_READS`),
+        so a loader decodes only what it needs and can name what a sample lacks."""
+        from sensors.registry import frame_reads
+
+        return frame_reads(self.model, self.params)
+
     def to_dict(self) -> dict:
         """{"model": str, "params": {...}}: JSON-able and exact (floats keep their repr), so
         `sensors.from_dict(s.to_dict())` rebuilds an equal sensor."""

@@ -42,9 +42,10 @@ span is not a proper window (camera looking near the LiDAR's vertical, or > 340 
 revolution is cast.
 
 Extras: "points" (N, 3) float32 returns in camera 0's frame (all detected returns of the cast
-window, on-image or not), "ring" (N,) int32 index into the full table, "intensity" (N,) float32,
-"pixel" (N,) int64 flat camera-0 pixel index of the return, -1 when it projects outside the image
-or is hidden behind a nearer return in the same pixel.
+window, on-image or not), "points_sensor" (N, 3) float32 the same returns in the LiDAR's own frame,
+"T_cam_sensor" (4, 4) float64 LiDAR frame -> camera 0 frame, "ring" (N,) int32 index into the full
+table, "intensity" (N,) float32, "pixel" (N,) int64 flat camera-0 pixel index of the return, -1 when
+it projects outside the image or is hidden behind a nearer return in the same pixel.
 """
 
 from __future__ import annotations
@@ -236,5 +237,7 @@ def simulate_lidar(frame, p: LidarParams, rng: np.random.Generator, depth: np.nd
         "ring": ring_of_ray[idx],
         "intensity": np.clip(rho[idx] * cos_inc[idx], 0, 1).astype(np.float32),
         "pixel": pixel,
+        "points_sensor": pts_l.astype(np.float32),
+        "T_cam_sensor": T_cl,
     }
     return RawDepth(finalize_depth(depth_img), extras)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ from typing import Any
 import yaml
 
 from sensors.base import ModelFn, Sensor, SensorConfigError
-from sensors.holes import HoleParams, simulate_holes
+from sensors.holes import HoleParams, label_maps_read, simulate_holes
 from sensors.lidar import LidarParams, simulate_lidar
 from sensors.mixed import MixedParams, simulate_mixed
 from sensors.noise import NoiseParams, simulate_noise
@@ -28,21 +29,35 @@ from sensors.range import RangeParams, simulate_range
 from sensors.sfm import SfmParams, simulate_sfm
 from sensors.tof import ToFParams, simulate_tof
 
+# What a model reads of a `Frame` beyond rgb, depth and K (which every model may read): label
+# maps, geometry (normal, nir_reflectance), the sensor rig and a ray caster for its own rays.
+FRAME_READS = ("instance", "semantic", "normal", "nir_reflectance", "rig", "raycaster")
+_GEOMETRY = ("normal", "nir_reflectance", "rig", "raycaster")
+
+
+def _reads_nothing(_params: Any) -> tuple[str, ...]:
+    return ()
+
+
+def _reads_geometry(_params: Any) -> tuple[str, ...]:
+    return _GEOMETRY
+
 
 @dataclass(frozen=True)
 class ModelSpec:
     params: type
     fn: ModelFn
     source: bool  # measures the scene itself (needs geometry), cannot follow another model
+    reads: Callable[[Any], tuple[str, ...]] = _reads_nothing  # params -> Frame fields read (FRAME_READS)
 
 
 MODELS: dict[str, ModelSpec] = {
-    "tof": ModelSpec(ToFParams, simulate_tof, True),
-    "mixed": ModelSpec(MixedParams, simulate_mixed, True),
-    "lidar": ModelSpec(LidarParams, simulate_lidar, True),
+    "tof": ModelSpec(ToFParams, simulate_tof, True, _reads_geometry),
+    "mixed": ModelSpec(MixedParams, simulate_mixed, True, _reads_geometry),
+    "lidar": ModelSpec(LidarParams, simulate_lidar, True, _reads_geometry),
     "range": ModelSpec(RangeParams, simulate_range, False),
     "random": ModelSpec(RandomParams, simulate_random, False),
-    "holes": ModelSpec(HoleParams, simulate_holes, False),
+    "holes": ModelSpec(HoleParams, simulate_holes, False, label_maps_read),
     "sfm": ModelSpec(SfmParams, simulate_sfm, False),
     "noise": ModelSpec(NoiseParams, simulate_noise, False),
 }
@@ -61,6 +76,11 @@ def model_function(model: str) -> ModelFn:
 
 def is_source_model(model: str) -> bool:
     return _model(model).source
+
+
+def frame_reads(model: str, params: Any) -> tuple[str, ...]:
+    """The `Frame` fields (of `FRAME_READS`) model `model` reads with `params`, beyond rgb, depth, K."""
+    return tuple(_model(model).reads(params))
 
 
 def config_dir() -> Path:

@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 from datagen import schema
 
 SENSORS = ("tof_ds77c", "lidar_hdl64")
+MODELS = {"tof_ds77c": "tof", "lidar_hdl64": "lidar"}  # the model selects a sensor's aux columns
 
 
 def synthetic_frame(h: int, w: int, rng: np.random.Generator) -> dict:
@@ -30,6 +31,10 @@ def synthetic_frame(h: int, w: int, rng: np.random.Generator) -> dict:
     base = rng.uniform(3.0, 6.0)
     slope = rng.uniform(0.3, 0.8)
     depth = np.repeat(base / (1.0 + slope * (rows / h)), w, axis=1).astype(np.float32)  # floor, nearer at bottom
+    # the floor is the plane ((1 + slope/2) / base) z + (slope f / (h base)) y = 1 (substitute
+    # v = f y / z + h/2 into 1/z = (1 + slope v / h) / base); its normal faces the camera
+    n_floor = -np.array([0.0, slope * f / (h * base), (1.0 + slope / 2) / base])
+    normal = np.broadcast_to((n_floor / np.linalg.norm(n_floor)).astype(np.float32), (h, w, 3)).copy()
     instance = np.zeros((h, w), np.int32)
     semantic = np.ones((h, w), np.int32)  # 1 = floor
     albedo = np.full((h, w, 3), 0.6, np.float32) * np.array([0.9, 0.85, 0.7], np.float32)
@@ -41,6 +46,7 @@ def synthetic_frame(h: int, w: int, rng: np.random.Generator) -> dict:
         closer = depth[region] > z
         depth[region] = np.where(closer, z, depth[region])
         instance[region] = np.where(closer, i + 1, instance[region])
+        normal[region] = np.where(closer[..., None], np.float32([0.0, 0.0, -1.0]), normal[region])
         semantic[region] = np.where(closer, 2, semantic[region])
         dark = rng.random() < 0.4
         col = np.array([0.04, 0.04, 0.05]) if dark else rng.uniform(0.3, 0.9, 3)
@@ -49,7 +55,10 @@ def synthetic_frame(h: int, w: int, rng: np.random.Generator) -> dict:
     tex = rng.normal(0.0, 0.03, (h, w, 1)).astype(np.float32)
     rgb = (np.clip(albedo * shade + tex, 0, 1) * 255).astype(np.uint8)
     depth[0, : max(1, w // 10)] = 0.0  # a few invalid (no-hit) pixels
-    return {"rgb": rgb, "depth": depth, "instance": instance, "semantic": semantic, "K": K}
+    normal[0, : max(1, w // 10)] = 0.0
+    nir = np.where(albedo.mean(axis=-1) < 0.1, 0.03, 0.5).astype(np.float32) * (depth > 0)
+    return {"rgb": rgb, "depth": depth, "instance": instance, "semantic": semantic, "K": K, "normal": normal,
+            "nir": nir}
 
 
 def fake_raw(frame: dict, sensor: str) -> np.ndarray:
@@ -63,16 +72,47 @@ def fake_raw(frame: dict, sensor: str) -> np.ndarray:
     return out
 
 
+def sensor_models(sensors) -> dict[str, str | None]:
+    return {s: MODELS.get(s) for s in sensors}
+
+
 def shard_arrow_schema(sensors) -> pa.Schema:
     types = {
         "sample_id": pa.string(), "index": pa.int64(), "seed": pa.int64(), "scene": pa.string(),
-        "scene_json": pa.string(), "sensors_json": pa.string(), "height": pa.int32(), "width": pa.int32(),
+        "scene_json": pa.string(), "rig_json": pa.string(), "sensors_json": pa.string(),
+        "height": pa.int32(), "width": pa.int32(),
         "rgb": pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
         "K": pa.list_(pa.float64(), 9), "T_world_cam": pa.list_(pa.float64(), 16),
     }
+    models = sensor_models(sensors)
     cols = list(schema.BASE_COLUMNS) + [schema.raw_column(s) for s in sensors]
+    for s, m in models.items():
+        for c, (kind, _) in schema.aux_columns(s, m).items():
+            cols.append(c)
+            if kind == "pose":
+                types[c] = pa.list_(pa.float64(), 16)
     fields = [pa.field(c, types.get(c, pa.binary())) for c in cols]
-    return pa.schema(fields, metadata=schema.file_metadata(list(sensors)))
+    return pa.schema(fields, metadata=schema.file_metadata(models))
+
+
+def fake_aux(frame: dict, sensor: str, raw: np.ndarray) -> dict:
+    """Aux columns of a fixture sensor: a ToF amplitude rho cos / z^2, or the LiDAR's returns as a point list."""
+    out = {}
+    for c, (kind, dt) in schema.aux_columns(sensor, MODELS.get(sensor)).items():
+        if kind == "map":
+            z = np.maximum(frame["depth"], 1e-6)
+            amp = frame["nir"] * np.abs(frame["normal"][..., 2]) / (z * z) * (frame["depth"] > 0)
+            out[c] = schema.encode_array(amp, dt)
+        elif kind == "points":
+            v, u = np.nonzero(raw > 0)
+            z = raw[v, u]
+            K = frame["K"]
+            pts = np.stack([(u + 0.5 - K[0, 2]) * z / K[0, 0], (v + 0.5 - K[1, 2]) * z / K[1, 1], z], axis=1)
+            table = np.column_stack([pts, np.full(len(z), 0.5), v // 4]).astype(np.float32)
+            out[c] = schema.encode_array(table, dt)
+        else:
+            out[c] = np.eye(4).reshape(-1).tolist()
+    return out
 
 
 def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shard: int = 6, row_group: int = 3,
@@ -87,18 +127,21 @@ def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shar
         fr = synthetic_frame(h, w, rng)
         row = {
             "sample_id": schema.sample_id(scene, seed, i), "index": i, "seed": seed, "scene": scene,
-            "scene_json": json.dumps({"name": scene}),
+            "scene_json": json.dumps({"name": scene}), "rig_json": "{}",
             "sensors_json": json.dumps({schema.raw_column(s): {"model": s, "params": {}} for s in sensors}),
             "height": h, "width": w,
             "rgb": {"bytes": schema.encode_png(fr["rgb"]), "path": None},
             "depth": schema.encode_array(fr["depth"], "<f4"),
             "instance": schema.encode_array(fr["instance"], "<i4"),
             "semantic": schema.encode_array(fr["semantic"], "<i4"),
-            "nir": schema.encode_array(np.full((h, w), 0.5, np.float32), "<f4"),
+            "nir": schema.encode_array(fr["nir"], "<f4"),
+            "normal": schema.encode_array(fr["normal"], "<f4"),
             "K": fr["K"].reshape(-1).tolist(), "T_world_cam": np.eye(4).reshape(-1).tolist(),
         }
         for s in sensors:
-            row[schema.raw_column(s)] = schema.encode_array(fake_raw(fr, s), "<f4")
+            raw = fake_raw(fr, s)
+            row[schema.raw_column(s)] = schema.encode_array(raw, "<f4")
+            row.update(fake_aux(fr, s, raw))
         rows.append(row)
     for j, start in enumerate(range(0, n, per_shard)):
         t = pa.Table.from_pylist(rows[start:start + per_shard], schema=sch)

@@ -113,7 +113,7 @@ def test_validate_names_truncated_nan_and_missing_shards(dataset_a, tmp_path):
     d = schema.decode_array(rows[1]["depth"], "<f4", h, w).copy()
     d[3, 4] = np.nan
     rows[1]["depth"] = schema.encode_array(d, "<f4")
-    writer = ShardWriter(p1, ["tof_ds77c", "mixed_ds77c"], 4, 6, 2)
+    writer = ShardWriter(p1, {"tof_ds77c": "tof", "mixed_ds77c": "mixed"}, 4, 6, 2)
     for r in rows:
         writer.add(r)
     writer.commit()
@@ -308,7 +308,7 @@ def test_worker_recycling_crash_and_retry_keep_rows_identical(dataset_a):
 
 def _one_row_shard(row: dict, like: Path) -> Path:
     """Round-trip a row through the writer (rows from the pool compare equal after Parquet)."""
-    sensors = [s["name"] for s in manifest.read(like)["dataset"]["sensors"]]
+    sensors = {s["name"]: s["model"] for s in manifest.read(like)["dataset"]["sensors"]}
     path = like.parent / f"one-{row['index']}.parquet"
     w = ShardWriter(path, sensors, row["index"], row["index"] + 1)
     w.add(row)

@@ -24,13 +24,15 @@ def _row(i: int, h: int = 6, w: int = 8, seed: int = 3) -> dict:
     depth = rng.uniform(0.5, 4.0, (h, w)).astype(np.float32)
     row = {
         "sample_id": schema.sample_id("t", seed, i), "index": i, "seed": seed, "scene": "t",
-        "scene_json": json.dumps({"i": i}), "sensors_json": json.dumps({schema.raw_column(s): {} for s in SENSORS}),
+        "scene_json": json.dumps({"i": i}), "rig_json": "{}",
+        "sensors_json": json.dumps({schema.raw_column(s): {} for s in SENSORS}),
         "height": h, "width": w,
         "rgb": {"bytes": schema.encode_png(rng.integers(0, 256, (h, w, 3), dtype=np.uint8)), "path": None},
         "depth": schema.encode_array(depth, "<f4"),
         "instance": schema.encode_array(np.ones((h, w)), "<i4"),
         "semantic": schema.encode_array(np.full((h, w), 2), "<i4"),
         "nir": schema.encode_array(np.full((h, w), 0.3), "<f4"),
+        "normal": schema.encode_array(np.broadcast_to([0.0, 0.0, -1.0], (h, w, 3)), "<f4"),
         "K": [float(x) for x in np.eye(3).reshape(9)], "T_world_cam": [float(x) for x in np.eye(4).reshape(16)],
     }
     for s in SENSORS:

@@ -160,16 +160,32 @@ def test_bad_inputs_give_one_clear_error(data, tmp_path, capsys):
     assert "no checkpoint found" in capsys.readouterr().err
 
 
-def test_shipped_configs_load():
+def test_shipped_configs_read_datagen_default_paths(tmp_path, monkeypatch):
+    """Every shipped training config reads what `datagen render --scene NAME` writes (data/NAME) for
+    scene names of `scenes.names()`, plus data/hypersim; run from a folder holding exactly those."""
+    import scenes
     from trainer.config import load_config
 
     root = Path(__file__).resolve().parents[1] / "configs" / "train"
-    for name in ("tiny_cpu", "paper_vits", "paper_vitl"):
-        cfg = load_config(root / f"{name}.yaml")
-        assert cfg.data.sources
+    for name in scenes.names():
+        write_shards(tmp_path / "data" / name, n=2, h=24, w=32, scene=name)
+    write_hypersim(tmp_path / "data" / "hypersim", frames=1, h=24, w=32)
+    monkeypatch.chdir(tmp_path)
+    configs = sorted(p for p in root.glob("*.yaml") if not p.name.endswith("_render.yaml"))
+    assert {"tiny_cpu.yaml", "paper_vits.yaml", "paper_vitl.yaml", "warehouse_tof.yaml"} <= {p.name for p in configs}
+    for path in configs:
+        cfg = load_config(path)
+        assert cfg.data.sources, path
+        for s in cfg.data.sources:
+            assert Path(s.path).exists(), (path.name, s.path)
+            assert s.name in set(scenes.names()) | {"hypersim"}, (path.name, s.name)
+            assert Path(s.path).resolve().is_relative_to((tmp_path / "data").resolve()), (path.name, s.path)
     p = load_config(root / "paper_vits.yaml")
     assert (p.optim.lr, p.optim.steps, p.optim.warmup_steps, p.optim.batch_size) == (5e-5, 224_000, 10_000, 16)
     assert (p.loss.ssi, p.loss.gm, p.loss.anchor, p.loss.rssim) == (0.5, 0.5, 0.5, 0.5)
+    tiny = load_config(root / "tiny_cpu.yaml")  # discovery: every dataset under data/, weight 1 each
+    assert sorted(s.name for s in tiny.data.sources) == sorted([*scenes.names(), "hypersim"])
+    assert {s.weight for s in tiny.data.sources} == {1.0} and tiny.data.discover is None
 
 
 def test_torchrun_ddp_two_ranks(data, tmp_path):

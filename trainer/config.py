@@ -50,6 +50,7 @@ class SourceConfig:
     weight: float = 1.0  # relative sampling weight in the mixed stream
     raw_input: str | None = None  # overrides data.raw_input for this source
     hypersim_split_csv: str | None = None  # Hypersim split CSV; default: looked up in the tree
+    optional: bool = False  # a missing path is skipped (with a note) instead of an error
 
 
 @dataclass
@@ -64,8 +65,13 @@ class AugmentConfig:
 @dataclass
 class DataConfig:
     sources: list[SourceConfig] = field(default_factory=list)
+    # a folder whose datasets (datagen output, a Hypersim tree) become the sources, each weighted as
+    # the `sources` entry of the same name if there is one (else 1); resolved when the config loads
+    discover: str | None = None
     crop: list[int] = field(default_factory=lambda: [476, 630])  # training crop [H, W], multiples of 14
-    raw_input: str = "paper"  # "paper", a sensors preset / grammar string, or "column:raw_<name>"
+    # a weighted mixture of baked columns and patterns (trainer.data.raw_input), e.g.
+    # "0.5*column(raw_tof_ds77c) + 0.25*random(100~2000) + 0.25*hole"; "paper" = the paper's recipe
+    raw_input: str = "paper"
     val_fraction: float = 0.05  # shard samples held out for validation, chosen by hash of sample_id
     shuffle_buffer: int = 256  # rows shuffled together (spans several row groups / shards)
     num_workers: int = 2
@@ -130,6 +136,7 @@ class TrainConfig:
     log: LogConfig = field(default_factory=LogConfig)
     val: ValConfig = field(default_factory=ValConfig)
     source_file: str = field(default="", metadata={"internal": True})
+    skipped_sources: list[str] = field(default_factory=list, metadata={"internal": True})
 
 
 def _type_name(tp: Any) -> str:
@@ -233,8 +240,8 @@ def _check(cfg: TrainConfig, where: str) -> None:
 
     if len(cfg.data.crop) != 2 or any(c <= 0 or c % PATCH for c in cfg.data.crop):
         err("data.crop", f"expected [H, W], positive multiples of {PATCH}, got {cfg.data.crop}")
-    if not cfg.data.sources:
-        err("data.sources", "at least one source is required")
+    if not cfg.data.sources and not cfg.data.discover:
+        err("data.sources", "at least one source is required (or data.discover: a folder of datasets)")
     for i, s in enumerate(cfg.data.sources):
         if not s.weight > 0:
             err(f"data.sources[{i}].weight", f"must be > 0, got {s.weight}")
@@ -284,22 +291,56 @@ def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None =
     cfg = _build(TrainConfig, raw, "", where)
     _check(cfg, where)
     cfg.source_file = where
-    if base_dir is not None:
-        def res(p: str | None) -> str | None:
-            if p is None or Path(p).is_absolute():
-                return p
-            return str(base_dir / p)
 
-        for s in cfg.data.sources:
-            s.path = res(s.path)
-            s.hypersim_split_csv = res(s.hypersim_split_csv)
-        cfg.model.backbone_weights = res(cfg.model.backbone_weights)
-        cfg.model.init_weights = res(cfg.model.init_weights)
-        cfg.out_dir = res(cfg.out_dir)
+    def res(p: str | None) -> str | None:
+        if p is None or base_dir is None or Path(p).is_absolute():
+            return p
+        return str(base_dir / p)
+
+    for s in cfg.data.sources:
+        s.path = res(s.path)
+        s.hypersim_split_csv = res(s.hypersim_split_csv)
+    cfg.model.backbone_weights = res(cfg.model.backbone_weights)
+    cfg.model.init_weights = res(cfg.model.init_weights)
+    cfg.out_dir = res(cfg.out_dir)
     for s in cfg.data.sources:
         if not s.name:
-            s.name = Path(s.path).name or s.path
+            s.name = _source_name(s)
+    if cfg.data.discover:
+        _discover_sources(cfg, res(cfg.data.discover), where)
+    kept = [s for s in cfg.data.sources if not (s.optional and not Path(s.path).exists())]
+    cfg.skipped_sources = [s.name for s in cfg.data.sources if s not in kept]
+    cfg.data.sources = kept
+    if not kept:
+        raise ConfigError(f"{where}: data.sources: none of the optional sources exists")
     return cfg
+
+
+def _source_name(s: SourceConfig) -> str:
+    """A dataset's name: its folder, or the folder above a shards/ folder (datagen's data/<scene>/shards)."""
+    p = Path(s.path)
+    return (p.parent.name if p.name == "shards" and p.parent.name else p.name) or s.path
+
+
+def _discover_sources(cfg: TrainConfig, folder: str, where: str) -> None:
+    """Replace data.sources by the datasets under `folder` (weights by name from the listed sources)."""
+    from trainer.data.discover import find_datasets
+
+    found = find_datasets(folder)
+    if not found:
+        raise ConfigError(
+            f"{where}: data.discover: no datasets under {folder}/ (looked for <name>/shards/part-*.parquet written "
+            "by datagen, and Hypersim trees); make one first, e.g.\n"
+            "    datagen render --scene warehouse_black --n 5000      # writes data/warehouse_black\n"
+            "then run trainer fit again")
+    template = {s.name: s for s in cfg.data.sources}
+    sources = []
+    for name, kind, path in found:
+        t = template.get(name)
+        sources.append(SourceConfig(path=str(path), kind=kind, name=name, weight=t.weight if t else 1.0,
+                                    raw_input=t.raw_input if t else None))
+    cfg.data.sources = sources
+    cfg.data.discover = None  # resolved: the saved config lists exactly what was trained on
 
 
 def load_config(path: str | Path, overrides: dict | None = None) -> TrainConfig:
@@ -348,4 +389,5 @@ def parse_set(items: list[str]) -> dict:
 def to_dict(cfg: TrainConfig) -> dict:
     d = dataclasses.asdict(cfg)
     d.pop("source_file", None)
+    d.pop("skipped_sources", None)
     return d

@@ -1,6 +1,7 @@
 """`trainer eval`: the paper's depth-pattern protocols on shards or a Hypersim-style tree.
 
     trainer eval --checkpoint PATH --data DIR_OR_TREE [--patterns LIST] [--out DIR] [--split all|train|val|test]
+    trainer eval        # the newest run under runs/ on its own held-out split; writes <run>/eval/eval.{json,md}
 
 For every sample and pattern the raw input is drawn with a generator seeded by (seed, sample id,
 pattern) (`trainer.data.raw_input.eval_rng`), so two runs evaluate identical inputs. Each pattern is
@@ -24,13 +25,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
-from trainer.config import ConfigError, config_from_dict
+from trainer.config import ConfigError
 from trainer.data.errors import DataError
 from trainer.data.raw_input import RawInput, eval_rng
 from trainer.errors import CLIError
-from trainer.train_state import ResumeError, atomic_write_text, load_trainable, read_state
+from trainer.runtime import to_model_inputs
+from trainer.train_state import ResumeError, atomic_write_text
 
 IMAGE_SPACE_PATTERNS = ["holes", "range_20_80", "random_500", "sfm_orb"]
 LABELS = {
@@ -52,9 +53,11 @@ METHODS = {"model": "Any2Full", "baseline": "MDE + LS"}
 
 def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a checkpoint under the paper's depth patterns")
-    p.add_argument("--checkpoint", required=True,
-                   help="a fit run folder, one of its checkpoint folders, or a model weights file")
-    p.add_argument("--data", required=True, help="a shard folder/file or a Hypersim-layout tree")
+    p.add_argument("--checkpoint", default=None,
+                   help="a fit run folder, one of its checkpoint folders, or a model weights file "
+                        "(default: the newest run under runs/)")
+    p.add_argument("--data", default=None,
+                   help="a shard folder/file or a Hypersim-layout tree (default: the run's held-out split)")
     p.add_argument("--patterns", default=None, help="comma-separated patterns (default: the paper's set)")
     p.add_argument("--out", default=None, help="folder for eval.json and eval.md")
     p.add_argument("--split", default="all", choices=["all", "train", "val", "test"])
@@ -87,38 +90,6 @@ def label(pattern: str) -> str:
     return LABELS.get(key, pattern)
 
 
-# ---------------------------------------------------------------------------------------------------------
-def load_model(path: str | Path, device: torch.device, input_size: int | None = None):
-    """(model, description). Accepts a fit run folder (uses best/, else the latest checkpoint), a checkpoint
-    folder (sape.safetensors + state.json: the frozen backbone is rebuilt as the run built it), a
-    safetensors model file (`trainer.checkpoint.load_checkpoint`) or an official Any2Full .pth/.tar."""
-    from trainer.fit import build_model
-
-    p = Path(path)
-    if p.is_dir():
-        ck = p / "checkpoints"
-        if ck.is_dir():
-            from trainer.train_state import BEST, CheckpointManager
-
-            p = ck / BEST if (ck / BEST / "state.json").is_file() else CheckpointManager(p, 1).latest()
-            if p is None:
-                raise ResumeError(f"{path}: run folder without checkpoints")
-        st = read_state(p)
-        cfg = config_from_dict(st["config"], f"{p}/state.json")
-        model = build_model(cfg, device)
-        load_trainable(model, p / "sape.safetensors")
-        return model.eval(), f"{p} (step {st['step']})"
-    if not p.is_file():
-        raise ResumeError(f"{path}: checkpoint not found")
-    from trainer.checkpoint import CheckpointError, model_from_checkpoint
-
-    try:
-        model = model_from_checkpoint(p, **({"input_size": input_size} if input_size else {}))
-    except CheckpointError as e:
-        raise ResumeError(str(e)) from None
-    return model.to(device).eval(), str(p)
-
-
 def open_eval_data(path: str | Path, split: str, val_fraction: float, patterns: list[str] | None):
     """(dataset, patterns): a ShardDataset or HypersimDataset, and the pattern list (defaults resolved)."""
     from trainer.data.hypersim import HypersimDataset
@@ -138,6 +109,7 @@ def open_eval_data(path: str | Path, split: str, val_fraction: float, patterns: 
     cols = [c for ri in ris for c in ri.columns(ds.available_raw)]
     if cols:
         ds.set_raw_columns(cols)
+    ds.keep_labels({c for ri in ris for c in ri.optional_columns(ds.available_raw)} & ds.optional_columns)
     return ds, pats
 
 
@@ -147,7 +119,6 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
              progress: bool = False) -> dict:
     """Score `model` (and the MDE + LS baseline) on every sample x pattern. Samples whose raw input has
     fewer than 2 valid points are skipped (no least-squares fit exists) and counted."""
-    from trainer.fit import to_model_inputs
     from trainer.metrics import METRIC_KEYS, align_least_squares, depth_metrics
 
     was_training = model.training
@@ -251,59 +222,48 @@ def markdown_table(res: dict) -> str:
 
 
 def run(args) -> int:
-    from trainer.fit import Dist
+    from trainer.resolve import CheckpointNotFound, load_model
+    from trainer.runtime import Dist
 
     try:
         device = Dist(args.device).device
-        model, desc = load_model(args.checkpoint, device, args.input_size)
+        model, desc, (run_dir, rc) = load_model(args.checkpoint, device, args.input_size)
+        if args.checkpoint is None:
+            print(f"trainer eval: no --checkpoint given: the newest run, {desc}", flush=True)
         val_fraction = args.val_fraction
         if val_fraction is None:
-            val_fraction = 0.0
-            if Path(args.checkpoint).is_dir():
-                try:
-                    val_fraction = _run_val_fraction(Path(args.checkpoint))
-                except ResumeError:
-                    pass
-            else:
-                val_fraction = _sibling_config_val_fraction(Path(args.checkpoint), val_fraction)
+            frac = (rc.get("data") or {}).get("val_fraction") if isinstance(rc.get("data"), dict) else None
+            val_fraction = float(frac) if isinstance(frac, int | float) else 0.0
+        split, datas = args.split, [args.data] if args.data else []
+        if not datas:
+            srcs = (rc.get("data") or {}).get("sources") or []
+            datas = [s["path"] for s in srcs if isinstance(s, dict) and s.get("kind", "shards") == "shards"]
+            if not datas:
+                raise DataError("no --data given and the checkpoint has no training run (config.yaml) whose "
+                                "shard sources could be evaluated; pass --data DIR")
+            split = "val" if args.split == "all" else args.split
+            print(f"trainer eval: no --data given: the run's held-out split ({split}, fraction {val_fraction:g}) "
+                  f"of {', '.join(datas)}", flush=True)
         pats = split_patterns(args.patterns) if args.patterns else None
-        ds, pats = open_eval_data(args.data, args.split, val_fraction, pats)
-        if len(ds) == 0:
-            raise DataError(f"{args.data}: no samples in split {args.split!r}")
-        res = evaluate(model, [ds], pats, device, seed=args.seed, max_samples=args.max_samples,
+        sets = []
+        for d in datas:
+            ds, pats = open_eval_data(d, split, val_fraction, pats)
+            if len(ds) == 0:
+                raise DataError(f"{d}: no samples in split {split!r}")
+            sets.append(ds)
+        res = evaluate(model, sets, pats, device, seed=args.seed, max_samples=args.max_samples,
                        baseline=not args.no_baseline, progress=True)
-    except (ConfigError, DataError, ResumeError) as e:
+    except (ConfigError, DataError, ResumeError, CheckpointNotFound) as e:
         raise CLIError(str(e)) from None
-    res.update({"checkpoint": desc, "data": str(args.data), "split": args.split})
+    data_desc = ", ".join(str(d) for d in datas)
+    res.update({"checkpoint": desc, "data": data_desc, "split": split})
     table = markdown_table(res)
-    print(f"\n{desc} on {args.data} ({args.split}, {res['n_samples']} samples)\n")
+    print(f"\n{desc} on {data_desc} ({split}, {res['n_samples']} samples)\n")
     print(table)
-    if args.out:
-        out = Path(args.out)
+    out = Path(args.out) if args.out else (run_dir / "eval" if args.checkpoint is None and run_dir else None)
+    if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "eval.json", json.dumps(res, indent=1, allow_nan=True))
         atomic_write_text(out / "eval.md", table + "\n")
         print(f"\nwrote {out / 'eval.json'} and {out / 'eval.md'}")
     return 0
-
-
-def _sibling_config_val_fraction(weights: Path, default: float) -> float:
-    """A run's final `model.safetensors` sits in its out_dir beside the `config.yaml` that `trainer fit`
-    wrote: its held-out fraction defines that run's validation split."""
-    cfg = weights.parent / "config.yaml"
-    if not cfg.is_file():
-        return default
-    try:
-        frac = (yaml.safe_load(cfg.read_text()) or {}).get("data", {}).get("val_fraction")
-    except (OSError, yaml.YAMLError, AttributeError):
-        return default
-    return float(frac) if isinstance(frac, int | float) else default
-
-
-def _run_val_fraction(p: Path) -> float:
-    from trainer.train_state import BEST, CheckpointManager
-
-    ck = p / "checkpoints"
-    if ck.is_dir():
-        p = ck / BEST if (ck / BEST / "state.json").is_file() else CheckpointManager(p, 1).latest()
-    return float(read_state(p)["config"]["data"]["val_fraction"])

@@ -28,7 +28,9 @@ def add_parser(subparsers) -> None:
     src.add_argument("--depth", type=Path, help="raw depth (.npy metres, 16-bit .png with --depth-scale, .exr)")
     src.add_argument("--rgb-dir", type=Path, help="directory of RGB images, paired with --depth-dir by file stem")
     src.add_argument("--depth-dir", type=Path, help="directory of raw depth files")
-    p.add_argument("--checkpoint", type=Path, required=True, help="Any2Full .pth / .pth.tar or our .safetensors")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="Any2Full .pth / .pth.tar, our .safetensors, a run or checkpoint folder "
+                        "(default: the newest run under runs/)")
     p.add_argument("--encoder", choices=("vitt", "vits", "vitb", "vitl"), default=None,
                    help="encoder (default: inferred from the checkpoint)")
     p.add_argument("--mode", choices=("reference", "fixed"), default=None,
@@ -88,21 +90,22 @@ def run(args) -> int:
     import torch
 
     from datagen import viz
-    from trainer.checkpoint import model_from_checkpoint
     from trainer.depth_io import backproject, parse_intrinsics, read_depth, read_rgb, write_npy, write_ply
     from trainer.errors import CLIError
     from trainer.preprocess import normalize_rgb
+    from trainer.resolve import CheckpointNotFound, load_model
 
     pairs = _pairs(args)
     try:
         intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
         overrides = {k: v for k, v in (("min_depth", args.min_depth), ("max_depth", args.max_depth),
                                        ("input_size", args.input_size)) if v is not None}
-        model = model_from_checkpoint(args.checkpoint, encoder=args.encoder, mode=args.mode, **overrides)
-    except ValueError as e:
+        device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        model, desc, _ = load_model(args.checkpoint, device, encoder=args.encoder, mode=args.mode, **overrides)
+    except (ValueError, CheckpointNotFound) as e:
         raise CLIError(str(e)) from e
-    device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    model = model.to(device).eval()
+    if args.checkpoint is None:
+        print(f"trainer predict: no --checkpoint given: the newest run, {desc}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     for name, rgb_path, depth_path in pairs:
         try:

@@ -17,10 +17,11 @@ model:
   backbone_weights: checkpoints/depth_anything_v2_vitl.pth
 data:
   sources:
+    # datagen's default output folders (`datagen render --scene NAME` writes data/NAME)
     - {path: data/hypersim, kind: hypersim, name: hypersim, weight: 0.60}
-    - {path: data/shards/street, kind: shards, name: street, weight: 0.10}
-    - {path: data/shards/indoor, kind: shards, name: indoor, weight: 0.15}
-    - {path: data/shards/warehouse_black, kind: shards, name: warehouse_black, weight: 0.15}
+    - {path: data/street, kind: shards, name: street, weight: 0.10}
+    - {path: data/indoor_room, kind: shards, name: indoor_room, weight: 0.15}
+    - {path: data/warehouse_black, kind: shards, name: warehouse_black, weight: 0.15}
   crop: [518, 518]          # DA-v2's training crop (37 x 37 patches)
   raw_input: paper          # per sample: random(100~2000) points or hole masks, 50 / 50
   val_fraction: 0.02

@@ -1,5 +1,8 @@
-# A tiny SAPE on the tiny "vitt" encoder that trains in minutes on a laptop CPU.
-# Data: rendered warehouse_black shards at 224x168 (render command in configs/train/tiny_cpu_render.yaml).
+# A tiny SAPE on the tiny "vitt" encoder that trains in minutes on a laptop CPU: the recipe bare
+# `trainer fit` uses on a machine without CUDA (trainer/defaults.py).
+# Data: every dataset under data/ (what `datagen render --scene NAME` writes to data/NAME), e.g.
+#   datagen render --scene warehouse_black --n 320 --config configs/train/tiny_cpu_render.yaml
+# (224x168 frames render fast; full-size frames work too: the crop sees the whole, downscaled frame).
 # Held-out 10 % by sample id for validation / `trainer eval --split val`.
 out_dir: runs/tiny_cpu
 seed: 0
@@ -12,11 +15,7 @@ model:
   input_size: 126
   backbone_weights: null   # no tiny DA-v2 weights exist: random frozen backbone, the SAPE must do the work
 data:
-  sources:
-    - path: out/warehouse_black_224/shards
-      kind: shards
-      name: warehouse_black
-      weight: 1.0
+  discover: data       # every dataset under data/, weight 1 each
   crop: [126, 168]     # 9 x 12 patches
   raw_input: paper     # 50 % random(100~2000) points, 50 % hole masks, per sample
   val_fraction: 0.1

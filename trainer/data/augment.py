@@ -7,7 +7,10 @@ INTER_LINEAR when growing; ground-truth depth and label maps with nearest neighb
 depths across edges); baked sparse raw depth is *scattered* (every valid point lands at its scaled
 pixel, the nearest return wins), since nearest-neighbour resizing drops or duplicates sparse points
 (depth_models.md §2.11, item 4). K is updated for the scale and the crop; a mirror maps cx to
-W - cx (a mirrored image has no physical camera; image-space sensor models only use K for scale).
+W - cx. A mirrored image is the view of the mirrored scene, so the camera-frame normals and the
+sensor rig poses are mirrored too (x -> -x): geometry-aware sensors (a ToF with a baseline) then
+measure the mirrored scene consistently. NIR reflectance and normals resample with nearest
+neighbour, like the other label maps.
 
 Colour jitter (brightness, contrast, saturation, hue) runs after raw-depth sampling so sensor
 models that look at the rendered colour (dark/highlight holes) see the true image.
@@ -84,6 +87,14 @@ def random_geometry(sample: Sample, crop: tuple[int, int], aug: AugmentConfig | 
     depth = geo(sample.depth, cv2.INTER_NEAREST)
     inst = geo(sample.instance, cv2.INTER_NEAREST) if sample.instance is not None else None
     sem = geo(sample.semantic, cv2.INTER_NEAREST) if sample.semantic is not None else None
+    nir = geo(sample.nir, cv2.INTER_NEAREST) if sample.nir is not None else None
+    normal = rig = None
+    if sample.normal is not None:
+        normal = geo(sample.normal, cv2.INTER_NEAREST)
+        if flip:  # the mirrored image is the view of the mirrored scene: camera-frame x changes sign
+            normal = normal * np.float32([-1.0, 1.0, 1.0])
+    if sample.rig is not None:
+        rig = {k: _MIRROR @ T @ _MIRROR for k, T in sample.rig.items()} if flip else dict(sample.rig)
     raw = {}
     for k, r in sample.raw.items():
         if _is_dense(r):  # ToF-like dense maps with holes: nearest keeps holes as holes
@@ -98,7 +109,10 @@ def random_geometry(sample: Sample, crop: tuple[int, int], aug: AugmentConfig | 
     if flip:
         K[0, 2] = cw - K[0, 2]
     return Sample(key=sample.key, rgb=rgb, depth=depth, K=K, instance=inst, semantic=sem, raw=raw,
-                  source=sample.source)
+                  source=sample.source, normal=normal, nir=nir, rig=rig)
+
+
+_MIRROR = np.diag([-1.0, 1.0, 1.0, 1.0])  # camera-frame mirror x -> -x (conjugates a rig pose)
 
 
 _LUMA = np.array([0.299, 0.587, 0.114])  # ITU-R BT.601 luma weights (as torchvision's rgb_to_grayscale)

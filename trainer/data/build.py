@@ -6,7 +6,7 @@ from trainer.config import SourceConfig, TrainConfig
 from trainer.data.batches import SourceStream, TrainStream
 from trainer.data.errors import DataError
 from trainer.data.hypersim import HypersimDataset
-from trainer.data.raw_input import RawInput
+from trainer.data.raw_input import RawInput, required_columns
 from trainer.data.shards import ShardDataset
 
 
@@ -17,11 +17,19 @@ def open_source(sc: SourceConfig, split: str, val_fraction: float, raw_inputs: l
         cols = [c for ri in raw_inputs for c in ri.columns(ds.available_raw)]
         if cols:
             ds.set_raw_columns(cols)
-        ds.keep_labels({m for ri in raw_inputs for m in ri.label_maps(ds.available_raw)})
+        wanted = {m for ri in raw_inputs for m in ri.optional_columns(ds.available_raw)}
+        lacking = sorted(required_columns({f for ri in raw_inputs for f in ri.frame_fields(ds.available_raw)})
+                         - ds.optional_columns)
+        if lacking:
+            specs = ", ".join(repr(ri.spec) for ri in raw_inputs)
+            raise DataError(f"{sc.path}: raw input {specs} runs a geometry-aware sensor model, which needs the "
+                            f"shard column(s) {', '.join(lacking)}; these shards have none (schema 1: render "
+                            "them again with this datagen), or use the baked column, e.g. column(raw_<sensor>)")
+        ds.keep_labels(wanted)
         return ds
     for ri in raw_inputs:
-        if ri.column is not None:
-            raise DataError(f"{sc.path}: Hypersim trees have no baked sensor column {ri.column!r}")
+        for col in ri.required_columns():
+            raise DataError(f"{sc.path}: Hypersim trees have no baked sensor column {col!r}")
     return HypersimDataset(sc.path, split=split, split_csv=sc.hypersim_split_csv, val_fraction=val_fraction,
                            name=sc.name)
 

@@ -14,6 +14,9 @@ class Sample:
     rgb: (H, W, 3) uint8 sRGB. depth: (H, W) float32 planar metres, 0 = invalid (never NaN).
     K: (3, 3) float64 intrinsics, OpenCV convention. instance / semantic: (H, W) int32 or None.
     raw: baked raw-depth columns, column name ("raw_<sensor>") -> (H, W) float32, 0 = no return.
+    normal: (H, W, 3) float32 unit normals in the camera (OpenCV) frame, or None (not read / not stored).
+    nir: (H, W) float32 NIR reflectance, or None.
+    rig: sensor name -> (4, 4) float64 T_cam_sensor (pose in this camera's frame), or None (not read).
     """
 
     key: str
@@ -24,6 +27,9 @@ class Sample:
     semantic: np.ndarray | None = None
     raw: dict[str, np.ndarray] = field(default_factory=dict)
     source: str = ""
+    normal: np.ndarray | None = None
+    nir: np.ndarray | None = None
+    rig: dict[str, np.ndarray] | None = None
 
     @property
     def height(self) -> int:

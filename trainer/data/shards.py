@@ -27,8 +27,10 @@ from trainer.data.sample import Sample
 
 # columns every training/eval sample needs
 CORE_COLUMNS = ("sample_id", "height", "width", "rgb", "depth", "K")
-# used by image-space sensor models (semantic/instance hole masks) when present
-OPTIONAL_COLUMNS = ("instance", "semantic")
+# read only when a sensor model run on the fly needs them: label maps (hole masks) and, for
+# geometry-aware models (a ToF with its own pose or grid), NIR reflectance, normals and the rig
+LABEL_COLUMNS = ("instance", "semantic")
+OPTIONAL_COLUMNS = LABEL_COLUMNS + ("nir", "normal", "rig_json")
 
 
 def is_validation(sample_id: str, fraction: float) -> bool:
@@ -84,7 +86,8 @@ class ShardDataset:
     split: "train" (rows not held out), "val" (rows held out by `is_validation`) or "all".
     raw_columns: baked sensor columns (e.g. "raw_tof_ds77c") to load; missing ones are an error.
     labels: True: also read instance / semantic (needed by on-the-fly hole masks); False: neither;
-        or the names of the ones to read (skipping one saves decompressing an HxW int32 array per row).
+        or the names of the optional columns to read (`OPTIONAL_COLUMNS`; skipping one saves
+        decompressing an HxW array per row).
     """
 
     def __init__(self, path: str | Path, split: str = "train", val_fraction: float = 0.0,
@@ -119,7 +122,7 @@ class ShardDataset:
             self.available_raw = raws if self.available_raw is None else self.available_raw & raws
             if not self.columns:
                 self._optional_present = [c for c in OPTIONAL_COLUMNS if c in names]
-                wanted = OPTIONAL_COLUMNS if labels is True else (() if labels is False else tuple(labels))
+                wanted = LABEL_COLUMNS if labels is True else (() if labels is False else tuple(labels))
                 optional = [c for c in self._optional_present if c in wanted]
                 self.columns = list(CORE_COLUMNS) + optional + list(self.raw_columns)
             ids = pf.read(columns=["sample_id"]).column("sample_id").to_pylist()
@@ -225,12 +228,32 @@ class ShardDataset:
             r = array(c)
             _check_depth(r, where, c)
             raw[c] = r
+        normal = None
+        if "normal" in names:
+            buf = _buf(col("normal"), row)
+            if buf is None:
+                raise DataError(f"{where}: column normal is null")
+            try:
+                normal = schema.decode_array(buf, schema.dtype_of("normal"), h, w, schema.channels_of("normal"))
+            except ValueError as e:
+                raise DataError(f"{where}: column normal: {e}") from None
+        rig = None
+        if "rig_json" in names:
+            try:
+                rig = schema.decode_rig(col("rig_json")[row].as_py())
+            except (ValueError, TypeError) as e:
+                raise DataError(f"{where}: column rig_json: {e}") from None
         return Sample(
             key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3),
             instance=array("instance") if "instance" in names else None,
             semantic=array("semantic") if "semantic" in names else None,
-            raw=raw, source=self.name,
+            raw=raw, source=self.name, normal=normal, nir=array("nir") if "nir" in names else None, rig=rig,
         )
+
+    @property
+    def optional_columns(self) -> set[str]:
+        """Optional columns (`OPTIONAL_COLUMNS`) every shard of this dataset has."""
+        return set(self._optional_present)
 
     def set_raw_columns(self, columns: list[str] | tuple[str, ...]) -> None:
         """Load these baked sensor columns too (each must exist in every shard)."""
@@ -244,17 +267,13 @@ class ShardDataset:
         self.columns = base + list(columns)
         self._cache.clear()
 
-    def drop_labels(self) -> None:
-        """Stop reading instance / semantic (no on-the-fly sensor model needs them)."""
-        self.keep_labels(())
-
     def keep_labels(self, names) -> None:
-        """Read only these label maps ("instance", "semantic"; those a shard lacks are skipped): each
-        one skipped saves decompressing an HxW int32 array per row."""
+        """Read only these optional columns (`OPTIONAL_COLUMNS`; those a shard lacks are skipped):
+        each one skipped saves decompressing an HxW array per row."""
         names = set(names)
         unknown = names - set(OPTIONAL_COLUMNS)
         if unknown:
-            raise ValueError(f"label maps are {', '.join(OPTIONAL_COLUMNS)}, got {', '.join(sorted(unknown))}")
+            raise ValueError(f"optional columns are {', '.join(OPTIONAL_COLUMNS)}, got {', '.join(sorted(unknown))}")
         present = set(self._optional_present)
         self.columns = [c for c in self.columns if c not in OPTIONAL_COLUMNS]
         self.columns[len(CORE_COLUMNS):len(CORE_COLUMNS)] = [c for c in OPTIONAL_COLUMNS if c in names & present]

@@ -1,0 +1,88 @@
+"""What fit, eval and predict share at run time: the device / process group, the model as a config
+builds it, and the conversion of a collated batch into model inputs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from trainer.config import ConfigError, TrainConfig
+
+
+class Dist:
+    """Process-group bookkeeping; a single process when WORLD_SIZE is unset or 1.
+
+    Under `torchrun` (WORLD_SIZE > 1) the process group is initialised: NCCL on CUDA, gloo on CPU."""
+
+    def __init__(self, device_pref: str):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        cuda = torch.cuda.is_available() and device_pref != "cpu"
+        if device_pref == "cuda" and not torch.cuda.is_available():
+            raise ConfigError("device: cuda requested but no CUDA device is available")
+        self.device = torch.device(f"cuda:{self.local_rank}" if cuda else "cpu")
+        if cuda:
+            torch.cuda.set_device(self.device)
+        self.initialized = False
+        if self.world > 1:
+            torch.distributed.init_process_group(backend="nccl" if cuda else "gloo")
+            self.initialized = True
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def barrier(self) -> None:
+        if self.initialized:
+            torch.distributed.barrier()
+
+    def mean(self, values: dict[str, float]) -> dict[str, float]:
+        if not self.initialized or not values:
+            return values
+        keys = sorted(values)
+        t = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=self.device)
+        torch.distributed.all_reduce(t)
+        return {k: float(v) / self.world for k, v in zip(keys, t.tolist())}
+
+    def close(self) -> None:
+        if self.initialized:
+            torch.distributed.destroy_process_group()
+
+
+def build_model(cfg: TrainConfig, device: torch.device):
+    """Any2Full from the config; the random init is seeded so `trainer eval` can rebuild it."""
+    from trainer.model import Any2Full
+
+    m = cfg.model
+    torch.manual_seed(cfg.seed)
+    model = Any2Full(encoder=m.encoder, mode=m.mode, min_depth=m.min_depth, max_depth=m.max_depth,
+                     input_size=m.input_size)
+    if m.backbone_weights:
+        from trainer.checkpoint import load_dav2
+
+        if not Path(m.backbone_weights).is_file():
+            raise ConfigError(f"{cfg.source_file}: model.backbone_weights: file not found: {m.backbone_weights} "
+                              f"(the official Depth Anything V2 checkpoint depth_anything_v2_{m.encoder}.pth; put it "
+                              "there or pass --backbone-weights PATH)")
+        load_dav2(model, m.backbone_weights)
+    if m.init_weights:
+        from trainer.checkpoint import load_any2full
+
+        if not Path(m.init_weights).is_file():
+            raise ConfigError(f"{cfg.source_file}: model.init_weights: file not found: {m.init_weights} "
+                              f"(an official Any2Full_{m.encoder}.pth, or pass --init-weights PATH)")
+        load_any2full(model, m.init_weights)
+    model.freeze_backbone()
+    return model.to(device)
+
+
+def to_model_inputs(batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """uint8 (B,H,W,3) -> ImageNet-normalized (B,3,H,W) float32; depth/raw (B,1,H,W) float32 on device."""
+    from trainer.preprocess import normalize_rgb
+
+    rgb = batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float().div_(255.0)
+    return (normalize_rgb(rgb), batch["depth"].to(device, non_blocking=True),
+            batch["raw"].to(device, non_blocking=True))
