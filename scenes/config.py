@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from scenes.config_check import check_type
 from scenes.errors import SceneConfigError
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenes"
@@ -69,14 +70,16 @@ def _type_name(v: Any) -> str:
     return "bool" if isinstance(v, bool) else type(v).__name__
 
 
-def _is_number(v: Any) -> bool:
+def _is_number(v: Any) -> bool:  # for the range checks below (the type checks are config_check's)
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def _merge_value(base: Any, new: Any, key: str, scene: str) -> Any:
+    """`new` merged over the default `base`: mappings key by key (unknown keys rejected), lists of
+    the same length element-wise, leaves checked against the default's type (`scenes.config_check`)."""
     if isinstance(base, dict):
         if not isinstance(new, dict):
-            raise SceneConfigError(f"{scene}: override {key!r} must be a mapping, got {_type_name(new)}")
+            raise SceneConfigError(f"{scene}: {key}: expected mapping, got {_type_name(new)} {new!r}")
         out = dict(base)
         for k in new:
             sub = f"{key}.{k}"
@@ -85,26 +88,13 @@ def _merge_value(base: Any, new: Any, key: str, scene: str) -> Any:
                                        f"{', '.join(sorted(map(str, base)))}")
             out[k] = _merge_value(base[k], new[k], sub, scene)
         return out
-    if isinstance(base, bool):
-        if not isinstance(new, bool):
-            raise SceneConfigError(f"{scene}: override {key!r} must be a bool, got {_type_name(new)} {new!r}")
-        return new
-    if isinstance(base, int):
-        if not isinstance(new, int) or isinstance(new, bool):
-            raise SceneConfigError(f"{scene}: override {key!r} must be an int, got {_type_name(new)} {new!r}")
-        return int(new)
-    if isinstance(base, float):
-        if not _is_number(new):
-            raise SceneConfigError(f"{scene}: override {key!r} must be a number, got {_type_name(new)} {new!r}")
-        return float(new)
-    if isinstance(base, str):
-        if not isinstance(new, str):
-            raise SceneConfigError(f"{scene}: override {key!r} must be a string, got {_type_name(new)} {new!r}")
-        return new
     if isinstance(base, list):
         if not isinstance(new, list | tuple) or len(new) != len(base):
-            raise SceneConfigError(f"{scene}: override {key!r} must be a list of {len(base)} values, got {new!r}")
+            raise SceneConfigError(f"{scene}: {key}: expected list of {len(base)} values, "
+                                   f"got {_type_name(new)} {new!r}")
         return [_merge_value(b, n, f"{key}[{i}]", scene) for i, (b, n) in enumerate(zip(base, new))]
+    if isinstance(base, bool | int | float | str):
+        return check_type(new, type(base), key, scene, SceneConfigError)
     raise SceneConfigError(f"{scene}: config key {key!r} has an unsupported type {_type_name(base)}")
 
 

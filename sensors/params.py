@@ -2,19 +2,20 @@
 
 Every model's parameters are a `@dataclass(frozen=True)` whose fields are annotated with one of
 `float`, `int`, `bool`, `str`, `tuple[float, ...]`, `tuple[int, ...]` or `tuple[str, ...]`.
-`build_params(cls, mapping, where)` checks the keys and the types (an int is accepted for a float;
-a bool is never accepted as a number; a YAML list becomes a tuple) and then runs the class's own
-range checks (`__post_init__`), re-raising every problem as one `SensorConfigError` that names
-`where` (the preset file or pattern term), the key and the problem.
+`build_params(cls, mapping, where)` checks the keys and the types with the project's one config
+checker (`scenes.config_check`: an int is accepted for a float; a bool is never a number; a YAML
+list becomes a tuple) and then runs the class's own range checks (`__post_init__`), re-raising
+every problem as one `SensorConfigError` that names `where` (the preset file or pattern term),
+the key and the problem.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from typing import Any
 
+from scenes.config_check import check_type
 from sensors.base import SensorConfigError
 
 
@@ -23,41 +24,6 @@ def require(cond: bool, key: str, problem: str) -> None:
     "parameter '<key>' <problem>" when `cond` is false."""
     if not cond:
         raise SensorConfigError(f"parameter '{key}' {problem}")
-
-
-def _coerce(value: Any, tp: Any, key: str) -> Any:
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise SensorConfigError(f"parameter '{key}' must be a list, got {type(value).__name__} {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise SensorConfigError(f"parameter '{key}' must have {len(args)} entries, got {len(value)}")
-        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise SensorConfigError(f"parameter '{key}' must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise SensorConfigError(f"parameter '{key}' must be an integer, got {value!r}")
-        if isinstance(value, float) and not value.is_integer():
-            raise SensorConfigError(f"parameter '{key}' must be an integer, got {value!r}")
-        return int(value)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise SensorConfigError(f"parameter '{key}' must be a number, got {value!r}")
-        v = float(value)
-        if not math.isfinite(v):
-            raise SensorConfigError(f"parameter '{key}' must be finite, got {value!r}")
-        return v
-    if tp is str:
-        if not isinstance(value, str):
-            raise SensorConfigError(f"parameter '{key}' must be a string, got {value!r}")
-        return value
-    raise TypeError(f"unsupported parameter type {tp!r} for '{key}'")  # a bug in a params class
 
 
 def build_params(cls: type, mapping: dict | None, where: str = "", base: Any = None) -> Any:
@@ -78,7 +44,7 @@ def build_params(cls: type, mapping: dict | None, where: str = "", base: Any = N
     kwargs = {}
     try:
         for name, value in mapping.items():
-            kwargs[name] = _coerce(value, hints[name], name)
+            kwargs[name] = check_type(value, hints[name], name, "", SensorConfigError)
         if base is not None:
             return dataclasses.replace(base, **kwargs)
         return cls(**kwargs)

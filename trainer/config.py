@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
+
+from scenes.config_check import check_type
 
 PATCH = 14  # ViT patch size of DINOv2 / Depth Anything v2: crops must be multiples of it
 
@@ -139,78 +140,10 @@ class TrainConfig:
     skipped_sources: list[str] = field(default_factory=list, metadata={"internal": True})
 
 
-def _type_name(tp: Any) -> str:
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    if origin in (typing.Union, types.UnionType):
-        return " or ".join(_type_name(a) for a in typing.get_args(tp))
-    if origin is list:
-        (arg,) = typing.get_args(tp)
-        return f"list of {_type_name(arg)}"
-    if tp is type(None):
-        return "null"
-    if dataclasses.is_dataclass(tp):
-        return "mapping"
-    return getattr(tp, "__name__", str(tp))
-
-
 def _convert(value: Any, tp: Any, key: str, where: str) -> Any:
-    """Check `value` against the annotation `tp` and return it (dataclasses built recursively)."""
-    origin = typing.get_origin(tp)
-    bad = ConfigError(f"{where}: {key}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise bad
-        return _build(tp, value, key, where)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None:
-            if type(None) in args:
-                return None
-            raise bad
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _convert(value, a, key, where)
-            except ConfigError:
-                continue
-        raise bad
-    if origin is Literal:
-        if value not in typing.get_args(tp):
-            raise bad
-        return value
-    if origin is list:
-        (arg,) = typing.get_args(tp)
-        if not isinstance(value, list):
-            raise bad
-        return [_convert(v, arg, f"{key}[{i}]", where) for i, v in enumerate(value)]
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise bad
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
-        return value
-    if tp is float:
-        # YAML reads "5e-5" (no dot) as a string; accept numeric strings for floats only.
-        if isinstance(value, bool):
-            raise bad
-        if isinstance(value, int | float):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                raise bad from None
-        raise bad
-    if tp is str:
-        if not isinstance(value, str):
-            raise bad
-        return value
-    raise TypeError(f"unsupported config annotation {tp!r} at {key}")
+    """Check `value` against the annotation `tp` (the shared checker `scenes.config_check`; nested
+    sections are built recursively) and return it."""
+    return check_type(value, tp, key, where, ConfigError, nested=lambda v, cls, k: _build(cls, v, k, where))
 
 
 def _build(cls: type, raw: dict, prefix: str, where: str):
