@@ -116,12 +116,8 @@ def grid(rows: list[list[np.ndarray]], pad: int = 4) -> np.ndarray:
 
 def write_png(path, rgb: np.ndarray) -> None:
     """Write an RGB uint8 image atomically (temporary name, then rename)."""
-    import os
-    from pathlib import Path
+    from scenes.atomic import atomic_path
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    if not cv2.imwrite(str(tmp), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
-        raise OSError(f"{path}: could not write PNG")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
+            raise OSError(f"{path}: could not write PNG")

@@ -16,11 +16,12 @@ has its centre at (c + 0.5, r + 0.5)). All writes are atomic (temporary name, th
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from scenes.atomic import atomic_path, atomic_write_bytes
 
 DEPTH_SUFFIXES = (".npy", ".png", ".exr")
 EXR_CHANNELS = ("Z", "depth", "Y", "R")
@@ -155,12 +156,7 @@ def write_ply(path, points: np.ndarray, colors: np.ndarray | None = None) -> Pat
     rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     if colors is not None:
         rec["red"], rec["green"], rec["blue"] = col[:, 0], col[:, 1], col[:, 2]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(("\n".join(header + ["end_header"]) + "\n").encode("ascii"))
-        f.write(rec.tobytes())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, ("\n".join(header + ["end_header"]) + "\n").encode("ascii") + rec.tobytes())
     return path
 
 
@@ -182,8 +178,6 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray | None]:
 def write_npy(path, array: np.ndarray) -> Path:
     """np.save atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npy")
-    np.save(tmp, array)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.save(tmp, array)
     return path

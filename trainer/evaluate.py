@@ -26,12 +26,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from scenes.atomic import atomic_write_text
 from trainer.config import ConfigError
 from trainer.data.errors import DataError
 from trainer.data.raw_input import RawInput, eval_rng
 from trainer.errors import CLIError
 from trainer.runtime import to_model_inputs
-from trainer.train_state import ResumeError, atomic_write_text
+from trainer.train_state import ResumeError
 
 IMAGE_SPACE_PATTERNS = ["holes", "range_20_80", "random_500", "sfm_orb"]
 LABELS = {

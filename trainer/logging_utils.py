@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
 from datagen import viz
+from scenes.atomic import atomic_write_text
 
 
 class JsonlLog:
@@ -24,9 +24,7 @@ class JsonlLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if resume_step is not None and self.path.exists():
             keep = [ln for ln in self.path.read_text().splitlines() if ln.strip() and _step(ln) <= resume_step]
-            tmp = self.path.with_name(self.path.name + f".tmp-{os.getpid()}")
-            tmp.write_text("".join(ln + "\n" for ln in keep))
-            os.replace(tmp, self.path)
+            atomic_write_text(self.path, "".join(ln + "\n" for ln in keep))
         elif resume_step is None and self.path.exists():
             self.path.unlink()
         self._f = open(self.path, "a")
