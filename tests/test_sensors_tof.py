@@ -208,3 +208,219 @@ def test_tof_rejects_chaining_and_missing_raycaster(warehouse):
     f = dataclasses.replace(warehouse, raycaster=None)
     with pytest.raises(ValueError, match="raycaster"):
         sensors.get("mixed_ds77c")(f, np.random.default_rng(0))
+
+
+# ---------------------------------------------------------------------------------------------
+# issue 12: the processing chain, reason bits, specular term, lens model
+
+from sensors import tof_filters as tf  # noqa: E402
+from sensors.base import SensorConfigError  # noqa: E402
+
+
+def _tilted_plane_frame(dist: float, rho: float, tilt_deg: float, roughness: float | None, w=160, h=120, fx=140.0):
+    """A plane through (dist, 0, 0) facing the camera, its normal tilted by `tilt_deg` about the
+    vertical axis; `roughness` (when given) is carried per pixel as `frame.roughness`."""
+    t = np.radians(tilt_deg)
+    objs = [Plane((dist, 0, 0), (-np.cos(t), np.sin(t), 0), nir=rho, instance=1, semantic=1)]
+    f = make_frame(objs, make_K(w, h, fx), w, h, look_at((0, 0, 0), (1, 0, 0)))
+    if roughness is not None:
+        f.roughness = np.where(f.depth > 0, roughness, 1.0).astype(np.float32)
+    return f
+
+
+def test_extras_have_the_shard_contract_dtypes(warehouse):
+    for name in ("tof_ds77c", "mixed_ds77c", "tof_o3r", "tof_femto"):
+        raw = sensors.get(name)(warehouse, np.random.default_rng(0))
+        amp, rs = raw.extras["amplitude"], raw.extras["invalid_reasons"]
+        assert amp.dtype == np.float32 and amp.shape == warehouse.depth.shape, name
+        assert rs.dtype == np.uint16 and rs.shape == warehouse.depth.shape, name
+        np.testing.assert_array_equal(rs == 0, raw.depth > 0)
+        assert np.all(rs[raw.depth == 0] & tf.INVALID)
+    # the fast path keeps the amplitude of invalidated pixels (re-filtering needs it)
+    raw = sensors.get("tof_ds77c")(warehouse, np.random.default_rng(0))
+    black = _interior(warehouse.instance == 2)
+    assert (raw.depth[black] == 0).all() and (raw.extras["amplitude"][black] > 0).all()
+    assert np.all(raw.extras["amplitude"][warehouse.depth == 0] == 0)
+
+
+def test_black_plate_vanishes_with_the_removing_steps_bit():
+    f = _plane_frame(1.5, 0.03)
+    raw = sensors.get("tof_ds77c")(f, np.random.default_rng(0))
+    assert (raw.depth == 0).all()
+    rs = raw.extras["invalid_reasons"]
+    # rho 0.03 at 1.5 m: A = 0.013 < amplitude_min 0.02 on axis -> low amplitude, first in the chain
+    assert (rs[50:70, 70:90] == tf.INVALID | tf.LOWAMP).all()
+    # without the amplitude step the reflectivity gate (rho_est 0.03 < 0.06) removes it instead
+    raw2 = sensors.get("tof_ds77c", filters=["saturation", "range", "reflectivity"])(f, np.random.default_rng(0))
+    assert (raw2.depth == 0).all()
+    assert (raw2.extras["invalid_reasons"] == tf.INVALID | tf.REFLECTIVITY).all()
+    # a cardboard plate at the same place returns everywhere
+    card = sensors.get("tof_ds77c")(_plane_frame(1.5, 0.6), np.random.default_rng(0))
+    assert (card.depth > 0).mean() > 0.99
+
+
+def test_isolated_speckle_is_removed():
+    """A 1-pixel bright target on a black wall: a lone valid pixel."""
+    w, h, fx = 160, 120, 140.0
+    objs = [Plane((1.5, 0, 0), (-1, 0, 0), nir=0.01, instance=1, semantic=1),
+            # 6 mm across on the ray of pixel (80, 60) at 1.4 m, where pixels are 10 mm apart
+            Box((1.4, -0.0357 * 0.1395, -0.0357 * 0.1395), (0.01, 0.006, 0.006), nir=0.9, instance=2, semantic=2)]
+    f = make_frame(objs, make_K(w, h, fx), w, h, look_at((0, 0, 0), (1, 0, 0)))
+    assert (f.instance == 2).sum() == 1
+    off = sensors.get("tof_ds77c", isolated_min_neighbours=0, mixed_pixels=False)(f, np.random.default_rng(0))
+    on = sensors.get("tof_ds77c", mixed_pixels=False)(f, np.random.default_rng(0))
+    spot = f.instance == 2
+    assert (off.depth[spot] > 0).all() and (off.depth > 0).sum() == spot.sum()
+    assert (on.depth == 0).all()
+    assert (on.extras["invalid_reasons"][spot] == tf.INVALID | tf.ISOLATED).all()
+
+
+def test_glossy_plate_returns_at_normal_incidence_only():
+    p = dict(specular=True, filters=["low_amplitude", "saturation", "range"], mixed_pixels=False)
+    s = sensors.get("tof_ds77c", **p)
+    c = (slice(55, 65), slice(75, 85))  # on axis
+    # a glossy black film (rho 0.03, roughness 0.3) 1.5 m away, facing the camera: specular return
+    head_on = s(_tilted_plane_frame(1.5, 0.03, 0.0, 0.3), np.random.default_rng(0))
+    assert (head_on.depth[c] > 0).all()
+    assert np.abs(head_on.depth[c] - 1.5).max() < 0.02
+    # the same film at 45 deg sends the pulse away: no return, low-amplitude bit
+    tilted = s(_tilted_plane_frame(1.5, 0.03, 45.0, 0.3), np.random.default_rng(0))
+    assert (tilted.depth == 0).all()
+    assert (tilted.extras["invalid_reasons"][c] == tf.INVALID | tf.LOWAMP).all()
+    # a matte one (roughness 1) of the same reflectance returns neither way; without roughness
+    # information the model is diffuse only
+    assert (s(_tilted_plane_frame(1.5, 0.03, 0.0, 1.0), np.random.default_rng(0)).depth[c] == 0).all()
+    assert (s(_tilted_plane_frame(1.5, 0.03, 0.0, None), np.random.default_rng(0)).depth[c] == 0).all()
+    # cardboard (matte, bright) returns at 45 deg
+    assert (s(_tilted_plane_frame(1.5, 0.6, 45.0, 0.9), np.random.default_rng(0)).depth[c] > 0).all()
+
+
+def test_saturated_patch_gets_a_halo_when_enabled():
+    """A bright patch saturates; the stray-light filter removes a ring around it."""
+    w, h, fx = 160, 120, 140.0
+    objs = [Plane((1.5, 0, 0), (-1, 0, 0), nir=0.3, instance=1, semantic=1),
+            Box((1.45, 0.0, 0.0), (0.1, 0.1, 0.1), nir=0.9, instance=2, semantic=2)]
+    f = make_frame(objs, make_K(w, h, fx), w, h, look_at((0, 0, 0), (1, 0, 0)))
+    # patch: A = 0.9 / 1.4^2 = 0.46 > amplitude_max 0.4; background 0.3 / 1.5^2 = 0.13
+    kw = dict(mixed_pixels=False, amplitude_max=0.4, halo_sigma_px=4.0, halo_ratio=0.5,
+              filters=["low_amplitude", "saturation", "range", "halo"])
+    off = sensors.get("tof_ds77c", **kw, halo_fraction=0.0)(f, np.random.default_rng(0))
+    on = sensors.get("tof_ds77c", **kw, halo_fraction=1.0)(f, np.random.default_rng(0))
+    patch = f.instance == 2
+    rs_off, rs_on = off.extras["invalid_reasons"], on.extras["invalid_reasons"]
+    assert (rs_off[_interior(patch, 1)] == tf.INVALID | tf.SATURATED).all()
+    assert not (rs_off & tf.DYNAMIC_AMPLITUDE).any() and (off.depth[~patch] > 0).all()
+    ring = cv2.dilate(patch.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & ~patch
+    assert (rs_on[ring] == tf.INVALID | tf.DYNAMIC_AMPLITUDE).mean() > 0.9
+    far = ~cv2.dilate(patch.astype(np.uint8), np.ones((61, 61), np.uint8)).astype(bool)
+    assert (on.depth[far] > 0).all()  # the halo is local
+    assert (rs_on[_interior(patch, 1)] == tf.INVALID | tf.SATURATED).all()  # saturation came first
+
+
+def test_reason_bit_is_the_first_removing_step():
+    R = np.full((5, 5), 1.0, np.float32)
+    A = np.full((5, 5), 0.5, np.float32)
+    A[2, 2] = 0.001  # low amplitude
+    A[0, 0] = 50.0  # saturated
+    R[4, 4] = 9.0  # out of range
+    hit = np.ones((5, 5), bool)
+    hit[0, 4] = False
+    p = ToFParams(isolated_min_neighbours=0)
+    valid, rs = tf.apply_chain(p, R, A, hit)
+    assert rs[2, 2] == tf.INVALID | tf.LOWAMP and rs[0, 0] == tf.INVALID | tf.SATURATED
+    assert rs[4, 4] == tf.INVALID | tf.INVALID_RANGE and rs[0, 4] == tf.INVALID | tf.LOWAMP
+    assert valid.sum() == 21 and (rs[valid] == 0).all()
+    # order matters: with "range" before "saturation", a pixel failing both gets the range bit
+    A[4, 4] = 50.0
+    _, rs1 = tf.apply_chain(ToFParams(filters=("saturation", "range")), R, A, hit)
+    _, rs2 = tf.apply_chain(ToFParams(filters=("range", "saturation")), R, A, hit)
+    assert rs1[4, 4] == tf.INVALID | tf.SATURATED and rs2[4, 4] == tf.INVALID | tf.INVALID_RANGE
+
+
+def test_flying_filter_sets_the_mixed_pixel_bit():
+    f = _edge_scene()
+    raw = simulate_tof(f, ToFParams(multipath_bias_m=0.0, exposure=4.0, edge_filter_m=0.8), np.random.default_rng(4))
+    rs = raw.extras["invalid_reasons"]
+    disc = _discontinuity(f.depth)
+    assert (rs[disc & (raw.depth == 0)] == tf.INVALID | tf.MIXEDPIXEL).all()
+
+
+def test_refilter_relaxes_and_tightens_a_stored_sample(warehouse):
+    f = warehouse
+    s = sensors.get("tof_ds77c", multipath_bias_m=0.0)
+    raw = s(f, np.random.default_rng(0))
+    amp = raw.extras["amplitude"]
+    # same chain on the ToF's own output keeps its valid pixels (nothing new is removed)
+    same = tf.refilter(raw.depth, np.where(raw.depth > 0, amp, 0), s.params, f.K)
+    assert ((same.depth > 0) == (raw.depth > 0)).mean() > 0.999
+    # relaxed on the exact depth: the black box (removed at render time) comes back
+    black = _interior(f.instance == 2)
+    loose = dataclasses_replace(s.params, amplitude_min=0.001, filters=("saturation", "range"))
+    back = tf.refilter(f.depth, amp, loose, f.K, np.random.default_rng(1), add_noise=True)
+    assert (back.depth[black] > 0).all()
+    assert np.abs(back.depth[black] - f.depth[black]).mean() < 0.05
+    # tightened: a high threshold removes the floor with the low-amplitude bit
+    tight = tf.refilter(raw.depth, amp, dataclasses_replace(s.params, amplitude_min=0.2), f.K)
+    floor = _interior(f.instance == 1) & (raw.depth > 0)
+    assert (tight.depth[floor] == 0).mean() > 0.99
+    assert (tight.extras["invalid_reasons"][floor & (tight.depth == 0)] & tf.LOWAMP).all()
+
+
+def dataclasses_replace(p, **kw):
+    import dataclasses
+
+    return dataclasses.replace(p, **kw)
+
+
+def test_materials_come_from_the_scene_behind_the_raycaster():
+    import scenes
+    from scenes.raycast import TrimeshRayCaster
+    from sensors.tof_radiometry import frame_materials
+
+    scene = scenes.generate("warehouse_black", seed=3, width=160, height=120)
+    f = TrimeshRayCaster(scene).frame(0)
+    rough, _ = frame_materials(f)
+    table = {s.instance_id: s.material.roughness for s in scene.shapes}
+    ids = np.unique(f.instance[f.instance > 0])
+    for i in ids[:10]:
+        assert np.allclose(rough[f.instance == i], table[int(i)])
+    raw = sensors.get("tof_femto")(f, np.random.default_rng(0))
+    assert raw.density > 0.05
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"filters": ["low_amplitude", "bogus"]}, "filters.*bogus"),
+    ({"filters": ["range", "range"]}, "twice"),
+    ({"distortion": [0.1, 0.2, 0.0]}, "distortion.*0, 4, 5 or 8"),
+    ({"grid": "native", "intrinsics": [500.0, 500.0, 320.0]}, "intrinsics"),
+    ({"distortion": [0.1, 0.0, 0.0, 0.0]}, "distortion.*native or scaled"),
+    ({"isolated_min_neighbours": 9}, "isolated_min_neighbours"),
+    ({"halo_sigma_px": 0.0}, "halo_sigma_px"),
+])
+def test_bad_chain_and_lens_parameters_give_one_clear_error(kw, match):
+    with pytest.raises(SensorConfigError, match=match):
+        sensors.get("tof_ds77c", **kw)
+
+
+def test_bad_preset_yaml_names_the_file(tmp_path, monkeypatch):
+    (tmp_path / "tof_bad.yaml").write_text("model: tof\nparams:\n  filters: [low_amplitude, nope]\n")
+    monkeypatch.setenv("ANY2FULL_SENSOR_CONFIGS", str(tmp_path))
+    with pytest.raises(SensorConfigError, match=r"tof_bad\.yaml.*nope"):
+        sensors.get("tof_bad")
+
+
+def test_distorted_tof_grid_reprojects_exactly():
+    """A co-located ToF with Brown-Conrady distortion on its own grid: every return lands in camera
+    0 at the true depth (the lens changes where pixels look, not what they measure)."""
+    f = _edge_scene(200, 150)
+    p = ToFParams(grid="native", width=200, height=150, intrinsics=(160.0, 160.0, 100.0, 75.0),
+                  distortion=(-0.25, 0.08, 0.001, -0.0005, -0.01), sigma0_m=0.0, amplitude_noise_rel=0.0,
+                  mixed_pixels=False, multipath_bias_m=0.0, exposure=4.0, filters=("low_amplitude", "range"))
+    raw = simulate_tof(f, p, np.random.default_rng(0))
+    v = raw.depth > 0
+    assert v.mean() > 0.5
+    # a ToF sample lands somewhere inside a camera-0 pixel, not at its centre: compare off the edges
+    inner = v & ~cv2.dilate(_discontinuity(f.depth).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    np.testing.assert_allclose(raw.depth[inner], f.depth[inner], rtol=0, atol=2e-5)
+    # barrel distortion widens the field: the distorted ToF's returns reach the image corners
+    assert v[:5, :5].any() and v[-5:, -5:].any()

@@ -2,7 +2,8 @@ description: >
   The paper's Mixed pattern (Logistic-Black): DS77C radiometry and noise (as tof_ds77c) on a ToF
   grid 0.447x camera 0's resolution (20 % of its pixels, the ~20 % density the paper reports for
   640x480 ToF depth in the 1448x1048 RGB crop) with a 5 cm baseline, reprojected with a z-buffer:
-  absorption holes on black packages + resolution sparsity + parallax shadows.
+  absorption holes on black packages + resolution sparsity + parallax shadows. The filter chain
+  (reflectivity gate, isolated pixels on the ToF's own grid) is tof_ds77c's.
 model: mixed
 params:
   grid: scaled
@@ -10,6 +11,7 @@ params:
   offset_m: [0.05, 0.0, 0.0]
   exposure: 1.0
   falloff_exponent: 1.0
+  specular: false
   amplitude_min: 0.02
   amplitude_max: 8.0
   amplitude_noise_rel: 0.05
@@ -20,6 +22,9 @@ params:
   range_max_m: 5.0
   mixed_pixels: true
   edge_jump_rel: 0.05
-  edge_filter_m: 0.0
   multipath_bias_m: 0.01
   multipath_window_px: 7
+  filters: [low_amplitude, saturation, range, reflectivity, flying, isolated]
+  reflectivity_min: 0.06
+  edge_filter_m: 0.0
+  isolated_min_neighbours: 2
