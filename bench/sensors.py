@@ -90,8 +90,14 @@ def bench_analytic(repeat: int) -> None:
         ("tof_ds77c", {}, "fast path (G-buffer)"),
         ("tof_ds77c", {"multipath_bias_m": 0.0}, "fast path, multipath off"),
         ("tof_ds77c", {"offset_m": (0.03, 0.0, 0.0)}, "cast+reproject (analytic caster)"),
+        ("tof_ds77c", {"specular": True, "halo_fraction": 0.05, "filters": ("low_amplitude", "saturation", "range",
+                                                                          "reflectivity", "flying", "isolated",
+                                                                          "halo")},
+         "fast path, specular + every step"),
         ("mixed_ds77c", {}, "cast+reproject (analytic caster)"),
         ("tof_kinect_nfov", {}, "cast+reproject (analytic caster)"),
+        ("tof_femto", {}, "cast+reproject (analytic caster)"),
+        ("tof_o3r", {}, "cast+reproject (analytic caster)"),
     ]:
         s = sensors.get(name, **kw)
         d = s(f, np.random.default_rng(0))
@@ -151,7 +157,13 @@ def trimesh_frames(repeat: int) -> list[tuple[str, object]]:
         return []
     header("640x480 frame through scenes.raycast.TrimeshRayCaster (Embree), scene generators' rigs")
     lidar_rows(street_640, "Trimesh, scenes 'street' rig", max(3, repeat // 2), 0.0)
-    for name in ("tof_ds77c", "mixed_ds77c", "tof_kinect_nfov"):
+    # the fast path with roughness from the scene's materials (the specular term's real cost)
+    for kw, path in (({"use_rig": False}, "fast path, Trimesh G-buffer"),
+                     ({"use_rig": False, "specular": True}, "fast path, specular (scene roughness)")):
+        s = sensors.get("tof_ds77c", **kw)
+        d = s(wh, np.random.default_rng(0))
+        row("tof_ds77c", path, timeit(run_sensor(s, wh), repeat), IMAGE_TARGET_MS, f"density {d.density:.4f}")
+    for name in ("tof_ds77c", "mixed_ds77c", "tof_kinect_nfov", "tof_femto", "tof_o3r"):
         s = sensors.get(name)
         d = s(wh, np.random.default_rng(0))
         dark = (wh.nir_reflectance < 0.1) & (wh.depth > 0)
