@@ -34,6 +34,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from sensors.tof_radiometry import _pow
+
 INVALID = 1
 SATURATED = 2
 LOWAMP = 8
@@ -103,9 +105,8 @@ def edge_jumps(R: np.ndarray, hit: np.ndarray, jump_rel: float):
 
 def _remove(reasons: np.ndarray, valid: np.ndarray, bad: np.ndarray, bit: int) -> None:
     """Invalidate `bad & valid` with `bit` (in place): only the first step to remove a pixel marks it."""
-    m = bad & valid
-    reasons[m] |= np.uint16(bit | INVALID)
-    valid &= ~m
+    np.bitwise_or(reasons, np.uint16(bit | INVALID), out=reasons, where=bad & valid)
+    valid &= ~bad
 
 
 def apply_chain(p, R: np.ndarray, A_meas: np.ndarray, hit: np.ndarray, *, cos_off: np.ndarray | None = None,
@@ -119,7 +120,8 @@ def apply_chain(p, R: np.ndarray, A_meas: np.ndarray, hit: np.ndarray, *, cos_of
     A_true: amplitude before saturation / noise, for the halo's stray light (A_meas when None).
     Returns (valid bool, reasons uint16)."""
     valid = hit.copy()
-    reasons = np.where(hit, 0, LOWAMP | INVALID).astype(np.uint16)
+    reasons = (~hit).astype(np.uint16)
+    reasons *= np.uint16(LOWAMP | INVALID)
     for step in p.filters:
         if step == "low_amplitude":
             _remove(reasons, valid, ~(A_meas >= p.amplitude_min), LOWAMP)
@@ -130,9 +132,11 @@ def apply_chain(p, R: np.ndarray, A_meas: np.ndarray, hit: np.ndarray, *, cos_of
         elif step == "noise" and p.max_noise_m > 0:
             _remove(reasons, valid, noise_sigma(A_meas, p) > p.max_noise_m, LOWAMP)
         elif step == "reflectivity" and p.reflectivity_min > 0:
-            co = np.float32(1.0) if cos_off is None else cos_off
-            rho = A_meas * R * R / (np.float32(p.exposure) * np.power(co, np.float32(p.falloff_exponent)))
-            _remove(reasons, valid, rho < p.reflectivity_min, REFLECTIVITY)
+            # rho_est < min  <=>  A R^2 < min exposure cos^n (no division on every pixel)
+            lim = np.float32(p.reflectivity_min * p.exposure)
+            if cos_off is not None:
+                lim = lim * _pow(cos_off, p.falloff_exponent)
+            _remove(reasons, valid, A_meas * R * R < lim, REFLECTIVITY)
         elif step == "flying" and p.edge_filter_m > 0:
             e, _, jump = edges if edges is not None else edge_jumps(R, hit, p.edge_jump_rel)
             bad = np.zeros(R.shape, bool)
