@@ -9,6 +9,8 @@ description: >
   sigma 1.5 mm at A=0.3 (<= 17 mm at the threshold, Toelgyessy et al. 2021).
   Returns are point-splatted into camera 0: where the ToF's pixels are coarser than camera 0's
   the lattice leaves 1-pixel gaps (the Azure SDK's depth-to-colour transform would interpolate).
+  Amplitude with the GGX specular term (docs/tof.md): glossy surfaces return only near the mirror
+  direction. Default chain (low amplitude, saturation, range, flying pixels).
 model: tof
 params:
   grid: native
