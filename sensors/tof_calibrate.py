@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +35,7 @@ import numpy as np
 import yaml
 
 from scenes import distortion as lens
+from scenes.atomic import atomic_write_text
 from sensors import tof_filters as tf
 from sensors.params import params_to_dict
 from sensors.tof import ToFParams
@@ -376,7 +375,7 @@ def load_capture(path: str | Path, opencv_k: bool = False) -> Capture:
 
 
 def write_preset(path: str | Path, fit: FitResult, base_name: str) -> None:
-    """The fitted preset as configs/sensors-style YAML, written atomically (temp file + rename)."""
+    """The fitted preset as configs/sensors-style YAML, written atomically (scenes.atomic)."""
     path = Path(path)
     rep = fit.report
     fitted = ", ".join(k for k, v in rep["fitted"].items() if v)
@@ -389,14 +388,4 @@ def write_preset(path: str | Path, fit: FitResult, base_name: str) -> None:
     doc = {"description": desc, "model": "tof", "params": params}
     text = yaml.safe_dump(doc, sort_keys=False, width=100)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, text)
