@@ -75,10 +75,12 @@ def _aux_values(name: str, model: str | None, raw, h: int, w: int, index: int) -
     for col, (kind, dt) in schema.aux_columns(name, model).items():
         ex = raw.extras
         if kind == "map":
-            a = np.asarray(ex.get("amplitude"))
-            if "amplitude" not in ex or a.shape != (h, w):
-                raise ValueError(f"sample {index}: sensor {name} ({model}) must return an (H, W) 'amplitude' extra")
-            _finite_nonneg(f"amplitude of {name}", a, index)
+            key = schema.MAP_EXTRAS[col[:-len(name)]]
+            a = np.asarray(ex.get(key))
+            if key not in ex or a.shape != (h, w):
+                raise ValueError(f"sample {index}: sensor {name} ({model}) must return an (H, W) {key!r} extra")
+            if a.dtype.kind == "f":
+                _finite_nonneg(f"{key} of {name}", a, index)
             out[col] = schema.encode_array(a, dt)
         elif kind == "points":
             pts = np.asarray(ex["points_sensor"], np.float32).reshape(-1, 3)

@@ -27,7 +27,10 @@ Columns (SCHEMA_VERSION 2; version 1 had no `normal` and no per-sensor auxiliary
     raw_<name>    binary   float32 HxW raw depth of sensor <name>, 0 = no return
   per sensor, by its model (`AUX_COLUMNS`), what geometry-aware sensors need again at training time:
     amp_<name>    binary   float32 HxW ToF return amplitude in camera 0's grid (tof, mixed models;
-                           the model's normalised unit, 0 where nothing was hit)
+                           the model's normalised unit, noise-free, also where a filter removed the
+                           return; 0 where nothing was hit)
+    reasons_<name> binary  uint16 HxW why the ToF gave no return there: O3R-like bits of the step
+                           that removed it (`sensors.tof_filters`), 0 = valid
     points_<name> binary   float32 Nx5 LiDAR returns [x, y, z, intensity, ring] in the LiDAR's own
                            frame (x forward, y left, z up; metres), N from the byte length
     pose_<name>   list<float64>[16]  row-major T_cam_sensor (LiDAR frame -> camera 0 frame)
@@ -59,12 +62,15 @@ CHANNELS: dict[str, int] = {"normal": 3}  # columns storing HxWxC; every other a
 RAW_DTYPE = "<f4"
 
 # Per-sensor auxiliary columns, by sensor model: prefix -> (kind, dtype). "map" is HxW in camera 0's
-# grid, "points" a variable-length Nx5 float32 list, "pose" a 4x4 float64 matrix.
+# grid (from the RawDepth extra named in MAP_EXTRAS), "points" a variable-length Nx5 float32 list,
+# "pose" a 4x4 float64 matrix.
+_TOF_AUX = {"amp_": ("map", "<f4"), "reasons_": ("map", "<u2")}
 AUX_COLUMNS: dict[str, dict[str, tuple[str, str]]] = {
-    "tof": {"amp_": ("map", "<f4")},
-    "mixed": {"amp_": ("map", "<f4")},
+    "tof": _TOF_AUX,
+    "mixed": _TOF_AUX,
     "lidar": {"points_": ("points", "<f4"), "pose_": ("pose", "<f8")},
 }
+MAP_EXTRAS = {"amp_": "amplitude", "reasons_": "invalid_reasons"}  # aux map prefix -> RawDepth extra
 POINT_FIELDS = ("x", "y", "z", "intensity", "ring")
 BASE_COLUMNS = (
     "sample_id",

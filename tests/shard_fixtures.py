@@ -99,10 +99,12 @@ def fake_aux(frame: dict, sensor: str, raw: np.ndarray) -> dict:
     """Aux columns of a fixture sensor: a ToF amplitude rho cos / z^2, or the LiDAR's returns as a point list."""
     out = {}
     for c, (kind, dt) in schema.aux_columns(sensor, MODELS.get(sensor)).items():
-        if kind == "map":
+        if kind == "map" and c.startswith("amp_"):
             z = np.maximum(frame["depth"], 1e-6)
             amp = frame["nir"] * np.abs(frame["normal"][..., 2]) / (z * z) * (frame["depth"] > 0)
             out[c] = schema.encode_array(amp, dt)
+        elif kind == "map":  # reasons: bit 1 (invalid) where the fake ToF has no return
+            out[c] = schema.encode_array((raw == 0).astype(np.uint16), dt)
         elif kind == "points":
             v, u = np.nonzero(raw > 0)
             z = raw[v, u]

@@ -97,9 +97,15 @@ def test_rows_equal_a_direct_render_frame_and_sensor_call(dataset_a):
         assert np.array_equal(row["instance"], frame.instance) and np.array_equal(row["semantic"], frame.semantic)
         assert np.allclose(row["K"], frame.K, rtol=0, atol=0)
         assert (frame.depth > 0).mean() > 0.5  # the camera sees the warehouse
+        assert np.array_equal(row["normal"], frame.normal) and np.array_equal(row["nir"], frame.nir_reflectance)
         for name in ("tof_ds77c", "mixed_ds77c"):
             raw = sensors.get(name)(frame, seeds.sensor_rng(name))
             assert np.array_equal(row["raw"][name], raw.depth), name
+            # what a user re-filters with, without rendering again (schema 2)
+            assert np.array_equal(row["aux"][f"amp_{name}"], raw.extras["amplitude"]), name
+            assert np.array_equal(row["aux"][f"reasons_{name}"], raw.extras["invalid_reasons"]), name
+        assert {k: v.tolist() for k, v in row["rig"].items()} == {
+            k: (np.linalg.inv(frame.T_world_cam) @ v).tolist() for k, v in frame.rig.items()}
         assert json.loads(rows[i]["sensors_json"])["raw_tof_ds77c"] == sensors.get("tof_ds77c").to_dict()
 
 

@@ -131,6 +131,7 @@ def test_shards_store_normals_and_aux_columns(tmp_path):
     assert row["normal"].shape == (24, 32, 3)
     np.testing.assert_allclose(np.linalg.norm(row["normal"][row["depth"] > 0], axis=-1), 1.0, atol=1e-6)
     assert row["aux"]["amp_tof_ds77c"].shape == (24, 32)
+    assert row["aux"]["reasons_tof_ds77c"].dtype == np.uint16
     pts = row["aux"]["points_lidar_hdl64"]
     assert pts.shape[1] == 5 and len(pts) == np.count_nonzero(row["raw"]["lidar_hdl64"])
     assert row["aux"]["pose_lidar_hdl64"].shape == (4, 4)
