@@ -13,7 +13,6 @@ Extras: as sensors.tof, plus "tof_pixel_ratio" float32 scalar (ToF pixels / came
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,11 +22,6 @@ from sensors.params import require
 from sensors.tof import ToFParams, simulate_tof, tof_grid
 
 
-def grid_scale_for_density(density: float) -> float:
-    """Linear grid scale giving `density` ToF pixels per camera-0 pixel."""
-    return math.sqrt(density)
-
-
 @dataclass(frozen=True)
 class MixedParams(ToFParams):
     """ToF parameters with Mixed defaults: a scaled grid (20 % of camera 0's pixels) and a 5 cm
@@ -35,7 +29,7 @@ class MixedParams(ToFParams):
     5 cm is typical of a ToF mounted beside an industrial RGB camera)."""
 
     grid: str = "scaled"
-    grid_scale: float = 0.4472135955
+    grid_scale: float = 0.4472135955  # sqrt(0.2): a linear scale giving 20 % of camera 0's pixel count
     offset_m: tuple[float, float, float] = (0.05, 0.0, 0.0)
 
     def __post_init__(self):

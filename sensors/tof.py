@@ -401,10 +401,3 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     z = finalize_depth(z)
     return RawDepth(z, {"amplitude": amp, "invalid_reasons": reasons, "valid": z > 0, "mixed": mix})
 
-
-def min_reflectance_for_return(p: ToFParams, range_m: float, cos_inc: float = 1.0, cos_off: float = 1.0) -> float:
-    """The NIR reflectance below which a matte surface at `range_m` gives no return (noise-free,
-    diffuse term only): rho_min = amplitude_min R^2 / (exposure cos theta cos(alpha)^n)."""
-    return p.amplitude_min * range_m ** 2 / (p.exposure * cos_inc * cos_off ** p.falloff_exponent)
-
-
