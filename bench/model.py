@@ -7,9 +7,11 @@ and the median and best (least disturbed) wall times and the median process CPU 
 Weights are random (no download possible); latency does not depend on values, except the in-patch fill,
 so two depth patterns are timed: sparse random points and a dense map with holes.
 Also printed: FLOPs of one forward of each (torch.utils.flop_counter), FLOP ratios for ViT-S/B/L (meta
-device) and the parameter counts.
+device), the parameter counts, and the Any2Full graph exported to ONNX (`trainer.onnx_graph`, preprocessing and
+alignment included) under onnxruntime vs the eager torch model on the same uint8 input, interleaved
+(`--no-onnx` skips the export, which takes a minute or more for ViT-S).
 
-  python bench/model.py [--encoder vits] [--repeats 5] [--threads 2] [--height 480 --width 640]
+  python bench/model.py [--encoder vits] [--repeats 5] [--threads 2] [--height 480 --width 640] [--no-onnx]
 Target (DESIGN.md): Any2Full <= 1.10x DA-v2; the paper reports 1.02x for ViT-L.
 """
 
@@ -82,6 +84,7 @@ def main() -> int:
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--no-onnx", action="store_true", help="skip the onnxruntime vs torch row")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     dev = torch.device(args.device)
@@ -138,7 +141,30 @@ def main() -> int:
         print(f"{enc:8} {base / 1e9:>9.1f}G {sape / 1e9:>9.1f}G {(base + sape) / base:>7.3f}")
     print()
     print(parameter_table())
+    if not args.no_onnx and dev.type == "cpu":
+        onnx_row(a2f, h, w, args.repeats, args.threads)
     return 0
+
+
+def onnx_row(a2f, h: int, w: int, repeats: int, threads: int) -> None:
+    import tempfile
+
+    from trainer.onnx_graph import export_onnx, time_onnx_vs_torch
+
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        meta = export_onnx(a2f, Path(d) / "a2f.onnx", h, w)
+        t_export = time.perf_counter() - t0
+        t = time_onnx_vs_torch(a2f, Path(d) / "a2f.onnx", h, w, repeats=repeats, threads=threads)
+    med = statistics.median
+    print()
+    print(f"# ONNX: {h}x{w} uint8 RGB + 5 % sparse depth -> metric depth, whole graph (preprocessing, network, "
+          f"alignment); export {t_export:.0f} s, max rel diff to torch {meta['check_max_rel']:.1e}; "
+          f"{repeats} interleaved repeats")
+    print(f"{'runtime':22} {'wall median [ms]':>17} {'wall best [ms]':>15} {'ratio':>7}")
+    for name in ("torch", "onnxruntime"):
+        print(f"{name:22} {med(t[name]) * 1e3:>17.1f} {min(t[name]) * 1e3:>15.1f} "
+              f"{med(t[name]) / med(t['torch']):>7.3f}")
 
 
 if __name__ == "__main__":

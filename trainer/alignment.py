@@ -41,6 +41,9 @@ def fit_scale_shift(pred: torch.Tensor, target: torch.Tensor, points: torch.Tens
     no point."""
     if solver not in ("reference", "fixed"):
         raise ValueError(f"solver must be 'reference' or 'fixed', got {solver!r}")
+    if torch.compiler.is_exporting():
+        s, b = fit_scale_shift_masked(pred, target, points)
+        return s, b, pred
     if solver == "reference":
         noise = torch.rand(pred.shape, generator=generator, dtype=pred.dtype,
                            device=generator.device if generator is not None else pred.device)
@@ -63,6 +66,32 @@ def fit_scale_shift(pred: torch.Tensor, target: torch.Tensor, points: torch.Tens
         scales.append(s)
         shifts.append(b)
     return torch.stack(scales), torch.stack(shifts), pred
+
+
+def fit_scale_shift_masked(pred: torch.Tensor, target: torch.Tensor, points: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The "fixed" solver as masked float64 sums over the whole batch: no boolean indexing, no per-sample
+    loop, no exception, so it traces into a static graph (ONNX export uses it for both modes; for
+    "reference" it replaces the 1e-10-jittered float32 pinverse by the same least-squares solution in
+    float64). Degenerate cases fall back as in `_normal_equations`; a sample with no point gets
+    s = b = 0, i.e. max_depth everywhere (a graph cannot raise)."""
+    a = pred.detach().double().flatten(1)
+    t = target.detach().double().flatten(1)
+    m = points.flatten(1).to(a.dtype)
+    n = m.sum(1)
+    safe_n = n.clamp(min=1)
+    ma, mt = (a * m).sum(1) / safe_n, (t * m).sum(1) / safe_n
+    da = (a - ma[:, None]) * m
+    var = (da * da).sum(1)
+    cov = (da * (t - mt[:, None])).sum(1)
+    aa, at = (a * a * m).sum(1), (a * t * m).sum(1)
+    spread = (n >= 2) & (var > 1e-12 * aa.clamp(min=1e-300))
+    s_lin = cov / torch.where(spread, var, torch.ones_like(var))
+    has_a = aa > 0
+    zero = torch.zeros_like(aa)
+    s = torch.where(spread, s_lin, torch.where(has_a, at / torch.where(has_a, aa, torch.ones_like(aa)), zero))
+    b = torch.where(spread, mt - s_lin * ma, torch.where(has_a, zero, mt))
+    return s.to(pred.dtype), b.to(pred.dtype)
 
 
 def _normal_equations(a: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     "predict": "trainer.predict",
     "fit": "trainer.fit",
     "eval": "trainer.evaluate",
+    "export": "trainer.export",
 }
 
 

@@ -153,7 +153,12 @@ class Attention(nn.Module):
         q, k = qk.permute(2, 0, 3, 1, 4)
         v = _heads(self.prompt_depth_bias(self.prompt_depth_norm(prompt)), self.num_heads)
         mask = None
-        if key_valid is not None:
+        if key_valid is not None and torch.compiler.is_exporting():
+            # Graph export: the release's additive -inf mask over all keys (same attention; no
+            # data-dependent key count).
+            invalid = ~key_valid.reshape(b, 1, 1, n).bool()
+            mask = torch.zeros(b, 1, 1, n, dtype=q.dtype, device=q.device).masked_fill(invalid, float("-inf"))
+        elif key_valid is not None:
             k, v, mask = _masked_keys(k, v, key_valid.reshape(b, n).bool())
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
         return self.prompt_depth_proj(_merge(out))

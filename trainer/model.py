@@ -174,8 +174,11 @@ class Any2Full(nn.Module):
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor, generator: torch.Generator | None = None) -> dict:
         """rgb (B,3,H,W) ImageNet-normalized float32; depth (B,1,H,W) metric, 0 = missing.
 
-        generator: RNG for the reference-mode alignment jitter (seed it for bit-exact repeats)."""
-        validate_inputs(rgb, depth)
+        generator: RNG for the reference-mode alignment jitter (seed it for bit-exact repeats).
+        Under graph export (`trainer.onnx_graph`) the input checks are skipped (they are data-dependent; the
+        graph's wrapper sanitizes depth) and the alignment takes its mask-based closed form."""
+        if not torch.compiler.is_exporting():
+            validate_inputs(rgb, depth)
         in_size = tuple(rgb.shape[-2:])
         size = any2full_size(*in_size, self.input_size)
         x = resize_rgb(rgb, size)

@@ -7,7 +7,9 @@ Per input pair it writes `<name>.npy` (float32 (H, W) metric depth, metres), `<n
 with a metric scale bar, `datagen.viz`) and, with `--intrinsics fx,fy,cx,cy`, `<name>.ply` (camera-frame point
 cloud coloured by the RGB). Directory mode pairs files by stem (RGB .png/.jpg/.jpeg; depth .npy/.png/.exr).
 Checkpoints: official Any2Full `.pth`/`.pth.tar` (plain or under "state_dict", optional `module.` prefix) or
-ours (`.safetensors`); the encoder is inferred from the weights unless `--encoder` is given.
+ours (`.safetensors`); the encoder is inferred from the weights unless `--encoder` is given. A `.onnx` file from
+`trainer export --format onnx` runs through onnxruntime on CPU (`trainer.onnx_graph.OnnxModel`): its depth
+range, input size and mode are fixed in the graph, so the model options below do not apply to it.
 """
 
 from __future__ import annotations
@@ -29,8 +31,8 @@ def add_parser(subparsers) -> None:
     src.add_argument("--rgb-dir", type=Path, help="directory of RGB images, paired with --depth-dir by file stem")
     src.add_argument("--depth-dir", type=Path, help="directory of raw depth files")
     p.add_argument("--checkpoint", type=Path, default=None,
-                   help="Any2Full .pth / .pth.tar, our .safetensors, a run or checkpoint folder "
-                        "(default: the newest run under runs/)")
+                   help="Any2Full .pth / .pth.tar, our .safetensors, a run or checkpoint folder, or a .onnx export "
+                        "(run by onnxruntime) (default: the newest run under runs/)")
     p.add_argument("--encoder", choices=("vitt", "vits", "vitb", "vitl"), default=None,
                    help="encoder (default: inferred from the checkpoint)")
     p.add_argument("--mode", choices=("reference", "fixed"), default=None,
@@ -96,12 +98,22 @@ def run(args) -> int:
     from trainer.resolve import CheckpointNotFound, load_model
 
     pairs = _pairs(args)
+    overrides = {k: v for k, v in (("min_depth", args.min_depth), ("max_depth", args.max_depth),
+                                   ("input_size", args.input_size)) if v is not None}
+    onnx_model = None
     try:
         intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
-        overrides = {k: v for k, v in (("min_depth", args.min_depth), ("max_depth", args.max_depth),
-                                       ("input_size", args.input_size)) if v is not None}
         device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        model, desc, _ = load_model(args.checkpoint, device, encoder=args.encoder, mode=args.mode, **overrides)
+        if args.checkpoint is not None and args.checkpoint.suffix == ".onnx":
+            from trainer.onnx_graph import OnnxModel
+
+            given = [f"--{k.replace('_', '-')}" for k in overrides] + ["--encoder"] * bool(args.encoder) \
+                + ["--mode"] * bool(args.mode) + ["--device"] * bool(args.device)
+            if given:
+                raise CLIError(f"{args.checkpoint}: {', '.join(given)} do not apply to an ONNX graph (fixed at export)")
+            onnx_model = OnnxModel(args.checkpoint)
+        else:
+            model, desc, _ = load_model(args.checkpoint, device, encoder=args.encoder, mode=args.mode, **overrides)
     except (ValueError, CheckpointNotFound) as e:
         raise CLIError(str(e)) from e
     if args.checkpoint is None:
@@ -116,12 +128,15 @@ def run(args) -> int:
                                  f"{rgb.shape[0]}x{rgb.shape[1]}")
             if not (raw > 0).any():
                 raise ValueError(f"{depth_path}: no valid depth point (all zero)")
-            x = normalize_rgb(torch.from_numpy(rgb).permute(2, 0, 1))[None].to(device)
-            d = torch.from_numpy(raw)[None, None].to(device)
-            gen = torch.Generator(device=device).manual_seed(args.seed)
             t0 = time.perf_counter()
-            with torch.no_grad():
-                pred = model(x, d, generator=gen)["pred"][0, 0].float().cpu().numpy()
+            if onnx_model is not None:
+                pred = onnx_model.predict(rgb, raw)
+            else:
+                x = normalize_rgb(torch.from_numpy(rgb).permute(2, 0, 1))[None].to(device)
+                d = torch.from_numpy(raw)[None, None].to(device)
+                gen = torch.Generator(device=device).manual_seed(args.seed)
+                with torch.no_grad():
+                    pred = model(x, d, generator=gen)["pred"][0, 0].float().cpu().numpy()
             dt = time.perf_counter() - t0
         except ValueError as e:
             raise CLIError(str(e)) from e

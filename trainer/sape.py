@@ -47,7 +47,12 @@ def fill_within_patches(values: torch.Tensor, valid: torch.Tensor) -> torch.Tens
 
     Repeated 3x3 dilation: each newly reached empty cell takes the mean of its already-valid 3x3
     neighbours; stops when nothing grows (every reachable cell filled). A map without any valid cell stays
-    as it is (0 after masked pooling). This is the release's `efficient_nearest_fill`."""
+    as it is (0 after masked pooling). This is the release's `efficient_nearest_fill`.
+
+    Under graph export (`torch.compiler.is_exporting()`) the same arithmetic runs without data-dependent
+    indexing or early exit (`fill_within_patches_static`)."""
+    if torch.compiler.is_exporting():
+        return fill_within_patches_static(values, valid)
     vf = valid.flatten(1)
     partial = vf.any(1) & ~vf.all(1)
     flat = values.flatten(1)
@@ -72,6 +77,27 @@ def fill_within_patches(values: torch.Tensor, valid: torch.Tensor) -> torch.Tens
         m = m | new
     out[todo] = d
     return out
+
+
+def fill_within_patches_static(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """`fill_within_patches` with shapes fixed at trace time (ONNX export): every map takes all g dilations
+    (the eager loop's bound; once nothing grows, a dilation changes nothing) and the one-value fast path is a
+    select. Same result as the eager function."""
+    vf = valid.flatten(1)
+    partial = vf.any(1) & ~vf.all(1)
+    flat = values.flatten(1)
+    inf = torch.tensor(float("inf"), dtype=values.dtype, device=values.device)
+    hi = torch.where(vf, flat, -inf).amax(1)
+    lo = torch.where(vf, flat, inf).amin(1)
+    const = (partial & (hi == lo))[:, None, None, None] & ~valid
+    d, m = values, valid
+    for _ in range(values.shape[-1]):
+        mf = m.to(d.dtype)
+        s, c = _box3(d * mf), _box3(mf)
+        new = ~m & (c > 0.5)
+        d = torch.where(new, s / c.clamp(min=1), d)
+        m = m | new
+    return torch.where(const, hi.view(-1, 1, 1, 1), d)
 
 
 class DepthPatchEmbed(nn.Module):
