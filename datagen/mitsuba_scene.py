@@ -236,7 +236,13 @@ def _mesh_local(shape: Shape, eye_obj: np.ndarray):
     corner_n = np.where(sharp[..., None], fnu[:, None, :], corner_n)
     pos = tri.reshape(-1, 3)
     nrm = corner_n.reshape(-1, 3)
-    st = pos[:, :2].copy()  # materials.py convention: meshes use object (x, y)
+    tex = shape.material.texture
+    if tex and tex.get("kind") == "image":  # an imported mesh's own texture coordinates
+        if shape.uv is None or np.shape(shape.uv) != (len(v), 2):
+            raise ValueError(f"shape {shape.name!r} (instance {shape.instance_id}): an image texture needs uv (V, 2)")
+        st = np.asarray(shape.uv, np.float64)[f].reshape(-1, 2)
+    else:
+        st = pos[:, :2].copy()  # materials.py convention: meshes use object (x, y)
     faces = np.arange(len(pos), dtype=np.int64).reshape(-1, 3)
     return pos, nrm, st, faces
 
@@ -281,7 +287,7 @@ def _check_shape(shape: Shape) -> None:
 def texture_tile_metres(material: Material) -> float:
     """Edge (metres) of the square tile that one slot bitmap holds for mesh shapes."""
     tex = material.texture
-    if not tex:
+    if not tex or tex.get("kind") == "image":  # image: uv already span the bitmap
         return 1.0
     s = float(tex["scale"])
     if not s > 0:
@@ -314,6 +320,17 @@ def bake_tile(material: Material) -> np.ndarray:
         w = _weights(tex, u, v)
     a2 = np.asarray(tex["albedo2"], np.float64)
     return (a1 * (1.0 - w[..., None]) + a2 * w[..., None]).astype(np.float32)
+
+
+def image_tile(material: Material) -> np.ndarray:
+    """(TEXTURE_RES, TEXTURE_RES, 3) float32 linear RGB of an imported mesh's image texture (area-averaged
+    down to the slot's fixed bitmap size, so the kernel never changes)."""
+    import cv2
+
+    from scenes.assets import texture_image
+
+    img = texture_image(material.texture["path"])
+    return cv2.resize(img, (TEXTURE_RES, TEXTURE_RES), interpolation=cv2.INTER_AREA).astype(np.float32)
 
 
 def bake_surface(material: Material, extent_u: float, extent_v: float) -> np.ndarray:
@@ -636,12 +653,14 @@ class LoadedScene:
 
     def _write_shape(self, kind: str, i: int, name: str, shape: Shape, eye: np.ndarray) -> None:
         mat = shape.material
-        if mat.texture and mat.texture.get("kind") not in ("checker", "stripes", "noise"):
+        kinds = ("checker", "stripes", "noise") + (("image",) if shape.kind == "mesh" else ())
+        if mat.texture and mat.texture.get("kind") not in kinds:
             raise ValueError(f"shape {shape.name!r}: unknown texture kind {mat.texture.get('kind')!r} "
-                             f"(checker, stripes, noise)")
+                             f"for a {shape.kind} ({', '.join(kinds)})")
         if kind == "mesh":
             self._set_mesh(name, mesh_data(shape, texture_tile_metres(mat), eye))
-            self._set_material(name, mat, bake_tile(mat))
+            image = mat.texture and mat.texture.get("kind") == "image"
+            self._set_material(name, mat, image_tile(mat) if image else bake_tile(mat))
             return
         _check_shape(shape)
         T = np.asarray(shape.pose, np.float64)

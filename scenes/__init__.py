@@ -14,6 +14,8 @@ support kind); `Scene.max_shapes` bounds the shape count per kind for the config
 (plus "mesh_vertices" / "mesh_faces": the largest mesh), for renderers that keep fixed pools.
 
 Geometry helpers that need trimesh live in `scenes.mesh` and `scenes.raycast` (imported on demand).
+Your own meshes and materials: `scenes.assets` (asset folders named by a config's `assets` section);
+generators of other packages: `scenes.plugins` (entry-point group "any2full.scenes").
 """
 
 from __future__ import annotations
@@ -27,13 +29,16 @@ __all__ = ["Camera", "Light", "Material", "Scene", "SceneConfigError", "Shape", 
 
 
 def _generator(kind: str, scene: str):
-    from scenes import indoor, street, warehouse
+    from scenes import indoor, plugins, street, warehouse
 
     table = {"warehouse": warehouse, "indoor_room": indoor, "street": street}
-    if kind not in table:
-        raise SceneConfigError(f"{scene}: config key 'generator' is {kind!r}; valid generators: "
-                               f"{', '.join(sorted(table))}")
-    return table[kind]
+    if kind in table:
+        return table[kind]
+    eps = plugins.entry_points()
+    if kind in eps:
+        return plugins.load(kind)
+    raise SceneConfigError(f"{scene}: config key 'generator' is {kind!r}; valid generators: "
+                           f"{', '.join(sorted(set(table) | set(eps)))}")
 
 
 def generate(name: str, seed: int, **overrides) -> Scene:
@@ -45,7 +50,11 @@ def generate(name: str, seed: int, **overrides) -> Scene:
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise SceneConfigError(f"{name}: seed must be a non-negative int, got {seed!r}")
     cfg = resolve_config(name, overrides)
-    return _generator(cfg["generator"], name).generate(name, int(seed), cfg)
+    gen = _generator(cfg["generator"], name)
+    from scenes.assets import scene_materials
+
+    with scene_materials(cfg, name):  # user materials (assets.materials, asset folders) over the built-in table
+        return gen.generate(name, int(seed), cfg)
 
 
 def max_shapes(name: str, **overrides) -> dict[str, int]:

@@ -23,7 +23,8 @@ class SceneBuilder:
         self.rig: dict[str, np.ndarray] = {}
 
     def add(self, kind: str, T: np.ndarray, size, material: Material, semantic: str, name: str = "",
-            vertices: np.ndarray | None = None, faces: np.ndarray | None = None, parent: int = 0) -> int:
+            vertices: np.ndarray | None = None, faces: np.ndarray | None = None, parent: int = 0,
+            uv: np.ndarray | None = None) -> int:
         if kind not in SHAPE_KINDS:
             raise ValueError(f"unknown shape kind {kind!r}")
         if semantic not in SEMANTIC_IDS:
@@ -31,7 +32,8 @@ class SceneBuilder:
         iid = len(self.shapes) + 1
         self.shapes.append(Shape(kind=kind, pose=np.asarray(T, np.float64), size=tuple(float(s) for s in size),
                                  material=material, instance_id=iid, semantic=SEMANTIC_IDS[semantic],
-                                 vertices=vertices, faces=faces, name=name or f"{semantic}_{iid}", parent_id=parent))
+                                 vertices=vertices, faces=faces, name=name or f"{semantic}_{iid}", parent_id=parent,
+                                 uv=None if uv is None else np.asarray(uv, np.float64)))
         return iid
 
     def box(self, center, size, material, semantic, R=None, **kw) -> int:

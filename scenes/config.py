@@ -3,7 +3,8 @@
 Overrides are config keys; nested dicts merge key by key. An override must name an existing key
 and keep its type: int for int (bool is not an int here), int or float for float, str for str,
 bool for bool, a list of the same length with numeric entries for a numeric list (ranges
-`[lo, hi]`), a dict for a dict. Anything else raises `SceneConfigError` naming the dotted key.
+`[lo, hi]`), any list of strings for a list of strings or an empty list (`assets.folders`), a
+dict for a dict. Anything else raises `SceneConfigError` naming the dotted key.
 """
 
 from __future__ import annotations
@@ -20,16 +21,31 @@ from scenes.errors import SceneConfigError
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenes"
 
 
-def names() -> list[str]:
-    """Scene names: the stems of `configs/scenes/*.yaml`, sorted."""
+def builtin_names() -> list[str]:
+    """The built-in scenes: the stems of `configs/scenes/*.yaml`, sorted."""
     if not CONFIG_DIR.is_dir():
         return []
     return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
 
 
+def names() -> list[str]:
+    """Scene names: the built-in ones plus those of installed plugins (`scenes.plugins`), sorted."""
+    from scenes import plugins
+
+    return sorted(set(builtin_names()) | set(plugins.entry_points()))
+
+
 def config_path(name: str) -> Path:
-    valid = names()
-    if not isinstance(name, str) or name not in valid:
+    from scenes import plugins
+
+    builtin = builtin_names()
+    if isinstance(name, str) and name in plugins.entry_points():
+        if name in builtin:
+            raise SceneConfigError(f"scene plugin {name!r} ({plugins.entry_points()[name].value}) clashes with the "
+                                   f"built-in scene of that name; rename the entry point")
+        return plugins.config_path(name)
+    if not isinstance(name, str) or name not in builtin:
+        valid = names()
         listing = ", ".join(valid) if valid else f"(no *.yaml found in {CONFIG_DIR})"
         raise SceneConfigError(f"unknown scene {name!r}; valid scene names: {listing}")
     return CONFIG_DIR / f"{name}.yaml"
@@ -88,6 +104,11 @@ def _merge_value(base: Any, new: Any, key: str, scene: str) -> Any:
                                        f"{', '.join(sorted(map(str, base)))}")
             out[k] = _merge_value(base[k], new[k], sub, scene)
         return out
+    if isinstance(base, list) and all(isinstance(b, str) for b in base):
+        # a list of names / paths (or an empty one, e.g. assets.folders): replaced as a whole
+        if not isinstance(new, list | tuple) or not all(isinstance(n, str) for n in new):
+            raise SceneConfigError(f"{scene}: {key}: expected list of strings, got {_type_name(new)} {new!r}")
+        return list(new)
     if isinstance(base, list):
         if not isinstance(new, list | tuple) or len(new) != len(base):
             raise SceneConfigError(f"{scene}: {key}: expected list of {len(base)} values, "

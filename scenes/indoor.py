@@ -8,7 +8,8 @@ at the emitter and one that ignores it differ by 1 mm). A dim constant term is t
 
 Furniture (all boxes / cylinders / spheres): tables with chairs around them, shelves against walls
 with items (books, jars, balls, boxes), a sofa against a wall, floor lamps, a rug, pictures on
-walls, a door. Footprints are placed by rejection sampling against each other and a keep-out
+walls, a door; with `assets.folders` set, also `assets.count` of the user's furniture meshes
+(`scenes.assets`) on the floor. Footprints are placed by rejection sampling against each other and a keep-out
 disc around the camera, so the camera never starts inside furniture.
 
 Camera: NYU-Depth-v2 Kinect intrinsics at 640 x 480 (fx 518.86, fy 519.47, cx 325.58, cy 253.74,
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from scenes import assets
 from scenes import config as C
 from scenes.builder import SceneBuilder
 from scenes.cameras import jittered_intrinsics
@@ -73,6 +75,9 @@ def validate(cfg: dict, scene: str) -> None:
     C.check_range(cfg, "lights.window_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.floor_lamp_intensity", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.ambient", 0.0, 100.0, scene)
+    if "assets" in cfg:
+        C.check_range(cfg, "assets.count", 0, 50, scene)
+        assets.library(cfg, scene, "furniture")  # loads and checks every asset (errors name the file)
 
 
 def max_shapes(cfg: dict) -> dict[str, int]:
@@ -85,8 +90,25 @@ def max_shapes(cfg: dict) -> dict[str, int]:
     boxes = (SHELL_BOXES + cfg["lights"]["ceiling_lamps"][1] + t * TABLE_BOXES + t * c * CHAIR_BOXES
              + sh * (SHELF_BOXES_BASE + lv + 1) + so * SOFA_BOXES + 1 + pics + items)
     cylinders = t * TABLE_CYL + t * c * CHAIR_CYL + lamps * LAMP_CYL + items
-    return {"box": boxes, "cylinder": cylinders, "sphere": items, "rectangle": 0, "mesh": 0,
-            "mesh_vertices": 0, "mesh_faces": 0}
+    lib = assets.library(cfg, "indoor_room", "furniture")
+    n_assets = int(cfg["assets"]["count"][1]) if lib else 0
+    return {"box": boxes, "cylinder": cylinders, "sphere": items, "rectangle": 0, "mesh": n_assets,
+            "mesh_vertices": lib.max_vertices if lib else 0, "mesh_faces": lib.max_faces if lib else 0}
+
+
+def _asset_piece(b: SceneBuilder, rng, plan: _Floorplan, lib) -> None:
+    """One of the user's furniture meshes standing on the floor at a free spot, a random quarter turn."""
+    asset = lib.choose(rng)
+    lx, ly, _ = asset.extent
+    q = int(rng.integers(4))
+    for _ in range(20):
+        x, y = rng.uniform(0.0, plan.W), rng.uniform(0.0, plan.D)
+        r = _footprint(x, y, lx, ly, q)
+        if plan.free(r):
+            plan.take(r)
+            b.mesh(pose((x, y, 0.0), _R(q)), asset.vertices, asset.faces, asset.draw_material(rng), asset.semantic,
+                   name=asset.name, uv=asset.uv)
+            return
 
 
 def _up_to(rng, lo: float, hi: float) -> float:
@@ -407,6 +429,10 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
         _shelf(b, cfg, rng, plan)
     for _ in range(int(rng.integers(fur["tables"][0], fur["tables"][1] + 1))):
         _table(b, cfg, rng, plan)
+    lib = assets.library(cfg, name, "furniture")  # the user's furniture (drawn only when folders are given)
+    if lib is not None:
+        for _ in range(int(rng.integers(cfg["assets"]["count"][0], cfg["assets"]["count"][1] + 1))):
+            _asset_piece(b, rng, plan, lib)
     lamp_lights = []
     for _ in range(int(rng.integers(fur["floor_lamps"][0], fur["floor_lamps"][1] + 1))):
         spot = _floor_lamp(b, cfg, rng, plan)

@@ -44,6 +44,10 @@ must support):
      "albedo2": [r, g, b],      # linear RGB of the second colour; `Material.albedo` is the first
      "seed": int}               # noise only: lattice seed of the value noise
 
+or, for imported meshes with their own texture coordinates (`Shape.uv`),
+
+    {"kind": "image", "path": str}   # a textured GLB; `scenes.assets.texture_image(path)` is its linear RGB
+
 The pattern is a function of surface coordinates (u, v) in metres; `evaluate_texture` is the
 reference implementation (numpy) that a renderer can bake into a bitmap. Surface coordinates per
 shape kind (object frame): box faces normal to z use (x, y), normal to x use (y, z), normal to y use
@@ -53,6 +57,7 @@ mesh (x, y). NIR reflectance is per material (not textured).
 
 from __future__ import annotations
 
+from contextvars import ContextVar
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,7 +66,8 @@ from scenes.errors import SceneConfigError
 from scenes.scene import Material
 
 TEXTURE_KINDS = ("checker", "stripes", "noise")
-TEXTURE_KEYS = ("kind", "scale", "albedo2", "seed")
+TEXTURE_KEYS = ("kind", "scale", "albedo2", "seed", "path")
+IMAGE_TEXTURE = "image"  # an imported mesh's own texture (see the module docstring)
 
 # Semantic class ids (0 = background / no hit). Stable: shards store these integers.
 SEMANTIC_CLASSES: dict[int, str] = {
@@ -227,8 +233,19 @@ MATERIALS: dict[str, MaterialSpec] = {
 }
 
 
+# User materials (scenes.assets.user_materials) merged over MATERIALS while a scene is generated. A context
+# variable, not a module global: it is scoped to one `generate` call and never leaks into another scene.
+OVERLAY: ContextVar[dict[str, MaterialSpec] | None] = ContextVar("scenes_user_materials", default=None)
+
+
+def material_table() -> dict[str, MaterialSpec]:
+    """The active table: the built-in MATERIALS with any user materials merged over them."""
+    over = OVERLAY.get()
+    return {**MATERIALS, **over} if over else MATERIALS
+
+
 def material_names() -> list[str]:
-    return sorted(MATERIALS)
+    return sorted(material_table())
 
 
 def sample_material(name: str, rng: np.random.Generator) -> Material:
@@ -237,7 +254,7 @@ def sample_material(name: str, rng: np.random.Generator) -> Material:
     Draw order (fixed, so a seed reproduces it): palette index, brightness, NIR, roughness,
     metallic, then texture scale, contrast and noise seed if the entry has a texture.
     """
-    spec = MATERIALS.get(name)
+    spec = material_table().get(name)
     if spec is None:
         raise SceneConfigError(f"unknown material {name!r}; valid materials: {', '.join(material_names())}")
     base = np.asarray(spec.palette[int(rng.integers(len(spec.palette)))])

@@ -15,7 +15,8 @@ Conventions (see DESIGN.md):
     cylinder   size = (radius, radius, height), axis along object z
     sphere     size = (radius, radius, radius)
     rectangle  size = (sx, sy, 0), lies in the object's z = 0 plane, normal +z
-    mesh       vertices (V, 3) float64 and faces (F, 3) int64 in object coordinates
+    mesh       vertices (V, 3) float64 and faces (F, 3) int64 in object coordinates; optional `uv` (V, 2)
+               texture coordinates for an image texture (u along bitmap columns, v along rows from the top)
 """
 
 from __future__ import annotations
@@ -96,9 +97,10 @@ class Shape:
     # Instance id of the object this shape is a part of (a label or tape strip on a package, a
     # wheel of a car), 0 = standalone. Lets consumers merge part masks into object masks.
     parent_id: int = 0
+    uv: np.ndarray | None = None  # mesh only, (V, 2): texture coordinates of an imported mesh (image texture)
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "kind": self.kind,
             "name": self.name,
             "parent_id": int(self.parent_id),
@@ -110,6 +112,9 @@ class Shape:
             "vertices": None if self.vertices is None else _tolist(np.asarray(self.vertices, np.float64)),
             "faces": None if self.faces is None else _tolist(np.asarray(self.faces, np.int64)),
         }
+        if self.uv is not None:  # only imported meshes carry it: procedural scenes serialize as before
+            d["uv"] = _tolist(np.asarray(self.uv, np.float64))
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> Shape:
@@ -124,6 +129,7 @@ class Shape:
             vertices=None if d.get("vertices") is None else np.asarray(d["vertices"], np.float64),
             faces=None if d.get("faces") is None else np.asarray(d["faces"], np.int64),
             parent_id=int(d.get("parent_id", 0)),
+            uv=None if d.get("uv") is None else np.asarray(d["uv"], np.float64),
         )
 
 

@@ -13,6 +13,8 @@ Layout: world z up, floor at z = 0, the support (conveyor belt top, tote floor o
 centred on the world origin with its long axis along x. Packages are packed with
 `scenes.packing.HeightmapPacker` so they touch and stack; boxes carry tape strips and labels as
 thin rectangles 0.3 mm / 0.6 mm above their top face; bags carry conforming label meshes.
+With `assets.folders` set, a share `assets.weight` of the packages are the user's meshes (`scenes.assets`),
+packed like boxes with their own footprint and height.
 Lights: overhead LED panels (area lights facing down, above the camera so never in view) plus a
 dim constant ambient term standing in for light bounced off the hall.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from scenes import assets
 from scenes import config as C
 from scenes.builder import SceneBuilder
 from scenes.cameras import jittered_intrinsics
@@ -81,6 +84,9 @@ def validate(cfg: dict, scene: str) -> None:
     C.check_range(cfg, "lights.panel_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.ceiling_clearance", 0.1, 10.0, scene)
     C.check_range(cfg, "lights.ambient", 0.0, 100.0, scene)
+    if "assets" in cfg:
+        C.check_value(cfg, "assets.weight", 0.0, 1.0, scene)
+        assets.library(cfg, scene, "package")  # loads and checks every asset (errors name the file)
 
 
 def max_shapes(cfg: dict) -> dict[str, int]:
@@ -88,10 +94,12 @@ def max_shapes(cfg: dict) -> dict[str, int]:
     mesh, plus up to one label (rectangle on a box, mesh on a bag) and one tape strip (rectangle);
     at most max_packages // 4 boxes carry a second, crossing strip."""
     n = int(cfg["max_packages"])
+    lib = assets.library(cfg, "warehouse", "package")  # an asset package is one mesh without a label
     return {"box": CELL_BOXES + n, "cylinder": 0, "sphere": 0,
             "rectangle": CELL_RECTANGLES + 2 * n + n // CROSS_TAPE_SHARE,
-            "mesh": 2 * n, "mesh_vertices": BAG_NU * BAG_NV + (BAG_NU - 2) * (BAG_NV - 2),
-            "mesh_faces": 4 * (BAG_NU - 1) * (BAG_NV - 1)}
+            "mesh": 2 * n, "mesh_vertices": max(BAG_NU * BAG_NV + (BAG_NU - 2) * (BAG_NV - 2),
+                                                lib.max_vertices if lib else 0),
+            "mesh_faces": max(4 * (BAG_NU - 1) * (BAG_NV - 1), lib.max_faces if lib else 0)}
 
 
 def _choice(weights: dict[str, float], rng: np.random.Generator) -> str:
@@ -213,7 +221,8 @@ def _add_bag_package(b: SceneBuilder, cfg: dict, rng, T: np.ndarray, bag, black:
         b.mesh(T, lv, lf, lab, "label", name="bag_label", parent=pkg)
 
 
-def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, pack_l: float, pack_w: float) -> int:
+def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, pack_l: float, pack_w: float,
+                  lib: assets.AssetLibrary | None = None) -> int:
     p = cfg["packages"]
     n = int(rng.integers(p["count"][0], p["count"][1] + 1))
     packer = HeightmapPacker(pack_l, pack_w)
@@ -239,7 +248,12 @@ def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, p
             theta = rng.uniform(0, np.pi)
         else:  # hand-loaded tote/pallet: roughly aligned with its edges
             theta = rng.integers(2) * np.pi / 2 + rng.normal(0.0, 0.06)
-        if is_bag:
+        # an imported asset instead, at the configured weight (drawn only when assets are configured, so
+        # procedural-only scenes keep their draw sequence)
+        asset = lib.choose(rng) if lib is not None and rng.random() < cfg["assets"]["weight"] else None
+        if asset is not None:
+            dims = asset.extent
+        elif is_bag:
             bag = random_bag(*bag_dims(size_class, rng), rng)
             dims = (2 * bag.a, 2 * bag.b, bag.max_height)
         else:
@@ -248,9 +262,12 @@ def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, p
                             max_top=p["max_pile_height"])
         if spot is None:
             continue
-        packer.mark(spot, dims[0], dims[1], dims[2], stackable=not is_bag)
+        packer.mark(spot, dims[0], dims[1], dims[2], stackable=asset.stackable if asset else not is_bag)
         T = pose((spot.x, spot.y, top_z + spot.level), rot_z(spot.theta))
-        if is_bag:
+        if asset is not None:
+            b.mesh(T, asset.vertices, asset.faces, asset.draw_material(rng), asset.semantic, name=asset.name,
+                   uv=asset.uv)
+        elif is_bag:
             _add_bag_package(b, cfg, rng, T, bag, black)
         else:
             cross_left -= _add_box_package(b, cfg, rng, T, dims, black, allow_cross=cross_left > 0)
@@ -274,7 +291,7 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     if rng.random() < 0.5:  # a hall column in the periphery
         b.box((rng.choice([-1, 1]) * rng.uniform(1.8, 2.5), rng.choice([-1, 1]) * rng.uniform(1.5, 2.2), 3.0),
               (0.3, 0.3, 6.0), sample_material("painted_metal", rng), "structure", name="column")
-    n_placed = _add_packages(b, cfg, rng, support, top_z, pack_l, pack_w)
+    n_placed = _add_packages(b, cfg, rng, support, top_z, pack_l, pack_w, assets.library(cfg, name, "package"))
 
     cam = cfg["camera"]
     K = jittered_intrinsics(cam["intrinsics"], cfg["width"], cfg["height"], rng, cam["focal_jitter"],

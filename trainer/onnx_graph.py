@@ -102,13 +102,18 @@ def export_onnx(model: Any2Full, path, height: int, width: int, source: str = ""
     rgb, depth = example_inputs(height, width)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
+    import logging
     import warnings
 
+    log = logging.getLogger("torch.onnx")
+    level = log.level
+    log.setLevel(logging.ERROR)  # the exporter's chatter (e.g. "torchvision is not installed")
     with warnings.catch_warnings(), torch.no_grad():
-        warnings.simplefilter("ignore")  # the exporter's own chatter (deprecations in its dependencies)
+        warnings.simplefilter("ignore")  # deprecations inside the exporter's dependencies
         program = torch.onnx.export(graph, (torch.from_numpy(rgb), torch.from_numpy(depth)), dynamo=True,
                                     input_names=list(INPUTS), output_names=list(OUTPUTS), opset_version=OPSET,
                                     external_data=False, verbose=False)
+    log.setLevel(level)
     proto = program.model_proto
     model_size = any2full_size(height, width, model.input_size)
     meta = {

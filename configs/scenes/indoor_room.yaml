@@ -35,6 +35,13 @@ furniture:                    # counts drawn uniformly in [lo, hi]; pieces that 
   max_items: 40               # small objects (books, jars, balls, boxes) per room, all shelves/tables together
 # Pool bound: the [lo, hi] upper ends above and max_items bound the shape count per kind (see
 # Scene.max_shapes); lower them to shrink a renderer's fixed pools.
+# Your own furniture (README "your own assets"): folders of OBJ/PLY/STL/GLB meshes, each with an
+# assets.yaml (class, material, units); `count` pieces per room are drawn from them when folders are
+# given; `materials` = user material YAML files.
+assets:
+  folders: []
+  count: [1, 3]
+  materials: []
 lights:
   ceiling_lamps: [1, 3]           # area emitters under white fixtures
   lamp_radiance: [6.0, 18.0]      # W/(m^2 sr) per channel

@@ -37,6 +37,13 @@ packages:
 # tape), 2*max_packages meshes (bags + bag labels)
 # of <= 194 vertices / 384 faces each, no cylinders or spheres. See Scene.max_shapes.
 max_packages: 30
+# Your own packages (README "your own assets"): folders of OBJ/PLY/STL/GLB meshes, each with an
+# assets.yaml (class, material, units); `weight` = share of packages drawn from them when folders are
+# given (the rest stay procedural boxes and bags); `materials` = user material YAML files.
+assets:
+  folders: []
+  weight: 0.5
+  materials: []
 lights:
   panels: [2, 4]                  # overhead LED panels (area lights, facing down)
   panel_radiance: [8.0, 20.0]     # W/(m^2 sr) per channel

@@ -1,0 +1,472 @@
+"""Your own meshes and materials in generated scenes: asset folders and user material files.
+
+An asset folder holds OBJ / PLY / STL / GLB / glTF files and one `assets.yaml` beside them:
+
+    units: mm              # default for every asset: m, cm, mm, in or ft (or `scale:` metres per file unit)
+    up: z                  # default up axis of the files: z or y (glTF is y-up by its spec: default y there)
+    materials:             # optional user materials, same schema as a material file (below)
+      sku_black_tote: {albedo: [0.02, 0.02, 0.025], nir: [0.02, 0.05], roughness: 0.6,
+                       note: "carbon-loaded PP, our measurement at 940 nm"}
+    assets:
+      - file: tote.obj
+        semantic: tote                 # a class of scenes.materials.SEMANTIC_CLASSES
+        material: sku_black_tote       # a built-in (scenes/materials.py) or user material name
+        units: mm                      # or scale: 0.001 (overrides the folder default)
+        size_limits: [0.05, 1.2]       # metres, allowed longest edge after scaling (default: by use)
+        weight: 2.0                    # relative draw weight within the folder (default 1)
+        stackable: false               # packages: may others rest on its top (default false)
+        texture: true                  # GLB: use the embedded base-colour texture for RGB (default true)
+
+Each file becomes one rigid object: vertices in metres, the up axis turned to +z, the bounding box centred
+in x and y with its bottom at z = 0 (what the generators place). Per use (`ROLES`): warehouse packages must
+be closed manifold solids (the packer stacks them; a ToF sees them from every side) inside [0.02, 1.5] m;
+indoor furniture may be open surfaces inside [0.05, 4.0] m. The NIR reflectance, roughness and metallic come
+from the named material; RGB from the material's albedo / texture, or from a GLB's embedded base-colour
+texture (texture x baseColorFactor, sRGB decoded to linear) mapped by the file's texture coordinates.
+
+A material file (scene config key `assets.materials`, or the `materials:` section above) maps names to
+
+    albedo: [r, g, b] linear RGB in [0, 1], or a list of such colours (a palette, one drawn per use)
+    brightness: [lo, hi]     uniform multiplier on the colour (default [1, 1])
+    nir: [lo, hi] or value   NIR (ToF / LiDAR band) reflectance in [0, 1]  (required)
+    roughness, metallic      value or [lo, hi] in [0, 1] (defaults 0.8, 0)
+    texture: {kind: checker | stripes | noise, scale: [lo, hi] metres, contrast: [lo, hi]}  (optional)
+    note: the source of the numbers (required)
+
+and is merged over the built-in table while the scene is generated (`user_materials`): a user entry with a
+built-in name replaces it. Every bad asset or material raises `AssetError` (a `SceneConfigError`) naming the
+file and the problem.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from scenes.errors import SceneConfigError
+from scenes.scene import Material
+
+ASSET_YAML = "assets.yaml"
+MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf")
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
+# Per use: does the generator need a closed solid, and the default allowed longest edge (metres).
+ROLES = {"package": {"solid": True, "size": (0.02, 1.5)}, "furniture": {"solid": False, "size": (0.05, 4.0)}}
+ASSET_KEYS = {"file", "semantic", "material", "units", "scale", "up", "size_limits", "weight", "stackable", "texture"}
+FOLDER_KEYS = {"units", "scale", "up", "materials", "assets"}
+MATERIAL_KEYS = {"albedo", "brightness", "nir", "roughness", "metallic", "texture", "note"}
+
+
+class AssetError(SceneConfigError):
+    """A bad asset folder, asset file or user material (the message names the file)."""
+
+
+# ---- user materials ------------------------------------------------------------------------------------
+def _range(v, where: str, key: str, lo: float = 0.0, hi: float = 1.0) -> tuple[float, float]:
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        v = [v, v]
+    if (not isinstance(v, list | tuple) or len(v) != 2
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
+        raise AssetError(f"{where}: '{key}' must be a number or [lo, hi], got {v!r}")
+    a, b = float(v[0]), float(v[1])
+    if not (lo <= a <= b <= hi):
+        raise AssetError(f"{where}: '{key}' must satisfy {lo} <= lo <= hi <= {hi}, got {[a, b]}")
+    return a, b
+
+
+def parse_material(name: str, d, where: str):
+    """One user material entry -> `scenes.materials.MaterialSpec`."""
+    from scenes.materials import TEXTURE_KINDS, MaterialSpec
+
+    where = f"{where}: material {name!r}"
+    if not isinstance(d, dict):
+        raise AssetError(f"{where}: must be a mapping of {sorted(MATERIAL_KEYS)}, got {type(d).__name__}")
+    unknown = sorted(set(d) - MATERIAL_KEYS)
+    if unknown:
+        raise AssetError(f"{where}: unknown key(s) {unknown}; valid: {sorted(MATERIAL_KEYS)}")
+    for req in ("albedo", "nir", "note"):
+        if req not in d:
+            raise AssetError(f"{where}: missing '{req}'" + (" (say where the numbers come from)" if req == "note"
+                                                            else ""))
+    alb = d["albedo"]
+    palette = alb if isinstance(alb, list) and alb and isinstance(alb[0], list | tuple) else [alb]
+    for c in palette:
+        if (not isinstance(c, list | tuple) or len(c) != 3
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) and 0 <= x <= 1 for x in c)):
+            raise AssetError(f"{where}: 'albedo' must be [r, g, b] linear RGB in [0, 1] or a list of them, got {alb!r}")
+    if not isinstance(d["note"], str) or not d["note"].strip():
+        raise AssetError(f"{where}: 'note' must be a non-empty string (the source of the numbers)")
+    tex, tex_scale, tex_contrast = None, (0.01, 0.01), (0.1, 0.1)
+    if d.get("texture") is not None:
+        t = d["texture"]
+        if not isinstance(t, dict) or t.get("kind") not in TEXTURE_KINDS or set(t) - {"kind", "scale", "contrast"}:
+            raise AssetError(f"{where}: 'texture' must be {{kind: {'|'.join(TEXTURE_KINDS)}, scale: [lo, hi] m, "
+                             f"contrast: [lo, hi]}}, got {t!r}")
+        tex = t["kind"]
+        tex_scale = _range(t.get("scale", 0.05), where, "texture.scale", 1e-4, 100.0)
+        if tex_scale[0] <= 0:
+            raise AssetError(f"{where}: 'texture.scale' must be > 0")
+        tex_contrast = _range(t.get("contrast", 0.2), where, "texture.contrast")
+    return MaterialSpec(
+        palette=tuple(tuple(float(x) for x in c) for c in palette),
+        brightness=_range(d.get("brightness", 1.0), where, "brightness", 0.0, 10.0),
+        nir=_range(d["nir"], where, "nir"),
+        roughness=_range(d.get("roughness", 0.8), where, "roughness"),
+        metallic=_range(d.get("metallic", 0.0), where, "metallic"),
+        texture=tex, texture_scale=tex_scale, texture_contrast=tex_contrast, note=d["note"].strip())
+
+
+def parse_materials(table, where: str) -> dict:
+    if table is None:
+        return {}
+    if not isinstance(table, dict):
+        raise AssetError(f"{where}: materials must be a mapping name -> material, got {type(table).__name__}")
+    return {str(k): parse_material(str(k), v, where) for k, v in table.items()}
+
+
+def _read_yaml(path: Path):
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise AssetError(f"{path}: file not found") from None
+    except (OSError, yaml.YAMLError) as e:
+        raise AssetError(f"{path}: not readable YAML ({str(e).splitlines()[0]})") from None
+
+
+def load_material_file(path) -> dict:
+    """A user material YAML file (top level: name -> material, or {materials: {...}})."""
+    path = Path(path)
+    data = _read_yaml(path)
+    if isinstance(data, dict) and set(data) == {"materials"}:
+        data = data["materials"]
+    if not isinstance(data, dict) or not data:
+        raise AssetError(f"{path}: a material file maps names to materials; found {type(data).__name__}")
+    return parse_materials(data, str(path))
+
+
+@contextmanager
+def user_materials(specs: dict):
+    """Within the block, `scenes.materials.sample_material` sees `specs` merged over the built-in table."""
+    from scenes import materials
+
+    token = materials.OVERLAY.set({**(materials.OVERLAY.get() or {}), **specs})
+    try:
+        yield
+    finally:
+        materials.OVERLAY.reset(token)
+
+
+# ---- meshes --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Asset:
+    """One loaded asset: object-frame geometry in metres (+z up, bbox centred in x, y, bottom at z = 0)."""
+
+    name: str
+    file: str  # absolute path
+    semantic: str
+    material: str
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int64
+    uv: np.ndarray | None  # (V, 2) texture coordinates in the renderer's bitmap convention (v = row / height)
+    texture: bool  # the embedded GLB texture gives the RGB
+    weight: float
+    stackable: bool
+    solid: bool
+
+    @property
+    def extent(self) -> tuple[float, float, float]:
+        e = self.vertices.max(axis=0) - self.vertices.min(axis=0)
+        return float(e[0]), float(e[1]), float(e[2])
+
+    def draw_material(self, rng: np.random.Generator) -> Material:
+        """A concrete material for one instance (built-in / user table; the GLB texture for RGB)."""
+        from scenes.materials import sample_material
+
+        m = sample_material(self.material, rng)
+        if not self.texture:
+            return m
+        mean = texture_image(self.file).reshape(-1, 3).mean(axis=0)
+        return Material(name=m.name, albedo=tuple(round(float(c), 6) for c in mean),
+                        nir_reflectance=m.nir_reflectance, roughness=m.roughness, metallic=m.metallic,
+                        texture={"kind": "image", "path": self.file})
+
+
+def _load_trimesh(path: Path):
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), process=False)
+    except Exception as e:  # trimesh raises many types (ValueError, KeyError, zipfile errors, ...)
+        msg = str(e).splitlines()[0] if str(e) else ""
+        raise AssetError(f"{path}: cannot be read as a mesh ({type(e).__name__}: {msg})") from None
+    if isinstance(loaded, trimesh.Scene):
+        geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+        if not geoms:
+            raise AssetError(f"{path}: no faces (the file holds no triangle mesh)")
+        mesh = geoms[0] if len(geoms) == 1 else trimesh.util.concatenate(geoms)
+        return mesh, len(geoms)
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise AssetError(f"{path}: no faces (loaded a {type(loaded).__name__}, e.g. a point cloud)")
+    return loaded, 1
+
+
+def _embedded_uv(mesh, n_geoms: int) -> np.ndarray | None:
+    import trimesh
+
+    vis = getattr(mesh, "visual", None)
+    if n_geoms != 1 or not isinstance(vis, trimesh.visual.TextureVisuals) or vis.uv is None:
+        return None
+    mat = vis.material
+    img = getattr(mat, "baseColorTexture", None) if mat is not None else None
+    if img is None:
+        img = getattr(mat, "image", None)
+    if img is None or len(vis.uv) != len(mesh.vertices):
+        return None
+    uv = np.asarray(vis.uv, np.float64).copy()
+    uv[:, 1] = 1.0 - uv[:, 1]  # trimesh keeps v up (image row 0 at v = 1); the renderer's bitmap rows run with v
+    return uv
+
+
+_IMAGES: dict[tuple[str, int], np.ndarray] = {}
+
+
+def texture_image(path) -> np.ndarray:
+    """Linear-RGB float32 (H, W, 3) base colour of a textured GLB: its base-colour texture (sRGB-decoded)
+    times baseColorFactor. Cached per file and modification time."""
+    import trimesh
+
+    path = str(path)
+    key = (path, os.stat(path).st_mtime_ns)
+    if key in _IMAGES:
+        return _IMAGES[key]
+    mesh, n = _load_trimesh(Path(path))
+    vis = mesh.visual
+    mat = getattr(vis, "material", None)
+    img = getattr(mat, "baseColorTexture", None) or getattr(mat, "image", None)
+    if n != 1 or not isinstance(vis, trimesh.visual.TextureVisuals) or img is None:
+        raise AssetError(f"{path}: no embedded base-colour texture")
+    srgb = np.asarray(img.convert("RGB"), np.float64) / 255.0
+    lin = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    factor = getattr(mat, "baseColorFactor", None)
+    if factor is not None:
+        f = np.asarray(factor, np.float64)[:3]
+        lin = lin * (f / 255.0 if f.max() > 1.0 else f)  # trimesh stores the factor as uint8 or float
+    out = np.clip(lin, 0.0, 1.0).astype(np.float32)
+    _IMAGES[key] = out
+    return out
+
+
+def _solid_problem(mesh) -> str | None:
+    """Why a mesh is not a closed, consistently wound 2-manifold (None when it is one)."""
+    import trimesh
+
+    m = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=True)  # merges duplicate vertices
+    edges = np.sort(m.edges, axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    open_edges, over = int((counts == 1).sum()), int((counts > 2).sum())
+    if open_edges or over:
+        parts = ([f"{open_edges} open edge(s)"] if open_edges else []) + (
+            [f"{over} edge(s) shared by more than two faces"] if over else [])
+        return "not a closed manifold solid (" + ", ".join(parts) + ")"
+    if not m.is_winding_consistent:
+        return "not a closed manifold solid (inconsistent face winding)"
+    if abs(m.volume) < 1e-15:
+        return "empty: encloses no volume"
+    return None
+
+
+def load_asset(folder: Path, entry, defaults: dict, role: str, materials: set[str], where: str) -> Asset:
+    from scenes.materials import SEMANTIC_IDS
+
+    if not isinstance(entry, dict) or "file" not in entry:
+        raise AssetError(f"{where}: each asset is a mapping with at least 'file', got {entry!r}")
+    unknown = sorted(set(entry) - ASSET_KEYS)
+    if unknown:
+        raise AssetError(f"{where}: asset {entry['file']!r}: unknown key(s) {unknown}; valid: {sorted(ASSET_KEYS)}")
+    path = (folder / str(entry["file"])).resolve()
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise AssetError(f"{path}: unsupported mesh format {path.suffix!r}; use {', '.join(MESH_SUFFIXES)}")
+    if not path.is_file():
+        raise AssetError(f"{path}: asset file not found (named in {where})")
+    sem = entry.get("semantic")
+    if sem not in SEMANTIC_IDS or sem == "background":
+        raise AssetError(f"{path}: unknown semantic class {sem!r} (in {where}); valid: "
+                         f"{', '.join(k for k in SEMANTIC_IDS if k != 'background')}")
+    mat = entry.get("material")
+    if mat not in materials:
+        raise AssetError(f"{path}: unknown material {mat!r} (in {where}); valid: built-in or user materials "
+                         f"{', '.join(sorted(materials))}")
+    if "units" in entry and "scale" in entry:
+        raise AssetError(f"{path}: give 'units' or 'scale', not both (in {where})")
+    # the asset's own units / scale win over the folder default
+    unit_src = entry if ("units" in entry or "scale" in entry) else defaults
+    if "scale" in unit_src:
+        scale = unit_src["scale"]
+        if not isinstance(scale, int | float) or isinstance(scale, bool) or not scale > 0:
+            raise AssetError(f"{path}: 'scale' must be a positive number (metres per file unit), got {scale!r}")
+        unit_txt = f"scale {scale}"
+    else:
+        units = unit_src.get("units", "m")
+        if units not in UNITS:
+            raise AssetError(f"{path}: unknown units {units!r}; valid: {', '.join(UNITS)} (or scale: metres per unit)")
+        scale, unit_txt = UNITS[units], f"units {units}"
+    opts = {**defaults, **{k: entry[k] for k in ("up",) if k in entry}}
+    up = opts.get("up", "y" if path.suffix.lower() in (".glb", ".gltf") else "z")
+    if up not in ("y", "z"):
+        raise AssetError(f"{path}: 'up' must be 'z' or 'y', got {up!r}")
+
+    mesh, n_geoms = _load_trimesh(path)
+    v = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces, np.int64).reshape(-1, 3) if mesh.faces is not None else np.zeros((0, 3), np.int64)
+    if len(f) == 0:
+        raise AssetError(f"{path}: no faces (a point cloud or an empty mesh?)")
+    if not np.isfinite(v).all():
+        raise AssetError(f"{path}: vertices contain NaN or inf")
+    used = v[np.unique(f)]
+    ext = used.max(axis=0) - used.min(axis=0)
+    if not (ext > 0).sum() >= 2:
+        raise AssetError(f"{path}: empty: all faces are degenerate (extent {', '.join(f'{e:.4g}' for e in ext)} "
+                         f"in file units)")
+    need_solid = ROLES[role]["solid"]
+    if need_solid:
+        why = _solid_problem(mesh)
+        if why:
+            raise AssetError(f"{path}: {why}; a {role} must be a closed solid")
+    v = v * float(scale)
+    if up == "y":  # (x, y, z) y-up -> (x, -z, y) z-up: a right-handed quarter turn about x
+        v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
+    lo, hi = v[np.unique(f)].min(axis=0), v[np.unique(f)].max(axis=0)
+    v = v - np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    longest = float((hi - lo).max())
+    limits = entry.get("size_limits", ROLES[role]["size"])
+    smin, smax = _range(limits, f"{path}", "size_limits", 0.0, 1e4)
+    if not smin <= longest <= smax:
+        raise AssetError(f"{path}: {longest:.4g} m long after scaling ({unit_txt}): outside the size limits "
+                         f"[{smin}, {smax}] m for a {role}; wrong units? (set 'units' or 'scale' in {where})")
+    use_tex = entry.get("texture", True)
+    if not isinstance(use_tex, bool):
+        raise AssetError(f"{path}: 'texture' must be true or false, got {use_tex!r}")
+    uv = _embedded_uv(mesh, n_geoms) if use_tex else None
+    weight = entry.get("weight", 1.0)
+    if not isinstance(weight, int | float) or isinstance(weight, bool) or weight < 0:
+        raise AssetError(f"{path}: 'weight' must be a non-negative number, got {weight!r}")
+    stackable = entry.get("stackable", False)
+    if not isinstance(stackable, bool):
+        raise AssetError(f"{path}: 'stackable' must be true or false, got {stackable!r}")
+    return Asset(name=path.stem, file=str(path), semantic=sem, material=mat, vertices=v, faces=f, uv=uv,
+                 texture=uv is not None, weight=float(weight), stackable=stackable, solid=need_solid)
+
+
+@dataclass(frozen=True)
+class AssetLibrary:
+    """The assets of one or more folders for one use, with the user materials they define."""
+
+    assets: tuple[Asset, ...]
+    materials: dict
+
+    def choose(self, rng: np.random.Generator) -> Asset:
+        w = np.array([a.weight for a in self.assets], np.float64)
+        return self.assets[int(rng.choice(len(self.assets), p=w / w.sum()))]
+
+    @property
+    def max_vertices(self) -> int:
+        return max(len(a.vertices) for a in self.assets)
+
+    @property
+    def max_faces(self) -> int:
+        return max(len(a.faces) for a in self.assets)
+
+
+_FOLDERS: dict[tuple, tuple[tuple[Asset, ...], dict]] = {}
+
+
+def _folder_key(folder: Path) -> tuple:
+    st = [(p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in sorted(folder.iterdir()) if p.is_file()]
+    return (str(folder),) + tuple(st)
+
+
+def load_folder(folder, role: str, extra_materials: dict | None = None) -> tuple[tuple[Asset, ...], dict]:
+    """(assets, user materials) of one asset folder; cached per folder contents and use."""
+    from scenes.materials import MATERIALS
+
+    folder = Path(folder).resolve()
+    if not folder.is_dir():
+        raise AssetError(f"{folder}: asset folder not found")
+    meta = folder / ASSET_YAML
+    if not meta.is_file():
+        raise AssetError(f"{folder}: no {ASSET_YAML} beside the meshes (it names each asset's class and material)")
+    key = (_folder_key(folder), role, tuple(sorted((extra_materials or {}).keys())))
+    if key in _FOLDERS:
+        return _FOLDERS[key]
+    data = _read_yaml(meta)
+    if not isinstance(data, dict) or not isinstance(data.get("assets"), list) or not data["assets"]:
+        raise AssetError(f"{meta}: needs a non-empty 'assets:' list")
+    unknown = sorted(set(data) - FOLDER_KEYS)
+    if unknown:
+        raise AssetError(f"{meta}: unknown top-level key(s) {unknown}; valid: {sorted(FOLDER_KEYS)}")
+    own = parse_materials(data.get("materials"), str(meta))
+    known = set(MATERIALS) | set(extra_materials or {}) | set(own)
+    defaults = {k: data[k] for k in ("units", "scale", "up") if k in data}
+    if "units" in defaults and "scale" in defaults:
+        raise AssetError(f"{meta}: give 'units' or 'scale', not both")
+    assets = tuple(load_asset(folder, e, defaults, role, known, str(meta)) for e in data["assets"])
+    if sum(a.weight for a in assets) <= 0:
+        raise AssetError(f"{meta}: asset weights must have a positive sum")
+    _FOLDERS[key] = (assets, own)
+    return assets, own
+
+
+def config_materials(cfg: dict, scene: str) -> dict:
+    """User materials of a scene config: its `assets.materials` files, then every asset folder's own."""
+    a = cfg.get("assets")
+    if not isinstance(a, dict):
+        return {}
+    out: dict = {}
+    for f in _str_list(a, "materials", scene):
+        out.update(load_material_file(f))
+    return out
+
+
+def _str_list(a: dict, key: str, scene: str) -> list[str]:
+    v = a.get(key, [])
+    if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
+        raise SceneConfigError(f"{scene}: config key 'assets.{key}' must be a list of paths, got {v!r}")
+    return v
+
+
+def library(cfg: dict, scene: str, role: str) -> AssetLibrary | None:
+    """The asset library a scene config names (`assets.folders`) for `role`; None when it names none."""
+    a = cfg.get("assets")
+    if not isinstance(a, dict):
+        return None
+    folders = _str_list(a, "folders", scene)
+    if not folders:
+        return None
+    user = config_materials(cfg, scene)
+    assets, mats = [], dict(user)
+    for f in folders:
+        got, own = load_folder(f, role, user)
+        assets.extend(got)
+        mats.update(own)
+    return AssetLibrary(tuple(assets), mats)
+
+
+@contextmanager
+def scene_materials(cfg: dict, scene: str):
+    """The user materials of a scene config (files and asset folders) active for one `generate` call."""
+    specs = config_materials(cfg, scene)
+    a = cfg.get("assets")
+    if isinstance(a, dict):
+        for f in _str_list(a, "folders", scene):
+            folder = Path(f).resolve()
+            meta = folder / ASSET_YAML
+            if meta.is_file():
+                data = _read_yaml(meta)
+                if isinstance(data, dict):
+                    specs.update(parse_materials(data.get("materials"), str(meta)))
+    with user_materials(specs):
+        yield
