@@ -40,6 +40,7 @@ file and the problem.
 
 from __future__ import annotations
 
+import copy
 import os
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -128,9 +129,18 @@ def parse_materials(table, where: str) -> dict:
     return {str(k): parse_material(str(k), v, where) for k, v in table.items()}
 
 
+_YAML: dict[str, tuple[tuple[int, int], object]] = {}
+
+
 def _read_yaml(path: Path):
+    """Parsed YAML, cached per file modification time and size (configs are resolved for every sample)."""
     try:
-        return yaml.safe_load(path.read_text())
+        st = path.stat()
+        hit = _YAML.get(str(path))
+        if hit is None or hit[0] != (st.st_mtime_ns, st.st_size):
+            hit = ((st.st_mtime_ns, st.st_size), yaml.safe_load(path.read_text()))
+            _YAML[str(path)] = hit
+        return copy.deepcopy(hit[1])
     except FileNotFoundError:
         raise AssetError(f"{path}: file not found") from None
     except (OSError, yaml.YAMLError) as e:

@@ -21,6 +21,7 @@ the entry point and its module.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
@@ -30,9 +31,11 @@ GROUP = "any2full.scenes"
 REQUIRED = ("CONFIG", "validate", "max_shapes", "generate")
 
 
+@lru_cache(maxsize=1)
 def entry_points() -> dict:
-    """name -> EntryPoint of every installed scene plugin (read from the installed distributions each call:
-    cheap, and a package installed after start-up is seen)."""
+    """name -> EntryPoint of every installed scene plugin, read once per process from the installed
+    distributions (a scan of ~2 ms, and scene configs are resolved for every sample);
+    `entry_points.cache_clear()` re-reads them."""
     return {ep.name: ep for ep in metadata.entry_points(group=GROUP)}
 
 
