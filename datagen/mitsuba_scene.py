@@ -28,7 +28,8 @@ Every slot's BSDF is a one-sided `principled` with a `bitmap` base colour of fix
 to the principled parameters of the same name. Procedural textures (scenes/materials.py: checker,
 stripes, noise; pattern in metres on the surface) are baked into one repeating tile and mapped with
 mesh texture coordinates = surface coordinates / tile size; analytic shapes bake their whole
-surface into the bitmap (Mitsuba's uv parametrization).
+surface into the bitmap (Mitsuba's uv parametrization). Imported meshes with an image texture (a GLB's
+base colour, `scenes.assets`) use their own `Shape.uv` and the image area-averaged to the slot bitmap.
 
 Lights: area -> an emitting `rectangle` (emits along its +z); point; constant -> `constant` env;
 directional -> `directional` along the pose's +z. Emitters are pooled per kind as well; unused ones

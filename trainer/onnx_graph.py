@@ -53,11 +53,11 @@ class Any2FullGraph(nn.Module):
             raise ValueError(f"export size must be positive, got {height}x{width}")
         self.model = model
         self.height, self.width = int(height), int(width)
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("imagenet_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("imagenet_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor):
-        x = (rgb.permute(0, 3, 1, 2).to(torch.float32) / 255.0 - self.mean) / self.std
+        x = (rgb.permute(0, 3, 1, 2).to(torch.float32) / 255.0 - self.imagenet_mean) / self.imagenet_std
         d = depth[:, None].to(torch.float32)
         d = torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
         out = self.model(x, d)
