@@ -288,3 +288,15 @@ def test_glb_texture_orientation_in_the_render(tmp_path):
     top_left, bottom_right = rgb[14:20, 14:20].mean((0, 1)), rgb[28:34, 28:34].mean((0, 1))
     assert top_left[0] > 3 * top_left[2], top_left  # +y (image top), -x (image left): red
     assert bottom_right[2] > 3 * bottom_right[0], bottom_right
+
+
+def test_shipped_example_assets_load(monkeypatch):
+    monkeypatch.chdir(REPO)  # the example config's paths are relative to the repository root, as in the README
+    cfg = yaml.safe_load((REPO / "configs" / "assets" / "example_skus.yaml").read_text())
+    found, totes = set(), []
+    for seed in range(12):
+        scene = scenes.generate("warehouse", seed, width=32, height=24, **cfg, support={"weights": {"tote": 1.0}})
+        found |= {s.name for s in scene.shapes if s.name.startswith("sku_")}
+        totes += [s.material for s in scene.shapes if s.name == "tote_floor"]
+    assert found == {"sku_box", "sku_tube", "sku_printed"}
+    assert totes and all(0.35 <= m.nir_reflectance <= 0.5 for m in totes)  # the user's tote_plastic
