@@ -98,6 +98,16 @@ def test_official_export_gives_reference_outputs_and_prints_the_gap(trained_run,
     assert "x.onnx" in capsys.readouterr().err
 
 
+def test_official_export_on_default_paths(trained_run, monkeypatch, capsys):
+    run, _, model = trained_run
+    monkeypatch.chdir(run.parent.parent)  # the folder holding runs/
+    assert main(["export", "--format", "official", "--max-samples", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "the newest run" in text and "AbsREL over 1 held-out" in text
+    sd = torch.load(run / "Any2Full_vitt_custom.pth", map_location="cpu", weights_only=True)
+    assert all(torch.equal(sd[k], v) for k, v in model.state_dict().items())
+
+
 @pytest.mark.slow
 def test_onnx_export_matches_torch_and_runs_in_predict(trained_run, tmp_path, capsys):
     run, _, model = trained_run

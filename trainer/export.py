@@ -1,13 +1,14 @@
 """`trainer export`: a trained model out of this repository, in the official layout or as one ONNX graph.
 
+  trainer export --format official                  # the newest run -> <run>/Any2Full_<encoder>_custom.pth
   trainer export --checkpoint runs/x/model.safetensors --format official --out Any2Full_vits_custom.pth
   trainer export --checkpoint runs/x --format onnx --out any2full.onnx --height 480 --width 640
 
---checkpoint takes what `trainer eval` takes: a fit run folder (its best, else latest checkpoint), one checkpoint
-folder, our `.safetensors` model file, or an official Any2Full `.pth` / `.pth.tar`.
+--checkpoint takes what `trainer eval` takes (`trainer.resolve`): nothing (the newest run under runs/), a fit run
+folder, one checkpoint folder, our `.safetensors` model file, or an official Any2Full `.pth` / `.pth.tar`.
 
-official: every tensor of the model under the release's key names (`shared/reference/depth_models.md` sec. 2.8;
-325 keys for ViT-S) as a plain state_dict written with `torch.save`: the official `run_any2full.py` loads it with
+official: every tensor of the model under the release's key names (those of `trainer.model.Any2Full`, checked
+against the release's manifest by tests/test_model.py; 325 keys for ViT-S) as a plain state_dict written with `torch.save`: the official `run_any2full.py` loads it with
 `strict=True` (it also accepts a plain dict) and so does `trainer.checkpoint`. The file is reloaded through
 `trainer.checkpoint.model_from_checkpoint` and compared tensor by tensor (bit-exact or the export fails).
 The official runtime is this repository's "reference" mode, while models are trained in "fixed" mode; the
@@ -30,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from trainer.errors import CLIError
 
@@ -40,10 +40,13 @@ FORMATS = ("official", "onnx")
 def add_parser(sub) -> None:
     p = sub.add_parser("export", help="write a model in the official Any2Full layout or as an ONNX graph",
                        description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", required=True,
-                   help="fit run folder, checkpoint folder, our .safetensors or an official .pth/.pth.tar")
+    p.add_argument("--checkpoint", default=None,
+                   help="fit run folder, checkpoint folder, our .safetensors or an official .pth/.pth.tar "
+                        "(default: the newest run under runs/)")
     p.add_argument("--format", required=True, choices=FORMATS)
-    p.add_argument("--out", type=Path, required=True, help="output file (.pth for official, .onnx for onnx)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output file, .pth for official, .onnx for onnx (default: Any2Full_<encoder>_custom.pth / "
+                        "any2full_<encoder>_<H>x<W>.onnx in the run folder, else the current folder)")
     p.add_argument("--input-size", type=int, default=None,
                    help="model input size for weights files (default: the file's metadata, else 518)")
     g = p.add_argument_group("official: fixed-vs-reference gap measurement")
@@ -93,29 +96,12 @@ def reload_official(model, path: Path):
 
 
 # ---- held-out data for the gap --------------------------------------------------------------------------
-def checkpoint_config(path: Path) -> dict | None:
-    """The training config dict behind a checkpoint: state.json of a run / checkpoint folder, or the
-    config.yaml that `trainer fit` writes beside its final model.safetensors."""
-    from trainer.train_state import BEST, CheckpointManager, ResumeError, read_state
-
-    try:
-        if path.is_dir():
-            ck = path / "checkpoints"
-            if ck.is_dir():
-                path = ck / BEST if (ck / BEST / "state.json").is_file() else CheckpointManager(path, 1).latest()
-            return read_state(path)["config"] if path is not None else None
-        cfg = path.parent / "config.yaml"
-        return yaml.safe_load(cfg.read_text()) if cfg.is_file() else None
-    except (ResumeError, OSError, yaml.YAMLError):
-        return None
-
-
 def gap_data(args, cfg: dict | None):
     """(dataset, pattern, description) for the gap measurement, or (None, None, reason)."""
     from trainer.data.errors import DataError
     from trainer.evaluate import open_eval_data
 
-    data_cfg = (cfg or {}).get("data") or {}
+    data_cfg = (cfg or {}).get("data") if isinstance((cfg or {}).get("data"), dict) else {}
     frac = args.val_fraction if args.val_fraction is not None else data_cfg.get("val_fraction")
     pattern = args.pattern or next(iter(((cfg or {}).get("val") or {}).get("patterns") or []), None) or "paper"
     path = args.data
@@ -141,8 +127,8 @@ def measure_gap(fixed, reference, ds, pattern: str, max_samples: int, seed: int 
     """Per-sample AbsREL of the reference-mode output vs the fixed-mode output (over all pixels), and of
     each vs ground truth (valid pixels), averaged over the samples with at least 2 raw points."""
     from trainer.data.raw_input import RawInput, eval_rng
-    from trainer.fit import to_model_inputs
     from trainer.metrics import depth_metrics
+    from trainer.runtime import to_model_inputs
 
     ri = RawInput(pattern)
     rows = {"ref_vs_fixed": [], "fixed_vs_gt": [], "ref_vs_gt": [], "ref_vs_fixed_max": []}
@@ -182,18 +168,21 @@ def gap_table(gap: dict, source_mode: str) -> str:
 
 # ---- CLI ------------------------------------------------------------------------------------------------
 def run(args) -> int:
-    from trainer.checkpoint import CheckpointError
     from trainer.data.errors import DataError
-    from trainer.evaluate import load_model
     from trainer.onnx_graph import OnnxExportError, export_onnx
-    from trainer.train_state import ResumeError
+    from trainer.resolve import CheckpointNotFound, load_model
 
-    src = Path(args.checkpoint)
     try:
-        model, desc = load_model(src, torch.device("cpu"), args.input_size)
-    except (ResumeError, CheckpointError, DataError, ValueError) as e:
+        model, desc, (run_dir, cfg) = load_model(args.checkpoint, torch.device("cpu"), args.input_size)
+    except (CheckpointNotFound, ValueError) as e:
         raise CLIError(str(e)) from None
+    if args.checkpoint is None:
+        print(f"trainer export: no --checkpoint given: the newest run, {desc}", flush=True)
     model = model.float().eval()
+    if args.out is None:
+        name = (f"Any2Full_{model.encoder}_custom.pth" if args.format == "official"
+                else f"any2full_{model.encoder}_{args.height}x{args.width}.onnx")
+        args.out = (run_dir or Path(".")) / name
     if args.format == "onnx":
         if args.height < 1 or args.width < 1:
             raise CLIError(f"--height/--width must be positive, got {args.height}x{args.width}")
@@ -217,7 +206,7 @@ def run(args) -> int:
     if args.no_gap:
         return 0
     try:
-        ds, pattern, where = gap_data(args, checkpoint_config(src))
+        ds, pattern, where = gap_data(args, cfg)
     except DataError as e:
         raise CLIError(str(e)) from None
     if ds is None:
