@@ -45,6 +45,7 @@ import os
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import yaml
@@ -67,15 +68,24 @@ class AssetError(SceneConfigError):
 
 
 # ---- user materials ------------------------------------------------------------------------------------
+RGB = tuple[float, float, float]
+
+
+def _check(value, tp, key: str, where: str):
+    """`scenes.config_check.check_type` with this module's error type."""
+    from scenes.config_check import check_type
+
+    return check_type(value, tp, key, where, AssetError)
+
+
 def _range(v, where: str, key: str, lo: float = 0.0, hi: float = 1.0) -> tuple[float, float]:
-    if isinstance(v, int | float) and not isinstance(v, bool):
-        v = [v, v]
-    if (not isinstance(v, list | tuple) or len(v) != 2
-            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
-        raise AssetError(f"{where}: '{key}' must be a number or [lo, hi], got {v!r}")
-    a, b = float(v[0]), float(v[1])
+    """A value or [lo, hi] (the form of the built-in table's ranges) inside [lo, hi]."""
+    if isinstance(v, list | tuple):
+        a, b = _check(v, tuple[float, float], key, where)
+    else:
+        a = b = _check(v, float, key, where)
     if not (lo <= a <= b <= hi):
-        raise AssetError(f"{where}: '{key}' must satisfy {lo} <= lo <= hi <= {hi}, got {[a, b]}")
+        raise AssetError(f"{where}: {key}: expected {lo} <= lo <= hi <= {hi}, got {[a, b]}")
     return a, b
 
 
@@ -94,13 +104,12 @@ def parse_material(name: str, d, where: str):
             raise AssetError(f"{where}: missing '{req}'" + (" (say where the numbers come from)" if req == "note"
                                                             else ""))
     alb = d["albedo"]
-    palette = alb if isinstance(alb, list) and alb and isinstance(alb[0], list | tuple) else [alb]
-    for c in palette:
-        if (not isinstance(c, list | tuple) or len(c) != 3
-                or not all(isinstance(x, int | float) and not isinstance(x, bool) and 0 <= x <= 1 for x in c)):
-            raise AssetError(f"{where}: 'albedo' must be [r, g, b] linear RGB in [0, 1] or a list of them, got {alb!r}")
-    if not isinstance(d["note"], str) or not d["note"].strip():
-        raise AssetError(f"{where}: 'note' must be a non-empty string (the source of the numbers)")
+    nested = isinstance(alb, list) and bool(alb) and isinstance(alb[0], list | tuple)
+    palette = _check(alb, tuple[RGB, ...], "albedo", where) if nested else (_check(alb, RGB, "albedo", where),)
+    if not palette or not all(0 <= x <= 1 for c in palette for x in c):
+        raise AssetError(f"{where}: albedo: expected [r, g, b] linear RGB in [0, 1] or a list of them, got {alb!r}")
+    if not _check(d["note"], str, "note", where).strip():
+        raise AssetError(f"{where}: note: expected the source of the numbers, got an empty string")
     tex, tex_scale, tex_contrast = None, (0.01, 0.01), (0.1, 0.1)
     if d.get("texture") is not None:
         t = d["texture"]
@@ -113,7 +122,7 @@ def parse_material(name: str, d, where: str):
             raise AssetError(f"{where}: 'texture.scale' must be > 0")
         tex_contrast = _range(t.get("contrast", 0.2), where, "texture.contrast")
     return MaterialSpec(
-        palette=tuple(tuple(float(x) for x in c) for c in palette),
+        palette=tuple(palette),
         brightness=_range(d.get("brightness", 1.0), where, "brightness", 0.0, 10.0),
         nir=_range(d["nir"], where, "nir"),
         roughness=_range(d.get("roughness", 0.8), where, "roughness"),
@@ -315,19 +324,15 @@ def load_asset(folder: Path, entry, defaults: dict, role: str, materials: set[st
     # the asset's own units / scale win over the folder default
     unit_src = entry if ("units" in entry or "scale" in entry) else defaults
     if "scale" in unit_src:
-        scale = unit_src["scale"]
-        if not isinstance(scale, int | float) or isinstance(scale, bool) or not scale > 0:
-            raise AssetError(f"{path}: 'scale' must be a positive number (metres per file unit), got {scale!r}")
+        scale = _check(unit_src["scale"], float, "scale", str(path))
+        if not scale > 0:
+            raise AssetError(f"{path}: scale: expected metres per file unit > 0, got {scale!r}")
         unit_txt = f"scale {scale}"
     else:
-        units = unit_src.get("units", "m")
-        if units not in UNITS:
-            raise AssetError(f"{path}: unknown units {units!r}; valid: {', '.join(UNITS)} (or scale: metres per unit)")
+        units = _check(unit_src.get("units", "m"), Literal[tuple(UNITS)], "units", str(path))
         scale, unit_txt = UNITS[units], f"units {units}"
-    opts = {**defaults, **{k: entry[k] for k in ("up",) if k in entry}}
-    up = opts.get("up", "y" if path.suffix.lower() in (".glb", ".gltf") else "z")
-    if up not in ("y", "z"):
-        raise AssetError(f"{path}: 'up' must be 'z' or 'y', got {up!r}")
+    up = _check(entry.get("up", defaults.get("up", "y" if path.suffix.lower() in (".glb", ".gltf") else "z")),
+                Literal["y", "z"], "up", str(path))
 
     mesh, n_geoms = _load_trimesh(path)
     v = np.asarray(mesh.vertices, np.float64)
@@ -357,16 +362,11 @@ def load_asset(folder: Path, entry, defaults: dict, role: str, materials: set[st
     if not smin <= longest <= smax:
         raise AssetError(f"{path}: {longest:.4g} m long after scaling ({unit_txt}): outside the size limits "
                          f"[{smin}, {smax}] m for a {role}; wrong units? (set 'units' or 'scale' in {where})")
-    use_tex = entry.get("texture", True)
-    if not isinstance(use_tex, bool):
-        raise AssetError(f"{path}: 'texture' must be true or false, got {use_tex!r}")
-    uv = _embedded_uv(mesh, n_geoms) if use_tex else None
-    weight = entry.get("weight", 1.0)
-    if not isinstance(weight, int | float) or isinstance(weight, bool) or weight < 0:
-        raise AssetError(f"{path}: 'weight' must be a non-negative number, got {weight!r}")
-    stackable = entry.get("stackable", False)
-    if not isinstance(stackable, bool):
-        raise AssetError(f"{path}: 'stackable' must be true or false, got {stackable!r}")
+    uv = _embedded_uv(mesh, n_geoms) if _check(entry.get("texture", True), bool, "texture", str(path)) else None
+    weight = _check(entry.get("weight", 1.0), float, "weight", str(path))
+    if weight < 0:
+        raise AssetError(f"{path}: weight: expected a non-negative number, got {weight!r}")
+    stackable = _check(entry.get("stackable", False), bool, "stackable", str(path))
     return Asset(name=path.stem, file=str(path), semantic=sem, material=mat, vertices=v, faces=f, uv=uv,
                  texture=uv is not None, weight=float(weight), stackable=stackable, solid=need_solid)
 

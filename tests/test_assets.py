@@ -252,7 +252,7 @@ def test_each_bad_asset_gives_its_error(tmp_path):
     # a bad user material names its file and key
     mats = tmp_path / "m.yaml"
     mats.write_text(yaml.safe_dump({"x": {"albedo": [2, 0, 0], "nir": 0.5, "note": "n"}}))
-    with pytest.raises(AssetError, match=r"m\.yaml: material 'x': 'albedo'"):
+    with pytest.raises(AssetError, match=r"m\.yaml: material 'x': albedo: expected"):
         scenes.generate("warehouse", 0, width=32, height=24, assets={"materials": [str(mats)]})
 
 
@@ -300,3 +300,19 @@ def test_shipped_example_assets_load(monkeypatch):
         totes += [s.material for s in scene.shapes if s.name == "tote_floor"]
     assert found == {"sku_box", "sku_tube", "sku_printed"}
     assert totes and all(0.35 <= m.nir_reflectance <= 0.5 for m in totes)  # the user's tote_plastic
+
+
+def test_bad_asset_yaml_values_name_the_file_and_key(tmp_path):
+    box = trimesh.creation.box((0.3, 0.2, 0.1))
+    for entry, expect in (({"units": "furlong"}, "units: expected one of"), ({"weight": "heavy"}, "weight: expected"),
+                          ({"stackable": "yes"}, "stackable: expected true or false"), ({"units": "mm", "scale": 0.001},
+                                                                                "'units' or 'scale', not both"),
+                          ({"size_limits": [2.0, 1.0]}, "size_limits: expected"), ({"colour": "red"}, "unknown key")):
+        d = tmp_path / str(abs(hash(str(entry))))
+        d.mkdir()
+        box.export(d / "b.obj")
+        (d / "assets.yaml").write_text(yaml.safe_dump({"assets": [
+            {"file": "b.obj", "semantic": "box_package", "material": "brown_cardboard", **entry}]}))
+        with pytest.raises(AssetError, match=expect) as e:
+            load_folder(d, "package")
+        assert str(d) in str(e.value)

@@ -39,7 +39,7 @@ def test_official_export_of_random_vits_reloads_bit_exactly(shared_dir, tmp_path
     out = tmp_path / "Any2Full_vits_custom.pth"
     assert main(["export", "--checkpoint", str(ckpt), "--format", "official", "--out", str(out), "--no-gap"]) == 0
     assert "325 tensors" in capsys.readouterr().out
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.glob("*.tmp*"))
     sd = torch.load(out, map_location="cpu", weights_only=True)  # plain dict of tensors, as released
     assert list(sd) == manifest_keys(shared_dir, "any2full_vits_keys.txt")
     ref = src.state_dict()

@@ -27,7 +27,6 @@ onnxruntime on a random input and prints its largest relative difference to torc
 from __future__ import annotations
 
 import collections
-import os
 from pathlib import Path
 
 import numpy as np
@@ -75,10 +74,10 @@ def write_official(model, path: Path) -> Path:
     sd = collections.OrderedDict(
         (k, v.detach().to("cpu", torch.float32 if v.is_floating_point() else v.dtype).contiguous().clone())
         for k, v in model.state_dict().items())
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(sd, tmp)
-    os.replace(tmp, path)
+    from scenes.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        torch.save(sd, tmp)
     return path
 
 

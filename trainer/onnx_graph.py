@@ -23,7 +23,6 @@ pinverse). A frame with no valid depth point gives max_depth everywhere (a graph
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -100,8 +99,6 @@ def export_onnx(model: Any2Full, path, height: int, width: int, source: str = ""
     model = model.float().cpu().eval()
     graph = Any2FullGraph(model, height, width).eval()
     rgb, depth = example_inputs(height, width)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     import logging
     import warnings
 
@@ -128,14 +125,12 @@ def export_onnx(model: Any2Full, path, height: int, width: int, source: str = ""
     for k, v in meta.items():
         proto.metadata_props.add(key=k, value=v)
     proto.producer_name = "any2full trainer export"
-    onnx.save_model(proto, str(tmp))
-    try:
+    from scenes.atomic import atomic_path
+
+    with atomic_path(path) as tmp:  # checked and run under the temporary name: a bad graph never lands
+        onnx.save_model(proto, str(tmp))
         onnx.checker.check_model(str(tmp))
         got = OnnxModel(tmp).run(rgb, depth)[0]
-    except Exception:
-        tmp.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, path)
     meta["check_max_rel"] = max_relative_error(got, torch_reference(model, rgb, depth))
     return meta
 
