@@ -2,12 +2,12 @@
 #
 # Sample count per shard: ~256 rows of 640x480 (RGB PNG + 4 float32/int32 maps + raw depths,
 # ~8 MB per row before zstd) make shards of a few hundred MB to ~1 GB; row groups of 16 rows
-# (~120 MB uncompressed) let readers stream one row group at a time (shared/reference/datasets.md 3.3).
+# (~120 MB uncompressed) let readers stream one row group at a time (docs/datasets.md §3).
 shard_size: 256
 row_group_size: 16
 
 # RGB path tracing: 4 spp + OIDN denoise is visually close to an spp512 reference at ~1/10 the
-# cost (shared/reference/mitsuba.md sec. 13).
+# cost (docs/mitsuba.md §13).
 spp: 4
 denoise: true
 

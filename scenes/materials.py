@@ -18,7 +18,7 @@ Quantities
 Sources and assumptions for the NIR ranges (the values are engineering estimates for simulation,
 not measurements made for this project; treat them as plausible priors, and widen them for
 robustness):
-- Issue 2 of this project fixes the main ranges: black poly mailer / black plastic 0.02-0.06,
+- The project's requirements fix the main ranges (docs/materials.md): black poly mailer / black plastic 0.02-0.06,
   black-dyed cardboard 0.05-0.1, brown cardboard 0.5-0.7, white label/paper 0.8-0.9, grey conveyor
   rubber 0.05-0.1, painted wall 0.6-0.8, asphalt 0.1-0.2, vegetation 0.4-0.6, car paint wide.
 - Asphalt, concrete, brick, vegetation, bark: consistent with the shape of the spectra in the USGS
@@ -133,7 +133,7 @@ MATERIALS: dict[str, MaterialSpec] = {
                              texture_scale=(0.03, 0.1), texture_contrast=(0.03, 0.08), note="bleached / coated board"),
     "black_cardboard": _spec([(0.020, 0.020, 0.022), (0.030, 0.026, 0.024)], (0.7, 1.3), (0.05, 0.1), (0.7, 0.9),
                              texture="noise", texture_scale=(0.03, 0.1), texture_contrast=(0.1, 0.3),
-                             note="black-dyed / printed board (issue 2 range)"),
+                             note="black-dyed / printed board (docs/materials.md)"),
     "black_poly_mailer": _spec([(0.018, 0.018, 0.020), (0.025, 0.024, 0.026)], (0.7, 1.3), (0.02, 0.06), (0.25, 0.5),
                                note="carbon-black LDPE mailer, glossy"),
     "black_plastic_wrap": _spec([(0.015, 0.015, 0.017)], (0.8, 1.4), (0.02, 0.05), (0.15, 0.35),
@@ -155,7 +155,7 @@ MATERIALS: dict[str, MaterialSpec] = {
     # --- warehouse: cell ---------------------------------------------------------------------------
     "conveyor_rubber": _spec([(0.05, 0.05, 0.055), (0.07, 0.07, 0.07)], (0.8, 1.2), (0.05, 0.1), (0.6, 0.85),
                              texture="noise", texture_scale=(0.01, 0.04), texture_contrast=(0.05, 0.2),
-                             note="grey PVC/rubber belt (issue 2 range)"),
+                             note="grey PVC/rubber belt (docs/materials.md)"),
     "steel_frame": _spec([(0.55, 0.56, 0.57)], (0.85, 1.05), (0.3, 0.6), (0.25, 0.5), (1.0, 1.0),
                          note="brushed / galvanised steel; NIR diffuse-equivalent (unverified)"),
     "painted_metal": _spec([(0.70, 0.50, 0.03), (0.05, 0.18, 0.45), (0.25, 0.26, 0.27)], (0.8, 1.1), (0.35, 0.7),
@@ -175,7 +175,7 @@ MATERIALS: dict[str, MaterialSpec] = {
                                 note="safety floor marking"),
     # --- indoor ----------------------------------------------------------------------------------
     "painted_wall": _spec([(0.80, 0.78, 0.72), (0.70, 0.68, 0.60), (0.55, 0.62, 0.66), (0.75, 0.66, 0.55)],
-                          (0.85, 1.05), (0.6, 0.8), (0.8, 0.95), note="matte interior paint (issue 2 range)"),
+                          (0.85, 1.05), (0.6, 0.8), (0.8, 0.95), note="matte interior paint (docs/materials.md)"),
     "ceiling_paint": _spec([(0.85, 0.85, 0.83)], (0.9, 1.03), (0.7, 0.85), (0.85, 0.95), note="white ceiling"),
     "wood_floor": _spec([(0.40, 0.24, 0.12), (0.55, 0.38, 0.22), (0.25, 0.15, 0.08)], (0.85, 1.1), (0.4, 0.6),
                         (0.35, 0.6), texture="stripes", texture_scale=(0.12, 0.25), texture_contrast=(0.08, 0.2),
@@ -205,7 +205,7 @@ MATERIALS: dict[str, MaterialSpec] = {
     # --- street ----------------------------------------------------------------------------------
     "asphalt": _spec([(0.06, 0.06, 0.065), (0.09, 0.09, 0.09)], (0.8, 1.2), (0.1, 0.2), (0.85, 0.98),
                      texture="noise", texture_scale=(0.2, 1.0), texture_contrast=(0.1, 0.3),
-                     note="road surface (issue 2 range; USGS asphalt)"),
+                     note="road surface (docs/materials.md; USGS asphalt)"),
     "sidewalk_concrete": _spec([(0.30, 0.30, 0.28), (0.40, 0.39, 0.36)], (0.85, 1.1), (0.3, 0.45), (0.85, 0.95),
                                texture="checker", texture_scale=(0.6, 1.2), texture_contrast=(0.03, 0.1),
                                note="paving slabs"),
@@ -220,14 +220,14 @@ MATERIALS: dict[str, MaterialSpec] = {
                    note="red brick (ECOSTRESS brick ~0.4-0.55 at 900 nm)"),
     "car_paint": _spec([(0.02, 0.02, 0.02), (0.80, 0.80, 0.80), (0.50, 0.52, 0.55), (0.45, 0.03, 0.03),
                         (0.03, 0.08, 0.35), (0.25, 0.25, 0.27), (0.60, 0.55, 0.40)], (0.85, 1.1), (0.05, 0.8),
-                       (0.05, 0.25), (0.0, 0.6), note="automotive clear-coat; NIR spread wide (issue 2)"),
+                       (0.05, 0.25), (0.0, 0.6), note="automotive clear-coat; NIR spread wide (docs/materials.md)"),
     "tyre_rubber": _spec([(0.02, 0.02, 0.02)], (0.8, 1.3), (0.02, 0.05), (0.7, 0.9), note="carbon-black rubber"),
     "car_glass": _spec([(0.03, 0.035, 0.04)], (0.8, 1.2), (0.03, 0.1), (0.02, 0.06), note="tinted automotive glass"),
     "tree_bark": _spec([(0.20, 0.14, 0.09), (0.28, 0.22, 0.16)], (0.8, 1.15), (0.3, 0.45), (0.85, 0.98),
                        texture="stripes", texture_scale=(0.03, 0.08), texture_contrast=(0.1, 0.3), note="bark"),
     "vegetation": _spec([(0.05, 0.12, 0.03), (0.08, 0.15, 0.04), (0.10, 0.13, 0.05)], (0.75, 1.2), (0.4, 0.6),
                         (0.8, 0.95), texture="noise", texture_scale=(0.1, 0.4), texture_contrast=(0.2, 0.4),
-                        note="foliage: red edge makes it NIR-bright (issue 2 range)"),
+                        note="foliage: red edge makes it NIR-bright (docs/materials.md)"),
     "pole_metal": _spec([(0.30, 0.31, 0.32), (0.10, 0.25, 0.15)], (0.85, 1.1), (0.25, 0.5), (0.3, 0.6), (0.0, 0.8),
                         note="painted / galvanised street furniture"),
 }

@@ -1,7 +1,7 @@
 """Parcel geometry: cardboard boxes with labels and tape, and deformed poly bags as meshes.
 
 Size classes follow the paper's grasping table (Supp. "Real-World Industrial Deployment") as
-defined in issue 2: by the smallest edge, small < 10 cm, medium 10-30 cm, large > 30 cm.
+defined in docs/materials.md: by the smallest edge, small < 10 cm, medium 10-30 cm, large > 30 cm.
 
 Poly bag model: a closed "pillow" mesh on a fixed (nu x nv) grid over the bag's footprint
 [-a, a] x [-b, b] (object frame, bottom at z = 0). The top sheet's height is

@@ -1,5 +1,5 @@
 """Hole masks on dense depth (the paper's "Hole" pattern; RDF-GAN `pseudo_hole.py` family,
-depth_models.md 5). Each mask models one real failure of indoor RGB-D sensors:
+docs/depth_models.md §5). Each mask models one real failure of indoor RGB-D sensors:
 
 - highlight: specular highlights saturate active sensors. Luminance E = 0.2989 R + 0.5870 G +
   0.1140 B (RGB 0-255); masked where G > (G/E) T1, B > (B/E) T1 and E > T1, T1 = 210 (RDF-GAN

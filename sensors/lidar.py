@@ -12,7 +12,7 @@ present, else rigidly mounted on camera 0 at `offset_m` (camera frame) with x = 
 y = -camera x, z = -camera y. The default offset (0, -0.08, -0.27) m is KITTI's Velodyne 8 cm above
 and 27 cm behind the left colour camera (KITTI raw calibration `Tr_velo_to_cam`).
 
-Elevation tables (ring 0 = highest beam, indices top-down; sensors.md 3):
+Elevation tables (ring 0 = highest beam, indices top-down; docs/sensors.md §3):
 - HDL-64E S2: +2.0 to -24.9 deg in two non-uniform blocks, the upper 32 lasers +2.0 .. -8.53 deg
   (~1/3 deg apart), the lower 32 -8.89 .. -24.9 deg (~1/2 deg apart); spacing is uniform within a
   block (an approximation of the per-unit calibrated table, whose block endpoints these are).
@@ -24,7 +24,7 @@ HDL-64E with ring_step 4 keeps every 4th ring (16 lines), 16 keeps 4 lines; `rin
 random offset per sample.
 
 Radiometry and detection (HELIOS++ laser-radar equation for a beam fully intercepted by the
-target, sensors.md 1.4): received power P ~ rho_NIR * cos(theta) * exp(-2 a R) / R^2 (normalised:
+target, docs/sensors.md §1.4): received power P ~ rho_NIR * cos(theta) * exp(-2 a R) / R^2 (normalised:
 rho = 1 at normal incidence, R = 1 m, no atmosphere -> P = 1). A return is detected with
 probability sigmoid(ln(P / power_min) / detect_softness) x (1 - dropout). power_min = 5e-5 follows
 the HDL-64E figures BlenSor quotes (50 m at rho 0.1 -> 4e-5, 120 m at rho 0.8 -> 5.6e-5).

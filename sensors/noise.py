@@ -2,7 +2,7 @@
 
 - Gaussian noise: d' = d + N(0, sigma_m + sigma_rel * d) on every valid point (an axial noise that
   grows linearly with depth; set sigma_rel ~ 0.001-0.01 for ToF/stereo-like inputs).
-- Bernoulli outliers (OMNI-DC `add_noise`, depth_models.md 4.1): each valid point is replaced,
+- Bernoulli outliers (OMNI-DC `add_noise`, docs/depth_models.md §4): each valid point is replaced,
   with probability p, by a value uniform between the 10th and 90th percentile of the valid input
   depths. p is fixed (`outlier_p`) or drawn per sample uniformly in [outlier_p, outlier_p_max]
   (OMNI-DC trains with 0.0~0.05 and evaluates with 0.01 / 0.05 / 0.1).

@@ -1,6 +1,6 @@
 """Random sparse sampling: N valid pixels drawn uniformly without replacement.
 
-Protocols it reproduces (sensors.md 5-6, depth_models.md 4): 500 points for NYUv2, 1000 for
+Protocols it reproduces (docs/sensors.md §5-6, docs/depth_models.md §4): 500 points for NYUv2, 1000 for
 iBims-1, 0.1 % of valid pixels for DIODE; OMNI-DC's training draws N ~ U{100..2000} and can match
 density (`match_density`: N_eff = max(round(N_valid * N / (H*W)), 5), so a half-empty input gets
 half the points). Point values are the input depth at those pixels (exact unless chained after a

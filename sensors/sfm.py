@@ -4,7 +4,7 @@ Visual(-inertial) odometry and SfM triangulate points where the image has tracka
 their sparse depth clusters on texture and edges and is absent on blank walls. The model detects
 keypoints on the rendered RGB with OpenCV (ORB, SIFT or FAST), keeps those on valid depth, and
 takes the `n_points` strongest (highest detector response; `selection: random` draws them
-uniformly instead). VOID's XIVO points come at 1500 / 500 / 150 per 640x480 frame (sensors.md 5);
+uniformly instead). VOID's XIVO points come at 1500 / 500 / 150 per 640x480 frame (docs/sensors.md §5);
 OMNI-DC and PriorDA fall back to random points when fewer than 20 keypoints are found (1000 and
 2000 respectively); `fallback_points` sets that count here (0 = no fallback).
 Optional triangulation error: multiplicative log-normal noise exp(N(0, noise_rel)) on each

@@ -11,7 +11,7 @@ from trainer.data.augment import resize_sparse
 
 
 def _literal_highlight(rgb: np.ndarray, t1: float) -> np.ndarray:
-    """RDF-GAN's highlight rule written out literally (shared/reference/depth_models.md sec. 5)."""
+    """RDF-GAN's highlight rule written out literally (docs/depth_models.md §5)."""
     c = rgb.astype(np.float64)
     e = 0.2989 * c[..., 0] + 0.5870 * c[..., 1] + 0.1140 * c[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -3,7 +3,7 @@
 Physical model: the network predicts disparity (1/z) up to an unknown affine map. With the sparse metric
 points z_j (disparity t_j = 1/z_j) and predictions a_j at the same pixels, one (s, b) per image minimises
 sum_j (s * a_j + b - t_j)^2 (closed form, MiDaS / Ranftl et al. 2020); then depth = 1 / max(s * a + b, 1/max)
-clamped to [min_depth, max_depth] (the release's clamping, `depth_models.md` sec. 2.7).
+clamped to [min_depth, max_depth] (the release's clamping, `docs/depth_models.md` §2.7).
 
 Two solvers:
 - "reference": the release's `torch.pinverse` of [a, 1] in float32 after adding 1e-10 * U(0, 1) jitter to

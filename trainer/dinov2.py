@@ -1,7 +1,7 @@
 """DINOv2 ViT encoder as Depth Anything v2 uses it, with Any2Full's prompt blocks (Global Propagation).
 
 Structure and parameter names follow the DINOv2 / DA-v2 / Any2Full releases so their checkpoints load
-strictly (`shared/reference/depth_models.md` sec. 1.2, 2.4-2.5, 2.8; key manifests beside it):
+strictly (`docs/depth_models.md` §1.2, 2.4-2.5, 2.8):
 patch 14, `pos_embed` for a 518-pixel (37x37) grid plus CLS, LayerScale, no register tokens, flat
 `blocks.i`, final `norm`; bicubic position-embedding interpolation with DINOv2's 0.1 offset.
 

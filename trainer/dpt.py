@@ -1,6 +1,6 @@
 """DPT decoder head of Depth Anything v2 (relative disparity), names as in the release (`depth_head.*`).
 
-Structure per `shared/reference/depth_models.md` sec. 1.3: 1x1 projections of the four taps,
+Structure per `docs/depth_models.md` §1.3: 1x1 projections of the four taps,
 resize layers (x4 transposed conv, x2 transposed conv, identity, stride-2 conv), 3x3 `layer{i}_rn`,
 RefineNet-style fusion blocks (ReLU residual conv units, bilinear align_corners=True), `output_conv1`,
 bilinear upsampling to (14*gh, 14*gw), `output_conv2` -> 1 channel, ReLU. `use_bn=False`, no CLS

@@ -1,6 +1,6 @@
 """Any2Full (Depth Anything v2 + Scale-Aware Prompt Encoder) and the bare Depth Anything v2 model.
 
-Any2Full (paper Sec. 3; behaviour of the official inference code per `shared/reference/depth_models.md`
+Any2Full (paper Sec. 3; behaviour of the official inference code per `docs/depth_models.md`
 sec. 2) turns an RGB image and raw metric depth (0 = missing) into dense metric depth:
 
 1. resize to the model grid: scale = max(S/H, S/W), sides ceil(. / 14) * 14 (S = `input_size`, 518 released);

@@ -1,7 +1,7 @@
 """Input preparation for Depth Anything v2 / Any2Full: ImageNet normalization, the resize rules,
 sparse-depth resampling, depth <-> disparity and the per-sample disparity standardization.
 
-Sources (see `shared/reference/depth_models.md`):
+Sources (see `docs/depth_models.md`):
 - ImageNet statistics and the DA-v2 "lower_bound" resize: Depth-Anything-V2 `util/transform.py` (sec. 1.4).
 - The Any2Full resize (`resize_to_multiple`, mode 'resize'), disparity conversion and `get_depth_bias_scale`
   standardization: Any2Full `model/ours/any2full.py` (sec. 2.2).

@@ -1,7 +1,7 @@
 """Any2Full's Scale-Aware Prompt Encoder (SAPE) parts outside the ViT blocks: the sparse-depth patch
 embedding, Local Enrichment and the Scale Prompt Fusion MLPs.
 
-Behaviour and names follow the official inference code as `shared/reference/depth_models.md`
+Behaviour and names follow the official inference code as `docs/depth_models.md`
 sec. 2.3, 2.4 and 2.6 describes it, and the paper (Sec. 3.2; Supp. "Sparse Depth Embedding"). Input is
 the standardized sparse disparity map (B, 1, H, W) (`trainer.preprocess.standardize_disparity`), H and W
 multiples of 14. Written for this project; not a copy of the upstream code.

@@ -6,7 +6,7 @@ optionally mirrored. RGB is resampled with INTER_AREA when shrinking (anti-alias
 INTER_LINEAR when growing; ground-truth depth and label maps with nearest neighbour (no mixed
 depths across edges); baked sparse raw depth is *scattered* (every valid point lands at its scaled
 pixel, the nearest return wins), since nearest-neighbour resizing drops or duplicates sparse points
-(depth_models.md §2.11, item 4). K is updated for the scale and the crop; a mirror maps cx to
+(docs/depth_models.md §2.11, item 4). K is updated for the scale and the crop; a mirror maps cx to
 W - cx. A mirrored image is the view of the mirrored scene, so the camera-frame normals and the
 sensor rig poses are mirrored too (x -> -x): geometry-aware sensors (a ToF with a baseline) then
 measure the mirrored scene consistently. NIR reflectance and normals resample with nearest

@@ -9,7 +9,7 @@ Layout (one folder per scene, every HDF5 array under the key "dataset"):
                                                      split_partition_name)
     <root>/metadata_camera_parameters.csv            optional per-scene M_cam_from_uv_00..22
 
-Physical model (see shared/reference/datasets.md §2):
+Physical model (see docs/datasets.md §2):
 - `depth_meters` is the Euclidean distance to the optical centre. Planar depth along the optical
   axis is z = dist * |r_z| / ||r|| for the pixel-centre ray r. Without per-scene metadata the ray
   is (x, y, f) on the pixel-centre grid with f = (W/2) / tan(pi/6) (horizontal FOV pi/3; 886.81 px
