@@ -1,4 +1,4 @@
-"""`trainer` console script: predict (trainer/predict.py), fit (trainer/fit.py), eval (trainer/evaluate.py).
+"""`trainer` console script: predict, fit, eval and import (trainer/{predict,fit,evaluate,import_data}.py).
 
 Each subcommand module exposes `add_parser(subparsers)` and `run(args) -> int`; they are imported
 lazily so `trainer --help` stays fast and one broken subcommand cannot break the others.
@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     "fit": "trainer.fit",
     "eval": "trainer.evaluate",
     "export": "trainer.export",
+    "import": "trainer.import_data",
 }
 
 

@@ -46,7 +46,10 @@ class SourceConfig:
     """One training/validation data source."""
 
     path: str
-    kind: Literal["shards", "hypersim"] = "shards"
+    # "shards", "hypersim" or a dataset reader of trainer.data.readers (README "Bring your own data",
+    # docs/benchmarks.md); a source may also be written "KIND:PATH" (a string or the path of a mapping)
+    kind: Literal["shards", "hypersim", "kitti_dc", "nyu", "ibims", "void", "diode", "eth3d", "vkitti2", "tartanair",
+                  "folder"] = "shards"
     name: str = ""  # label in logs; defaults to the folder name
     weight: float = 1.0  # relative sampling weight in the mixed stream
     raw_input: str | None = None  # overrides data.raw_input for this source
@@ -221,6 +224,7 @@ def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None =
     (the repository root for files under configs/train/, see `load_config`)."""
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: top level must be a mapping, got {type(raw).__name__}")
+    raw = _expand_sources(raw, where)
     cfg = _build(TrainConfig, raw, "", where)
     _check(cfg, where)
     cfg.source_file = where
@@ -274,6 +278,31 @@ def _discover_sources(cfg: TrainConfig, folder: str, where: str) -> None:
                                     raw_input=t.raw_input if t else None))
     cfg.data.sources = sources
     cfg.data.discover = None  # resolved: the saved config lists exactly what was trained on
+
+
+def _expand_sources(raw: dict, where: str) -> dict:
+    """`data.sources` entries written "KIND:PATH" (a string, or the `path` of a mapping without `kind`)
+    become {path, kind} mappings."""
+    from trainer.data.errors import DataError
+    from trainer.data.readers import split_source
+
+    data = raw.get("data")
+    if not isinstance(data, dict) or not isinstance(data.get("sources"), list):
+        return raw
+    out = []
+    for i, s in enumerate(data["sources"]):
+        try:
+            if isinstance(s, str):
+                kind, path = split_source(s)
+                s = {"path": path, "kind": kind or "shards"}
+            elif isinstance(s, dict) and isinstance(s.get("path"), str) and "kind" not in s:
+                kind, path = split_source(s["path"])
+                if kind is not None:
+                    s = {**s, "path": path, "kind": kind}
+        except DataError as e:
+            raise ConfigError(f"{where}: data.sources[{i}]: {e}") from None
+        out.append(s)
+    return {**raw, "data": {**data, "sources": out}}
 
 
 def load_config(path: str | Path, overrides: dict | None = None) -> TrainConfig:

@@ -1,7 +1,13 @@
-"""`trainer eval`: the paper's depth-pattern protocols on shards or a Hypersim-style tree.
+"""`trainer eval`: the paper's depth-pattern protocols on shards, a Hypersim tree, a real benchmark or captures.
 
-    trainer eval --checkpoint PATH --data DIR_OR_TREE [--patterns LIST] [--out DIR] [--split all|train|val|test]
+    trainer eval --checkpoint PATH --data [KIND:]PATH [--patterns LIST] [--out DIR] [--split all|train|val|test]
     trainer eval        # the newest run under runs/ on its own held-out split; writes <run>/eval/eval.{json,md}
+
+`--data` is a shard folder or Hypersim tree (detected), or `KIND:PATH` with a reader of
+`trainer.data.readers` (kitti_dc, nyu, ibims, void, diode, eth3d, vkitti2, tartanair, folder; see
+docs/benchmarks.md). On a benchmark the default patterns are its columns of the paper's Table 1
+(Hole, Range and its sparse protocol: Random N, LiDAR 64/16/4 L, SfM, or "native", the benchmark's own
+sparse input), and the default split is the benchmark's evaluation set.
 
 For every sample and pattern the raw input is drawn with a generator seeded by (seed, sample id,
 pattern) (`trainer.data.raw_input.eval_rng`), so two runs evaluate identical inputs. Each pattern is
@@ -20,6 +26,7 @@ Sparse-SfM plus every raw_* column the shards carry (Sparse-LiDAR 64/16/4 L, Mix
 from __future__ import annotations
 
 import json
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -48,6 +55,8 @@ LABELS = {
     "raw_tof_kinect_nfov": "ToF Kinect NFOV",
     "mixed_ds77c": "Mixed",
     "paper": "Train recipe",
+    "native": "Native",
+    "raw_native": "Native",
 }
 METHODS = {"model": "Any2Full", "baseline": "MDE + LS"}
 
@@ -58,10 +67,12 @@ def add_parser(sub) -> None:
                    help="a fit run folder, one of its checkpoint folders, or a model weights file "
                         "(default: the newest run under runs/)")
     p.add_argument("--data", default=None,
-                   help="a shard folder/file or a Hypersim-layout tree (default: the run's held-out split)")
+                   help="a shard folder/file, a Hypersim-layout tree, or KIND:PATH (kitti_dc, nyu, ibims, void, "
+                        "diode, eth3d, vkitti2, tartanair, folder) (default: the run's held-out split)")
     p.add_argument("--patterns", default=None, help="comma-separated patterns (default: the paper's set)")
     p.add_argument("--out", default=None, help="folder for eval.json and eval.md")
-    p.add_argument("--split", default="all", choices=["all", "train", "val", "test"])
+    p.add_argument("--split", default=None, choices=["all", "train", "val", "test"],
+                   help="default: the benchmark's evaluation set for KIND:PATH, else all")
     p.add_argument("--val-fraction", type=float, default=None,
                    help="held-out fraction for --split train/val on shards (default: the run's config)")
     p.add_argument("--max-samples", type=int, default=None)
@@ -86,18 +97,43 @@ def split_patterns(text: str) -> list[str]:
     return [p for p in out if p]
 
 
-def label(pattern: str) -> str:
+_RANDOM_N = re.compile(r"^random\(\s*([0-9.]+\s*%?)\s*\)$")
+
+
+def label(pattern: str, labels: dict[str, str] | None = None) -> str:
+    """Table label of a pattern: the data's own labels first (a benchmark's "native"), then LABELS."""
+    if labels and pattern in labels:
+        return labels[pattern]
     key = pattern.split(":", 1)[1] if pattern.startswith("column:") else pattern
-    return LABELS.get(key, pattern)
+    if key in LABELS:
+        return LABELS[key]
+    m = _RANDOM_N.match(key)
+    return f"Sparse-Random ({m.group(1).replace(' ', '')})" if m else pattern
 
 
-def open_eval_data(path: str | Path, split: str, val_fraction: float, patterns: list[str] | None):
-    """(dataset, patterns): a ShardDataset or HypersimDataset, and the pattern list (defaults resolved)."""
+def open_eval_data(path: str | Path, split: str | None, val_fraction: float, patterns: list[str] | None):
+    """(dataset, patterns): a ShardDataset, HypersimDataset or dataset reader, and the pattern list
+    (defaults resolved). split None: the benchmark's evaluation set, or "all"."""
     from trainer.data.hypersim import HypersimDataset
+    from trainer.data.readers import READERS, open_reader, split_source
     from trainer.data.shards import ShardDataset
 
+    kind, path = split_source(str(path))
+    if kind in READERS:
+        ds = open_reader(kind, path, split, val_fraction)
+        if kind == "folder" and not ds.has_gt:
+            raise DataError(f"{path}: no gt/ folder, so there is nothing to score (trainer predict --input "
+                            f"folder:{path} completes the frames)")
+        pats = patterns or ds.default_patterns()
+        for col in (c for x in pats for c in RawInput(x).required_columns()):
+            if col not in ds.available_raw:
+                have = ", ".join(sorted(ds.available_raw)) or "none"
+                raise DataError(f"{path}: {kind} data has no raw column {col!r} (has: {have})")
+        return ds, pats
+    split = split or "all"
     p = Path(path)
-    is_hypersim = p.is_dir() and any(c.is_dir() and c.name.startswith("ai_") for c in p.iterdir())
+    is_hypersim = kind == "hypersim" or (kind is None and p.is_dir()
+                                         and any(c.is_dir() and c.name.startswith("ai_") for c in p.iterdir()))
     if is_hypersim:
         ds = HypersimDataset(p, split=split, val_fraction=val_fraction)
         pats = patterns or list(IMAGE_SPACE_PATTERNS)
@@ -117,7 +153,7 @@ def open_eval_data(path: str | Path, split: str, val_fraction: float, patterns: 
 @torch.no_grad()
 def evaluate(model, datasets: list, patterns: list[str], device: torch.device, seed: int = 0,
              max_samples: int | None = None, baseline: bool = True, use_amp: bool = False,
-             progress: bool = False) -> dict:
+             progress: bool = False, labels: dict[str, str] | None = None) -> dict:
     """Score `model` (and the MDE + LS baseline) on every sample x pattern. Samples whose raw input has
     fewer than 2 valid points are skipped (no least-squares fit exists) and counted."""
     from trainer.metrics import METRIC_KEYS, align_least_squares, depth_metrics
@@ -182,7 +218,7 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
     methods = ["model"] + (["baseline"] if baseline else [])
     results = {}
     for p in patterns:
-        r = {"label": label(p), "n": len(per[p]["model"]["absrel"]), "skipped": skipped[p],
+        r = {"label": label(p, labels), "n": len(per[p]["model"]["absrel"]), "skipped": skipped[p],
              "unavailable": unavailable[p]}
         for meth in methods:
             vals = per[p][meth]
@@ -242,7 +278,7 @@ def run(args) -> int:
             if not datas:
                 raise DataError("no --data given and the checkpoint has no training run (config.yaml) whose "
                                 "shard sources could be evaluated; pass --data DIR")
-            split = "val" if args.split == "all" else args.split
+            split = "val" if args.split in (None, "all") else args.split
             print(f"trainer eval: no --data given: the run's held-out split ({split}, fraction {val_fraction:g}) "
                   f"of {', '.join(datas)}", flush=True)
         pats = split_patterns(args.patterns) if args.patterns else None
@@ -250,14 +286,18 @@ def run(args) -> int:
         for d in datas:
             ds, pats = open_eval_data(d, split, val_fraction, pats)
             if len(ds) == 0:
-                raise DataError(f"{d}: no samples in split {split!r}")
+                raise DataError(f"{d}: no samples in split {getattr(ds, 'split', None) or split or 'all'!r}")
             sets.append(ds)
+        # a benchmark's own split and pattern labels (trainer.data.readers); shards / Hypersim: as asked
+        split = getattr(sets[0], "split", None) or split or "all"
+        builtin = {"ShardDataset": "shards", "HypersimDataset": "hypersim"}
+        kind = getattr(sets[0], "kind", "") or builtin.get(type(sets[0]).__name__, "")
         res = evaluate(model, sets, pats, device, seed=args.seed, max_samples=args.max_samples,
-                       baseline=not args.no_baseline, progress=True)
+                       baseline=not args.no_baseline, progress=True, labels=getattr(sets[0], "pattern_labels", None))
     except (ConfigError, DataError, ResumeError, CheckpointNotFound) as e:
         raise CLIError(str(e)) from None
     data_desc = ", ".join(str(d) for d in datas)
-    res.update({"checkpoint": desc, "data": data_desc, "split": split})
+    res.update({"checkpoint": desc, "data": data_desc, "split": split, "kind": kind})
     table = markdown_table(res)
     print(f"\n{desc} on {data_desc} ({split}, {res['n_samples']} samples)\n")
     print(table)

@@ -2,10 +2,14 @@
 
   trainer predict --rgb rgb.png --depth raw_depth.npy --checkpoint Any2Full_vitl.pth.tar --out out/
   trainer predict --rgb-dir rgb/ --depth-dir depth/ --checkpoint ours.safetensors --depth-scale 1000 --out out/
+  trainer predict --input folder:captures/ --checkpoint ours.safetensors --out out/
 
 Per input pair it writes `<name>.npy` (float32 (H, W) metric depth, metres), `<name>.png` (colourised depth
 with a metric scale bar, `datagen.viz`) and, with `--intrinsics fx,fy,cx,cy`, `<name>.ply` (camera-frame point
 cloud coloured by the RGB). Directory mode pairs files by stem (RGB .png/.jpg/.jpeg; depth .npy/.png/.exr).
+`--input KIND:PATH` completes every frame of a dataset reader that ships a sparse input (a capture folder,
+README "Bring your own data"; kitti_dc, void, eth3d): its raw depth, reprojected into the RGB camera where the
+folder says so, and its K (so a PLY is written for every frame); outputs are named by frame.
 Checkpoints: official Any2Full `.pth`/`.pth.tar` (plain or under "state_dict", optional `module.` prefix) or
 ours (`.safetensors`); the encoder is inferred from the weights unless `--encoder` is given. A `.onnx` file from
 `trainer export --format onnx` runs through onnxruntime on CPU (`trainer.onnx_graph.OnnxModel`): its depth
@@ -30,6 +34,8 @@ def add_parser(subparsers) -> None:
     src.add_argument("--depth", type=Path, help="raw depth (.npy metres, 16-bit .png with --depth-scale, .exr)")
     src.add_argument("--rgb-dir", type=Path, help="directory of RGB images, paired with --depth-dir by file stem")
     src.add_argument("--depth-dir", type=Path, help="directory of raw depth files")
+    src.add_argument("--input", default=None,
+                     help="KIND:PATH of a dataset with its own raw depth, e.g. folder:captures/ (a capture folder)")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="Any2Full .pth / .pth.tar, our .safetensors, a run or checkpoint folder, or a .onnx export "
                         "(run by onnxruntime) (default: the newest run under runs/)")
@@ -56,8 +62,12 @@ def _pairs(args) -> list[tuple[str, Path, Path]]:
 
     single = args.rgb is not None or args.depth is not None
     multi = args.rgb_dir is not None or args.depth_dir is not None
+    if args.input is not None:
+        if single or multi:
+            raise CLIError("--input replaces --rgb/--depth and --rgb-dir/--depth-dir; give one of them")
+        return []
     if single == multi:
-        raise CLIError("give either --rgb and --depth, or --rgb-dir and --depth-dir")
+        raise CLIError("give either --rgb and --depth, --rgb-dir and --depth-dir, or --input KIND:PATH")
     if single:
         if args.rgb is None or args.depth is None:
             raise CLIError("--rgb and --depth go together")
@@ -88,16 +98,58 @@ def _pairs(args) -> list[tuple[str, Path, Path]]:
     return pairs
 
 
+def _dataset_frames(spec: str):
+    """(frames, count) of `--input KIND:PATH`: frames yields (name, rgb float (H, W, 3), raw, K, where)."""
+    from trainer.data.errors import DataError
+    from trainer.data.readers import READERS, open_reader, split_source
+    from trainer.data.readers.base import NATIVE
+    from trainer.errors import CLIError
+
+    kind, path = split_source(spec)
+    if kind not in READERS:
+        raise CLIError(f"--input {spec!r}: expected KIND:PATH with KIND one of {', '.join(READERS)}")
+    try:
+        ds = open_reader(kind, path, "all")
+    except DataError as e:
+        raise CLIError(str(e)) from None
+    if NATIVE not in ds.available_raw:
+        raise CLIError(f"--input {spec}: {kind} data ships no raw depth input to complete")
+
+    def frames():
+        for i in range(len(ds)):
+            try:
+                s = ds[i]
+            except DataError as e:
+                raise CLIError(str(e)) from None
+            name = s.key.split("/")[-1] if kind == "folder" else s.key.replace("/", "_")
+            yield name, s.rgb.astype(np.float32) / 255.0, s.raw[NATIVE], s.K, ds.items[i].files.get("raw", path)
+
+    return frames(), len(ds)
+
+
+def _file_frames(pairs, args):
+    from trainer.depth_io import read_depth, read_rgb
+
+    for name, rgb_path, depth_path in pairs:
+        rgb = read_rgb(rgb_path)
+        raw = read_depth(depth_path, args.depth_scale, args.nonfinite_as_missing)
+        if raw.shape != rgb.shape[:2]:
+            raise ValueError(f"{depth_path}: depth is {raw.shape[0]}x{raw.shape[1]} but {rgb_path} is "
+                             f"{rgb.shape[0]}x{rgb.shape[1]}")
+        yield name, rgb, raw, None, depth_path
+
+
 def run(args) -> int:
     import torch
 
     from datagen import viz
-    from trainer.depth_io import backproject, parse_intrinsics, read_depth, read_rgb, write_npy, write_ply
+    from trainer.depth_io import backproject, parse_intrinsics, write_npy, write_ply
     from trainer.errors import CLIError
     from trainer.preprocess import normalize_rgb
     from trainer.resolve import CheckpointNotFound, load_model
 
     pairs = _pairs(args)
+    frames = _dataset_frames(args.input)[0] if args.input is not None else _file_frames(pairs, args)
     overrides = {k: v for k, v in (("min_depth", args.min_depth), ("max_depth", args.max_depth),
                                    ("input_size", args.input_size)) if v is not None}
     onnx_model = None
@@ -119,13 +171,12 @@ def run(args) -> int:
     if args.checkpoint is None:
         print(f"trainer predict: no --checkpoint given: the newest run, {desc}", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    for name, rgb_path, depth_path in pairs:
+    while True:
         try:
-            rgb = read_rgb(rgb_path)
-            raw = read_depth(depth_path, args.depth_scale, args.nonfinite_as_missing)
-            if raw.shape != rgb.shape[:2]:
-                raise ValueError(f"{depth_path}: depth is {raw.shape[0]}x{raw.shape[1]} but {rgb_path} is "
-                                 f"{rgb.shape[0]}x{rgb.shape[1]}")
+            item = next(frames, None)
+            if item is None:
+                break
+            name, rgb, raw, K, depth_path = item
             if not (raw > 0).any():
                 raise ValueError(f"{depth_path}: no valid depth point (all zero)")
             t0 = time.perf_counter()
@@ -145,8 +196,9 @@ def run(args) -> int:
         viz.write_png(args.out / f"{name}.png", viz.with_scale_bar(viz.colorize_depth(pred, lo, hi), lo, hi))
         msg = f"{name}: {pred.shape[0]}x{pred.shape[1]}, {int((raw > 0).sum())} input points, " \
               f"depth {pred.min():.3f}-{pred.max():.3f} m, {dt:.2f} s"
-        if intr is not None:
-            pts, idx = backproject(pred, intr)
+        frame_intr = intr if K is None else (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        if frame_intr is not None:
+            pts, idx = backproject(pred, frame_intr)
             cols = (rgb.reshape(-1, 3)[idx] * 255 + 0.5).astype(np.uint8)
             write_ply(args.out / f"{name}.ply", pts, cols)
             msg += f", {len(pts)} points"

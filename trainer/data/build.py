@@ -7,11 +7,19 @@ from trainer.data.batches import SourceStream, TrainStream
 from trainer.data.errors import DataError
 from trainer.data.hypersim import HypersimDataset
 from trainer.data.raw_input import RawInput, required_columns
+from trainer.data.readers import READERS, open_reader
 from trainer.data.shards import ShardDataset
 
 
 def open_source(sc: SourceConfig, split: str, val_fraction: float, raw_inputs: list[RawInput]):
-    """A ShardDataset or HypersimDataset for `sc`, loading the baked columns `raw_inputs` read."""
+    """A ShardDataset, HypersimDataset or dataset reader for `sc`, loading the baked columns `raw_inputs` read."""
+    if sc.kind in READERS:
+        ds = open_reader(sc.kind, sc.path, split, val_fraction, sc.name)
+        for col in (c for ri in raw_inputs for c in ri.required_columns()):
+            if col not in ds.available_raw:
+                have = ", ".join(sorted(ds.available_raw)) or "none"
+                raise DataError(f"{sc.path}: {sc.kind} data has no raw column {col!r} (has: {have})")
+        return ds
     if sc.kind == "shards":
         ds = ShardDataset(sc.path, split=split, val_fraction=val_fraction, name=sc.name)
         cols = [c for ri in raw_inputs for c in ri.columns(ds.available_raw)]

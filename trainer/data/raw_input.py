@@ -5,11 +5,13 @@ generator (so sample i gets the same draw in every run, worker and rank):
 
     spec      := component ('+' component)*
     component := [weight '*'] body                 weight > 0; the weights are normalised
-    body      := 'column(' raw_<name> ')' | 'column:' raw_<name> | raw_<name>
+    body      := 'column(' raw_<name> ')' | 'column:' raw_<name> | raw_<name> | 'native'
                | 'paper' | <sensor preset> | <sensors grammar chain>
 
 - `column(raw_tof_ds77c)`: the sensor column baked into the shard at render time (what the
   renderer-side ToF, LiDAR or Mixed model measured with the scene's full geometry).
+- `native`: the column raw_native, a real dataset's own sparse input (KITTI velodyne_raw, VOID
+  points, a capture folder's raw/; `trainer.data.readers`) or a `trainer import`ed shard's.
 - `paper`: the Any2Full training recipe (§3.3 "Training Data"): with probability 1/2 random
   sampling of valid pixels (100 to 2000 points, the OMNI-DC range), otherwise hole sampling
   (RDF-GAN highlight / black / spatter / semantic masks): `PAPER_RECIPE` in the sensors grammar.
@@ -170,6 +172,8 @@ class RawInput:
             col = body
         if col is not None:
             return _Component(text, weight, column=col if col.startswith(schema.RAW_PREFIX) else schema.raw_column(col))
+        if body == "native":
+            return _Component(text, weight, column=schema.raw_column("native"))
         if body == "paper":
             return _Component(text, weight, fn=sensors.parse_pattern(PAPER_RECIPE), paper=True)
         if body in sensors.names():
