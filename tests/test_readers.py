@@ -1,0 +1,259 @@
+"""Dataset readers on fixtures written in each dataset's exact published layout (tests/reader_fixtures.py):
+decoded metres equal what was written, K is right, the crop and range rules apply, and a partial tree gives
+one clear error naming the missing file pattern."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import reader_fixtures as fx
+
+from trainer.config import config_from_dict
+from trainer.data.errors import DataError
+from trainer.data.readers import KINDS, READERS, open_reader, split_source
+from trainer.data.readers.base import NATIVE
+
+
+def test_registry_and_kind_path_addressing():
+    assert split_source("kitti_dc:/data/kitti/val_selection_cropped") == ("kitti_dc", "/data/kitti/val_selection_cropped")
+    assert split_source("/plain/shards") == (None, "/plain/shards")
+    assert split_source("C:stuff") == (None, "C:stuff")  # an unknown prefix is part of the path
+    with pytest.raises(DataError, match="no path"):
+        split_source("nyu:")
+    from typing import get_args, get_type_hints
+
+    from trainer.config import SourceConfig
+
+    assert set(get_args(get_type_hints(SourceConfig)["kind"])) == set(KINDS)
+    cfg = config_from_dict({"data": {"sources": ["vkitti2:/v", {"path": "tartanair:/t", "weight": 0.5},
+                                                 {"path": "/h", "kind": "hypersim"}, "/s"]}})
+    assert [(s.kind, s.path, s.weight) for s in cfg.data.sources] == [
+        ("vkitti2", "/v", 1.0), ("tartanair", "/t", 0.5), ("hypersim", "/h", 1.0), ("shards", "/s", 1.0)]
+
+
+def test_kitti_dc(tmp_path):
+    t = fx.write_kitti_dc(tmp_path)
+    ds = open_reader("kitti_dc", tmp_path / "depth_selection")  # the folder holding val_selection_cropped/ works
+    assert len(ds) == 2 and ds.default_patterns() == ["holes", "range_20_80", "native", "raw_lidar_hdl64_16",
+                                                      "raw_lidar_hdl64_4"]
+    s = ds[0]
+    want = t["frames"][("2011_09_26_drive_0002", 5, 2)]
+    assert s.key == "kitti_dc/2011_09_26_drive_0002/0000000005/image_02"
+    assert s.depth.shape == (352, 1216) and s.depth.dtype == np.float32
+    inside = want["gt"] <= 100.0
+    np.testing.assert_array_equal(s.depth[inside], want["gt"][inside])  # value / 256 exactly
+    assert (s.depth[~inside] == 0).all() and (~inside).any()  # the 100 m cap
+    np.testing.assert_array_equal(s.raw[NATIVE], want["velodyne"])
+    np.testing.assert_array_equal(s.rgb, want["rgb"])
+    np.testing.assert_allclose(s.K, want["K"] + [[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+    # 16 / 4 lines: subsets of the 64-line input, fewer points each time
+    n64, n16, n4 = (np.count_nonzero(s.raw[c]) for c in (NATIVE, "raw_lidar_hdl64_16", "raw_lidar_hdl64_4"))
+    assert n64 > n16 > n4 > 0
+    sub = s.raw["raw_lidar_hdl64_16"] > 0
+    np.testing.assert_array_equal(s.raw["raw_lidar_hdl64_16"][sub], s.raw[NATIVE][sub])
+    # a partial tree: one velodyne_raw file gone
+    next((t["path"] / "velodyne_raw").iterdir()).unlink()
+    with pytest.raises(DataError, match=r"velodyne_raw.*missing \(1 frame"):
+        open_reader("kitti_dc", t["path"])
+
+
+def test_kitti_refuses_8bit_depth(tmp_path):
+    t = fx.write_kitti_dc(tmp_path)
+    f = next((t["path"] / "groundtruth_depth").iterdir())
+    cv2.imwrite(str(f), np.ones((352, 1216), np.uint8))
+    with pytest.raises(DataError, match="16-bit PNG"):
+        [open_reader("kitti_dc", t["path"])[i] for i in range(2)]
+
+
+def test_nyu_h5(tmp_path):
+    t = fx.write_nyu_h5(tmp_path)
+    ds = open_reader("nyu", t["path"])  # default: the official test split
+    assert ds.split == "test" and len(ds) == 2
+    assert len(open_reader("nyu", t["path"], "train")) == 1 and len(open_reader("nyu", t["path"], "all")) == 3
+    s = ds[0]
+    want = next(iter(t["frames"].values()))
+    assert s.rgb.shape == (228, 304, 3) and s.depth.shape == (228, 304)
+    full = cv2.resize(want["depth"], (320, 240), interpolation=cv2.INTER_LINEAR)[6:234, 8:312]
+    ok = full <= 10.0
+    np.testing.assert_allclose(s.depth[ok], full[ok], rtol=1e-6)
+    assert (s.depth[~ok] == 0).all() and (~ok).any()
+    np.testing.assert_allclose(s.K, [[518.8579 / 2, 0, (325.5824 + 0.5) / 2 - 8],
+                                     [0, 519.4696 / 2, (253.7362 + 0.5) / 2 - 6], [0, 0, 1]])
+    shutil.rmtree(t["path"] / "val")
+    with pytest.raises(DataError, match=r"val/official: no \*\.h5"):
+        open_reader("nyu", t["path"])
+
+
+def test_ibims(tmp_path):
+    t = fx.write_ibims(tmp_path)
+    ds = open_reader("ibims", t["path"])
+    assert len(ds) == 2 and ds.default_patterns() == ["holes", "range_20_80", "random(1000)"]
+    s = ds[0]
+    want = t["frames"]["corridor_01"]
+    usable = (want["mask_invalid"] > 0) & (want["mask_transp"] > 0) & (want["depth"] <= 50.0)
+    np.testing.assert_array_equal(s.depth[usable], want["depth"][usable])
+    assert (s.depth[~usable] == 0).all()
+    assert (s.depth[:20] == 0).all() and (s.depth[:, :30] == 0).all()  # masks are "1 = usable"
+    np.testing.assert_allclose(s.K, [[559.62, 0, 361.37], [0, 558.14, 241.45], [0, 0, 1]])
+    np.testing.assert_array_equal(s.rgb, want["rgb"])
+    (t["path"] / "ibims1_core_mat" / "kitchen_02.mat").unlink()
+    with pytest.raises(DataError, match=r"kitchen_02\.mat: missing \(1 of 2 images"):
+        open_reader("ibims", t["path"])
+
+
+def test_void(tmp_path):
+    t = fx.write_void(tmp_path)
+    ds = open_reader("void", t["path"])
+    assert ds.split == "test" and len(ds) == 2
+    assert ds.default_patterns() == ["holes", "range_20_80", "native"]
+    s = ds[0]
+    want = t["frames"][("classroom0", "1552098057.8059")]
+    ok = (want["gt"] >= 0.2) & (want["gt"] <= 5.0)
+    np.testing.assert_array_equal(s.depth[ok], want["gt"][ok])
+    assert (s.depth[~ok] == 0).all() and (~ok & (want["gt"] > 0)).any()
+    np.testing.assert_array_equal(s.raw[NATIVE], want["sparse"])
+    assert np.count_nonzero(s.raw[NATIVE]) == 150  # the 3 unmarked values are dropped
+    np.testing.assert_allclose(s.K, want["K"] + [[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+    assert len(open_reader("void", t["path"], "all")) == 2
+    (t["path"] / "data" / "office1" / "K.txt").unlink()
+    with pytest.raises(DataError, match=r"office1/K\.txt: missing"):
+        open_reader("void", t["path"])
+
+
+def test_diode(tmp_path):
+    from trainer.data.readers.diode import edge_filter
+
+    t = fx.write_diode(tmp_path)
+    ds = open_reader("diode", t["path"])
+    assert len(ds) == 2 and ds.default_patterns()[-1] == "random(0.1%)"
+    for s in (ds[0], ds[1]):
+        domain = s.key.split("/")[1]
+        want = next(v for (d, _), v in t["frames"].items() if d == domain)
+        d = np.where((want["mask"] > 0) & (want["depth"] >= 0.1), want["depth"], 0).astype(np.float32)
+        d = edge_filter(d, 0.05 if domain == "indoors" else 0.15)[9:759, 12:1012]
+        expect = cv2.resize(d, (640, 480), interpolation=cv2.INTER_NEAREST_EXACT)
+        expect = np.where((expect > 0.1) & (expect <= 350), expect, 0)
+        assert s.depth.shape == (480, 640) and s.rgb.shape == (480, 640, 3)
+        np.testing.assert_array_equal(s.depth, expect)
+        np.testing.assert_allclose(s.K, [[886.81 * 0.64, 0, (512 - 12) * 0.64], [0, 927.06 * 0.64, (384 - 9) * 0.64],
+                                         [0, 0, 1]])
+    # the step edge and the mask hole are gone; the near-zero corner is below the 0.1 m floor
+    assert ds[0].depth[0, 0] == 0
+    mask_file = next(t["path"].rglob("*_indoors_*_depth_mask.npy"))
+    mask_file.unlink()
+    with pytest.raises(DataError, match=r"_depth_mask\.npy: missing"):
+        open_reader("diode", t["path"])
+
+
+def test_eth3d(tmp_path):
+    t = fx.write_eth3d(tmp_path)
+    ds = open_reader("eth3d", t["path"])  # "test": office is one of OMNI-DC's validation scenes
+    assert [it.key for it in ds.items] == ["eth3d/pipes/DSC_0634"]
+    assert len(open_reader("eth3d", t["path"], "all")) == 2
+    s = ds[0]
+    assert s.depth.shape == (480, 640) and s.rgb.shape == (480, 640, 3)
+    assert np.isfinite(s.depth).all()
+    # every 8x8 block of the crop holds valid pixels of depth 2.0, except the all-inf block
+    # at full-res (1000, 1000) -> crop (904, 536) -> block (113, 67)
+    assert s.depth[113, 67] == 0
+    assert np.allclose(s.depth[s.depth > 0], 2.0) and np.count_nonzero(s.depth == 0) == 1
+    np.testing.assert_allclose(s.K, [[426.0, 0, 3117 / 8 - 58], [0, 3409 / 8, 2064 / 8 - 12], [0, 0, 1]])
+    np.testing.assert_array_equal(s.raw[NATIVE], t["frames"][("pipes", "DSC_0634")]["sparse"])
+    assert ds.default_patterns() == ["holes", "range_20_80", "native"]
+    gt = next((t["path"] / "depth").rglob("DSC_0634.JPG"))
+    gt.unlink()
+    with pytest.raises(DataError, match=r"ground_truth_depth/dslr_images/DSC_0634\.JPG: missing"):
+        open_reader("eth3d", t["path"], "all")
+
+
+def test_eth3d_without_sfm_or_calibration(tmp_path):
+    t = fx.write_eth3d(tmp_path, scenes=(("relief", "DSC_0427"),), sparse=False, calib=False)
+    ds = open_reader("eth3d", t["path"])
+    assert ds.default_patterns() == ["holes", "range_20_80", "sfm_orb"] and not ds.available_raw
+    np.testing.assert_allclose(ds[0].K, [[425, 0, 320], [0, 425, 240], [0, 0, 1]])
+    gt = next((t["path"] / "depth").rglob("DSC_0427.JPG"))
+    gt.write_bytes(gt.read_bytes()[:1000])
+    with pytest.raises(DataError, match="250 float32 values, expected 4032x6048"):
+        ds[0]
+
+
+def test_vkitti2(tmp_path):
+    t = fx.write_vkitti2(tmp_path)
+    ds = open_reader("vkitti2", tmp_path)
+    assert len(ds) == 8  # 2 variations x 2 cameras x 2 frames
+    it = next(i for i, x in enumerate(ds.items) if x.key == "vkitti2/Scene01/fog/Camera_1/00001")
+    s = ds[it]
+    want = t["frames"][("fog", 1, 1)]["depth"]
+    ok = want <= 80.0
+    np.testing.assert_array_equal(s.depth[ok], want[ok])
+    assert (s.depth[:40] == 0).all() and (s.depth[~ok] == 0).all()  # sky (65535) and > 80 m
+    np.testing.assert_allclose(s.K, [[725.0087, 0, 621.0], [0, 725.0087, 187.5], [0, 0, 1]])
+    assert s.rgb.shape == (375, 1242, 3)
+    (tmp_path / "vkitti_2.0.3_textgt" / "Scene01" / "clone" / "intrinsic.txt").unlink()
+    with pytest.raises(DataError, match=r"clone/intrinsic\.txt: missing \(4 frame"):
+        open_reader("vkitti2", tmp_path)
+
+
+def test_tartanair(tmp_path):
+    t = fx.write_tartanair(tmp_path, dtype=np.float16)  # the docs' "16-bit" .npy variant
+    ds = open_reader("tartanair", tmp_path, "train", val_fraction=0.0)
+    assert len(ds) == 4
+    s = ds[[x.key for x in ds.items].index("tartanair/office/Hard/P000/000001_left")]
+    want = t["frames"][("office", "Hard", 1)]["depth"]
+    ok = want <= 100
+    np.testing.assert_array_equal(s.depth[ok], want[ok])
+    assert (s.depth[:30] == 0).all()  # the 10000 m sky
+    np.testing.assert_array_equal(s.K, [[320, 0, 320], [0, 320, 240], [0, 0, 1]])
+    # hash split: train and val partition the frames
+    tr, va = (open_reader("tartanair", tmp_path, sp, val_fraction=0.5) for sp in ("train", "val"))
+    assert sorted(x.key for x in tr.items + va.items) == sorted(x.key for x in ds.items)
+    next(tmp_path.rglob("000000_left_depth.npy")).unlink()
+    with pytest.raises(DataError, match=r"depth_left/000000_left_depth\.npy: missing"):
+        open_reader("tartanair", tmp_path)
+
+
+def test_capture_folder_and_reprojection(tmp_path):
+    t = fx.write_capture(tmp_path / "cap", n=2)
+    ds = open_reader("folder", t["path"])
+    assert ds.has_gt and ds.default_patterns() == ["native", "holes", "range_20_80", "random_500"]
+    s = ds[1]
+    want = t["frames"]["frame_001"]
+    np.testing.assert_array_equal(s.raw[NATIVE], want["raw"])  # PNG mm / depth_scale
+    np.testing.assert_array_equal(s.depth, want["gt"])
+    np.testing.assert_allclose(s.K, t["K"] + [[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
+    # a raw sensor at half resolution, 5 cm to the right of the RGB camera: reprojected with a z-buffer
+    meta = json.loads((t["path"] / "intrinsics.json").read_text())
+    h, w = want["gt"].shape
+    Kr = [[0.4 * w, 0, w / 4 - 0.5], [0, 0.4 * w, h / 4 - 0.5], [0, 0, 1]]
+    T = np.eye(4)
+    T[0, 3] = 0.05  # raw frame -> rgb frame: raw camera sits at x = +5 cm in the RGB frame
+    meta["raw_camera"] = {"K": Kr, "T_rgb_raw": T.tolist()}
+    (t["path"] / "intrinsics.json").write_text(json.dumps(meta))
+    plane = np.full((h // 2, w // 2), 2.0, np.float32)
+    for stem in ("frame_000", "frame_001"):
+        (t["path"] / "raw" / f"{stem}.png").unlink()
+        np.save(t["path"] / "raw" / f"{stem}.npy", plane)
+    r = open_reader("folder", t["path"])[0].raw[NATIVE]
+    assert r.shape == (h, w) and np.allclose(r[r > 0], 2.0)
+    # a fronto-parallel plane at 2 m shifted by 5 cm: u = fx * (x + 0.05) / z -> a 1.28 px shift to the right,
+    # so the leftmost column(s) of the RGB image see no raw point
+    assert (r[:, 0] == 0).all() and (r[:, 2:] > 0).mean() > 0.2
+    # errors: missing intrinsics.json, a frame without raw/, a PNG without a scale
+    del meta["raw_camera"]
+    (t["path"] / "intrinsics.json").write_text(json.dumps(meta))
+    with pytest.raises(DataError, match="raw depth is 32x24 but frame_000.png is 64x48"):
+        open_reader("folder", t["path"])[0]
+    (t["path"] / "raw" / "frame_001.npy").unlink()
+    with pytest.raises(DataError, match=r"raw/frame_001\.\{npy,png,exr\}: missing"):
+        open_reader("folder", t["path"])
+    (t["path"] / "intrinsics.json").unlink()
+    with pytest.raises(DataError, match="intrinsics.json: missing"):
+        open_reader("folder", t["path"])
+
+
+def test_every_registered_reader_is_tested():
+    assert set(READERS) == {"kitti_dc", "nyu", "ibims", "void", "diode", "eth3d", "vkitti2", "tartanair", "folder"}
