@@ -19,7 +19,8 @@ from trainer.data.readers.base import NATIVE
 
 
 def test_registry_and_kind_path_addressing():
-    assert split_source("kitti_dc:/data/kitti/val_selection_cropped") == ("kitti_dc", "/data/kitti/val_selection_cropped")
+    assert split_source("kitti_dc:/data/kitti/val_selection_cropped") == ("kitti_dc",
+                                                                         "/data/kitti/val_selection_cropped")
     assert split_source("/plain/shards") == (None, "/plain/shards")
     assert split_source("C:stuff") == (None, "C:stuff")  # an unknown prefix is part of the path
     with pytest.raises(DataError, match="no path"):
@@ -257,3 +258,37 @@ def test_capture_folder_and_reprojection(tmp_path):
 
 def test_every_registered_reader_is_tested():
     assert set(READERS) == {"kitti_dc", "nyu", "ibims", "void", "diode", "eth3d", "vkitti2", "tartanair", "folder"}
+
+
+def test_paper_original_config_mixes_the_papers_training_sets():
+    from pathlib import Path
+
+    from trainer.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "train" / "paper_vits_original.yaml")
+    got = {s.name: (s.kind, s.weight) for s in cfg.data.sources}
+    assert got == {"hypersim": ("hypersim", 60.0), "vkitti2": ("vkitti2", 10.0), "tartanair": ("tartanair", 15.0)}
+    assert all(Path(s.path).is_absolute() and ":" not in Path(s.path).name for s in cfg.data.sources)
+    assert (cfg.model.encoder, cfg.optim.lr, cfg.optim.steps, cfg.optim.batch_size) == ("vits", 5e-5, 224_000, 16)
+
+
+def test_mixed_training_stream_over_readers(tmp_path):
+    """vkitti2 + tartanair + a capture folder feed one training stream (the loop's own builder)."""
+    from trainer.data.build import build_train_stream
+
+    fx.write_vkitti2(tmp_path / "vk", h=60, w=200, frames=1)
+    fx.write_tartanair(tmp_path / "ta", frames=1)
+    cap = fx.write_capture(tmp_path / "cap", n=2)["path"]
+    cfg = config_from_dict({
+        "model": {"encoder": "vitt", "input_size": 42},
+        "data": {"sources": [f"vkitti2:{tmp_path / 'vk'}", {"path": f"tartanair:{tmp_path / 'ta'}", "weight": 2},
+                             {"path": str(cap), "kind": "folder", "raw_input": "native"}],
+                 "crop": [42, 56], "raw_input": "random(50)", "val_fraction": 0.0, "num_workers": 0}})
+    stream = build_train_stream(cfg, micro_batch=6)
+    b = stream.batch(0)
+    assert b["rgb"].shape == (6, 42, 56, 3) and b["raw"].shape == (6, 1, 42, 56)
+    assert set(b["source"]) <= {"vk", "ta", "cap"} and len(set(b["source"])) >= 2
+    for src, raw, depth in zip(b["source"], b["raw"], b["depth"]):
+        assert (raw > 0).any() and (depth > 0).any()
+        if src != "cap":
+            assert int((raw > 0).sum()) <= 50
