@@ -147,3 +147,52 @@ def test_import_then_fit_on_the_imported_shards(tmp_path, capsys):
     assert main(["import", f"folder:{cap['path']}", "--out", str(tmp_path / "i2")]) == 2
     assert "--depth-from raw" in capsys.readouterr().err
     assert main(["import", f"folder:{cap['path']}", "--out", str(tmp_path / "i2"), "--depth-from", "raw"]) == 0
+
+
+def _readme_section(title: str) -> str:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    start = text.index(f"## {title}")
+    end = text.find("\n## ", start + 3)
+    return text[start:end if end > 0 else None]
+
+
+def test_readme_bring_your_own_data_runs_as_written(tmp_path, monkeypatch, capsys):
+    """The README's intrinsics.json example and its three commands, verbatim, on a capture folder."""
+    import re
+    import shlex
+
+    import cv2
+
+    from trainer.checkpoint import save_checkpoint
+
+    sec = _readme_section("Bring your own data")
+    meta = json.loads(re.search(r"```json\n(.*?)```", sec, re.S).group(1))
+    commands = [ln for ln in re.search(r"```bash\n(.*?)```", sec, re.S).group(1).splitlines() if ln.strip()]
+    assert [c.split()[1] for c in commands] == ["predict", "eval", "import"]
+    monkeypatch.chdir(tmp_path)
+    cap = tmp_path / "captures"
+    for d in ("rgb", "raw", "gt"):
+        (cap / d).mkdir(parents=True)
+    y = np.arange(480, dtype=np.float32)[:, None] + 0.5
+    gt = np.repeat(4.0 / (1.0 + 0.6 * y / 480), 640, axis=1).astype(np.float32)
+    rgb = (np.clip(2.0 / gt, 0.2, 1.0)[..., None] * np.array([200, 180, 150])).astype(np.uint8)
+    for name in ("NAME", "other"):  # "NAME" is the frame the README's per-frame K names
+        cv2.imwrite(str(cap / "rgb" / f"{name}.png"), rgb)
+        np.save(cap / "gt" / f"{name}.npy", gt)
+        raw = np.zeros((240, 320), np.float32)
+        raw[::4, ::4] = 3.0  # the raw camera's own 320x240 grid (raw_camera in the example)
+        np.save(cap / "raw" / f"{name}.npy", raw)
+    (cap / "intrinsics.json").write_text(json.dumps(meta))
+    torch.manual_seed(0)
+    save_checkpoint(Any2Full("vitt", input_size=int(SIZE)), tmp_path / "runs" / "tiny_cpu" / "model.safetensors")
+    for cmd in commands:
+        argv = shlex.split(cmd.split("#")[0])[1:]
+        assert main(argv) == 0, (cmd, capsys.readouterr().err)
+    assert (tmp_path / "pred" / "NAME.npy").is_file() and (tmp_path / "pred" / "other.ply").is_file()
+    res = json.loads((tmp_path / "runs" / "eval_captures" / "eval.json").read_text())
+    assert res["n_samples"] == 2 and res["results"]["native"]["n"] == 2
+    from datagen.validate import validate_dataset
+
+    assert validate_dataset(tmp_path / "data" / "captures") == []
