@@ -292,3 +292,33 @@ def test_mixed_training_stream_over_readers(tmp_path):
         assert (raw > 0).any() and (depth > 0).any()
         if src != "cap":
             assert int((raw > 0).sum()) <= 50
+
+
+def test_capture_distance_to_planar(tmp_path):
+    """A sensor reporting distance to the camera centre: a fronto-parallel plane at z = 2 m reads
+    2 * |K^-1 [u, v, 1]| and decodes back to 2 m everywhere."""
+    from scenes.frame import pixel_rays
+
+    t = fx.write_capture(tmp_path / "cap", n=1, png=False)
+    meta = json.loads((t["path"] / "intrinsics.json").read_text())
+    meta.update(raw_distance=True, gt_distance=True)
+    (t["path"] / "intrinsics.json").write_text(json.dumps(meta))
+    K = t["K"] + [[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]]
+    dist = (2.0 * np.linalg.norm(pixel_rays(K, 64, 48), axis=-1)).astype(np.float32)
+    np.save(t["path"] / "raw" / "frame_000.npy", dist)
+    np.save(t["path"] / "gt" / "frame_000.npy", dist)
+    s = open_reader("folder", t["path"])[0]
+    np.testing.assert_allclose(s.depth, 2.0, rtol=1e-6)
+    np.testing.assert_allclose(s.raw[NATIVE], 2.0, rtol=1e-6)
+    assert dist[0, 0] > 2.2  # the corner's distance is well above its planar depth
+
+
+def test_diode_edge_filter_drops_both_sides_of_a_step():
+    from trainer.data.readers.diode import edge_filter
+
+    d = np.full((6, 8), 2.0, np.float32)
+    d[:, 4:] = 2.2  # a 10 % step: beyond the indoor 5 %, within the outdoor 15 %
+    d[0, 0] = 0.0  # a hole is not an edge
+    indoor = edge_filter(d, 0.05)
+    assert (indoor[:, 3:5] == 0).all() and (indoor[:, :3][d[:, :3] > 0] == 2.0).all() and (indoor[:, 5:] == 2.2).all()
+    np.testing.assert_array_equal(edge_filter(d, 0.15), d)
