@@ -322,3 +322,29 @@ def test_diode_edge_filter_drops_both_sides_of_a_step():
     indoor = edge_filter(d, 0.05)
     assert (indoor[:, 3:5] == 0).all() and (indoor[:, :3][d[:, :3] > 0] == 2.0).all() and (indoor[:, 5:] == 2.2).all()
     np.testing.assert_array_equal(edge_filter(d, 0.15), d)
+
+
+def test_lidar_lines_keep_whole_rings():
+    """A synthetic 64-ring scan seen by KITTI's camera: the 16 / 4-line subsets keep whole rings
+    (OMNI-DC's rule bins the pitch range the image sees, so 'L lines' counts bins, not sensor rings)."""
+    from sensors.geometry import zbuffer_splat
+    from trainer.data.readers.kitti_dc import lidar_lines
+
+    K = np.array([[721.5377, 0, 597.06], [0, 721.5377, 150.35], [0, 0, 1]])
+    P, A = np.meshgrid(np.deg2rad(np.linspace(2.0, -24.9, 64)), np.deg2rad(np.linspace(-45, 45, 4000)), indexing="ij")
+    pts = 15.0 * np.stack([np.cos(P) * np.sin(A), -np.sin(P), np.cos(P) * np.cos(A)], -1).reshape(-1, 3)
+    d, win, pix = zbuffer_splat(pts, K, 1216, 352)
+    ring = np.full(352 * 1216, -1)
+    ring[pix] = np.repeat(np.arange(64), 4000)[win]
+    visible = np.unique(ring[ring >= 0])
+    prev = np.count_nonzero(d)
+    for lines in (16, 4):
+        k = lidar_lines(d, K, lines)
+        kept = ring[k.ravel() > 0]
+        rings, counts = np.unique(kept, return_counts=True)
+        total = np.array([np.count_nonzero(ring == r) for r in rings])
+        assert 0.75 * lines <= len(rings) <= lines < len(visible)  # about one ring per kept bin
+        assert (counts / total > 0.9).mean() >= 0.5  # most kept rings whole (pixel rounding splits a few)
+        np.testing.assert_array_equal(k[k > 0], d[k > 0])
+        assert np.count_nonzero(k) < prev
+        prev = np.count_nonzero(k)
