@@ -9,7 +9,8 @@ checks the result with `datagen validate`'s checker, so `trainer fit` reads it l
   depth       the ground truth (gt/), or with --depth-from raw the raw depth itself;
   raw_native  the frame's raw depth in the RGB camera (reprojected as the reader does), plus every other
               raw column the reader ships (e.g. KITTI's raw_lidar_hdl64_16 / _4);
-  K, T_world_cam = identity, instance / semantic / nir = 0 (not measured);
+  K; T_world_cam = identity; instance / semantic / nir / normal = 0 (not measured, so geometry-aware
+              on-the-fly sensors such as the ToF do not apply: train on `native` or image-space patterns);
   scene_json  {"source": KIND, "path": PATH, "key": the reader's frame key}.
 Rows are numbered in the reader's (sorted) frame order. A killed import resumes: shards whose file
 matches its manifest entry (size and SHA-256) are kept, the rest are rewritten; a DIR holding a different
