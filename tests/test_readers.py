@@ -348,3 +348,15 @@ def test_lidar_lines_keep_whole_rings():
         np.testing.assert_array_equal(k[k > 0], d[k > 0])
         assert np.count_nonzero(k) < prev
         prev = np.count_nonzero(k)
+
+
+@pytest.mark.parametrize("kind", sorted(READERS))
+def test_wrong_tree_gives_one_error_naming_the_layout(kind, tmp_path):
+    (tmp_path / "something_else").mkdir()
+    (tmp_path / "something_else" / "x.txt").write_text("not a dataset")
+    with pytest.raises(DataError) as e:
+        open_reader(kind, tmp_path, "all")
+    msg = str(e.value)
+    assert str(tmp_path) in msg and ("missing" in msg or "no " in msg) and len(msg.splitlines()) == 1
+    with pytest.raises(DataError, match="not found"):
+        open_reader(kind, tmp_path / "nope")
