@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from reader_fixtures import write_tartanair, write_vkitti2
 from shard_fixtures import write_hypersim, write_shards
 
 from trainer.cli import main as trainer_main
@@ -170,6 +171,9 @@ def test_shipped_configs_read_datagen_default_paths(tmp_path, monkeypatch):
     for name in scenes.names():
         write_shards(tmp_path / "data" / name, n=2, h=24, w=32, scene=name)
     write_hypersim(tmp_path / "data" / "hypersim", frames=1, h=24, w=32)
+    # the paper's own mix (paper_vits_original.yaml) also reads VKITTI2 and TartanAir at data/<kind>
+    write_vkitti2(tmp_path / "data" / "vkitti2", h=24, w=32, frames=1)
+    write_tartanair(tmp_path / "data" / "tartanair", frames=1)
     monkeypatch.chdir(tmp_path)
     configs = sorted(p for p in root.glob("*.yaml") if not p.name.endswith("_render.yaml"))
     assert {"tiny_cpu.yaml", "paper_vits.yaml", "paper_vitl.yaml", "warehouse_tof.yaml"} <= {p.name for p in configs}
@@ -178,7 +182,7 @@ def test_shipped_configs_read_datagen_default_paths(tmp_path, monkeypatch):
         assert cfg.data.sources, path
         for s in cfg.data.sources:
             assert Path(s.path).exists(), (path.name, s.path)
-            assert s.name in set(scenes.names()) | {"hypersim"}, (path.name, s.name)
+            assert s.name in set(scenes.names()) | {"hypersim", "vkitti2", "tartanair"}, (path.name, s.name)
             assert Path(s.path).resolve().is_relative_to((tmp_path / "data").resolve()), (path.name, s.path)
     p = load_config(root / "paper_vits.yaml")
     assert (p.optim.lr, p.optim.steps, p.optim.warmup_steps, p.optim.batch_size) == (5e-5, 224_000, 10_000, 16)
