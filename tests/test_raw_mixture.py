@@ -118,6 +118,9 @@ def test_geometry_aware_model_without_normals_is_one_error(tmp_path):
     s.normal, s.raw = None, {}  # no baked column to fall back on
     with pytest.raises(DataError, match="has no column normal"):
         RawInput("tof_ds77c")(s, np.random.default_rng(0))
+    s.normal = np.zeros((s.height, s.width, 3), np.float32)  # what `trainer import` stores for captures
+    with pytest.raises(DataError, match="all-zero normals"):
+        RawInput("tof_ds77c")(s, np.random.default_rng(0))
 
 
 def test_shards_store_normals_and_aux_columns(tmp_path):

@@ -76,6 +76,9 @@ def sample_frame(s: Sample, fields: tuple[str, ...] | set[str] = ()) -> Frame:
         raise DataError(f"{s.source}: sample {s.key} has no column {', '.join(missing)}, which the sensor model "
                         "needs (render shards with this version of datagen: schema 2 stores them; "
                         "Hypersim trees have none), or use the baked column")
+    if required_columns(fields) and not np.any(s.normal[s.depth > 0]):
+        raise DataError(f"{s.source}: sample {s.key} has all-zero normals (a capture imported with `trainer import` "
+                        "carries no geometry): the sensor model cannot run on it; use a baked or native column")
     zeros_i = np.zeros((h, w), np.int32)
     normal = s.normal if s.normal is not None else np.broadcast_to(np.zeros(3, np.float32), (h, w, 3))
     nir = s.nir if s.nir is not None else np.broadcast_to(np.float32(0.0), (h, w))
