@@ -3,19 +3,24 @@
     datagen render --scene NAME --n N --out DIR [--config FILE] [--sensors a,b] [--seed S] [--workers W]
                    [--threads T] [--shard-size K] [--row-group-size R] [--spp P] [--no-denoise]
                    [--resume | --overwrite] [--shard-index I --num-shards M] [--engine local|ray]
-                   [--ray-address ADDR]
+                   [--ray-address ADDR] [--sample-timeout SECONDS]
     datagen validate DIR
     datagen preview DIR --n 16 --out sheet.png          (a dataset)
     datagen preview --scene NAME --seed S --out F.png    (one scene, rendered now)
     datagen export DIR --format png16|exr --out FOLDER
 
-User errors print one line `datagen <command>: error: ...` and exit 2; a sample that fails twice
-exits 1 (finished shards stay valid, `--resume` continues); validate exits 1 when it finds problems.
+Exit codes and messages (one line on stderr, no traceback unless --debug):
+    2    a user error (`datagen <command>: error: ...`): bad argument, config or output folder;
+    1    a fault during the run (disk full, read-only or vanished folder, the dataset replaced by
+         another run, a sample that failed all its attempts): the line names the path, the cause and
+         the command that continues; finished shards stay valid; validate found problems;
+    130 / 143  stopped by Ctrl-C / SIGTERM: finished shards are kept, the line says how to resume.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -54,12 +59,45 @@ def _add_render(sub) -> None:
     p.add_argument("--ray-address", help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--progress", dest="progress", action="store_true", default=None, help="force the progress bar")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--sample-timeout", type=float, default=None, metavar="SECONDS",
+                   help="per-sample deadline: a sample running longer is killed and retried once "
+                        "(default: 20x the median sample time, at least 300 s; 900 s for the first samples)")
+
+
+class _Stop:
+    """SIGTERM/SIGINT handler: the first signal raises InterruptedRun in the main thread (so every
+    `finally` runs: workers stopped, temporaries removed, locks released); later ones are ignored
+    while that clean-up runs."""
+
+    def __init__(self):
+        self.fired = False
+        self.old = {}
+
+    def __call__(self, signum, frame):
+        from datagen.errors import InterruptedRun
+
+        if self.fired:
+            return
+        self.fired = True
+        name = signal.Signals(signum).name
+        raise InterruptedRun(f"stopped by {name}", signum)
+
+    def __enter__(self):
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            self.old[sig] = signal.signal(sig, self)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
 
 
 def _run_render(args) -> int:
+    from datagen.errors import InterruptedRun, resume_command
     from datagen.sample import SampleError
     from datagen.service import DatagenError, RenderRequest, load_scene_config, render
 
+    argv = ["datagen", *(args.raw_argv if args.raw_argv is not None else sys.argv[1:])]
     try:
         config = load_scene_config(args.config)
         out = args.out if args.out is not None else str(Path("data") / args.scene)
@@ -69,13 +107,22 @@ def _run_render(args) -> int:
                             denoise=args.denoise, resume=args.resume, overwrite=args.overwrite,
                             shard_index=args.shard_index, num_shards=args.num_shards, engine=args.engine,
                             ray_address=args.ray_address, progress=args.progress,
-                            argv=["datagen", *sys.argv[1:]])
-        summary = render(req)
+                            sample_timeout=args.sample_timeout, argv=argv)
+        with _Stop():
+            summary = render(req)
+    except InterruptedRun as e:
+        print(f"datagen render: {e}", file=sys.stderr)
+        return 128 + e.signum
     except DatagenError as e:
+        from datagen.errors import FaultError, StaleRunError
+
+        if isinstance(e, FaultError | StaleRunError):
+            print(f"datagen render: error: {e}", file=sys.stderr)
+            return 1
         raise CLIError(str(e)) from None
     except SampleError as e:
-        print(f"datagen render: {e}\n  finished shards are kept; fix the cause and rerun with --resume",
-              file=sys.stderr)
+        print(f"datagen render: error: {e}; finished shards are kept; fix the cause, then continue with: "
+              f"{resume_command(argv)}", file=sys.stderr)
         return 1
     return 0 if summary.complete or summary.shards_busy or args.num_shards > 1 else 1
 
@@ -92,7 +139,10 @@ def _run_validate(args) -> int:
     for p in problems:
         print(p)
     if problems:
-        print(f"datagen validate: {len(problems)} problem(s) in {args.dir}", file=sys.stderr)
+        bad = sorted({p.file for p in problems if p.file.startswith("part-")})
+        hint = (f"; datagen render ... --out {args.dir} --resume re-renders the {len(bad)} damaged or missing "
+                "shard(s) and keeps the rest") if bad else ""
+        print(f"datagen validate: {len(problems)} problem(s) in {args.dir}{hint}", file=sys.stderr)
         return 1
     from datagen import manifest
 
@@ -155,14 +205,19 @@ def _add_export(sub) -> None:
 
 
 def _run_export(args) -> int:
-    from datagen.export import export_dataset
+    from datagen.errors import describe_os_error
+    from datagen.export import ExportError, export_dataset
 
     if not (Path(args.dir) / "shards").is_dir():
         raise CLIError(f"{args.dir}: not a dataset directory (no shards/)")
+    if args.n is not None and args.n < 1:
+        raise CLIError(f"--n must be >= 1, got {args.n}")
     try:
         res = export_dataset(args.dir, args.format, args.out, limit=args.n)
-    except ValueError as e:
+    except (ExportError, ValueError) as e:
         raise CLIError(str(e)) from None
+    except OSError as e:
+        raise CLIError(f"{describe_os_error(e)}; files exported so far are complete") from None
     note = f", {res['clipped_pixels']} depth pixels beyond 65.535 m written as 0" if res["clipped_pixels"] else ""
     print(f"datagen export: {res['samples']} samples to {res['folder']}{note}")
     return 0
@@ -174,19 +229,35 @@ COMMANDS = {"render": (_add_render, _run_render), "validate": (_add_validate, _r
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="datagen", description="Synthetic RGB-D data service (Parquet shards)")
+    parser.add_argument("--debug", action="store_true", help="show the Python traceback of an unexpected error")
     sub = parser.add_subparsers(dest="command", required=True)
     for add, _ in COMMANDS.values():
         add(sub)
+    for p in sub.choices.values():
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show the Python traceback of an unexpected error")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.raw_argv = list(argv) if argv is not None else None
     try:
         return COMMANDS[args.command][1](args)
     except CLIError as e:
         print(f"datagen {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"datagen {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        if args.debug:
+            raise
+        from datagen.errors import describe_os_error
+
+        what = describe_os_error(e) if isinstance(e, OSError) else f"{type(e).__name__}: {e}"
+        print(f"datagen {args.command}: error: {what} (run again with --debug for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

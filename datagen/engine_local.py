@@ -5,11 +5,24 @@ are compiled once per worker, not per frame) with `threads` Dr.Jit threads; the 
 workers x threads <= cores. Workers are *spawned* (not forked) because Dr.Jit/LLVM thread pools do
 not survive fork.
 
-Memory stays flat: the parent keeps at most `prefetch` samples in flight per worker (so at most
-workers x prefetch rows wait in memory), and a worker retires itself after `max_samples` samples or
-when its RSS exceeds `max_rss_mb` (psutil); the parent then starts a fresh one. A sample that raises
-is retried once (on whichever worker is free); a worker that dies (segfault, OOM kill) costs its
-current sample one attempt and is replaced. A second failure of the same sample raises SampleError.
+Faults, and why none of them can stall the run:
+- Channels: every worker has its own task pipe and its own result pipe, read in the parent by one
+  reader thread per worker. A worker killed while it sends (the OOM killer) breaks only its own
+  pipe; nothing is shared, so no lock is left held for the others.
+- Deadline: a worker announces each sample when it starts it; a sample still unanswered after the
+  `Deadline` (engine.Deadline) gets its worker SIGKILLed and replaced, and the sample retried.
+- Retries: a sample that raises, whose worker dies, or that passes its deadline costs one attempt;
+  after `max_attempts` the run stops with `SampleError` naming the index and the seeds.
+- Memory: samples are handed out only inside a window of `workers x prefetch` positions after the
+  oldest unyielded one, so at most that many rows wait in memory, in flight or in the reorder
+  buffer, even while one sample hangs. A worker retires itself after `max_samples` samples or when
+  its RSS exceeds `max_rss_mb` (psutil); a retired worker that does not exit within a grace period
+  is killed.
+- Interrupts: workers ignore SIGINT (a Ctrl-C reaches the whole process group; the parent decides)
+  and die with the parent (PR_SET_PDEATHSIG), so a killed `datagen render` leaves no orphans.
+
+`run_shards` is this engine's side of the run contract (datagen.engine): it claims shards lazily as
+their first sample is handed out, so shard locks are held only for shards in flight.
 """
 
 from __future__ import annotations
@@ -17,14 +30,23 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
+import signal
+import threading
 import time
 import traceback
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
+from datagen import seeding
+from datagen.engine import Deadline, RunEvents, RunJob, claim_shard, publish_shard
+from datagen.errors import WriteFailed
 from datagen.sample import SampleError, SampleSpec
+from datagen.writer import ShardLock, ShardWriter, shard_name
 
 MAX_ATTEMPTS = 2  # first try + one retry
+RETIRE_GRACE_S = 30.0  # a retired worker has this long to exit before it is killed
+STOP_GRACE_S = 5.0
+POLL_S = 0.25  # how often the parent checks deadlines and worker liveness
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -32,7 +54,6 @@ def _die_with_parent(parent_pid: int) -> None:
     must not leave orphan renderers behind); elsewhere the task loop polls the parent pid."""
     try:
         import ctypes
-        import signal
 
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
@@ -44,18 +65,20 @@ def _die_with_parent(parent_pid: int) -> None:
 
 def _next_task(tasks, parent_pid: int):
     while True:
-        try:
-            return tasks.get(timeout=2.0)
-        except queue.Empty:
-            if os.getppid() != parent_pid:
-                os._exit(1)
+        if tasks.poll(2.0):
+            try:
+                return tasks.recv()
+            except (EOFError, OSError):
+                os._exit(1)  # the parent closed our channel: it is gone or has written us off
+        if os.getppid() != parent_pid:
+            os._exit(1)
 
 
 def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results, max_samples: int,
                  max_rss_mb: float, parent_pid: int) -> None:
-    import psutil
-
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
+    import psutil
 
     from datagen.sample import SampleMaker
 
@@ -63,7 +86,7 @@ def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results,
         # Renderer(threads=...) calls dr.set_thread_count: workers x threads <= cores
         maker = SampleMaker(SampleSpec.from_dict(spec_dict), threads=threads)
     except BaseException:
-        results.put(("init_error", wid, None, traceback.format_exc()))
+        results.send(("init_error", None, traceback.format_exc()))
         return
     proc = psutil.Process()
     done = 0
@@ -71,143 +94,350 @@ def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results,
         index = _next_task(tasks, parent_pid)
         if index is None:
             return
+        results.send(("start", index, None))
+        t0 = time.perf_counter()
         try:
             row = maker.make(index)
-            results.put(("ok", wid, index, row))
+            results.send(("ok", index, (row, time.perf_counter() - t0)))
         except Exception:
-            results.put(("error", wid, index, traceback.format_exc(limit=8)))
+            results.send(("error", index, traceback.format_exc(limit=8)))
         done += 1
         rss_mb = proc.memory_info().rss / 2**20
         if done >= max_samples or rss_mb > max_rss_mb:
-            results.put(("retire", wid, None, f"{done} samples, RSS {rss_mb:.0f} MiB"))
+            results.send(("retire", None, f"{done} samples, RSS {rss_mb:.0f} MiB"))
             return
 
 
-class _Worker:
-    """One spawned worker process, its private task queue and the samples assigned to it."""
+def _reader(wid: int, conn, inbox: queue.Queue) -> None:
+    """Parent-side thread: move one worker's messages into the shared in-process inbox. It owns the
+    result pipe and closes it itself, so the fd is never closed (and reused) under a blocked recv."""
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):  # the worker exited or died, possibly halfway through a message
+                inbox.put((wid, ("eof", None, None)))
+                return
+            except Exception as e:  # a message cut off mid-pickle by a dying worker  # noqa: BLE001
+                inbox.put((wid, ("eof", None, f"unreadable message ({type(e).__name__})")))
+                return
+            inbox.put((wid, msg))
+    finally:
+        conn.close()
 
-    def __init__(self, ctx, wid: int, config: dict, results):
+
+class _Worker:
+    """One spawned worker process, its private channels and the samples assigned to it."""
+
+    def __init__(self, ctx, wid: int, config: dict, inbox: queue.Queue):
         self.wid = wid
-        self.tasks = ctx.Queue()
+        task_r, self.tasks = ctx.Pipe(duplex=False)
+        self.results, result_w = ctx.Pipe(duplex=False)
         self.pending: deque[int] = deque()  # assigned, not yet answered, in assignment order
-        self.retiring = False
-        self.proc = ctx.Process(target=_worker_main, kwargs=dict(config, wid=wid, tasks=self.tasks, results=results),
+        self.current: tuple[int, float] | None = None  # (index, monotonic start) of the sample it works on
+        self.answered = 0
+        self.retiring_since: float | None = None
+        self.proc = ctx.Process(target=_worker_main, kwargs=dict(config, wid=wid, tasks=task_r, results=result_w),
                                 daemon=True, name=f"datagen-worker-{wid}")
         self.proc.start()
+        # The child holds its own copies now; closing ours makes a dying child show up as EOF.
+        task_r.close()
+        result_w.close()
+        self.reader = threading.Thread(target=_reader, args=(wid, self.results, inbox), daemon=True,
+                                       name=f"datagen-reader-{wid}")
+        self.reader.start()
 
-    def assign(self, index: int) -> None:
-        self.pending.append(index)
-        self.tasks.put(index)
-
-    def stop(self, timeout: float = 10.0) -> None:
+    def assign(self, index: int) -> bool:
         try:
-            self.tasks.put(None)
+            self.tasks.send(index)
+        except (BrokenPipeError, OSError):
+            return False  # died meanwhile; its EOF is on the way
+        self.pending.append(index)
+        return True
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(5.0)
+
+    def stop(self, grace: float) -> bool:
+        """Ask to exit; kill after `grace` seconds. Returns True when it had to be killed."""
+        try:
+            self.tasks.send(None)
         except (OSError, ValueError):
             pass
-        self.proc.join(timeout)
-        if self.proc.is_alive():
-            self.proc.terminate()
-            self.proc.join(2.0)
+        self.proc.join(grace)
+        killed = self.proc.is_alive()
+        if killed:
+            self.kill()
+        self.close()
+        return killed
+
+    def close(self) -> None:
+        try:
+            self.tasks.close()
+        except OSError:
+            pass
 
 
-def render_samples(spec: SampleSpec, indices: list[int], workers: int, threads: int | None = None,
-                   max_samples: int = 500, max_rss_mb: float = 4096.0, prefetch: int = 2,
-                   stats: dict | None = None) -> Iterator[dict]:
-    """Yield the rows of `indices` in that order, rendered by `workers` spawned processes.
+class WorkerPool:
+    """Render samples of one spec on spawned workers; `rows(indices)` yields them in that order."""
 
-    stats (optional dict) receives counters: retries, workers_started, workers_recycled, crashes, and
-    completed_at (time.perf_counter() of each sample's arrival, in arrival order)."""
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    st = stats if stats is not None else {}
-    for k in ("retries", "workers_started", "workers_recycled", "crashes"):
-        st.setdefault(k, 0)
-    ctx = mp.get_context("spawn")
-    results = ctx.Queue()
-    config = {"spec_dict": spec.to_dict(), "threads": threads, "max_samples": max_samples,
-              "max_rss_mb": max_rss_mb, "parent_pid": os.getpid()}
-    todo: deque[int] = deque(indices)
-    attempts: dict[int, int] = {}
-    done: dict[int, dict] = {}
-    pool: dict[int, _Worker] = {}
-    next_wid = 0
+    def __init__(self, spec: SampleSpec, workers: int, threads: int | None = None, max_samples: int = 500,
+                 max_rss_mb: float = 4096.0, prefetch: int = 2, deadline: Deadline | None = None,
+                 max_attempts: int = MAX_ATTEMPTS, stats: dict | None = None):
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        if prefetch < 1:
+            raise ValueError(f"prefetch must be >= 1, got {prefetch}")
+        self.spec = spec
+        self.n_workers = int(workers)
+        self.prefetch = int(prefetch)
+        self.window = self.n_workers * self.prefetch
+        self.deadline = deadline or Deadline()
+        self.max_attempts = int(max_attempts)
+        self.st = stats if stats is not None else {}
+        for k in ("retries", "workers_started", "workers_recycled", "crashes", "timeouts", "workers_killed"):
+            self.st.setdefault(k, 0)
+        self._ctx = mp.get_context("spawn")
+        self._inbox: queue.Queue = queue.Queue()
+        self._config = {"spec_dict": spec.to_dict(), "threads": threads, "max_samples": max_samples,
+                        "max_rss_mb": max_rss_mb, "parent_pid": os.getpid()}
+        self._pool: dict[int, _Worker] = {}
+        self._retired: list[_Worker] = []
+        self._next_wid = 0
+        self._durations: list[float] = []
+        self._init_failures = 0
 
-    def spawn() -> None:
-        nonlocal next_wid
-        pool[next_wid] = _Worker(ctx, next_wid, config, results)
-        next_wid += 1
-        st["workers_started"] += 1
+    # -- workers ------------------------------------------------------------------------------------
+    def _spawn(self) -> None:
+        self._pool[self._next_wid] = _Worker(self._ctx, self._next_wid, self._config, self._inbox)
+        self._next_wid += 1
+        self.st["workers_started"] += 1
 
-    def requeue(index: int, counts: bool, why: str) -> None:
-        if counts:
-            attempts[index] = attempts.get(index, 0) + 1
-            if attempts[index] >= MAX_ATTEMPTS:
-                raise SampleError(index, why)
-            st["retries"] += 1
-        todo.appendleft(index)
+    def _reap_retired(self, force: bool = False) -> None:
+        now = time.monotonic()
+        for w in list(self._retired):
+            if not w.proc.is_alive():
+                w.proc.join(0)
+                w.close()
+                self._retired.remove(w)
+            elif force or now - w.retiring_since > RETIRE_GRACE_S:
+                w.kill()  # retired but still there (stuck in a C++ destructor, say): it may hold GiBs
+                w.close()
+                self.st["workers_killed"] += 1
+                self._retired.remove(w)
 
-    def feed() -> None:
-        for w in pool.values():
-            while not w.retiring and todo and len(w.pending) < prefetch:
-                w.assign(todo.popleft())
-
-    def reap_crashed() -> None:
-        # exit code 0 = a worker that retired and whose "retire" message is still in the queue
-        for wid, w in list(pool.items()):
-            if w.retiring or w.proc.is_alive() or w.proc.exitcode == 0:
-                continue
-            st["crashes"] += 1
-            lost = list(w.pending)
-            del pool[wid]
-            for k, idx in enumerate(reversed(lost)):
-                # only the sample it was working on (the oldest assigned) is charged an attempt
-                requeue(idx, counts=(k == len(lost) - 1), why=f"worker process died (exit code {w.proc.exitcode})")
-            if todo:
-                spawn()
-
-    try:
-        for _ in range(min(workers, max(len(indices), 1))):
-            spawn()
-        want = 0
-        while want < len(indices):
-            while indices[want] in done:
-                yield done.pop(indices[want])
-                want += 1
-                if want == len(indices):
-                    return
-            feed()
+    def close(self, grace: float = STOP_GRACE_S) -> None:
+        """Stop every worker (killing the ones that do not exit within `grace` seconds)."""
+        for w in self._pool.values():
             try:
-                kind, wid, index, payload = results.get(timeout=1.0)
-            except queue.Empty:
-                reap_crashed()
-                continue
-            w = pool.get(wid)
-            if kind == "init_error":
-                raise RuntimeError(f"worker {wid} could not start: {payload}")
-            if kind in ("ok", "error"):
-                if w is None or index not in w.pending:
-                    continue  # late answer of a worker already written off; its sample was requeued
+                w.tasks.send(None)
+            except (OSError, ValueError):
+                pass
+        end = time.monotonic() + grace
+        for w in list(self._pool.values()):
+            w.proc.join(max(0.0, end - time.monotonic()))
+            if w.proc.is_alive():
+                w.kill()
+                self.st["workers_killed"] += 1
+            w.close()
+        self._pool.clear()
+        self._reap_retired(force=True)
+
+    # -- the run ------------------------------------------------------------------------------------
+    def _seed_text(self, index: int) -> str:
+        s = seeding.derive(self.spec.seed, index)
+        return f"global seed {self.spec.seed}, scene seed {s.scene}, render seed {s.render}"
+
+    def rows(self, indices: Iterable[int]) -> Iterator[dict]:
+        """Yield the rows of `indices` (any iterable, read lazily) in that order."""
+        source = iter(indices)
+        exhausted = False
+        order: deque[int] = deque()  # handed-out positions, oldest first (the window)
+        todo: deque[int] = deque()  # handed out but (re)waiting for a worker
+        attempts: dict[int, int] = {}
+        done: dict[int, dict] = {}
+
+        def requeue(index: int, counts: bool, why: str) -> None:
+            if counts:
+                attempts[index] = attempts.get(index, 0) + 1
+                if attempts[index] >= self.max_attempts:
+                    raise SampleError(index, f"{why} ({attempts[index]} attempts; {self._seed_text(index)})")
+                self.st["retries"] += 1
+            todo.appendleft(index)
+
+        def write_off(wid: int, why: str, charge_oldest: bool) -> None:
+            w = self._pool.pop(wid)
+            w.kill()
+            w.close()
+            cur = w.current[0] if w.current else (w.pending[0] if (w.pending and charge_oldest) else None)
+            for idx in reversed(list(w.pending)):
+                requeue(idx, counts=(idx == cur), why=why)
+            w.pending.clear()
+
+        def feed() -> None:
+            nonlocal exhausted
+            while not exhausted and len(order) < self.window:  # new positions, never past the window
+                try:
+                    idx = next(source)
+                except StopIteration:
+                    exhausted = True
+                    break
+                order.append(idx)
+                todo.append(idx)
+            while todo and len(self._pool) < self.n_workers:
+                self._spawn()
+            for w in list(self._pool.values()):
+                while todo and w.retiring_since is None and len(w.pending) < self.prefetch:
+                    idx = todo.popleft()
+                    if not w.assign(idx):
+                        todo.appendleft(idx)
+                        break
+
+        def check_deadlines() -> None:
+            limit = self.deadline.seconds(self._durations)
+            now = time.monotonic()
+            for wid, w in list(self._pool.items()):
+                if w.current is not None and now - w.current[1] > limit:
+                    self.st["timeouts"] += 1
+                    write_off(wid, f"no result within the {limit:g} s per-sample deadline (worker killed)", True)
+
+        def handle(wid: int, kind: str, index, payload) -> None:
+            w = self._pool.get(wid)
+            if w is None:
+                return  # a late message of a worker already written off; its samples were requeued
+            if kind == "start":
+                w.current = (index, time.monotonic())
+            elif kind in ("ok", "error"):
+                if index not in w.pending:
+                    return
                 w.pending.remove(index)
+                w.current = None
+                w.answered += 1
+                self._init_failures = 0
                 if kind == "ok":
+                    row, seconds = payload
                     attempts.pop(index, None)
-                    done[index] = payload
-                    st.setdefault("completed_at", []).append(time.perf_counter())
+                    done[index] = row
+                    self._durations.append(float(seconds))
+                    del self._durations[:-256]
+                    self.st.setdefault("completed_at", []).append(time.perf_counter())
                 else:
                     last = payload.strip().splitlines()[-1] if payload.strip() else "error"
-                    st.setdefault("tracebacks", {})[index] = payload
+                    self.st.setdefault("tracebacks", {})[index] = payload
                     requeue(index, counts=True, why=last)
-            elif kind == "retire" and w is not None:
-                w.retiring = True
+            elif kind == "retire":
+                w.retiring_since = time.monotonic()
                 for idx in reversed(list(w.pending)):
                     requeue(idx, counts=False, why="")
                 w.pending.clear()
-                w.proc.join(30.0)
-                del pool[wid]
-                st["workers_recycled"] += 1
-                if todo:
-                    spawn()
-            reap_crashed()
+                self._retired.append(self._pool.pop(wid))
+                self.st["workers_recycled"] += 1
+            elif kind == "init_error":
+                raise RuntimeError(f"worker {wid} could not start: {payload}")
+            elif kind == "eof":  # died (a worker that retired is no longer in the pool)
+                w.proc.join(1.0)
+                self.st["crashes"] += 1
+                if w.answered == 0 and w.current is None:
+                    self._init_failures += 1
+                    if self._init_failures > 3:
+                        raise RuntimeError(f"worker processes keep dying before their first sample "
+                                           f"(last exit code {w.proc.exitcode})")
+                write_off(wid, f"worker process died (exit code {w.proc.exitcode}"
+                          + (f", {payload}" if payload else "") + ")", w.answered > 0 or w.current is not None)
+
+        while True:
+            while order and order[0] in done:
+                idx = order.popleft()
+                yield done.pop(idx)
+            feed()
+            if exhausted and not order:
+                return
+            try:
+                wid, (kind, index, payload) = self._inbox.get(timeout=POLL_S)
+            except queue.Empty:
+                pass
+            else:
+                handle(wid, kind, index, payload)
+                while True:  # drain what arrived meanwhile before the (cheap) checks
+                    try:
+                        wid, (kind, index, payload) = self._inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                    handle(wid, kind, index, payload)
+            check_deadlines()
+            self._reap_retired()
+
+
+def render_samples(spec: SampleSpec, indices: Iterable[int], workers: int, threads: int | None = None,
+                   max_samples: int = 500, max_rss_mb: float = 4096.0, prefetch: int = 2,
+                   stats: dict | None = None, deadline: Deadline | None = None,
+                   max_attempts: int = MAX_ATTEMPTS) -> Iterator[dict]:
+    """Yield the rows of `indices` in that order, rendered by `workers` spawned processes.
+
+    stats (optional dict) receives counters: retries, workers_started, workers_recycled, crashes,
+    timeouts, workers_killed, and completed_at (time.perf_counter() of each sample's arrival)."""
+    pool = WorkerPool(spec, workers, threads, max_samples, max_rss_mb, prefetch, deadline, max_attempts, stats)
+    grace = STOP_GRACE_S
+    try:
+        yield from pool.rows(indices)
+    except BaseException:
+        grace = 0.5  # an error or an interrupt: the rows in flight are not wanted
+        raise
     finally:
-        for w in pool.values():
-            w.stop()
-        results.close()
+        pool.close(grace)
+
+
+def run_shards(job: RunJob, todo: list[int], events: RunEvents) -> None:
+    """The local engine's shard loop (run contract: datagen.engine)."""
+    locks: dict[int, ShardLock] = {}
+
+    def indices() -> Iterator[int]:
+        for j in todo:
+            status, lock = claim_shard(job, j)
+            if status == "busy":
+                events.shard_busy(shard_name(j))
+                continue
+            if status == "done":
+                events.shard_done_elsewhere(shard_name(j))
+                continue
+            locks[j] = lock
+            yield from range(*job.shard_range(j))
+
+    writer: ShardWriter | None = None
+    models = job.spec.sensor_models()
+    rows = render_samples(job.spec, indices(), workers=job.workers, threads=job.threads,
+                          max_samples=job.max_samples_per_worker, max_rss_mb=job.max_worker_rss_mb,
+                          stats=events.stats, deadline=job.deadline, max_attempts=job.max_attempts)
+    try:
+        for row in rows:
+            j = row["index"] // job.shard_size
+            if writer is None:
+                start, stop = job.shard_range(j)
+                path = job.shards_dir / shard_name(j)
+                try:
+                    writer = ShardWriter(path, models, start, stop, job.row_group_size)
+                except OSError as e:
+                    raise WriteFailed(path, e) from e
+            try:
+                writer.add(row)
+            except OSError as e:
+                raise WriteFailed(writer.tmp_path, e) from e
+            events.samples(1)
+            if writer.is_full:
+                try:
+                    info = publish_shard(job, writer)
+                except OSError as e:
+                    raise WriteFailed(writer.tmp_path, e) from e
+                writer = None
+                locks.pop(j).release()
+                events.shard_written(info)
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    finally:
+        rows.close()  # stops the worker processes now, not at garbage collection
+        for lock in locks.values():
+            lock.release()

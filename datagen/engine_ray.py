@@ -1,18 +1,26 @@
-"""Ray engine: one Ray task per shard, writing with the same `ShardWriter` as the local engine.
+"""Ray engine: one Ray task per shard, the same run contract (datagen.engine) as the local engine.
 
 `ray.init(address=ADDR)` joins an existing cluster (`--ray-address`, or "auto"); without an address
-a local Ray with `workers` CPUs starts (no dashboard). Each task takes the shard's lock, renders the
-shard's samples with a `SampleMaker` cached in the Ray worker process (Ray reuses worker processes,
-so Mitsuba's kernels are compiled once per process), streams them into the shard file and returns
-the `ShardInfo`; the driver records it in the manifest. Rows depend only on (seed, index), so the
-shards are identical to a local run's. On a cluster, DIR must be on a filesystem every node mounts.
-Ray retries a task whose worker died once (`max_retries=1`); a sample that raises is retried once
-inside the task, then the task (and the run) fails with the sample's index.
+a local Ray with `workers` CPUs starts (no dashboard). Each task claims its shard (`claim_shard`:
+the lock, held only while the task runs), renders the shard's samples with a `SampleMaker` cached
+in the Ray worker process (Ray reuses worker processes, so Mitsuba's kernels are compiled once per
+process), streams them into a `ShardWriter` and publishes it (`publish_shard`: identity check,
+rename, manifest record, under the manifest lock). Rows depend only on (seed, index), so the shards
+are identical to a local run's. On a cluster, DIR must be on a filesystem every node mounts.
+
+Deadline: the driver keeps at most as many tasks in flight as the cluster has slots, so a task
+starts about when it is submitted, and waits with `ray.wait(timeout=...)` for the nearest deadline:
+a task's deadline is the sample deadline (engine.Deadline, from the per-sample times the finished
+tasks report) times its rows, plus the first-sample allowance for the process's start-up. A task
+past it is cancelled with force (its worker process is killed, the kernel drops its shard lock) and
+resubmitted; after `max_attempts` the run stops with a SampleError naming the shard's samples and
+seed. A sample that raises is retried once inside the task; Ray retries a task whose worker died.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 _MAKERS: dict = {}
@@ -33,30 +41,32 @@ def _maker(spec_dict: dict, threads: int):
     return _MAKERS[key]
 
 
-def render_shard(spec_dict: dict, threads: int, shards_dir: str, name: str, start: int, stop: int,
-                 row_group_size: int) -> dict:
-    """Render samples [start, stop) into shards_dir/name; returns {"status": "ok", "info": {...}} or
-    {"status": "busy"} when another run holds the shard's lock."""
-    from datagen.writer import ShardLock, ShardWriter, remove_temporaries
+def render_shard(job, j: int) -> dict:
+    """Claim, render and publish shard j of `job` (a RunJob); returns {"status": "ok", "info": {...},
+    "seconds": [per-sample s]}, or {"status": "busy" | "done"} (another run holds or finished it)."""
+    from datagen.engine import claim_shard, publish_shard
+    from datagen.writer import ShardWriter, shard_name
 
-    maker = _maker(spec_dict, threads)
-    path = Path(shards_dir) / name
-    lock = ShardLock(path)
-    if not lock.acquire():
-        return {"status": "busy", "name": name}
+    status, lock = claim_shard(job, j)
+    if status != "claimed":
+        return {"status": status}
     try:
-        remove_temporaries(path)
-        writer = ShardWriter(path, maker.spec.sensor_models(), start, stop, row_group_size)
+        maker = _maker(job.spec.to_dict(), job.threads)
+        start, stop = job.shard_range(j)
+        writer = ShardWriter(job.shards_dir / shard_name(j), job.spec.sensor_models(), start, stop, job.row_group_size)
+        seconds = []
         try:
             for i in range(start, stop):
+                t0 = time.perf_counter()
                 writer.add(maker.make_with_retry(i))
-            info = writer.commit()
+                seconds.append(time.perf_counter() - t0)
+            info = publish_shard(job, writer)
         except BaseException:
             writer.abort()
             raise
     finally:
         lock.release()
-    return {"status": "ok", "info": info.to_dict()}
+    return {"status": "ok", "info": info.to_dict(), "seconds": seconds}
 
 
 def _init_ray(address: str | None, num_cpus: int):
@@ -77,40 +87,81 @@ def _init_ray(address: str | None, num_cpus: int):
     return ray
 
 
-def run_ray(p, todo: list[int], summary, bar, on_shard) -> None:
-    """Render the shards `todo` of plan `p` as Ray tasks; `on_shard(ShardInfo)` per finished shard."""
+def run_shards(job, todo: list[int], events) -> None:
+    """Render the shards `todo` of `job` as Ray tasks (run contract: datagen.engine)."""
+    from datagen import seeding
+    from datagen.errors import WriteFailed
     from datagen.sample import SampleError
     from datagen.writer import ShardInfo, shard_name
 
-    ray = _init_ray(p.req.ray_address, p.workers * p.threads)
-    started_here = not p.req.ray_address
+    ray = _init_ray(job.ray_address, job.workers * job.threads)
+    started_here = not job.ray_address
+    st = events.stats
+    for k in ("retries", "timeouts", "crashes"):
+        st.setdefault(k, 0)
+    running: dict = {}  # future -> (shard j, deadline (monotonic), its length in s)
     try:
-        task = ray.remote(render_shard).options(num_cpus=p.threads, max_retries=1)
-        spec = p.spec.to_dict()
-        futures = {}
-        for j in todo:
-            start, stop = p.shard_range(j)
-            f = task.remote(spec, p.threads, str(p.shards_dir), shard_name(j), start, stop, p.row_group_size)
-            futures[f] = (j, stop - start)
-        pending = list(futures)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            j, rows = futures[ready[0]]
-            try:
-                res = ray.get(ready[0])
-            except ray.exceptions.RayTaskError as e:
-                cause = e.cause if isinstance(getattr(e, "cause", None), SampleError) else None
-                for f in pending:
+        task = ray.remote(render_shard).options(num_cpus=job.threads, max_retries=1)
+        slots = max(1, int(ray.cluster_resources().get("CPU", job.workers * job.threads)) // job.threads)
+        queue = list(todo)
+        attempts: dict[int, int] = {}
+        durations: list[float] = []
+
+        def submit(j: int) -> None:
+            start, stop = job.shard_range(j)
+            limit = job.deadline.first + job.deadline.seconds(durations) * (stop - start)
+            if job.deadline.fixed is not None:
+                limit = job.deadline.fixed * (stop - start)
+            running[task.remote(job, j)] = (j, time.monotonic() + limit, limit)
+
+        while queue or running:
+            while queue and len(running) < slots:
+                submit(queue.pop(0))
+            nearest = min(d for _, d, _ in running.values())
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=max(0.0, nearest - time.monotonic()))
+            if not ready:
+                now = time.monotonic()
+                for f, (j, d, limit) in list(running.items()):
+                    if d > now:
+                        continue
                     ray.cancel(f, force=True)
-                if cause is not None:
+                    del running[f]
+                    st["timeouts"] += 1
+                    attempts[j] = attempts.get(j, 0) + 1
+                    start, stop = job.shard_range(j)
+                    if attempts[j] >= job.max_attempts:
+                        raise SampleError(start, f"{shard_name(j)} (samples {start}..{stop - 1}, global seed "
+                                                 f"{job.spec.seed}, scene seed of its first sample "
+                                                 f"{seeding.derive(job.spec.seed, start).scene}) did not finish "
+                                                 f"within its {limit:g} s deadline, {attempts[j]} attempts")
+                    st["retries"] += 1
+                    queue.insert(0, j)
+                continue
+            f = ready[0]
+            j, _, _ = running.pop(f)
+            try:
+                res = ray.get(f)
+            except ray.exceptions.RayTaskError as e:
+                cause = getattr(e, "cause", None)
+                if isinstance(cause, SampleError):
+                    raise cause from None
+                if isinstance(cause, OSError):
+                    raise WriteFailed(job.shards_dir / shard_name(j), cause) from None
+                if cause is not None and type(cause).__module__.startswith("datagen"):
                     raise cause from None
                 raise RuntimeError(f"Ray task for {shard_name(j)} failed: {e}") from None
             if res["status"] == "busy":
-                summary.shards_busy.append(res["name"])
+                events.shard_busy(shard_name(j))
                 continue
-            on_shard(ShardInfo(**res["info"]))
-            summary.samples_rendered += rows
-            bar.update(rows)
+            if res["status"] == "done":
+                events.shard_done_elsewhere(shard_name(j))
+                continue
+            durations.extend(res["seconds"])
+            info = ShardInfo(**res["info"])
+            events.samples(info.rows)
+            events.shard_written(info)
     finally:
+        for f in running:
+            ray.cancel(f, force=True)
         if started_here:
             ray.shutdown()

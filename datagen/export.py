@@ -13,12 +13,18 @@ Encodings:
            (invalid), their count is printed.
     exr:   float32 single-channel "Z" EXR, ZIP compression (lossless), metres; header carries K.
 Every file is written to a temporary name and renamed.
+
+Shards are untrusted input: a sub-folder name comes from a column name (`raw_<sensor>`), so only
+names of letters, digits, `_`, `.` and `-` (not starting with a dot) are accepted and every target
+is checked to resolve inside FOLDER; a row whose height x width disagrees with the byte length of
+its arrays or with its PNG header is rejected before anything is decoded (datagen.validate.check_row_sizes).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import cv2
@@ -28,12 +34,33 @@ from datagen import schema
 
 FORMATS = ("png16", "exr")
 MM_MAX = 65535
+_SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}")
+
+
+class ExportError(ValueError):
+    """Input that cannot be exported safely (a crafted shard, an output path that is not a folder)."""
+
+
+def safe_subfolder(folder: Path, name: str, where: str) -> Path:
+    """folder/name, refused unless `name` is a plain folder name that stays inside `folder`."""
+    if not _SAFE_NAME.fullmatch(name) or name in (".", ".."):
+        raise ExportError(f"{where}: column name {name!r} is not a safe folder name (letters, digits, _ . -); "
+                          "refusing to export this shard")
+    target = (folder / name).resolve()
+    root = folder.resolve()
+    if target.parent != root:
+        raise ExportError(f"{where}: column name {name!r} resolves outside --out ({target}); refusing to export")
+    return target
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
     tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk leaves no half file behind
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def depth_to_png16(depth: np.ndarray) -> tuple[bytes, int]:
@@ -54,32 +81,51 @@ def write_exr(path: Path, depth: np.ndarray, K: np.ndarray) -> None:
               "depthUnits": "metres", "depthConvention": "planar z, 0 = invalid",
               "K": np.asarray(K, np.float64).reshape(3, 3)}  # stored as an M33d attribute
     tmp = path.with_name(path.stem + f".tmp-{os.getpid()}.exr")  # OpenEXR 3.x writes file names only
-    OpenEXR.File(header, {"Z": np.ascontiguousarray(depth, np.float32)}).write(str(tmp))
-    os.replace(tmp, path)
+    try:
+        OpenEXR.File(header, {"Z": np.ascontiguousarray(depth, np.float32)}).write(str(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def export_dataset(out_dir: str | Path, fmt: str, folder: str | Path, limit: int | None = None) -> dict:
     """Export the dataset in `out_dir`; returns {"samples": n, "clipped_pixels": c, "folder": path}."""
+    from datagen.validate import check_row_sizes
+
     if fmt not in FORMATS:
         raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise ExportError(f"--out {folder}: is a file, not a folder")
     clipped = 0
     n = 0
     ext = ".png" if fmt == "png16" else ".exr"
     for row in schema.iter_dataset_rows(out_dir, limit=limit):
+        idx = row.get("index")
+        where = f"{out_dir}: sample {idx}"
+        if not isinstance(idx, int) or idx < 0:
+            raise ExportError(f"{where}: index must be a non-negative integer")
+        problem = check_row_sizes(row)
+        if problem:
+            raise ExportError(f"{where}: {problem}; refusing to export it (datagen validate names every defect)")
+        subs = {c: safe_subfolder(folder, c, where) for c in row if c == "depth" or c.startswith(schema.RAW_PREFIX)}
         s = schema.decode_row(row)
         stem = f"{s['index']:06d}"
         maps = {"depth": s["depth"]} | {schema.raw_column(k): v for k, v in s["raw"].items()}
-        for sub in ("rgb", "intrinsics", *maps):
-            (folder / sub).mkdir(parents=True, exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
+        for sub in ("rgb", "intrinsics"):
+            (folder / sub).mkdir(exist_ok=True)
+        for sub in subs.values():
+            sub.mkdir(exist_ok=True)
         _atomic_bytes(folder / "rgb" / f"{stem}.png", row["rgb"]["bytes"])
-        for sub, d in maps.items():
+        for col, d in maps.items():
             if fmt == "png16":
                 data, c = depth_to_png16(d)
                 clipped += c
-                _atomic_bytes(folder / sub / f"{stem}{ext}", data)
+                _atomic_bytes(subs[col] / f"{stem}{ext}", data)
             else:
-                write_exr(folder / sub / f"{stem}{ext}", d, s["K"])
+                write_exr(subs[col] / f"{stem}{ext}", d, s["K"])
         meta = {
             "sample_id": s["sample_id"], "index": s["index"], "seed": s["seed"], "scene": s["scene"],
             "width": s["width"], "height": s["height"], "K": s["K"].tolist(), "T_world_cam": s["T_world_cam"].tolist(),

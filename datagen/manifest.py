@@ -47,6 +47,10 @@ class ManifestError(ValueError):
     """The manifest is missing, unreadable or not a datagen manifest."""
 
 
+class ForeignShardError(ManifestError):
+    """A shard rendered for another dataset identity than the manifest's."""
+
+
 def manifest_path(out_dir: str | os.PathLike) -> Path:
     return Path(out_dir) / MANIFEST_NAME
 
@@ -91,26 +95,37 @@ def read(out_dir: str | os.PathLike) -> dict | None:
     if not path.exists():
         return None
     try:
-        m = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ManifestError(f"{path}: unreadable manifest ({e})") from None
+        m = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:  # ValueError: bad JSON or bytes that are not UTF-8
+        raise ManifestError(f"{path}: unreadable manifest ({str(e).splitlines()[0][:200]})") from None
     if not isinstance(m, dict) or m.get("format") != FORMAT:
-        raise ManifestError(f"{path}: not an any2full datagen manifest (format={m.get('format')!r})")
-    for key in ("dataset", "num_shards", "shards"):
-        if key not in m:
-            raise ManifestError(f"{path}: manifest lacks {key!r}")
+        got = m.get("format") if isinstance(m, dict) else type(m).__name__
+        raise ManifestError(f"{path}: not an any2full datagen manifest (format={got!r})")
+    for key, typ in (("dataset", dict), ("num_shards", int), ("shards", dict)):
+        if not isinstance(m.get(key), typ):
+            raise ManifestError(f"{path}: manifest lacks {key!r} (or it is not a {typ.__name__})")
+    for name, entry in m["shards"].items():
+        if not isinstance(entry, dict) or not all(k in entry for k in ("name", "rows", "sha256", "bytes")):
+            raise ManifestError(f"{path}: shard entry {name!r} is malformed")
     return m
 
 
 def _write(out_dir: Path, m: dict) -> None:
     path = manifest_path(out_dir)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(m, f, indent=1, sort_keys=True)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            json.dump(m, f, indent=1, sort_keys=True)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # e.g. ENOSPC: the previous manifest stays as it was, no temporary is left
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
     fsync_dir(out_dir)
 
 
@@ -153,13 +168,24 @@ def start_run(out_dir: str | os.PathLike, dataset: dict, num_shards: int, run: d
         return m
 
 
-def record_shard(out_dir: str | os.PathLike, info: ShardInfo) -> dict:
-    """Add (or replace) one shard's entry and refresh `complete`; returns the new manifest."""
+def record_shard(out_dir: str | os.PathLike, info: ShardInfo, dataset: dict | None = None, publish=None) -> dict:
+    """Add (or replace) one shard's entry and refresh `complete`; returns the new manifest.
+
+    Under the manifest lock: `dataset` (the identity the shard was rendered for) must equal the
+    manifest's, else ForeignShardError and nothing changes; then `publish()` (the rename of the shard
+    into place) runs,
+    so a shard appears under its final name only when the manifest describes its dataset."""
     out_dir = Path(out_dir)
     with locked(out_dir):
         m = read(out_dir)
         if m is None:
             raise ManifestError(f"{manifest_path(out_dir)}: manifest vanished while writing shards")
+        if dataset is not None and m["dataset"] != dataset:
+            diff = describe_dataset_difference(m["dataset"], dataset)
+            raise ForeignShardError(f"{manifest_path(out_dir)}: refusing to record {info.name}: it was rendered "
+                                    f"for another dataset (differs in {diff})")
+        if publish is not None:
+            publish()
         m["shards"][info.name] = info.to_dict()
         m["complete"] = is_complete(m)
         _write(out_dir, m)

@@ -9,11 +9,14 @@ leaves no trace.
 
 from __future__ import annotations
 
+import errno
 import fnmatch
 import json
 import math
 import os
+import resource
 import shutil
+import stat
 import sys
 import time
 from dataclasses import dataclass, field
@@ -21,18 +24,23 @@ from pathlib import Path
 
 import yaml
 
-from datagen import manifest, schema
+from datagen import engine, manifest, schema, seeding
+from datagen.engine import SHARDS_DIR, Deadline, RunEvents, RunJob, shard_is_valid
+from datagen.errors import (
+    DatagenError,
+    FaultError,
+    InterruptedRun,
+    WriteFailed,
+    describe_os_error,
+    fault_from_os_error,
+    resume_command,
+)
 from datagen.manifest import ManifestError
 from datagen.sample import SampleError, SampleSpec
-from datagen.writer import ShardInfo, ShardLock, ShardWriter, remove_temporaries, sha256_file, shard_name
+from datagen.writer import ShardInfo, ShardLock, shard_name
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULTS_PATH = REPO_ROOT / "configs" / "datagen.yaml"
-SHARDS_DIR = "shards"
-
-
-class DatagenError(Exception):
-    """A one-line user error (bad argument, bad config, occupied output directory)."""
 
 
 def available_cores() -> int:
@@ -99,6 +107,7 @@ class RenderRequest:
     engine: str = "local"
     ray_address: str | None = None
     progress: bool | None = None  # None: only on a terminal
+    sample_timeout: float | None = None  # per-sample deadline in seconds; None: from measured sample times
     argv: list[str] = field(default_factory=list)
 
 
@@ -118,6 +127,7 @@ class Plan:
     workers: int
     threads: int
     defaults: dict
+    existing: dict | None = None  # the manifest found in DIR at planning time
 
     def shard_range(self, j: int) -> tuple[int, int]:
         """Samples [start, stop) of shard j."""
@@ -127,21 +137,45 @@ class Plan:
     def shards_dir(self) -> Path:
         return self.out / SHARDS_DIR
 
+    def job(self) -> RunJob:
+        d = self.defaults
+        deadline = Deadline(fixed=self.req.sample_timeout) if self.req.sample_timeout else Deadline()
+        return RunJob(spec=self.spec, out=self.out, dataset=self.dataset, n=self.n, shard_size=self.shard_size,
+                      row_group_size=self.row_group_size, workers=self.workers, threads=self.threads,
+                      deadline=deadline, max_samples_per_worker=int(d.get("max_samples_per_worker", 500)),
+                      max_worker_rss_mb=float(d.get("max_worker_rss_mb", 4096)), ray_address=self.req.ray_address)
+
 
 def _canonical(x):
     return json.loads(json.dumps(x, sort_keys=True))
 
 
 def _check_writable(out: Path) -> None:
+    """--out, or its nearest existing ancestor, must be a writable folder (symlinks followed; a loop or
+    a dangling link is refused here, before anything is written)."""
     p = out
-    while not p.exists():
-        if p.parent == p:
-            break
-        p = p.parent
-    if p.exists() and not p.is_dir():
-        raise DatagenError(f"--out {out}: {p} is not a directory")
-    if not os.access(p, os.W_OK | os.X_OK):
-        raise DatagenError(f"--out {out}: directory {p} is not writable")
+    while True:
+        try:
+            st = os.stat(p)
+        except (FileNotFoundError, NotADirectoryError):  # walk up to the component that exists
+            if os.path.islink(p) and os.path.lexists(p) and p.parent.is_dir():
+                raise DatagenError(f"--out {out}: {p} is a symbolic link to nothing") from None
+            if p.parent == p:
+                return
+            p = p.parent
+            continue
+        except OSError as e:
+            raise DatagenError(f"--out {out}: {describe_os_error(e, p)}") from None
+        if not stat.S_ISDIR(st.st_mode):
+            raise DatagenError(f"--out {out}: {p} is not a directory")
+        if not os.access(p, os.W_OK | os.X_OK):
+            try:
+                ro = bool(os.statvfs(p).f_flag & os.ST_RDONLY)
+            except OSError:
+                ro = False
+            raise DatagenError(f"--out {out}: directory {p} is not writable"
+                               + (" (read-only filesystem)" if ro else ""))
+        return
 
 
 def _positive(name: str, v: int) -> int:
@@ -175,6 +209,12 @@ def plan(req: RenderRequest) -> Plan:
         raise DatagenError(f"--engine must be 'local' or 'ray', got {req.engine!r}")
     if req.resume and req.overwrite:
         raise DatagenError("--resume and --overwrite exclude each other")
+    if req.overwrite and m > 1:
+        raise DatagenError("--overwrite cannot be used with --num-shards > 1 (each slice would delete the others' "
+                           "shards); clear the folder once before starting the array, e.g. rm -r "
+                           f"{req.out}, and start every slice without --overwrite")
+    if req.sample_timeout is not None and not (req.sample_timeout > 0 and math.isfinite(req.sample_timeout)):
+        raise DatagenError(f"--sample-timeout must be a positive number of seconds, got {req.sample_timeout}")
 
     names = scenes.names()
     if req.scene not in names:
@@ -207,6 +247,7 @@ def plan(req: RenderRequest) -> Plan:
         "spp": spp,
         "denoise": denoise,
         "schema_version": schema.SCHEMA_VERSION,
+        "seeding_version": seeding.SEEDING_VERSION,
     })
     total = math.ceil(n / shard_size)
     mine = [j for j in range(total) if j % m == int(req.shard_index)]
@@ -217,7 +258,8 @@ def plan(req: RenderRequest) -> Plan:
         existing = manifest.read(out)
     except ManifestError as e:
         if not req.overwrite:
-            raise DatagenError(f"{e}; pass --overwrite to replace it") from None
+            raise DatagenError(f"{e}; pass --overwrite to replace the dataset (this deletes its shards), "
+                               "or choose another --out") from None
         existing = None
     # A directory holding only datagen artefacts but no manifest yet is a dataset being created by a
     # concurrent run (e.g. another Slurm array task); anything else is somebody's data: never touch it.
@@ -235,7 +277,7 @@ def plan(req: RenderRequest) -> Plan:
             if have:
                 raise DatagenError(f"--out {out}: already holds {len(have)} shard(s) of this dataset "
                                    f"(e.g. {have[0]}); pass --resume to keep them or --overwrite to start over")
-    return Plan(req, spec, out, dataset, n, total, shard_size, rgs, mine, workers, threads, defaults)
+    return Plan(req, spec, out, dataset, n, total, shard_size, rgs, mine, workers, threads, defaults, existing)
 
 
 def _foreign_content(out: Path) -> bool:
@@ -245,20 +287,6 @@ def _foreign_content(out: Path) -> bool:
         if p.name not in allowed and not p.name.startswith(manifest.MANIFEST_NAME + ".tmp-"):
             return True
     return False
-
-
-def shard_is_valid(shards_dir: Path, entry: dict | None) -> bool:
-    """A recorded shard is kept on --resume iff its file exists with the recorded size and SHA-256
-    (which pins the row count recorded next to it)."""
-    if not entry:
-        return False
-    p = shards_dir / entry["name"]
-    try:
-        if p.stat().st_size != entry["bytes"]:
-            return False
-    except FileNotFoundError:
-        return False
-    return sha256_file(p) == entry["sha256"]
 
 
 @dataclass
@@ -273,6 +301,7 @@ class Summary:
     seconds: float = 0.0
     retries: int = 0
     crashes: int = 0
+    timeouts: int = 0
     workers_recycled: int = 0
     complete: bool = False
     engine: str = "local"
@@ -293,17 +322,51 @@ class Summary:
             f"  time      {self.seconds:.1f} s, {fps:.2f} frames/s ({self.engine}, {self.workers} workers x "
             f"{self.threads} threads)",
             f"  failures  {self.retries} retried samples, {self.crashes} crashed workers, "
-            f"{self.workers_recycled} workers recycled",
+            f"{self.timeouts} samples past their deadline, {self.workers_recycled} workers recycled",
             f"  dataset   {'complete' if self.complete else 'incomplete'} "
             f"(manifest {self.out / manifest.MANIFEST_NAME})",
         ]
         return "\n".join(lines)
 
 
-def _prepare_dir(p: Plan) -> None:
-    p.shards_dir.mkdir(parents=True, exist_ok=True)
-    run = manifest.run_record(p.req.argv or manifest.argv_now(), p.req.engine, p.workers)
-    if p.req.overwrite:
+def _raise_nofile_limit(need: int) -> int:
+    """Raise the soft open-file limit towards the hard one when `need` descriptors are wanted."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = need + 64
+    if soft != resource.RLIM_INFINITY and soft < want:
+        new = want if hard == resource.RLIM_INFINITY else min(hard, want)
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (new, hard))
+            soft = new
+        except (ValueError, OSError):
+            pass
+    return soft
+
+
+def _overwrite(p: Plan, run: dict) -> None:
+    """--overwrite: hold the lock of every shard (present or planned, old dataset or new) at once, so
+    no other run is writing any of them, then replace the manifest in one rename and delete the old
+    shards. A run of the old dataset that takes a shard later cannot publish it: its identity no
+    longer matches the manifest (engine.publish_shard)."""
+    names = {shard_name(j) for j in range(p.total_shards)}
+    if p.existing is not None:
+        names |= {shard_name(j) for j in range(int(p.existing["num_shards"]))}
+    for f in p.shards_dir.iterdir():
+        if f.name.startswith("part-") and ".parquet" in f.name:
+            names.add(f.name[:f.name.index(".parquet") + len(".parquet")])
+    limit = _raise_nofile_limit(len(names))
+    if limit != resource.RLIM_INFINITY and len(names) + 32 > limit:
+        raise DatagenError(f"--overwrite {p.out}: needs to lock {len(names)} shards at once but the open-file "
+                           f"limit is {limit}; raise it (ulimit -n {len(names) + 64}) or delete the folder "
+                           f"(rm -r {p.out}) and render again")
+    held: list[ShardLock] = []
+    try:
+        for name in sorted(names):
+            lock = ShardLock(p.shards_dir / name)
+            if not lock.acquire():
+                raise DatagenError(f"--overwrite {p.out}: {name} is being written by another run ({lock.holder()}); "
+                                   "nothing was deleted; stop that run or wait for it to finish, then retry")
+            held.append(lock)
         # The new manifest (no shards) replaces the old one in one rename, so from this instant the
         # directory claims nothing about the old shards; they are deleted afterwards.
         manifest.start_run(p.out, p.dataset, p.total_shards, run, replace=True)
@@ -312,40 +375,59 @@ def _prepare_dir(p: Plan) -> None:
                 f.unlink()
             elif f.is_dir():
                 shutil.rmtree(f)
-    else:
-        try:
-            manifest.start_run(p.out, p.dataset, p.total_shards, run)
-        except ManifestError as e:  # another run created a different dataset since plan()
-            raise DatagenError(str(e)) from None
+    finally:
+        for lock in held:
+            lock.release()
 
 
-def _claim(p: Plan, summary: Summary, hold: bool) -> tuple[list[int], dict[int, ShardLock]]:
-    """Decide which of my shards to (re)do; with hold=True keep their locks (local engine)."""
+def _warn_versions(p: Plan, run: dict, err) -> None:
+    """--resume: say when earlier runs of this dataset recorded other package versions."""
+    if p.existing is None:
+        return
+    now = run["versions"]
+    seen: dict[str, set[str]] = {}
+    for r in p.existing.get("runs", []):
+        for k, v in (r.get("versions") or {}).items():
+            if k in now and v != now[k]:
+                seen.setdefault(k, set()).add(str(v))
+    if seen:
+        diff = ", ".join(f"{k} {'/'.join(sorted(v))} (now {now[k]})" for k, v in sorted(seen.items()))
+        print(f"datagen render: warning: {p.out} holds shards of earlier runs with other package versions: {diff}; "
+              "kept shards may differ in bytes from ones rendered now (use --overwrite for a uniform dataset)",
+              file=err)
+
+
+def _prepare_dir(p: Plan, err) -> None:
+    p.shards_dir.mkdir(parents=True, exist_ok=True)
+    run = manifest.run_record(p.req.argv or manifest.argv_now(), p.req.engine, p.workers)
+    if p.req.overwrite:
+        _overwrite(p, run)
+        return
+    if p.req.resume:
+        _warn_versions(p, run, err)
+    try:
+        manifest.start_run(p.out, p.dataset, p.total_shards, run)
+    except ManifestError as e:  # another run created a different dataset since plan()
+        raise DatagenError(f"{e}; use another --out") from None
+
+
+def _select(p: Plan, summary: Summary) -> list[int]:
+    """My shards that need (re)doing; a valid recorded shard is kept on --resume. Takes no locks: the
+    engine claims each shard when it starts it (engine.claim_shard)."""
     m = manifest.read(p.out) or {"shards": {}}
-    todo, locks = [], {}
+    todo = []
     for j in p.mine:
         name = shard_name(j)
         entry = m["shards"].get(name)
-        lock = ShardLock(p.shards_dir / name)
         if p.req.resume and shard_is_valid(p.shards_dir, entry):
             summary.shards_kept += 1
             summary.samples_kept += entry["rows"]
+            lock = ShardLock(p.shards_dir / name)
             if lock.acquire():  # tidy the lock file a killed writer left after publishing the shard
                 lock.release()
             continue
-        if not lock.acquire():
-            summary.shards_busy.append(name)
-            continue
-        remove_temporaries(p.shards_dir / name)
-        if entry is not None or (p.shards_dir / name).exists():
-            manifest.forget_shard(p.out, name)
-            (p.shards_dir / name).unlink(missing_ok=True)
         todo.append(j)
-        if hold:
-            locks[j] = lock
-        else:
-            lock.release()
-    return todo, locks
+    return todo
 
 
 def _progress(p: Plan, total: int):
@@ -356,78 +438,76 @@ def _progress(p: Plan, total: int):
                 dynamic_ncols=True)
 
 
-def _run_local(p: Plan, todo: list[int], locks: dict[int, ShardLock], summary: Summary, bar) -> None:
-    from datagen.engine_local import render_samples
-
-    indices = [i for j in todo for i in range(*p.shard_range(j))]
-    stats: dict = {}
-    shard_iter = iter(todo)
-    writer: ShardWriter | None = None
-    j = -1
-    rows = render_samples(p.spec, indices, workers=p.workers, threads=p.threads,
-                          max_samples=int(p.defaults.get("max_samples_per_worker", 500)),
-                          max_rss_mb=float(p.defaults.get("max_worker_rss_mb", 4096)), stats=stats)
+def _finished_shards(out: Path) -> int:
     try:
-        for row in rows:
-            if writer is None:
-                j = next(shard_iter)
-                start, stop = p.shard_range(j)
-                writer = ShardWriter(p.shards_dir / shard_name(j), p.spec.sensor_models(), start, stop,
-                                     p.row_group_size)
-            writer.add(row)
-            summary.samples_rendered += 1
-            bar.update(1)
-            if writer.is_full:
-                info = writer.commit()
-                writer = None
-                _record(p, info, summary)
-                locks.pop(j).release()
-    except BaseException:
-        if writer is not None:
-            writer.abort()
-        raise
-    finally:
-        rows.close()  # stops the worker processes now, not at garbage collection
-        summary.retries += stats.get("retries", 0)
-        summary.crashes += stats.get("crashes", 0)
-        summary.workers_recycled += stats.get("workers_recycled", 0)
-        for lock in locks.values():
-            lock.release()
+        m = manifest.read(out)
+    except ManifestError:
+        return 0
+    return len(m["shards"]) if m else 0
 
 
-def _record(p: Plan, info: ShardInfo, summary: Summary) -> None:
-    m = manifest.record_shard(p.out, info)
-    summary.shards_written += 1
-    summary.bytes_written += info.bytes
-    summary.complete = bool(m.get("complete"))
+def render(req: RenderRequest, out_stream=None, err_stream=None) -> Summary:
+    """Plan, check and run a `datagen render`; prints a one-screen summary.
 
-
-def render(req: RenderRequest, out_stream=None) -> Summary:
-    """Plan, check and run a `datagen render`; prints a one-screen summary. Raises DatagenError or
-    SampleError (the run stops at the first sample that fails twice; finished shards are kept)."""
+    Raises DatagenError for every user error and fault, each one line with the path, the cause and
+    the command that continues: FaultError (disk full, read-only or vanished folder), StaleRunError
+    (the dataset was replaced meanwhile), InterruptedRun (SIGTERM/SIGINT, raised by the CLI's signal
+    handler); SampleError when a sample fails all its attempts. Finished shards are always kept."""
+    err = err_stream or sys.stderr
     p = plan(req)
+    argv = req.argv or manifest.argv_now()
     t0 = time.perf_counter()
     summary = Summary(out=p.out, engine=req.engine, workers=p.workers, threads=p.threads)
-    _prepare_dir(p)
-    todo, locks = _claim(p, summary, hold=(req.engine == "local"))
-    n_todo = sum(p.shard_range(j)[1] - p.shard_range(j)[0] for j in todo)
-    bar = _progress(p, n_todo)
-    try:
-        if todo and req.engine == "local":
-            _run_local(p, todo, locks, summary, bar)
-        elif todo:
-            from datagen.engine_ray import run_ray
+    bar = None
 
-            run_ray(p, todo, summary, bar, on_shard=lambda info: _record(p, info, summary))
+    def on_shard(info: ShardInfo) -> None:
+        summary.shards_written += 1
+        summary.bytes_written += info.bytes
+
+    def on_samples(k: int) -> None:
+        summary.samples_rendered += k
+        bar.update(k)
+
+    events = RunEvents(on_shard=on_shard, on_samples=on_samples)
+    try:
+        try:
+            _prepare_dir(p, err)
+            todo = _select(p, summary)
+        except OSError as e:
+            raise FaultError(f"{describe_os_error(e)}; nothing of this run was written; fix the cause and run "
+                             "the same command again") from None
+        n_todo = sum(p.shard_range(j)[1] - p.shard_range(j)[0] for j in todo)
+        bar = _progress(p, n_todo)
+        if todo:
+            engine.run(req.engine, p.job(), todo, events)
+    except WriteFailed as e:
+        raise fault_from_os_error(e.error, e.path, _finished_shards(p.out), argv) from None
+    except InterruptedRun as e:
+        raise InterruptedRun(f"{e}; {_finished_shards(p.out)} finished shard(s) in {p.out} are kept; "
+                             f"continue with: {resume_command(argv)}", e.signum) from None
+    except OSError as e:  # a manifest update or a claim hit the fault
+        if e.errno in (errno.EINTR,):
+            raise
+        raise fault_from_os_error(e, getattr(e, "filename", None) or p.out, _finished_shards(p.out), argv) from None
     finally:
-        bar.close()
-        for lock in locks.values():
-            lock.release()
+        if bar is not None:
+            bar.close()
         summary.seconds = time.perf_counter() - t0
-        m = manifest.read(p.out)
+        st = events.stats
+        summary.retries += st.get("retries", 0)
+        summary.crashes += st.get("crashes", 0)
+        summary.timeouts += st.get("timeouts", 0)
+        summary.workers_recycled += st.get("workers_recycled", 0)
+        summary.shards_busy = list(events.busy)
+        summary.shards_kept += len(events.done_elsewhere)
+        try:
+            m = manifest.read(p.out)
+        except (ManifestError, OSError):
+            m = None
         summary.complete = bool(m and m.get("complete"))
     print(summary.text(), file=out_stream or sys.stdout)
     return summary
 
 
-__all__ = ["DatagenError", "RenderRequest", "SampleError", "Summary", "plan", "render", "default_sensors"]
+__all__ = ["DatagenError", "RenderRequest", "SampleError", "Summary", "plan", "render", "default_sensors",
+           "shard_is_valid"]

@@ -17,6 +17,7 @@ a truncated file) is named too.
 from __future__ import annotations
 
 import json
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,61 @@ from datagen.manifest import ManifestError
 from datagen.writer import sha256_file
 
 SHARDS_DIR = "shards"
+MAX_PIXELS = 1 << 26  # 67 Mpx (8192 x 8192): far above any frame this service renders
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(buf: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk, without decoding it; None when it is not a PNG."""
+    if not isinstance(buf, bytes | bytearray | memoryview) or len(buf) < 24 or bytes(buf[:8]) != _PNG_MAGIC \
+            or bytes(buf[12:16]) != b"IHDR":
+        return None
+    return struct.unpack(">II", bytes(buf[16:24]))
+
+
+def _column_kind(c: str) -> tuple[str, str] | None:
+    """(kind, dtype) of a binary array column ("map", "points" or "pose"); None for other columns."""
+    if c in schema.ARRAY_COLUMNS or c.startswith(schema.RAW_PREFIX):
+        return ("map", schema.dtype_of(c))
+    for specs in schema.AUX_COLUMNS.values():
+        for prefix, spec in specs.items():
+            if c.startswith(prefix):
+                return spec
+    return None
+
+
+def check_row_sizes(row: dict) -> str | None:
+    """What is wrong with a row's sizes, before any of its arrays or its PNG is decoded (so a crafted
+    height x width cannot make a reader allocate gigabytes); None when they agree.
+
+    height and width must be positive ints with height x width <= MAX_PIXELS; every array column
+    must hold exactly height x width elements of its dtype; the RGB PNG header must say width x height."""
+    h, w = row.get("height"), row.get("width")
+    if not (isinstance(h, int) and isinstance(w, int) and not isinstance(h, bool) and h > 0 and w > 0):
+        return f"bad image size {h!r}x{w!r}"
+    if h * w > MAX_PIXELS:
+        return f"image size {h}x{w} exceeds the {MAX_PIXELS} pixel limit"
+    for c, v in row.items():
+        kind = _column_kind(c)
+        if kind is None or kind[0] == "pose":
+            continue
+        if not isinstance(v, bytes | bytearray):
+            return f"{c} is not bytes"
+        item = np.dtype(kind[1]).itemsize
+        if kind[0] == "points":
+            if len(v) % (len(schema.POINT_FIELDS) * item):
+                return f"{c} has {len(v)} bytes, not a whole number of {len(schema.POINT_FIELDS)}-float points"
+            continue
+        ch = schema.channels_of(c)
+        if len(v) != h * w * ch * item:
+            return f"{c} has {len(v)} bytes, expected {h}x{w}" + (f"x{ch}" if ch > 1 else "") + f"x{item}"
+    rgb = row.get("rgb")
+    size = png_size((rgb or {}).get("bytes") or b"") if isinstance(rgb, dict) else None
+    if size is None:
+        return "rgb is not a PNG"
+    if size != (w, h):
+        return f"rgb PNG header says {size[0]}x{size[1]}, expected {w}x{h}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -63,13 +119,22 @@ def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], da
         if not (isinstance(h, int) and isinstance(w, int) and h > 0 and w > 0):
             bad(f"bad image size {h}x{w}")
             continue
+        if h * w > MAX_PIXELS:
+            bad(f"image size {h}x{w} exceeds the {MAX_PIXELS} pixel limit")
+            continue
         rgb = cols["rgb"][r]
-        try:
-            img = schema.decode_png((rgb or {}).get("bytes") or b"")
-            if img.shape != (h, w, 3):
-                bad(f"rgb is {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
-        except ValueError as e:
-            bad(f"rgb: {e}")
+        size = png_size((rgb or {}).get("bytes") or b"")
+        if size is not None and size != (w, h):
+            bad(f"rgb is {size[0]}x{size[1]}, expected {w}x{h}")
+        elif size is None:
+            bad("rgb: rgb bytes are not an 8-bit 3-channel PNG")
+        else:
+            try:
+                img = schema.decode_png(rgb["bytes"])
+                if img.shape != (h, w, 3):
+                    bad(f"rgb is {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
+            except ValueError as e:
+                bad(f"rgb: {e}")
         aux = {c: spec for sname, model in sensors.items() for c, spec in schema.aux_columns(sname, model).items()}
         array_cols = list(schema.ARRAY_COLUMNS) + [schema.raw_column(s) for s in sensors] + list(aux)
         for c in array_cols:

@@ -106,6 +106,13 @@ class ShardLock:
         os.close(self._fd)
         self._fd = None
 
+    def holder(self) -> str:
+        """'host pid' of the run holding the lock, as it wrote it (for error messages)."""
+        try:
+            return self.path.read_text().strip() or "unknown"
+        except OSError:
+            return "unknown"
+
     def __enter__(self) -> ShardLock:
         if not self.acquire():
             raise BlockingIOError(f"{self.path}: shard is being written by another run")
@@ -146,13 +153,21 @@ class ShardWriter:
         self._columns = schema.column_names(self.sensors)
         self._buffer: list[dict] = []
         self._next = self.start
-        self._writer = pq.ParquetWriter(
-            self.tmp_path,
-            self.schema,
-            compression="zstd",
-            use_dictionary=["scene", "sensors_json"],  # repeated per row; the big arrays are not
-            write_statistics=_SCALAR_STATS,
-        )
+        self._sealed: ShardInfo | None = None
+        try:
+            self._writer = pq.ParquetWriter(
+                self.tmp_path,
+                self.schema,
+                compression="zstd",
+                use_dictionary=["scene", "sensors_json"],  # repeated per row; the big arrays are not
+                write_statistics=_SCALAR_STATS,
+            )
+        except BaseException:
+            try:
+                os.unlink(self.tmp_path)
+            except OSError:
+                pass
+            raise
 
     @property
     def is_full(self) -> bool:
@@ -180,7 +195,8 @@ class ShardWriter:
         self._writer.write_table(table, row_group_size=len(self._buffer))
         self._buffer.clear()
 
-    def commit(self) -> ShardInfo:
+    def seal(self) -> ShardInfo:
+        """Finish the temporary file (last row group, footer, fsync) and hash it; `publish` renames it."""
         if self._next != self.stop:
             raise ValueError(f"{self.final_path.name}: has rows [{self.start}, {self._next}), "
                              f"expected up to {self.stop}")
@@ -190,9 +206,21 @@ class ShardWriter:
             os.fsync(f.fileno())
         digest = sha256_file(self.tmp_path)
         size = self.tmp_path.stat().st_size
+        self._sealed = ShardInfo(self.final_path.name, self.stop - self.start, self.start, self.stop, digest, size)
+        return self._sealed
+
+    def publish(self) -> None:
+        """Move the sealed file to its final name (durably: the directory is fsynced)."""
+        if self._sealed is None:
+            raise ValueError(f"{self.final_path.name}: publish() before seal()")
         os.replace(self.tmp_path, self.final_path)
         fsync_dir(self.final_path.parent)
-        return ShardInfo(self.final_path.name, self.stop - self.start, self.start, self.stop, digest, size)
+
+    def commit(self) -> ShardInfo:
+        """seal() + publish(): the shard under its final name, and what the manifest records of it."""
+        info = self.seal()
+        self.publish()
+        return info
 
     def abort(self) -> None:
         try:
@@ -201,5 +229,5 @@ class ShardWriter:
             pass
         try:
             os.unlink(self.tmp_path)
-        except FileNotFoundError:
+        except OSError:  # already gone, or its folder vanished / turned read-only: nothing to tidy here
             pass

@@ -55,7 +55,11 @@ def test_seeds_depend_only_on_seed_and_index():
     assert len(others) == 201  # no collisions among neighbours
     assert a.scene != a.render
     assert not np.allclose(a.sensor_rng("tof_ds77c").random(4), a.sensor_rng("holes").random(4))
-    assert 0 <= a.scene < 2**31 and 0 <= a.render < 2**31
+    # seeding version 2: 64-bit scene seeds (version 1's 31 bits gave ~230 duplicate scenes per
+    # million samples), 32-bit render seeds (Mitsuba's sampler seed width)
+    assert 0 <= a.scene < 2**64 and 0 <= a.render < 2**32
+    assert max(seeding.derive(5, i).scene for i in range(64)) >= 2**62
+    assert seeding.SEEDING_VERSION == 2
     with pytest.raises(ValueError, match="index"):
         seeding.derive(0, -1)
 

@@ -7,7 +7,7 @@
 - Official Any2Full (`Any2Full_vit{s,l}.pth.tar` or `.pth`): a state_dict, plain or under "state_dict", keys
   with or without a DataParallel `module.` prefix; `load_any2full` requires every key to match.
 - Ours: safetensors (`save_checkpoint` / `load_checkpoint`) with the model's configuration in the metadata,
-  written atomically (temporary name, then rename).
+  written atomically and durably (temporary name, fsync, rename, fsync of the folder).
 
 Pickled files are read with `torch.load(..., weights_only=True)`: only tensors and plain containers are
 accepted, no pickled code runs. Every mismatch raises one `CheckpointError` listing the offending keys.
@@ -130,9 +130,25 @@ def save_checkpoint(model: nn.Module, path, metadata: dict | None = None) -> Pat
     for k, v in (metadata or {}).items():
         meta[str(k)] = str(v)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata=meta)
-    os.replace(tmp, path)
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    try:
+        save_file(tensors, str(tmp), metadata=meta)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fd = os.open(path.parent, os.O_RDONLY)  # make the rename durable
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
     return path
 
 

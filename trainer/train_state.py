@@ -9,8 +9,11 @@ Layout under `<out_dir>/checkpoints/`:
     best/            the same files for the step with the lowest validation AbsREL
     latest.json      {"step": N, "dir": "step_0000000N"}
 
-A checkpoint directory is written as `<name>.tmp-<pid>/` and renamed into place, so a killed run
-leaves either the previous checkpoint or the new one, never half of one. The frozen backbone is not
+A checkpoint directory is written as `<name>.tmp-<pid>/`, every file and the directory fsynced, and
+renamed into place (then the parent fsynced), so a killed run or a power cut leaves either the
+previous checkpoint or the new one, never half of one. `resolve_resume` still verifies what it
+loads: when the newest checkpoint is unreadable (a truncated `optim.pt` from a disk that lied about
+its fsync, a file damaged later) it falls back to the newest one that loads, and says so. The frozen backbone is not
 copied into every checkpoint (hundreds of MB for ViT-L); `state.json` records how it was built
 (encoder, mode, backbone weights path, init seed) and `trainer.evaluate` rebuilds it from that.
 """
@@ -38,11 +41,33 @@ class ResumeError(ValueError):
     """A checkpoint that cannot be resumed from (missing, corrupt or from another model)."""
 
 
+def fsync_path(path: str | os.PathLike) -> None:
+    """fsync a file or a directory (best effort where a filesystem cannot fsync directories)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError:
+        if not os.path.isdir(path):
+            raise
+    finally:
+        os.close(fd)
+
+
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write text under a temporary name, then rename it into place (readers never see half a file)."""
+    """Write text under a temporary name, fsync it, rename it into place and fsync the folder (readers
+    never see half a file; after a crash the file is the old or the new one)."""
+    path = Path(path)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_path(path.parent)
 
 
 def rng_state() -> dict:
@@ -103,33 +128,85 @@ class CheckpointManager:
         if tmp.exists():
             shutil.rmtree(tmp)
         tmp.mkdir()
-        save_file(trainable_state(model), str(tmp / SAPE_FILE))
-        if optimizer is not None:
-            torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}, tmp / OPTIM_FILE)
-        (tmp / STATE_FILE).write_text(json.dumps(state, indent=1))
+        try:
+            save_file(trainable_state(model), str(tmp / SAPE_FILE))
+            if optimizer is not None:
+                torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict()}, tmp / OPTIM_FILE)
+            (tmp / STATE_FILE).write_text(json.dumps(state, indent=1))
+            for f in tmp.iterdir():
+                fsync_path(f)
+            fsync_path(tmp)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)  # e.g. a full disk: no half checkpoint is left
+            raise
         old = None
         if final.exists():  # replace an existing directory: move it aside first, then swap in
             old = self.dir / f"{name}.old-{os.getpid()}"
             os.replace(final, old)
         os.replace(tmp, final)
+        fsync_path(self.dir)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
         return final
 
     def save(self, step: int, model, optimizer, scheduler, state: dict) -> Path:
+        """Write step `step`'s checkpoint, point latest.json at it, then prune to `keep_last`.
+
+        Refuses a state whose loss is not finite (the caller stops first, see trainer.run_guard), so
+        a NaN never becomes a checkpoint nor prunes good ones."""
+        for key in ("loss", "val_absrel"):
+            v = state.get(key)
+            if isinstance(v, float) and not np.isfinite(v):
+                raise ResumeError(f"{self.dir}: refusing to save step {step}: {key} is {v}")
         name = f"step_{step:08d}"
         path = self._write_dir(name, model, optimizer, scheduler, state)
         atomic_write_text(self.dir / LATEST, json.dumps({"step": step, "dir": name}))
-        self._prune()
+        self._prune(keep=path)
         return path
 
     def save_best(self, model, state: dict) -> Path:
         return self._write_dir(BEST, model, None, None, state)
 
-    def _prune(self) -> None:
-        steps = sorted(p for p in self.dir.glob("step_*") if p.is_dir() and ".tmp-" not in p.name)
-        for p in steps[:-self.keep_last]:
+    def _steps(self) -> list[Path]:
+        """Finished step folders, oldest first (by step number, not by name)."""
+        out = []
+        for p in self.dir.glob("step_*"):
+            tail = p.name[len("step_"):]
+            if p.is_dir() and tail.isdigit():
+                out.append((int(tail), p))
+        return [p for _, p in sorted(out)]
+
+    def _prune(self, keep: Path | None = None) -> None:
+        """Keep the newest `keep_last` step folders; never the one just written (`keep`)."""
+        steps = [p for p in self._steps() if p != keep]
+        for p in steps[:max(0, len(steps) - (self.keep_last - (keep is not None)))]:
             shutil.rmtree(p, ignore_errors=True)
+
+    def resolve_resume(self, warn=None) -> tuple[Path | None, list[str]]:
+        """The newest checkpoint that loads (latest.json's first, then step folders newest first) and
+        the problems of the newer ones it skipped; (None, problems) when there is none.
+
+        `warn(msg)` (optional) is called once per skipped checkpoint."""
+        problems: list[str] = []
+        candidates: list[Path] = []
+        try:
+            latest = self.latest()
+        except ResumeError as e:
+            latest = None
+            problems.append(str(e))
+        if latest is not None:
+            candidates.append(latest)
+        candidates += [p for p in reversed(self._steps()) if p not in candidates]
+        for p in candidates:
+            try:
+                verify_checkpoint(p)
+            except ResumeError as e:
+                problems.append(str(e))
+                if warn is not None:
+                    warn(f"skipping unreadable checkpoint: {e}")
+                continue
+            return p, problems
+        return None, problems
 
     def latest(self) -> Path | None:
         f = self.dir / LATEST
@@ -155,11 +232,40 @@ def read_state(ckpt: Path) -> dict:
         raise ResumeError(f"{f}: corrupt JSON ({e})") from None
 
 
-def load_optim(ckpt: Path, optimizer, scheduler) -> None:
+def read_optim(ckpt: Path) -> dict:
+    """optim.pt of a checkpoint as {"optimizer": ..., "scheduler": ...}; ResumeError naming the file
+    when it is missing, truncated or not what `save` wrote."""
     f = Path(ckpt) / OPTIM_FILE
     try:
         d = torch.load(f, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ResumeError(f"{f}: not found") from None
-    optimizer.load_state_dict(d["optimizer"])
-    scheduler.load_state_dict(d["scheduler"])
+    except Exception as e:  # torch raises RuntimeError / EOFError / UnpicklingError for damaged files
+        raise ResumeError(f"{f}: unreadable, truncated or corrupt ({str(e).splitlines()[0][:160]})") from None
+    if not (isinstance(d, dict) and isinstance(d.get("optimizer"), dict) and isinstance(d.get("scheduler"), dict)):
+        raise ResumeError(f"{f}: not an optimizer checkpoint (expected 'optimizer' and 'scheduler' state dicts)")
+    return d
+
+
+def verify_checkpoint(ckpt: Path) -> None:
+    """Read every file of a step checkpoint without applying it; ResumeError names the bad file."""
+    ckpt = Path(ckpt)
+    st = read_state(ckpt)
+    if not isinstance(st, dict) or not isinstance(st.get("step"), int) or "rng" not in st:
+        raise ResumeError(f"{ckpt / STATE_FILE}: lacks step / rng (not a trainer checkpoint)")
+    f = ckpt / SAPE_FILE
+    try:
+        load_file(str(f))
+    except Exception as e:  # safetensors raises its own error types for truncated files
+        raise ResumeError(f"{f}: unreadable safetensors file ({str(e).splitlines()[0][:160]})") from None
+    read_optim(ckpt)
+
+
+def load_optim(ckpt: Path, optimizer, scheduler) -> None:
+    d = read_optim(ckpt)
+    f = Path(ckpt) / OPTIM_FILE
+    try:
+        optimizer.load_state_dict(d["optimizer"])
+        scheduler.load_state_dict(d["scheduler"])
+    except (KeyError, ValueError, RuntimeError) as e:
+        raise ResumeError(f"{f}: does not match this optimizer ({e})") from None

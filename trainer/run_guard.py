@@ -1,0 +1,173 @@
+"""Guards `trainer fit` runs against the faults that lose a run: a fresh run into a folder that holds
+another, a non-finite loss, a dataset that is incomplete or not the one the run started on, and
+config values outside their ranges. Each check is a plain function that raises one `GuardError`
+whose message names the file or key, the problem and what to do.
+
+Where `trainer.fit` calls them (one line each):
+- `check_out_dir(out_dir, resume, overwrite)`            before anything is written to out_dir;
+- `dataset_fingerprint(paths, allow_incomplete)`          when building the train stream; store the
+  result in state.json and compare on resume with `check_same_dataset(saved, now)`;
+- `check_finite_loss(step, loss, batch_keys, last_good)`  after the loss of each micro-batch,
+  before backward/step/save (so a NaN is never stepped, saved, nor allowed to prune checkpoints);
+- `config_range_problems(cfg)`                            from trainer.config's check, one error per item.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+RUN_MARKERS = ("metrics.jsonl", "checkpoints", "model.safetensors", "config.yaml")
+
+
+class GuardError(ValueError):
+    """A run that must not go on as asked (the message says what to do instead)."""
+
+
+class NonFiniteLoss(GuardError):
+    """The loss of a batch is NaN or infinite."""
+
+    def __init__(self, message: str, step: int, sample_ids: list[str], last_good: str | None):
+        super().__init__(message)
+        self.step = step
+        self.sample_ids = list(sample_ids)
+        self.last_good = last_good
+
+
+def holds_run(out_dir: str | Path) -> list[str]:
+    """The run artefacts in out_dir (empty: a new or empty folder)."""
+    out = Path(out_dir)
+    if not out.is_dir():
+        return []
+    return [m for m in RUN_MARKERS if (out / m).exists()]
+
+
+def check_out_dir(out_dir: str | Path, resume: bool, overwrite: bool) -> None:
+    """Refuse a fresh run into a folder that holds a run; with overwrite=True clear it first.
+
+    A fresh run there would delete the old metrics.jsonl, overwrite latest.json, and its first
+    pruning would delete its own checkpoint (the old run's step folders sort higher): afterwards
+    neither run could be resumed."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise GuardError(f"out_dir {out}: is a file, not a folder")
+    if resume and overwrite:
+        raise GuardError("--resume and --overwrite exclude each other")
+    found = holds_run(out)
+    if resume or not found:
+        return
+    if not overwrite:
+        raise GuardError(f"out_dir {out}: already holds a run ({', '.join(found)}); continue it with --resume, "
+                         "start over with --overwrite (deletes it), or choose another out_dir")
+    for name in found + ["tb", "panels", "eval.json", "eval.md"]:
+        p = out / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
+def check_finite_loss(step: int, loss: float, sample_ids: list[str], last_good: str | Path | None) -> None:
+    """Stop on a NaN/inf loss with the step, the batch's sample ids and the checkpoint to go back to."""
+    if math.isfinite(float(loss)):
+        return
+    ids = list(sample_ids)
+    shown = ", ".join(ids[:8]) + (f" ... (+{len(ids) - 8} more)" if len(ids) > 8 else "")
+    back = (f"the last good checkpoint is {last_good} (trainer fit --resume continues from it)" if last_good
+            else "no checkpoint was written yet")
+    raise NonFiniteLoss(f"step {step}: loss is {float(loss)} on the batch of samples [{shown}]; stopped without "
+                        f"stepping or saving; {back}", step, ids, str(last_good) if last_good else None)
+
+
+def dataset_fingerprint(path: str | Path, allow_incomplete: bool = False) -> dict:
+    """What a datagen dataset folder holds, from its manifest: {"path", "dataset", "shards": {name: sha256}}.
+
+    Refuses a folder without a manifest, an incomplete dataset (unless allow_incomplete) and a
+    manifest that records shards missing on disk. The fingerprint is cheap (no hashing): it
+    compares the manifest's records, which `datagen validate` ties to the bytes."""
+    from datagen import manifest
+
+    p = Path(path)
+    try:
+        m = manifest.read(p)
+    except manifest.ManifestError as e:
+        raise GuardError(f"{e}; run datagen validate {p}") from None
+    if m is None:
+        raise GuardError(f"{p}: no {manifest.MANIFEST_NAME} (not a datagen dataset folder); render it with "
+                         "datagen render, or point data.sources at the dataset folder")
+    if not m.get("complete") and not allow_incomplete:
+        missing = [n for n in manifest.expected_shard_names(m) if n not in m["shards"]]
+        raise GuardError(f"{p}: dataset is incomplete ({len(missing)} of {m['num_shards']} shards missing, e.g. "
+                         f"{missing[:1]}); finish it with datagen render ... --resume, or allow it explicitly")
+    shards_dir = p / "shards"
+    gone = [n for n in m["shards"] if not (shards_dir / n).is_file()]
+    if gone:
+        raise GuardError(f"{p}: manifest records {len(gone)} shard(s) missing on disk (e.g. {gone[0]}); "
+                         f"run datagen validate {p}")
+    return {"path": str(p), "dataset": m["dataset"], "shards": {k: v["sha256"] for k, v in sorted(m["shards"].items())}}
+
+
+def check_same_dataset(saved: dict | None, now: dict) -> None:
+    """On --resume: the dataset must be the one the run started on (its sample order depends on the
+    shard list, so added or replaced shards would make the resumed run differ from an uninterrupted one)."""
+    if saved is None:
+        return
+    if saved.get("dataset") != now.get("dataset"):
+        raise GuardError(f"{now['path']}: holds another dataset than the run started on; resume with the "
+                         "original data or start a new run")
+    a, b = saved.get("shards", {}), now.get("shards", {})
+    if a != b:
+        added = sorted(set(b) - set(a))
+        changed = sorted(k for k in set(a) & set(b) if a[k] != b[k])
+        removed = sorted(set(a) - set(b))
+        raise GuardError(f"{now['path']}: shards changed since the run started (added {added[:3]}, replaced "
+                         f"{changed[:3]}, removed {removed[:3]}); the sample order would differ from an "
+                         "uninterrupted run; resume with the original shards or start a new run")
+
+
+def _finite(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def config_range_problems(cfg) -> list[tuple[str, str]]:
+    """(key, problem) for every numeric training-config value outside its range (beyond the checks
+    trainer.config already makes): NaN/inf anywhere, negative seeds, weights, ratios and rates."""
+    out: list[tuple[str, str]] = []
+
+    def need(key: str, value, ok: bool, what: str) -> None:
+        if not _finite(value) or not ok:
+            out.append((key, f"must be {what}, got {value!r}"))
+
+    need("seed", cfg.seed, _finite(cfg.seed) and cfg.seed >= 0, "an integer >= 0")
+    o = cfg.optim
+    need("optim.lr", o.lr, _finite(o.lr) and o.lr > 0, "a finite number > 0")
+    need("optim.weight_decay", o.weight_decay, _finite(o.weight_decay) and o.weight_decay >= 0, "finite and >= 0")
+    need("optim.min_lr_ratio", o.min_lr_ratio, _finite(o.min_lr_ratio) and 0 <= o.min_lr_ratio <= 1, "in [0, 1]")
+    need("optim.clip_grad_norm", o.clip_grad_norm, _finite(o.clip_grad_norm) and o.clip_grad_norm >= 0,
+         "finite and >= 0 (0 = no clipping)")
+    for i, b in enumerate(o.betas):
+        need(f"optim.betas[{i}]", b, _finite(b) and 0 <= b < 1, "in [0, 1)")
+    weights = {k: getattr(cfg.loss, k) for k in ("ssi", "gm", "anchor", "rssim")}
+    for k, v in weights.items():
+        need(f"loss.{k}", v, _finite(v) and v >= 0, "finite and >= 0")
+    if all(_finite(v) for v in weights.values()) and sum(weights.values()) <= 0:
+        out.append(("loss", "at least one loss weight must be > 0"))
+    m = cfg.model
+    need("model.min_depth", m.min_depth, _finite(m.min_depth) and m.min_depth > 0, "finite and > 0")
+    need("model.max_depth", m.max_depth, _finite(m.max_depth) and m.max_depth > 0, "finite and > 0")
+    d = cfg.data
+    need("data.val_fraction", d.val_fraction, _finite(d.val_fraction) and 0 <= d.val_fraction < 1, "in [0, 1)")
+    for i, s in enumerate(d.sources):
+        need(f"data.sources[{i}].weight", s.weight, _finite(s.weight) and s.weight > 0, "finite and > 0")
+    a = d.augment
+    need("data.augment.scale_min", a.scale_min, _finite(a.scale_min) and a.scale_min > 0, "finite and > 0")
+    need("data.augment.scale_max", a.scale_max, _finite(a.scale_max) and a.scale_max >= a.scale_min,
+         "finite and >= scale_min")
+    need("data.augment.color_jitter", a.color_jitter, _finite(a.color_jitter) and a.color_jitter >= 0, ">= 0")
+    need("data.augment.hue_jitter", a.hue_jitter, _finite(a.hue_jitter) and 0 <= a.hue_jitter <= 0.5, "in [0, 0.5]")
+    for key in ("every", "image_every"):
+        v = getattr(cfg.log, key)
+        need(f"log.{key}", v, _finite(v) and v >= 0, "an integer >= 0")
+    need("val.every", cfg.val.every, _finite(cfg.val.every) and cfg.val.every >= 0, "an integer >= 0")
+    return out
