@@ -255,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         from datagen.errors import describe_os_error
 
-        what = describe_os_error(e) if isinstance(e, OSError) else f"{type(e).__name__}: {e}"
+        what = describe_os_error(e) if isinstance(e, OSError) else f"{type(e).__name__}: {' '.join(str(e).split())}"
         print(f"datagen {args.command}: error: {what} (run again with --debug for the traceback)", file=sys.stderr)
         return 1
 

@@ -88,6 +88,7 @@ def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results,
     except BaseException:
         results.send(("init_error", None, traceback.format_exc()))
         return
+    results.send(("ready", None, None))
     proc = psutil.Process()
     done = 0
     while True:
@@ -136,6 +137,8 @@ class _Worker:
         self.pending: deque[int] = deque()  # assigned, not yet answered, in assignment order
         self.current: tuple[int, float] | None = None  # (index, monotonic start) of the sample it works on
         self.answered = 0
+        self.ready = False  # its SampleMaker is built (Mitsuba imported, renderer set up)
+        self.last_heard = time.monotonic()  # its last message (or its start)
         self.retiring_since: float | None = None
         self.proc = ctx.Process(target=_worker_main, kwargs=dict(config, wid=wid, tasks=task_r, results=result_w),
                                 daemon=True, name=f"datagen-worker-{wid}")
@@ -152,6 +155,8 @@ class _Worker:
             self.tasks.send(index)
         except (BrokenPipeError, OSError):
             return False  # died meanwhile; its EOF is on the way
+        if not self.pending and self.current is None:
+            self.last_heard = time.monotonic()  # idle until now: the clock starts with this task
         self.pending.append(index)
         return True
 
@@ -296,18 +301,26 @@ class WorkerPool:
                         break
 
         def check_deadlines() -> None:
+            # Measured from the worker's last message: its "start" of the current sample, or its last
+            # answer when it should have started the next one (a worker stopped while idle counts too).
             limit = self.deadline.seconds(self._durations)
             now = time.monotonic()
             for wid, w in list(self._pool.items()):
-                if w.current is not None and now - w.current[1] > limit:
+                if not w.pending:
+                    continue
+                allowed = limit if w.ready else max(limit, self.deadline.first)  # start-up: imports, kernels
+                if now - w.last_heard > allowed:
                     self.st["timeouts"] += 1
-                    write_off(wid, f"no result within the {limit:g} s per-sample deadline (worker killed)", True)
+                    write_off(wid, f"no result within the {allowed:g} s per-sample deadline (worker killed)", True)
 
         def handle(wid: int, kind: str, index, payload) -> None:
             w = self._pool.get(wid)
             if w is None:
                 return  # a late message of a worker already written off; its samples were requeued
-            if kind == "start":
+            w.last_heard = time.monotonic()
+            if kind == "ready":
+                w.ready = True
+            elif kind == "start":
                 w.current = (index, time.monotonic())
             elif kind in ("ok", "error"):
                 if index not in w.pending:

@@ -50,11 +50,19 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _yaml_reason(e: Exception) -> str:
+    """One line for a YAML error (PyYAML's own message spans several lines with a source excerpt)."""
+    mark = getattr(e, "problem_mark", None)
+    problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{problem}{where}"
+
+
 def load_defaults(path: str | os.PathLike = DEFAULTS_PATH) -> dict:
     try:
         d = yaml.safe_load(Path(path).read_text())
     except (OSError, yaml.YAMLError) as e:
-        raise DatagenError(f"{path}: cannot read datagen defaults ({e})") from None
+        raise DatagenError(f"{path}: cannot read datagen defaults ({_yaml_reason(e)})") from None
     if not isinstance(d, dict):
         raise DatagenError(f"{path}: datagen defaults must be a mapping")
     return d
@@ -77,7 +85,7 @@ def load_scene_config(path: str | os.PathLike | None) -> dict:
     except FileNotFoundError:
         raise DatagenError(f"--config {p}: no such file") from None
     except (OSError, yaml.YAMLError) as e:
-        raise DatagenError(f"--config {p}: cannot read YAML ({e})") from None
+        raise DatagenError(f"--config {p}: cannot read YAML ({_yaml_reason(e)})") from None
     if d is None:
         return {}
     if not isinstance(d, dict):
@@ -221,8 +229,14 @@ def plan(req: RenderRequest) -> Plan:
         raise DatagenError(f"unknown scene {req.scene!r}; valid scenes: {', '.join(sorted(names))}")
     where = f"--config {req.config_path}" if req.config_path else "scene config"
     try:
+        if any(not isinstance(k, str) for k in req.config):
+            raise ValueError(f"keys must be strings, got {[k for k in req.config if not isinstance(k, str)][:3]}")
+        for reserved in ("seed", "name"):
+            if reserved in req.config:
+                raise ValueError(f"{reserved!r} is not a scene-config key (the per-sample scene seed comes from "
+                                 "--seed and the sample index; the scene name from --scene)")
         scenes.generate(req.scene, seed=0, **req.config)  # validates keys and types (cheap: numpy only)
-    except ValueError as e:
+    except (ValueError, TypeError) as e:
         raise DatagenError(f"{where}: {e}") from None
     sensor_names = list(req.sensors) if req.sensors else default_sensors(req.scene, defaults)
     if len(set(sensor_names)) != len(sensor_names):
