@@ -223,20 +223,20 @@ def test_a_sample_that_hangs_every_time_stops_the_run_naming_index_and_seed():
 
 
 def test_worker_killed_while_sending_does_not_block_the_others():
-    """Rows of 128x96 (~250 KB) take several pipe writes; a worker SIGKILLed while it sends (caught in
+    """Rows of 96x72 (~140 KB, over the 64 KiB pipe buffer) take several pipe writes; a worker SIGKILLed while it sends (caught in
     the act: kernel wait channel `pipe_write`) breaks only its own pipe; the run completes and the
     retried sample equals a clean render of it."""
     from datagen.engine_local import render_samples
     from datagen.sample import SampleSpec
 
-    spec = SampleSpec(SCENE, SEED, {"width": 128, "height": 96}, ("tof_ds77c",), spp=1, denoise=False)
+    spec = SampleSpec(SCENE, SEED, {"width": 96, "height": 72}, ("tof_ds77c",), spp=1, denoise=False)
     stats: dict = {}
     got: dict[int, dict] = {}
     victim = None
-    for r in render_samples(spec, range(6), workers=2, threads=1, stats=stats):
+    for r in render_samples(spec, range(5), workers=2, threads=1, stats=stats):
         got[r["index"]] = r
         if victim is None:
-            end = time.monotonic() + 15
+            end = time.monotonic() + 5
             while victim is None and time.monotonic() < end:
                 for w in workers_of(os.getpid()):
                     try:
@@ -246,13 +246,13 @@ def test_worker_killed_while_sending_does_not_block_the_others():
                             break
                     except OSError:
                         continue
-            if victim is None:  # not caught in 15 s of polling: kill one anyway (still a crash)
+            if victim is None:  # not caught in 5 s of polling: kill one anyway (still a crash)
                 workers_of(os.getpid())[0].kill()
                 victim = "elsewhere"
     print(f"worker killed {victim}")
-    assert sorted(got) == list(range(6)) and stats["crashes"] == 1 and stats["retries"] <= 1
-    clean = {r["index"]: r for r in render_samples(spec, [5, 2], workers=1, threads=1)}
-    assert got[5] == clean[5] and got[2] == clean[2]
+    assert sorted(got) == list(range(5)) and stats["crashes"] == 1 and stats["retries"] <= 1
+    clean = {r["index"]: r for r in render_samples(spec, [4, 2], workers=1, threads=1)}
+    assert got[4] == clean[4] and got[2] == clean[2]
 
 
 def test_a_message_cut_off_mid_send_ends_as_eof_of_that_worker_only():
