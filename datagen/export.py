@@ -23,7 +23,6 @@ its arrays or with its PNG header is rejected before anything is decoded (datage
 from __future__ import annotations
 
 import json
-import os
 import re
 from pathlib import Path
 
@@ -31,6 +30,7 @@ import cv2
 import numpy as np
 
 from datagen import schema
+from scenes.atomic import atomic_path, atomic_write_bytes
 
 FORMATS = ("png16", "exr")
 MM_MAX = 65535
@@ -54,13 +54,7 @@ def safe_subfolder(folder: Path, name: str, where: str) -> Path:
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    except BaseException:  # a full disk leaves no half file behind
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, data, durable=False)  # a full disk leaves no half file behind
 
 
 def depth_to_png16(depth: np.ndarray) -> tuple[bytes, int]:
@@ -80,13 +74,8 @@ def write_exr(path: Path, depth: np.ndarray, K: np.ndarray) -> None:
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "depthUnits": "metres", "depthConvention": "planar z, 0 = invalid",
               "K": np.asarray(K, np.float64).reshape(3, 3)}  # stored as an M33d attribute
-    tmp = path.with_name(path.stem + f".tmp-{os.getpid()}.exr")  # OpenEXR 3.x writes file names only
-    try:
+    with atomic_path(path, durable=False) as tmp:  # OpenEXR 3.x picks the format from the ".exr" suffix
         OpenEXR.File(header, {"Z": np.ascontiguousarray(depth, np.float32)}).write(str(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def export_dataset(out_dir: str | Path, fmt: str, folder: str | Path, limit: int | None = None) -> dict:

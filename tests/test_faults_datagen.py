@@ -223,9 +223,9 @@ def test_a_sample_that_hangs_every_time_stops_the_run_naming_index_and_seed():
 
 
 def test_worker_killed_while_sending_does_not_block_the_others():
-    """Rows of 96x72 (~140 KB, over the 64 KiB pipe buffer) take several pipe writes; a worker SIGKILLed while it sends (caught in
-    the act: kernel wait channel `pipe_write`) breaks only its own pipe; the run completes and the
-    retried sample equals a clean render of it."""
+    """Rows of 96x72 (~140 KB, over the 64 KiB pipe buffer) take several pipe writes; a worker
+    SIGKILLed while it sends (when caught in the act: kernel wait channel `pipe_write`) breaks only
+    its own pipe; the run completes and the retried sample equals a clean render of it."""
     from datagen.engine_local import render_samples
     from datagen.sample import SampleSpec
 
@@ -392,7 +392,7 @@ def test_a_late_shard_of_a_replaced_dataset_is_discarded_not_recorded(tmp_path, 
     (out / "shards").mkdir(parents=True)
     job = RunJob(SampleSpec("synthetic", 0, {}, ("tof_ds77c",)), out, {"seed": 3}, 2, 2, 1, 1, 1)
     manifest.start_run(out, {"seed": 4}, 1, manifest.run_record([], "local", 1))  # replaced meanwhile
-    w = ShardWriter(out / "shards" / "part-00000.parquet", ["tof_ds77c"], 0, 2)
+    w = ShardWriter(out / "shards" / "part-00000.parquet", {"tof_ds77c": "tof"}, 0, 2)
     for r in pq.read_table(src).to_pylist():
         w.add(r)
     with pytest.raises(StaleRunError, match="replaced"):

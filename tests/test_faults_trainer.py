@@ -14,6 +14,8 @@ import torch
 from trainer import run_guard
 from trainer.train_state import CheckpointManager, ResumeError, load_optim, read_state, rng_state
 
+pytestmark = pytest.mark.slow  # the fit-level tests train a tiny model
+
 
 def _parts(seed: int = 0):
     torch.manual_seed(seed)
@@ -45,14 +47,17 @@ def test_truncated_optim_names_the_file_and_resume_falls_back_to_the_newest_good
     assert got == tmp_path / "checkpoints" / "step_00000020" and read_state(got)["step"] == 20
     assert len(problems) == 1 and "optim.pt" in problems[0] and len(warned) == 1
     load_optim(got, opt, sched)  # the fallback loads for real
+    ck = tmp_path / "checkpoints"
+    assert (ck / "corrupt-step_00000030").is_dir() and not last.exists()  # set aside, not deleted
     # a damaged safetensors file and a latest.json pointing nowhere are skipped the same way
-    (tmp_path / "checkpoints" / "step_00000020" / "sape.safetensors").write_bytes(b"\x00" * 10)
-    (tmp_path / "checkpoints" / "latest.json").write_text('{"step": 99, "dir": "step_00000099"}')
+    (ck / "step_00000020" / "sape.safetensors").write_bytes(b"\x00" * 10)
+    (ck / "latest.json").write_text('{"step": 99, "dir": "step_00000099"}')
     got, problems = cm.resolve_resume()
-    assert got.name == "step_00000010" and len(problems) == 3
-    for d in ("step_00000010", "step_00000020", "step_00000030"):
-        (tmp_path / "checkpoints" / d / "state.json").write_text("{")
-    assert cm.resolve_resume()[0] is None
+    assert got.name == "step_00000010" and len(problems) == 2 and "step_00000099" in problems[0]
+    (ck / "step_00000010" / "state.json").write_text("{")
+    got, problems = cm.resolve_resume()
+    assert got is None and "corrupt JSON" in problems[-1]
+    assert (ck / "step_00000010").is_dir()  # nothing is set aside when there is no good one
 
 
 def test_writes_leave_no_temporaries_and_nan_is_never_saved(tmp_path):
@@ -159,3 +164,59 @@ def test_all_zero_loss_weights_are_refused():
     for k in ("ssi", "gm", "anchor", "rssim"):
         setattr(cfg.loss, k, 0.0)
     assert run_guard.config_range_problems(cfg) == [("loss", "at least one loss weight must be > 0")]
+
+
+# -- through Trainer.fit (a real tiny vitt Any2Full on synthetic shards) -----------------------------
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    from shard_fixtures import write_shards
+
+    return write_shards(tmp_path_factory.mktemp("fit_data") / "render", n=12, per_shard=6, row_group=3)
+
+
+def _cfg(shards, out, **optim):
+    from trainer.config import config_from_dict
+
+    return config_from_dict({
+        "out_dir": str(out), "seed": 3, "device": "cpu", "amp": "none", "deterministic": True,
+        "model": {"encoder": "vitt", "mode": "fixed", "input_size": 42},
+        "data": {"sources": [{"path": str(shards), "kind": "shards", "name": "render"}], "crop": [42, 56],
+                 "raw_input": "paper", "val_fraction": 0.2, "shuffle_buffer": 4, "num_workers": 0},
+        "optim": {"lr": 2e-3, "steps": 4, "warmup_steps": 1, "batch_size": 2, "grad_accum": 1,
+                  "clip_grad_norm": 1.0, **optim},
+        "checkpoint": {"every": 2, "keep_last": 3},
+        "log": {"every": 1, "image_every": 0, "tensorboard": False, "progress": False},
+        "val": {"every": 0, "max_samples": 0, "patterns": ["paper"]},
+    })
+
+
+def test_fit_refuses_a_fresh_run_into_a_run_and_resumes_past_a_corrupt_last_checkpoint(shards, tmp_path):
+    from trainer.fit import Trainer
+
+    full = Trainer(_cfg(shards, tmp_path / "a")).fit()
+    with pytest.raises(run_guard.GuardError, match="already holds a run"):
+        Trainer(_cfg(shards, tmp_path / "a")).fit()
+    assert (tmp_path / "a" / "model.safetensors").is_file()  # the refused run touched nothing
+    b = tmp_path / "b"
+    Trainer(_cfg(shards, b)).fit(stop_after=4)
+    optim = b / "checkpoints" / "step_00000004" / "optim.pt"
+    os.truncate(optim, optim.stat().st_size // 3)  # the last save did not reach the disk whole
+    again = Trainer(_cfg(shards, b)).fit(resume=True)  # falls back to step 2
+    assert [h["step"] for h in again["history"]] == [3, 4]
+    assert [h["loss"] for h in again["history"]] == [h["loss"] for h in full["history"][2:]]
+    assert (b / "checkpoints" / "corrupt-step_00000004").is_dir()
+    redo = Trainer(_cfg(shards, tmp_path / "a")).fit(overwrite=True)
+    assert [h["loss"] for h in redo["history"]] == [h["loss"] for h in full["history"]]
+
+
+def test_fit_stops_on_a_non_finite_loss_without_saving(shards, tmp_path):
+    from trainer.fit import Trainer
+
+    out = tmp_path / "nan"
+    # a learning rate of 1e30 without clipping blows the SAPE weights up: the loss turns non-finite
+    with pytest.raises(run_guard.NonFiniteLoss) as e:
+        Trainer(_cfg(shards, out, lr=1e30, clip_grad_norm=0.0, steps=8)).fit()
+    assert e.value.step >= 2 and len(e.value.sample_ids) == 2 and "stopped without stepping or saving" in str(e.value)
+    steps = sorted(p.name for p in (out / "checkpoints").glob("step_*")) if (out / "checkpoints").is_dir() else []
+    saved = [int(s[5:]) for s in steps]
+    assert all(s < e.value.step for s in saved)  # nothing saved at or after the bad step

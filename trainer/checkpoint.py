@@ -15,12 +15,12 @@ accepted, no pickled code runs. Every mismatch raises one `CheckpointError` list
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import torch
 import torch.nn as nn
 
+from scenes.atomic import atomic_path
 from trainer.dinov2 import ENCODERS
 from trainer.model import Any2Full, is_sape_key
 
@@ -130,25 +130,8 @@ def save_checkpoint(model: nn.Module, path, metadata: dict | None = None) -> Pat
     for k, v in (metadata or {}).items():
         meta[str(k)] = str(v)
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
-    try:
+    with atomic_path(path) as tmp:  # fsynced, renamed, folder fsynced
         save_file(tensors, str(tmp), metadata=meta)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fd = os.open(path.parent, os.O_RDONLY)  # make the rename durable
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
     return path
 
 

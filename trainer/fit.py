@@ -39,6 +39,7 @@ from trainer.config import ConfigError, TrainConfig, load_config, merge, parse_s
 from trainer.data.errors import DataError
 from trainer.errors import CLIError
 from trainer.resolve import CheckpointNotFound
+from trainer.run_guard import GuardError, check_finite_loss, check_out_dir
 from trainer.runtime import Dist, build_model, to_model_inputs
 from trainer.train_state import (
     CheckpointManager,
@@ -56,6 +57,8 @@ def add_parser(sub) -> None:
     p.add_argument("--config", default=None,
                    help="configs/train/NAME.yaml (default: the device's recipe on the datasets under data/)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in out_dir")
+    p.add_argument("--overwrite", action="store_true",
+                   help="delete the run already in out_dir and start over (without it, a fresh run there is refused)")
     p.add_argument("--backbone-weights", default=None, help="official depth_anything_v2_vit*.pth (overrides config)")
     p.add_argument("--init-weights", default=None, help="official Any2Full_vit*.pth to start the SAPE from")
     p.add_argument("--out-dir", default=None, help="override out_dir")
@@ -85,8 +88,8 @@ def run(args) -> int:
             cfg = load_config(args.config, over)
         for name in cfg.skipped_sources:
             print(f"trainer fit: optional source {name!r} not found, training without it", file=sys.stderr)
-        Trainer(cfg).fit(resume=args.resume, stop_after=args.stop_after)
-    except (ConfigError, DataError, ResumeError, CheckpointNotFound) as e:
+        Trainer(cfg).fit(resume=args.resume, stop_after=args.stop_after, overwrite=args.overwrite)
+    except (ConfigError, DataError, ResumeError, CheckpointNotFound, GuardError) as e:
         raise CLIError(str(e)) from None
     return 0
 
@@ -119,8 +122,9 @@ class Trainer:
         return o.batch_size // (o.grad_accum * world)
 
     # -- the loop ----------------------------------------------------------------------------------
-    def fit(self, resume: bool = False, stop_after: int | None = None) -> dict:
-        """Train to `optim.steps` (or `stop_after` more steps, then checkpoint and return)."""
+    def fit(self, resume: bool = False, stop_after: int | None = None, overwrite: bool = False) -> dict:
+        """Train to `optim.steps` (or `stop_after` more steps, then checkpoint and return). A fresh run
+        into a folder that holds a run is refused unless `overwrite` (trainer.run_guard)."""
         cfg, o = self.cfg, self.cfg.optim
         was_deterministic = torch.are_deterministic_algorithms_enabled()
         if cfg.deterministic:
@@ -128,6 +132,8 @@ class Trainer:
             torch.use_deterministic_algorithms(True)
         self.dist = Dist(cfg.device)
         try:
+            if self.dist.main:
+                check_out_dir(self.out, resume, overwrite)
             self.restore(resume)
             self.make_loader()
             self.open_logs(resume)
@@ -162,9 +168,12 @@ class Trainer:
         self.ckpts = CheckpointManager(self.out, cfg.checkpoint.keep_last)
         self.start_step, self.best, resumed_from, st = 0, float("inf"), None, None
         if resume:
-            resumed_from = self.ckpts.latest()
+            # the newest checkpoint that loads; a damaged newer one is named and set aside
+            resumed_from, skipped = self.ckpts.resolve_resume(
+                warn=(lambda m: print(f"trainer fit: warning: {m}", file=sys.stderr)) if dist.main else None)
             if resumed_from is None:
-                raise ResumeError(f"{self.ckpts.dir}: --resume given but no checkpoint found")
+                raise ResumeError(f"{self.ckpts.dir}: --resume given but no checkpoint found"
+                                  + (f" that loads ({'; '.join(skipped)})" if skipped else ""))
             st = read_state(resumed_from)
             self.start_step, self.best = int(st["step"]), float(st.get("best_absrel", float("inf")))
             if int(st.get("world", 1)) != dist.world and dist.main:
@@ -248,6 +257,9 @@ class Trainer:
                 with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp):
                     outp = self.ddp_model(rgb, raw)
                 loss, terms = self.loss_fn(outp["disparity"].float(), gt, raw)
+                if not bool(torch.isfinite(loss)):  # stop before stepping: a NaN is never saved nor prunes
+                    check_finite_loss(self.step + 1, float(loss.detach()), list(batch.get("key", [])),
+                                      self._last_good())
                 (loss / o.grad_accum).backward()
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + float(v) / o.grad_accum
@@ -322,6 +334,12 @@ class Trainer:
             self.tb.close()
 
     # -- helpers -----------------------------------------------------------------------------------
+    def _last_good(self) -> Path | None:
+        try:
+            return self.ckpts.latest()
+        except ResumeError:
+            return None
+
     def _state(self, val_absrel: float | None) -> dict:
         return {"step": self.step, "micro_batches": self.step * self.cfg.optim.grad_accum, "best_absrel": self.best,
                 "val_absrel": val_absrel, "rng": rng_state(), "config": to_dict(self.cfg), "world": self.dist.world}

@@ -30,6 +30,9 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from scenes.atomic import atomic_write_text as _atomic_write_text
+from scenes.atomic import fsync_dir
+
 SAPE_FILE = "sape.safetensors"
 OPTIM_FILE = "optim.pt"
 STATE_FILE = "state.json"
@@ -42,32 +45,18 @@ class ResumeError(ValueError):
 
 
 def fsync_path(path: str | os.PathLike) -> None:
-    """fsync a file or a directory (best effort where a filesystem cannot fsync directories)."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    except OSError:
-        if not os.path.isdir(path):
-            raise
-    finally:
-        os.close(fd)
+    """fsync a file, or a directory (best effort where a filesystem cannot fsync directories)."""
+    if os.path.isdir(path):
+        fsync_dir(path)
+        return
+    with open(path, "rb+") as f:
+        os.fsync(f.fileno())
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write text under a temporary name, fsync it, rename it into place and fsync the folder (readers
-    never see half a file; after a crash the file is the old or the new one)."""
-    path = Path(path)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_path(path.parent)
+    """Write text under a temporary name, fsync it, rename it into place and fsync the folder
+    (scenes.atomic): readers never see half a file; after a crash the file is the old or the new one."""
+    _atomic_write_text(path, text)
 
 
 def rng_state() -> dict:
@@ -182,11 +171,13 @@ class CheckpointManager:
         for p in steps[:max(0, len(steps) - (self.keep_last - (keep is not None)))]:
             shutil.rmtree(p, ignore_errors=True)
 
-    def resolve_resume(self, warn=None) -> tuple[Path | None, list[str]]:
+    def resolve_resume(self, warn=None, set_aside: bool = True) -> tuple[Path | None, list[str]]:
         """The newest checkpoint that loads (latest.json's first, then step folders newest first) and
         the problems of the newer ones it skipped; (None, problems) when there is none.
 
-        `warn(msg)` (optional) is called once per skipped checkpoint."""
+        `warn(msg)` (optional) is called once per skipped checkpoint. With `set_aside`, a skipped step
+        folder is renamed `corrupt-step_N` (kept for inspection, never loaded or counted by pruning)
+        once a good one is found, so the resumed run's own checkpoints are not pruned in its favour."""
         problems: list[str] = []
         candidates: list[Path] = []
         try:
@@ -197,14 +188,20 @@ class CheckpointManager:
         if latest is not None:
             candidates.append(latest)
         candidates += [p for p in reversed(self._steps()) if p not in candidates]
+        bad: list[Path] = []
         for p in candidates:
             try:
                 verify_checkpoint(p)
             except ResumeError as e:
                 problems.append(str(e))
+                bad.append(p)
                 if warn is not None:
                     warn(f"skipping unreadable checkpoint: {e}")
                 continue
+            if set_aside:
+                for b in bad:
+                    if b.is_dir():
+                        os.replace(b, b.with_name(f"corrupt-{b.name}"))
             return p, problems
         return None, problems
 
