@@ -165,7 +165,8 @@ def publish_shard(job: RunJob, writer: ShardWriter) -> ShardInfo:
     """Seal `writer`'s file and, under the manifest lock, check the identity, rename and record it."""
     info = writer.seal()
     try:
-        manifest.record_shard(job.out, info, dataset=job.dataset, publish=writer.publish)
+        manifest.record_shard(job.out, info, dataset=job.dataset, publish=writer.publish,
+                              unpublish=lambda: writer.final_path.unlink(missing_ok=True))
     except manifest.ManifestError as e:
         writer.abort()
         raise StaleRunError(f"{e}; the dataset in {job.out} was replaced or damaged while this run was writing "

@@ -442,7 +442,7 @@ def run_shards(job: RunJob, todo: list[int], events: RunEvents) -> None:
                 try:
                     info = publish_shard(job, writer)
                 except OSError as e:
-                    raise WriteFailed(writer.tmp_path, e) from e
+                    raise WriteFailed(e.filename or writer.tmp_path, e) from e
                 writer = None
                 locks.pop(j).release()
                 events.shard_written(info)

@@ -120,11 +120,13 @@ def _write(out_dir: Path, m: dict) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:  # e.g. ENOSPC: the previous manifest stays as it was, no temporary is left
+    except BaseException as e:  # e.g. ENOSPC: the previous manifest stays as it was, no temporary is left
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError) and not e.filename:  # name the file (json/fsync errors carry none)
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
     fsync_dir(out_dir)
 
@@ -168,12 +170,13 @@ def start_run(out_dir: str | os.PathLike, dataset: dict, num_shards: int, run: d
         return m
 
 
-def record_shard(out_dir: str | os.PathLike, info: ShardInfo, dataset: dict | None = None, publish=None) -> dict:
+def record_shard(out_dir: str | os.PathLike, info: ShardInfo, dataset: dict | None = None, publish=None,
+                 unpublish=None) -> dict:
     """Add (or replace) one shard's entry and refresh `complete`; returns the new manifest.
 
     Under the manifest lock: `dataset` (the identity the shard was rendered for) must equal the
     manifest's, else ForeignShardError and nothing changes; then `publish()` (the rename of the shard
-    into place) runs,
+    into place) runs, and `unpublish()` undoes it when the manifest cannot be written (a full disk),
     so a shard appears under its final name only when the manifest describes its dataset."""
     out_dir = Path(out_dir)
     with locked(out_dir):
@@ -188,7 +191,12 @@ def record_shard(out_dir: str | os.PathLike, info: ShardInfo, dataset: dict | No
             publish()
         m["shards"][info.name] = info.to_dict()
         m["complete"] = is_complete(m)
-        _write(out_dir, m)
+        try:
+            _write(out_dir, m)
+        except BaseException:
+            if unpublish is not None:  # the manifest could not record it: take the file back out
+                unpublish()
+            raise
         return m
 
 
