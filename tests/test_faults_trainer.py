@@ -129,7 +129,7 @@ def test_dataset_manifest_is_checked(tmp_path):
     now = run_guard.dataset_fingerprint(ds)
     with pytest.raises(run_guard.GuardError, match=r"shards changed .*added \['part-00001.parquet'\]"):
         run_guard.check_same_dataset(before, now)
-    run_guard.check_same_dataset(now, run_guard.dataset_fingerprint(ds))
+    run_guard.check_same_dataset(now, run_guard.dataset_fingerprint(ds / "shards"))  # DIR/shards works too
     p1.unlink()
     with pytest.raises(run_guard.GuardError, match="missing on disk"):
         run_guard.dataset_fingerprint(ds)

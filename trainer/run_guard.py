@@ -81,7 +81,8 @@ def check_finite_loss(step: int, loss: float, sample_ids: list[str], last_good: 
 
 
 def dataset_fingerprint(path: str | Path, allow_incomplete: bool = False) -> dict:
-    """What a datagen dataset folder holds, from its manifest: {"path", "dataset", "shards": {name: sha256}}.
+    """What a datagen dataset folder (DIR, or DIR/shards) holds, from its manifest:
+    {"path", "dataset", "shards": {name: sha256}}.
 
     Refuses a folder without a manifest, an incomplete dataset (unless allow_incomplete) and a
     manifest that records shards missing on disk. The fingerprint is cheap (no hashing): it
@@ -89,6 +90,8 @@ def dataset_fingerprint(path: str | Path, allow_incomplete: bool = False) -> dic
     from datagen import manifest
 
     p = Path(path)
+    if p.name == "shards" and not (p / manifest.MANIFEST_NAME).exists():  # a source may name DIR/shards
+        p = p.parent
     try:
         m = manifest.read(p)
     except manifest.ManifestError as e:
