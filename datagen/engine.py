@@ -18,6 +18,7 @@ through `RunEvents`. Both engines use the same three steps per shard, defined he
 
 from __future__ import annotations
 
+import errno
 import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,6 +132,8 @@ def shard_is_valid(shards_dir: Path, entry: dict | None) -> bool:
 
 
 def _check_identity(job: RunJob, m: dict | None) -> None:
+    if m is None and not job.shards_dir.is_dir():  # the whole folder went away (rm -r, an unmounted disk)
+        raise FileNotFoundError(errno.ENOENT, "folder vanished", str(job.out))
     if m is None or m.get("dataset") != job.dataset:
         why = "was deleted" if m is None else "now describes another dataset"
         raise StaleRunError(f"{manifest.manifest_path(job.out)}: the manifest {why} (another run used --overwrite?) "

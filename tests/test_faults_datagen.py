@@ -168,6 +168,40 @@ def test_file_size_limit_efbig_then_resume(tmp_path, cfg, ref):
     assert_clean_and_equal(out, ref, 4)
 
 
+def test_read_only_folder_is_refused_before_anything_is_written(tmp_path, cfg, ref_dir):
+    mnt = tmp_path / "ro"
+    if not _tmpfs(mnt, "1m"):
+        pytest.skip("needs root and tmpfs")
+    try:
+        shutil.copytree(ref_dir, mnt / "ds")
+        subprocess.run(["mount", "-o", "remount,ro", str(mnt)], check=True)
+        for extra in ((), ("--resume",)):
+            res = datagen(*args_for(mnt / "ds2" if not extra else mnt / "ds", cfg, N, 1, *extra))
+            assert res.returncode == 2
+            line = _one_line_error(res.stderr)
+            assert "is not writable (read-only filesystem)" in line, line
+        assert validate_dataset(mnt / "ds") == []
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_output_folder_vanishing_mid_run_gives_one_clear_error_then_resume(tmp_path, cfg, ref):
+    out = tmp_path / "ds"
+    proc = popen(*args_for(out, cfg))
+    wait_for(lambda: recorded(out) >= 2, proc=proc)
+    for _ in range(50):  # the run keeps creating files while the folder is removed
+        shutil.rmtree(out, ignore_errors=True)
+        if not out.exists():
+            break
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    line = _one_line_error(stderr)
+    assert "vanished while the run was writing (ENOENT)" in line and line.endswith("--resume"), line
+    res = datagen(*args_for(out, cfg, N, 1, "--resume"))
+    assert res.returncode == 0, res.stderr
+    assert_clean_and_equal(out, ref)
+
+
 # -- hung and killed workers ---------------------------------------------------------------------------
 def test_hung_worker_is_killed_at_the_deadline_and_its_sample_retried(tmp_path, cfg, ref):
     out = tmp_path / "ds"
