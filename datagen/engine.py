@@ -132,12 +132,12 @@ def shard_is_valid(shards_dir: Path, entry: dict | None) -> bool:
 
 
 def _check_identity(job: RunJob, m: dict | None) -> None:
-    if m is None and not job.shards_dir.is_dir():  # the whole folder went away (rm -r, an unmounted disk)
-        raise FileNotFoundError(errno.ENOENT, "folder vanished", str(job.out))
-    if m is None or m.get("dataset") != job.dataset:
-        why = "was deleted" if m is None else "now describes another dataset"
-        raise StaleRunError(f"{manifest.manifest_path(job.out)}: the manifest {why} (another run used --overwrite?) "
-                            "while this run was writing; this run stopped and discarded its unfinished shard")
+    if m is None:  # the folder (or its manifest) went away: rm -r, an unmounted disk
+        raise FileNotFoundError(errno.ENOENT, "manifest vanished", str(manifest.manifest_path(job.out)))
+    if m.get("dataset") != job.dataset:
+        raise StaleRunError(f"{manifest.manifest_path(job.out)}: the manifest now describes another dataset "
+                            "(another run used --overwrite?) while this run was writing; this run stopped and "
+                            "discarded its unfinished shard")
 
 
 def claim_shard(job: RunJob, j: int) -> tuple[str, ShardLock | None]:

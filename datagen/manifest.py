@@ -21,6 +21,7 @@ the file on disk is always a complete JSON document.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
@@ -181,8 +182,8 @@ def record_shard(out_dir: str | os.PathLike, info: ShardInfo, dataset: dict | No
     out_dir = Path(out_dir)
     with locked(out_dir):
         m = read(out_dir)
-        if m is None:
-            raise ManifestError(f"{manifest_path(out_dir)}: manifest vanished while writing shards")
+        if m is None:  # an OSError, so the run reports it as a vanished folder with the resume command
+            raise FileNotFoundError(errno.ENOENT, "manifest vanished while writing shards", str(manifest_path(out_dir)))
         if dataset is not None and m["dataset"] != dataset:
             diff = describe_dataset_difference(m["dataset"], dataset)
             raise ForeignShardError(f"{manifest_path(out_dir)}: refusing to record {info.name}: it was rendered "
