@@ -17,7 +17,7 @@ _CAUSES = {
     errno.ENOSPC: ("no space left on device", "free space"),
     errno.EDQUOT: ("disk quota exceeded", "free space or raise the quota"),
     errno.EFBIG: ("file too large for this filesystem or the process file-size limit",
-                  "use a filesystem that takes larger files (or raise `ulimit -f`), or a smaller --shard-size"),
+                  "use a filesystem that takes larger files (or raise `ulimit -f`)"),
     errno.EROFS: ("the filesystem is read-only", "make it writable"),
     errno.EACCES: ("permission denied", "make it writable"),
     errno.EPERM: ("operation not permitted", "make it writable"),
