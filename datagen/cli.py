@@ -61,7 +61,8 @@ def _add_render(sub) -> None:
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.add_argument("--sample-timeout", type=float, default=None, metavar="SECONDS",
                    help="per-sample deadline: a sample running longer is killed and retried once "
-                        "(default: 20x the median sample time, at least 300 s; 900 s for the first samples)")
+                        "(default: 20x the median sample time, at least 300 s; 900 s for the first samples; "
+                        "a worker's first sample always gets at least 300 s for the kernel compile)")
 
 
 class _Stop:

@@ -39,11 +39,13 @@ class Deadline:
     `first` until `warmup` samples have finished (the first ones include Mitsuba's kernel compile and
     the scene pool's build), then max(floor, factor x median of the last `window` sample times). At
     640x480 a sample takes ~1-4 s on 2 cores, so the floor dominates: only a sample that is stuck (a
-    deadlock, a livelock in a driver, a swapped-out machine) reaches it.
+    deadlock, a livelock in a driver, a swapped-out machine) reaches it. A worker's start-up and its
+    first sample (imports, renderer set-up, kernel compile on a cold cache) get at least `startup`.
     """
 
     fixed: float | None = None
     first: float = 900.0
+    startup: float = 300.0
     floor: float = 300.0
     factor: float = 20.0
     warmup: int = 3

@@ -308,7 +308,8 @@ class WorkerPool:
             for wid, w in list(self._pool.items()):
                 if not w.pending:
                     continue
-                allowed = limit if w.ready else max(limit, self.deadline.first)  # start-up: imports, kernels
+                # start-up and a worker's first sample (imports, kernel compile) get the start-up allowance
+                allowed = limit if (w.ready and w.answered) else max(limit, self.deadline.startup)
                 if now - w.last_heard > allowed:
                     self.st["timeouts"] += 1
                     write_off(wid, f"no result within the {allowed:g} s per-sample deadline (worker killed)", True)

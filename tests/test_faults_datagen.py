@@ -226,7 +226,7 @@ def test_a_sample_that_hangs_every_time_stops_the_run_naming_index_and_seed():
     from datagen.sample import SampleError, SampleSpec
 
     spec = SampleSpec(SCENE, SEED, {"width": 8, "height": 6}, ("tof_ds77c",), spp=1, denoise=False)
-    pool = WorkerPool(spec, workers=1, threads=1, prefetch=1, deadline=Deadline(fixed=2.0))
+    pool = WorkerPool(spec, workers=1, threads=1, prefetch=1, deadline=Deadline(fixed=2.0, startup=2.0))
     got, stopped, done = [], [], threading.Event()
 
     def stopper():  # fault injector: stop each ready worker after the first row
