@@ -220,3 +220,38 @@ def test_fit_stops_on_a_non_finite_loss_without_saving(shards, tmp_path):
     steps = sorted(p.name for p in (out / "checkpoints").glob("step_*")) if (out / "checkpoints").is_dir() else []
     saved = [int(s[5:]) for s in steps]
     assert all(s < e.value.step for s in saved)  # nothing saved at or after the bad step
+
+
+def test_fit_reads_the_dataset_manifest(tmp_path):
+    """An incomplete datagen dataset is refused; a resume whose shards changed since the run started
+    is refused (the sample order would differ) unless --allow-data-mismatch."""
+    import shutil
+
+    from shard_fixtures import write_shards
+
+    from datagen import manifest
+    from datagen.writer import ShardInfo, sha256_file
+    from trainer.fit import Trainer
+
+    ds = tmp_path / "ds"
+    sh = write_shards(ds, 12, per_shard=6, row_group=3)
+    manifest.start_run(ds, {"scene": "synthetic"}, 2, manifest.run_record([], "local", 1))
+
+    def record(j):
+        p = sh / f"part-{j:05d}.parquet"
+        manifest.record_shard(ds, ShardInfo(p.name, 6, 6 * j, 6 * j + 6, sha256_file(p), p.stat().st_size))
+
+    record(0)
+    run = tmp_path / "run"
+    with pytest.raises(run_guard.GuardError, match=r"incomplete \(1 of 2 shards missing"):
+        Trainer(_cfg(sh, run)).fit()
+    assert not (run / "checkpoints").exists()
+    record(1)
+    Trainer(_cfg(sh, run)).fit(stop_after=2)
+    other = write_shards(tmp_path / "other", 12, per_shard=6, row_group=3, seed=1)
+    shutil.copy(other / "part-00001.parquet", sh / "part-00001.parquet")
+    record(1)  # the dataset was re-rendered in part under the run
+    with pytest.raises(run_guard.GuardError, match=r"shards changed .*replaced \['part-00001.parquet'\]"):
+        Trainer(_cfg(sh, run)).fit(resume=True)
+    res = Trainer(_cfg(sh, run), allow_data_mismatch=True).fit(resume=True)
+    assert [h["step"] for h in res["history"]] == [3, 4]

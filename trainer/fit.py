@@ -39,7 +39,7 @@ from trainer.config import ConfigError, TrainConfig, load_config, merge, parse_s
 from trainer.data.errors import DataError
 from trainer.errors import CLIError
 from trainer.resolve import CheckpointNotFound
-from trainer.run_guard import GuardError, check_finite_loss, check_out_dir
+from trainer.run_guard import GuardError, check_finite_loss, check_out_dir, check_same_dataset, dataset_fingerprints
 from trainer.runtime import Dist, build_model, to_model_inputs
 from trainer.train_state import (
     CheckpointManager,
@@ -59,6 +59,8 @@ def add_parser(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in out_dir")
     p.add_argument("--overwrite", action="store_true",
                    help="delete the run already in out_dir and start over (without it, a fresh run there is refused)")
+    p.add_argument("--allow-data-mismatch", action="store_true",
+                   help="train on an incomplete datagen dataset, or resume although its shards changed")
     p.add_argument("--backbone-weights", default=None, help="official depth_anything_v2_vit*.pth (overrides config)")
     p.add_argument("--init-weights", default=None, help="official Any2Full_vit*.pth to start the SAPE from")
     p.add_argument("--out-dir", default=None, help="override out_dir")
@@ -88,7 +90,8 @@ def run(args) -> int:
             cfg = load_config(args.config, over)
         for name in cfg.skipped_sources:
             print(f"trainer fit: optional source {name!r} not found, training without it", file=sys.stderr)
-        Trainer(cfg).fit(resume=args.resume, stop_after=args.stop_after, overwrite=args.overwrite)
+        Trainer(cfg, allow_data_mismatch=args.allow_data_mismatch).fit(
+            resume=args.resume, stop_after=args.stop_after, overwrite=args.overwrite)
     except (ConfigError, DataError, ResumeError, CheckpointNotFound, GuardError) as e:
         raise CLIError(str(e)) from None
     return 0
@@ -110,9 +113,10 @@ class Trainer:
     """One training run of `cfg`: `fit()` restores, builds the loader, then steps, logs, validates
     and checkpoints until `optim.steps` (or `stop_after` more steps)."""
 
-    def __init__(self, cfg: TrainConfig):
+    def __init__(self, cfg: TrainConfig, allow_data_mismatch: bool = False):
         self.cfg = cfg
         self.out = Path(cfg.out_dir)
+        self.allow_data_mismatch = allow_data_mismatch
 
     def _micro_batch(self, world: int) -> int:
         o = self.cfg.optim
@@ -181,6 +185,7 @@ class Trainer:
                 # from an exact position, but samples of the current epoch may repeat or be skipped
                 print(f"trainer fit: warning: {resumed_from} was written with world size {st.get('world')}, "
                       f"resuming with {dist.world}; the data order changes from here", file=sys.stderr)
+        self.resume_state = st
         self.model = build_model(cfg, dist.device)
         self.params = self.model.trainable_parameters()
         self.opt = torch.optim.Adam(self.params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
@@ -206,6 +211,7 @@ class Trainer:
         from trainer.data.raw_input import RawInput
 
         cfg, dist = self.cfg, self.dist
+        self.check_datasets()
         stream = build_train_stream(cfg, self.micro, dist.rank, dist.world,
                                     start_batch=self.start_step * cfg.optim.grad_accum)
         val_inputs = [RawInput(p) for p in cfg.val.patterns]
@@ -215,6 +221,21 @@ class Trainer:
             stream, batch_size=None, num_workers=nw, worker_init_fn=_worker_init,
             pin_memory=dist.device.type == "cuda", prefetch_factor=2 if nw else None,
             multiprocessing_context="fork" if nw and os.name == "posix" else None)
+
+    def check_datasets(self) -> None:
+        """The datagen datasets must be complete and, on resume, hold the shards the run started on
+        (the sample order depends on them), unless allow_data_mismatch (trainer.run_guard)."""
+        warn = (lambda m: print(f"trainer fit: warning: {m}", file=sys.stderr)) if self.dist.main else None
+        self.datasets = dataset_fingerprints(self.cfg.data.sources, self.allow_data_mismatch, warn)
+        saved = (self.resume_state or {}).get("datasets") or {}
+        for name, fp in self.datasets.items():
+            try:
+                check_same_dataset(saved.get(name), fp)
+            except GuardError as e:
+                if not self.allow_data_mismatch:
+                    raise GuardError(f"{e} (or pass --allow-data-mismatch)") from None
+                if warn is not None:
+                    warn(str(e))
 
     def open_logs(self, resume: bool) -> None:
         from trainer.logging_utils import JsonlLog, TensorBoard
@@ -342,7 +363,8 @@ class Trainer:
 
     def _state(self, val_absrel: float | None) -> dict:
         return {"step": self.step, "micro_batches": self.step * self.cfg.optim.grad_accum, "best_absrel": self.best,
-                "val_absrel": val_absrel, "rng": rng_state(), "config": to_dict(self.cfg), "world": self.dist.world}
+                "val_absrel": val_absrel, "rng": rng_state(), "config": to_dict(self.cfg), "world": self.dist.world,
+                "datasets": self.datasets}
 
     def _panel(self, batch: dict, outp: dict) -> None:
         from datagen import viz
