@@ -226,7 +226,7 @@ class Trainer:
         """The datagen datasets must be complete and, on resume, hold the shards the run started on
         (the sample order depends on them), unless allow_data_mismatch (trainer.run_guard)."""
         warn = (lambda m: print(f"trainer fit: warning: {m}", file=sys.stderr)) if self.dist.main else None
-        self.datasets = dataset_fingerprints(self.cfg.data.sources, self.allow_data_mismatch, warn)
+        self.datasets = dataset_fingerprints(self.cfg.data.sources, self.allow_data_mismatch)
         saved = (self.resume_state or {}).get("datasets") or {}
         for name, fp in self.datasets.items():
             try:

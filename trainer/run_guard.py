@@ -111,9 +111,10 @@ def dataset_fingerprint(path: str | Path, allow_incomplete: bool = False) -> dic
     return {"path": str(p), "dataset": m["dataset"], "shards": {k: v["sha256"] for k, v in sorted(m["shards"].items())}}
 
 
-def dataset_fingerprints(sources, allow_incomplete: bool = False, warn=None) -> dict[str, dict]:
+def dataset_fingerprints(sources, allow_incomplete: bool = False) -> dict[str, dict]:
     """{source name: fingerprint} of the `kind: shards` sources that are datagen datasets; a shard
-    folder without a manifest (not written by `datagen render`) is trained as is, with a warning."""
+    folder without a manifest (not written by `datagen render`: converted or hand-made data) is
+    trained as is (`datagen validate` cannot vouch for it either)."""
     from datagen import manifest
 
     out = {}
@@ -123,9 +124,6 @@ def dataset_fingerprints(sources, allow_incomplete: bool = False, warn=None) -> 
         p = Path(s.path)
         root = p.parent if p.name == "shards" and not (p / manifest.MANIFEST_NAME).exists() else p
         if not (root / manifest.MANIFEST_NAME).exists():
-            if warn is not None:
-                warn(f"{p}: no {manifest.MANIFEST_NAME} (not written by datagen render): completeness and "
-                     "identity are not checked")
             continue
         out[s.name] = dataset_fingerprint(root, allow_incomplete)
     return out
