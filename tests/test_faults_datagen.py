@@ -222,8 +222,8 @@ def test_a_sample_that_hangs_every_time_stops_the_run_naming_index_and_seed():
     import threading
 
     from datagen.engine import Deadline
-    from datagen.engine_local import WorkerPool
     from datagen.sample import SampleError, SampleSpec
+    from datagen.worker_pool import WorkerPool
 
     spec = SampleSpec(SCENE, SEED, {"width": 8, "height": 6}, ("tof_ds77c",), spp=1, denoise=False)
     pool = WorkerPool(spec, workers=1, threads=1, prefetch=1, deadline=Deadline(fixed=2.0, startup=2.0))
@@ -298,7 +298,7 @@ def test_a_message_cut_off_mid_send_ends_as_eof_of_that_worker_only():
     import struct
     import threading
 
-    from datagen.engine_local import _reader
+    from datagen.worker_pool import _reader
 
     inbox: queue.Queue = queue.Queue()
     (r_dead, w_dead), (r_ok, w_ok) = mp.Pipe(duplex=False), mp.Pipe(duplex=False)
@@ -320,8 +320,8 @@ def test_a_message_cut_off_mid_send_ends_as_eof_of_that_worker_only():
 
 def test_reorder_buffer_stays_within_workers_x_prefetch_while_one_sample_hangs():
     from datagen.engine import Deadline
-    from datagen.engine_local import WorkerPool
     from datagen.sample import SampleSpec
+    from datagen.worker_pool import WorkerPool
 
     spec = SampleSpec(SCENE, SEED, {"width": 8, "height": 6}, ("tof_ds77c",), spp=1, denoise=False)
     pool = WorkerPool(spec, workers=2, threads=1, prefetch=2, deadline=Deadline(fixed=2.0))
