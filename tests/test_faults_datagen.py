@@ -441,13 +441,15 @@ def test_a_flipped_byte_is_named_by_validate_and_only_that_shard_is_rerendered(t
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0x40
     victim.write_bytes(bytes(data))
-    before = {p.name: p.stat().st_ino for p in (out / "shards").glob("*.parquet")}
+    # (inode, mtime): a rewritten file has a new mtime (copytree kept the reference run's), even
+    # where the filesystem hands the freed inode number to the new file
+    before = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "shards").glob("*.parquet")}
     res = datagen("validate", str(out))
     assert res.returncode == 1 and "part-00003.parquet: SHA-256 does not match the manifest" in res.stdout
     assert "--resume re-renders the 1 damaged or missing shard(s)" in res.stderr
     res = datagen(*args_for(out, cfg, N, 1, "--resume"))
     assert res.returncode == 0 and "1 written, 5 kept" in res.stdout, res.stdout
-    after = {p.name: p.stat().st_ino for p in (out / "shards").glob("*.parquet")}
+    after = {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in (out / "shards").glob("*.parquet")}
     assert [k for k in before if before[k] != after[k]] == ["part-00003.parquet"]
     assert_clean_and_equal(out, ref)
 
