@@ -229,6 +229,11 @@ def read_state(ckpt: Path) -> dict:
         raise ResumeError(f"{f}: corrupt JSON ({e})") from None
 
 
+def _first_sentence(e: Exception) -> str:
+    """The first sentence of a library's error (torch's run on for several lines)."""
+    return str(e).splitlines()[0].split(". ")[0][:200] if str(e) else type(e).__name__
+
+
 def read_optim(ckpt: Path) -> dict:
     """optim.pt of a checkpoint as {"optimizer": ..., "scheduler": ...}; ResumeError naming the file
     when it is missing, truncated or not what `save` wrote."""
@@ -238,7 +243,7 @@ def read_optim(ckpt: Path) -> dict:
     except FileNotFoundError:
         raise ResumeError(f"{f}: not found") from None
     except Exception as e:  # torch raises RuntimeError / EOFError / UnpicklingError for damaged files
-        raise ResumeError(f"{f}: unreadable, truncated or corrupt ({str(e).splitlines()[0][:160]})") from None
+        raise ResumeError(f"{f}: unreadable, truncated or corrupt ({_first_sentence(e)})") from None
     if not (isinstance(d, dict) and isinstance(d.get("optimizer"), dict) and isinstance(d.get("scheduler"), dict)):
         raise ResumeError(f"{f}: not an optimizer checkpoint (expected 'optimizer' and 'scheduler' state dicts)")
     return d
@@ -254,7 +259,7 @@ def verify_checkpoint(ckpt: Path) -> None:
     try:
         load_file(str(f))
     except Exception as e:  # safetensors raises its own error types for truncated files
-        raise ResumeError(f"{f}: unreadable safetensors file ({str(e).splitlines()[0][:160]})") from None
+        raise ResumeError(f"{f}: unreadable safetensors file ({_first_sentence(e)})") from None
     read_optim(ckpt)
 
 
