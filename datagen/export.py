@@ -8,7 +8,7 @@ Layout (one sub-folder per modality, file stem = 6-digit sample index):
                                           width, height, depth units/encoding, sample id, seed
 Encodings:
     png16: uint16 PNG in millimetres (value / 1000 = metres; 1 mm steps, max 65.535 m; the common
-           "millimetre uint16" convention, shared/reference/datasets.md sec. 1). Depth is rounded to the
+           "millimetre uint16" convention, docs/datasets.md sec. 1). Depth is rounded to the
            nearest millimetre; depths beyond 65.535 m cannot be represented and are written as 0
            (invalid), their count is printed.
     exr:   float32 single-channel "Z" EXR, ZIP compression (lossless), metres; header carries K.
