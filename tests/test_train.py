@@ -138,6 +138,11 @@ def test_bad_inputs_give_one_clear_error(data, tmp_path, capsys):
     wrong = json.loads(json.dumps(good))
     wrong["optim"]["steps"] = "many"
     assert "optim.steps: expected int" in fit_with(wrong)
+    for key, value, needle in (("min_lr_ratio", -0.5, "optim.min_lr_ratio: must be in [0, 1]"),
+                               ("clip_grad_norm", float("nan"), "optim.clip_grad_norm: expected a finite number")):
+        bad = json.loads(json.dumps(good))
+        bad["optim"][key] = value
+        assert needle in fit_with(bad)
     crop = json.loads(json.dumps(good))
     crop["data"]["crop"] = [40, 56]
     assert "data.crop" in fit_with(crop)

@@ -217,6 +217,10 @@ def _check(cfg: TrainConfig, where: str) -> None:
         err("log.every", "must be >= 1")
     if cfg.val.max_samples < 0:
         err("val.max_samples", "must be >= 0")
+    from trainer.run_guard import config_range_problems
+
+    for key, problem in config_range_problems(cfg):  # finite values and the ranges of rates and weights
+        err(key, problem)
 
 
 def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None = None) -> TrainConfig:
