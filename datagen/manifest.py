@@ -34,7 +34,8 @@ from importlib import metadata
 from pathlib import Path
 
 from datagen import schema
-from datagen.writer import ShardInfo, fsync_dir
+from datagen.writer import ShardInfo
+from scenes.atomic import fsync_dir
 
 FORMAT = "any2full-datagen"
 MANIFEST_NAME = "manifest.json"
