@@ -56,10 +56,7 @@ def main() -> int:
     spec = SampleSpec(scene=args.scene, seed=0, config=cfg, sensors=tuple(sensors), spp=int(defaults["spp"]),
                       denoise=bool(defaults["denoise"]))
     sensors = spec.sensor_models()  # {name: model}: the writer's schema includes each model's aux columns
-    maker = SampleMaker(spec, threads=cores)
-    import drjit
-
-    drjit.set_thread_count(cores)
+    maker = SampleMaker(spec, threads=cores)  # its Renderer sets Dr.Jit's thread count
     scenes_ = [maker.scene(i) for i in range(args.n)]
     seeds = [seeding.derive(0, i) for i in range(args.n)]
     # warm-up: compile kernels once (every worker pays this once per process, not per frame)

@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         ap.error("--frames must be >= 2 (one cold frame plus warm ones)")
 
     import scenes
-    from datagen.render import Renderer
+    from datagen.mitsuba.renderer import Renderer
 
     r = Renderer(threads=args.threads)
     rows = []

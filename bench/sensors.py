@@ -7,7 +7,7 @@ Mitsuba's RayCaster), and (2) the HDL-64E projected density under a KITTI-like r
 fx 721.5) next to the real KITTI DC sample's 4.26 %, with the 16- and 4-line subsets.
 
 Geometry: an exact analytic scene (tests/analytic_raycaster.py: warehouse cell for ToF / image
-models, street with facades and parked cars for LiDAR). When `datagen.raycaster.MitsubaRayCaster`
+models, street with facades and parked cars for LiDAR). When `datagen.mitsuba.raycaster.MitsubaRayCaster`
 and `scenes.generate` are importable, the same models also run on rendered `street` /
 `warehouse_black` scenes through Mitsuba (first call, which compiles the kernels, is reported
 apart). The machine is shared: compare rows of one run (the reference row is one 640x480
@@ -176,7 +176,7 @@ def mitsuba_frames(repeat: int) -> list[tuple[str, object]]:
     """Rendered street (1216x352 and 640x480) and warehouse_black frames; [] when unavailable."""
     try:
         import scenes
-        from datagen.render import Renderer
+        from datagen.mitsuba.renderer import Renderer
     except Exception as e:  # the renderer is another team's package; report and carry on
         print(f"\nMitsuba rows skipped: {type(e).__name__}: {e}")
         return []
@@ -189,7 +189,7 @@ def mitsuba_frames(repeat: int) -> list[tuple[str, object]]:
     except Exception as e:
         print(f"\nMitsuba rows skipped: {type(e).__name__}: {e}")
         return []
-    header(f"640x480 frame through datagen.raycaster.MitsubaRayCaster ({r.variant}); 1st call compiles")
+    header(f"640x480 frame through datagen.mitsuba.raycaster.MitsubaRayCaster ({r.variant}); 1st call compiles")
     lidar_rows(street_640, "Mitsuba, scenes 'street' rig", repeat, LIDAR_TARGET_MS)
     for name in ("tof_ds77c", "mixed_ds77c", "tof_kinect_nfov"):
         s = sensors.get(name)

@@ -141,7 +141,7 @@ class SampleMaker:
         self.sensors_json = json.dumps({schema.raw_column(n): s.to_dict() for n, s in self.sensors.items()},
                                        sort_keys=True, separators=(",", ":"))
         if renderer is None:
-            from datagen.render import Renderer
+            from datagen.mitsuba.renderer import Renderer
 
             renderer = Renderer(threads=threads)
         self.renderer = renderer

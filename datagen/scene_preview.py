@@ -32,7 +32,7 @@ def scene_sheet(name: str, seed: int, out_png, spp: int = 4, **overrides) -> Pat
     Returns the written path."""
     import scenes
     from datagen import viz
-    from datagen.render import render_frame
+    from datagen.mitsuba.renderer import render_frame
 
     out = Path(out_png)
     if out.suffix.lower() != ".png":

@@ -9,17 +9,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from scenes.geometry import resize_intrinsics
 
-def scaled_intrinsics(ref: dict, width: int, height: int) -> np.ndarray:
+
+def reference_intrinsics(ref: dict, width: int, height: int) -> np.ndarray:
     """K (3x3) of reference intrinsics `ref` = {fx, fy, cx, cy, width, height} at width x height."""
-    sx = width / float(ref["width"])
-    sy = height / float(ref["height"])
-    return np.array([[ref["fx"] * sx, 0.0, ref["cx"] * sx], [0.0, ref["fy"] * sy, ref["cy"] * sy], [0.0, 0.0, 1.0]])
+    K = np.array([[ref["fx"], 0.0, ref["cx"]], [0.0, ref["fy"], ref["cy"]], [0.0, 0.0, 1.0]], np.float64)
+    return resize_intrinsics(K, float(ref["width"]), float(ref["height"]), width, height)
 
 
 def jittered_intrinsics(ref: dict, width: int, height: int, rng: np.random.Generator, focal_jitter: float,
                         principal_jitter_px: float) -> np.ndarray:
-    """`scaled_intrinsics` with the focal length scaled by one factor uniform in 1 +- focal_jitter
+    """`reference_intrinsics` with the focal length scaled by one factor uniform in 1 +- focal_jitter
     (fx/fy ratio kept) and the principal point moved uniformly by +- principal_jitter_px reference
     pixels (calibration spread between units of one camera model). Draws 3 numbers, always."""
     f = 1.0 + rng.uniform(-focal_jitter, focal_jitter)
@@ -27,4 +28,4 @@ def jittered_intrinsics(ref: dict, width: int, height: int, rng: np.random.Gener
     jit = dict(ref)
     jit["fx"], jit["fy"] = ref["fx"] * f, ref["fy"] * f
     jit["cx"], jit["cy"] = ref["cx"] + dc[0], ref["cy"] + dc[1]
-    return scaled_intrinsics(jit, width, height)
+    return reference_intrinsics(jit, width, height)

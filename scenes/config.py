@@ -181,3 +181,18 @@ def check_intrinsics(cfg: dict, key: str, scene: str) -> dict:
     if not (k["fx"] > 0 and k["fy"] > 0 and k["width"] > 0 and k["height"] > 0):
         raise SceneConfigError(f"{scene}: config key {key!r} needs positive fx, fy, width, height, got {k!r}")
     return k
+
+
+def check_camera(cfg: dict, scene: str, height: tuple[float, float]) -> None:
+    """The camera keys every generator shares: resolution, `camera.intrinsics`, `camera.focal_jitter`
+    (0-0.5), `camera.principal_jitter_px` (0-100 px), the `camera.height` range (metres, within
+    `height`) and 0 < `camera.near` < `camera.far`."""
+    check_resolution(cfg, scene)
+    check_intrinsics(cfg, "camera.intrinsics", scene)
+    check_value(cfg, "camera.focal_jitter", 0.0, 0.5, scene)
+    check_value(cfg, "camera.principal_jitter_px", 0.0, 100.0, scene)
+    check_range(cfg, "camera.height", height[0], height[1], scene)
+    near, far = cfg["camera"]["near"], cfg["camera"]["far"]
+    if not 0 < near < far:
+        raise SceneConfigError(f"{scene}: config keys 'camera.near'/'camera.far' need 0 < near < far, "
+                               f"got {near}, {far}")

@@ -12,6 +12,8 @@ from typing import Protocol
 
 import numpy as np
 
+from scenes.geometry import pixel_rays, project_points  # noqa: F401 - re-exported: their home is scenes.geometry
+
 
 @dataclass
 class RayHits:
@@ -80,27 +82,3 @@ class Frame:
     @property
     def width(self) -> int:
         return int(self.depth.shape[1])
-
-
-def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Unit-z camera-frame ray directions through every pixel centre, (H, W, 3) float64:
-    d = K^-1 [c + 0.5, r + 0.5, 1]^T, so d.z == 1 and planar depth z scales it to the hit."""
-    u = np.arange(width, dtype=np.float64) + 0.5
-    v = np.arange(height, dtype=np.float64) + 0.5
-    uu, vv = np.meshgrid(u, v)
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    skew = K[0, 1]
-    y = (vv - cy) / fy
-    x = (uu - cx - skew * y) / fx
-    return np.stack([x, y, np.ones_like(x)], axis=-1)
-
-
-def project_points(K: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project camera-frame points (N, 3) to pixel coordinates (N, 2) (continuous, pixel-centre
-    convention: a point on the ray through pixel (c, r)'s centre lands at (c + 0.5, r + 0.5)) and
-    return (uv, z)."""
-    z = points_cam[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uvw = points_cam @ K.T
-        uv = uvw[:, :2] / uvw[:, 2:3]
-    return uv, z

@@ -42,18 +42,10 @@ ITEM_KINDS = ("book", "jar", "ball", "box")
 
 
 def validate(cfg: dict, scene: str) -> None:
-    C.check_resolution(cfg, scene)
-    C.check_intrinsics(cfg, "camera.intrinsics", scene)
-    C.check_value(cfg, "camera.focal_jitter", 0.0, 0.5, scene)
-    C.check_value(cfg, "camera.principal_jitter_px", 0.0, 100.0, scene)
-    C.check_range(cfg, "camera.height", 0.2, 3.0, scene)
+    C.check_camera(cfg, scene, height=(0.2, 3.0))
     C.check_range(cfg, "camera.pitch_deg", -60.0, 80.0, scene)
     C.check_value(cfg, "camera.roll_deg", 0.0, 45.0, scene)
     C.check_value(cfg, "camera.yaw_jitter_deg", 0.0, 180.0, scene)
-    near, far = cfg["camera"]["near"], cfg["camera"]["far"]
-    if not 0 < near < far:
-        raise C.SceneConfigError(f"{scene}: config keys 'camera.near'/'camera.far' need 0 < near < far, "
-                                 f"got {near}, {far}")
     C.check_range(cfg, "room.width", 2.0, 30.0, scene)
     C.check_range(cfg, "room.depth", 2.0, 30.0, scene)
     hlo, _ = C.check_range(cfg, "room.height", 2.0, 10.0, scene)

@@ -311,14 +311,67 @@ def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     raise SceneConfigError(f"unknown texture kind {kind!r}; valid kinds: {', '.join(TEXTURE_KINDS)}")
 
 
-def evaluate_texture(material: Material, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Linear-RGB albedo of `material` at surface coordinates (u, v) in metres, shape u.shape + (3,)."""
+def _blend(material: Material, w: np.ndarray) -> np.ndarray:
+    """albedo (1 - w) + albedo2 w for texture weights w (any shape), float64 linear RGB w.shape + (3,)."""
     a1 = np.asarray(material.albedo, np.float64)
-    if material.texture is None:
-        return np.broadcast_to(a1, np.shape(u) + (3,)).copy()
-    w = texture_weight(material.texture, u, v)[..., None]
+    w = np.asarray(w, np.float64)[..., None]
     a2 = np.asarray(material.texture["albedo2"], np.float64)
     return a1 * (1.0 - w) + a2 * w
+
+
+def evaluate_texture(material: Material, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Linear-RGB albedo of `material` at surface coordinates (u, v) in metres, shape u.shape + (3,)."""
+    if material.texture is None:
+        return np.broadcast_to(np.asarray(material.albedo, np.float64), np.shape(u) + (3,)).copy()
+    return _blend(material, texture_weight(material.texture, u, v))
+
+
+def texture_tile_metres(material: Material) -> float:
+    """Edge (metres) of the square tile that repeats the material's pattern (`bake_tile`): two checker
+    squares, one stripe period, eight noise features (noise is made seamless by the cross-fade)."""
+    tex = material.texture
+    if not tex or tex.get("kind") == IMAGE_TEXTURE:  # image: uv already span the bitmap
+        return 1.0
+    s = float(tex["scale"])
+    if not s > 0:
+        raise ValueError(f"material {material.name!r}: texture scale must be > 0, got {tex['scale']!r}")
+    return {"checker": 2.0 * s, "stripes": s}.get(tex["kind"], 8.0 * s)
+
+
+def bake_tile(material: Material, res: int) -> np.ndarray:
+    """(res, res, 3) float32 linear RGB holding one repeating tile of the material's pattern
+    (`texture_tile_metres` on a side, texel centres; row index = v, column = u). Checker and stripes
+    tiles are exact periods; value noise is made seamless by the four-copy bilinear cross-fade
+    w(u,v) = sum_{i,j} n(u - iT, v - jT) * weights, which equals the pattern's statistics away from the
+    tile centre and tiles without seams."""
+    tex = material.texture
+    T = texture_tile_metres(material)
+    c = (np.arange(res) + 0.5) * T / res
+    u, v = np.meshgrid(c, c)
+    if not tex or tex["kind"] != "noise":
+        return evaluate_texture(material, u, v).astype(np.float32)
+    w = (texture_weight(tex, u, v) * (T - u) * (T - v) + texture_weight(tex, u - T, v) * u * (T - v)
+         + texture_weight(tex, u - T, v - T) * u * v + texture_weight(tex, u, v - T) * (T - u) * v) / (T * T)
+    return _blend(material, w).astype(np.float32)
+
+
+def image_tile(material: Material, res: int) -> np.ndarray:
+    """(res, res, 3) float32 linear RGB of an imported mesh's image texture, area-averaged down to a
+    fixed bitmap size (so a renderer's kernel never changes)."""
+    import cv2
+
+    from scenes.assets import texture_image
+
+    img = texture_image(material.texture["path"])
+    return cv2.resize(img, (res, res), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
+def bake_surface(material: Material, extent_u: float, extent_v: float, res: int) -> np.ndarray:
+    """(res, res, 3) float32 bitmap of the whole surface (u, v) in [0, extent_u] x [0, extent_v] metres
+    at texel centres (analytic shapes, whose uv parametrization covers the surface once)."""
+    c = (np.arange(res) + 0.5) / res
+    u, v = np.meshgrid(c * extent_u, c * extent_v)
+    return evaluate_texture(material, u, v).astype(np.float32)
 
 
 def bake_texture(material: Material, extent_u: float, extent_v: float, pixels_per_metre: float = 200.0,

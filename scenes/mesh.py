@@ -1,7 +1,8 @@
-"""Scene shapes as triangle meshes in world coordinates (trimesh), for ray casting and export.
+"""Scene shapes as triangles: the renderer's world-space meshes and trimesh meshes for ray casting and export.
 
 Tessellation (object frame, then `shape.pose` applied):
-- box: 12 triangles, exact.
+- box: 6 faces of 2 triangles each, exact (`box_local`, the one box tessellation: the renderer uses
+  its 24 flat-shaded vertices with surface coordinates, trimesh the 8 welded corners).
 - rectangle: 2 triangles in z = 0, normal +z, exact.
 - cylinder: closed solid (side + both caps), `sections` segments; vertices lie on the true
   surface, so the mesh is inscribed: deviation <= r (1 - cos(pi / sections)) (0.2 % of r at 48).
@@ -9,48 +10,179 @@ Tessellation (object frame, then `shape.pose` applied):
 - mesh: the shape's own vertices/faces.
 `scenes.raycast.TrimeshRayCaster` refines cylinder sides and spheres analytically, so its ranges
 do not carry the tessellation error.
+
+`mesh_data` gives a renderer what it needs for a box, rectangle or mesh shape: world positions,
+shading normals, texture coordinates (surface coordinates of scenes/materials.py divided by the
+texture tile size) and faces wound so that the visible side is the front (one-sided BSDFs).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
+from scenes.geometry import rotate, transform
 from scenes.scene import Scene, Shape
+
+if TYPE_CHECKING:
+    import trimesh
 
 CYLINDER_SECTIONS = 48
 SPHERE_SUBDIVISIONS = 3
+CREASE_COS = math.cos(math.radians(45.0))  # meshes: shading normals are smoothed below this angle
 
-_BOX_V = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
-# outward-facing (counter-clockwise seen from outside) triangles of the unit cube above
-_BOX_F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.int64)
-_RECT_V = np.array([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0], [-0.5, 0.5, 0.0]])
-_RECT_F = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+
+@dataclass
+class MeshData:
+    """Triangles in world coordinates: positions (V, 3), shading normals (V, 3), uv (V, 2), faces (F, 3)."""
+
+    positions: np.ndarray
+    normals: np.ndarray
+    uv: np.ndarray
+    faces: np.ndarray
+
+
+def box_local(size) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """24-vertex box centred at the origin: positions, normals, surface coordinates (metres, the
+    scenes/materials.py convention: faces normal to z use (x, y), to x use (y, z), to y use (x, z)),
+    faces wound counter-clockwise seen from outside."""
+    half = np.asarray(size, np.float64) / 2.0
+    pos, nrm, st, faces = [], [], [], []
+    uv_axes = {0: (1, 2), 1: (0, 2), 2: (0, 1)}
+    for ax in range(3):
+        a, b = uv_axes[ax]
+        for sgn in (-1.0, 1.0):
+            base = len(pos)
+            for ca, cb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                p = np.zeros(3)
+                p[ax] = sgn * half[ax]
+                p[a] = ca * half[a]
+                p[b] = cb * half[b]
+                pos.append(p)
+                n = np.zeros(3)
+                n[ax] = sgn
+                nrm.append(n)
+                st.append((p[a] + half[a], p[b] + half[b]))
+            # (a, b, ax) is right-handed for ax = 0 and 2, left-handed for ax = 1
+            ccw = (sgn > 0) == (ax != 1)
+            tri = [[0, 1, 2], [0, 2, 3]] if ccw else [[0, 2, 1], [0, 3, 2]]
+            faces += [[base + i for i in t] for t in tri]
+    return np.array(pos), np.array(nrm), np.array(st), np.array(faces, np.int64)
+
+
+def rectangle_local(size):
+    """4-vertex rectangle in z = 0 centred at the origin, normal +z: positions, normals, surface
+    coordinates (x, y) from the corner, faces."""
+    hx, hy = size[0] / 2.0, size[1] / 2.0
+    pos = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]], np.float64)
+    nrm = np.tile([0.0, 0.0, 1.0], (4, 1))
+    st = pos[:, :2] + [hx, hy]
+    return pos, nrm, st, np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+
+
+def _orient_faces(v: np.ndarray, f: np.ndarray, eye_obj: np.ndarray) -> np.ndarray:
+    """Faces wound so that their front side is the visible one (Mitsuba's principled BSDF is
+    one-sided): closed meshes (every edge shared by exactly two faces) get outward winding by the sign
+    of their enclosed volume; open sheets turn each face toward camera 0's centre."""
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    tri = v[f]
+    if (counts == 2).all():
+        volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0
+        return f[:, [0, 2, 1]] if volume < 0 else f
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    away = np.einsum("ij,ij->i", fn, eye_obj - tri.mean(axis=1)) < 0
+    return np.where(away[:, None], f[:, [0, 2, 1]], f)
+
+
+def _mesh_local(shape: Shape, eye_obj: np.ndarray):
+    """Unindexed triangles (3 vertices per face) with crease-aware shading normals: a corner takes the
+    area-weighted vertex normal unless that deviates more than 45 degrees from its face normal (then
+    the face normal), so deformed bags shade smoothly while folds stay sharp."""
+    v = np.asarray(shape.vertices, np.float64)
+    f = np.asarray(shape.faces, np.int64)
+    f = _orient_faces(v, f, eye_obj)
+    tri = v[f]  # (F, 3, 3)
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
+    vn = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(vn, f[:, k], fn)
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-30)
+    fnu = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
+    corner_n = vn[f]  # (F, 3, 3)
+    sharp = np.einsum("fkc,fc->fk", corner_n, fnu) < CREASE_COS
+    corner_n = np.where(sharp[..., None], fnu[:, None, :], corner_n)
+    pos = tri.reshape(-1, 3)
+    nrm = corner_n.reshape(-1, 3)
+    tex = shape.material.texture
+    if tex and tex.get("kind") == "image":  # an imported mesh's own texture coordinates
+        if shape.uv is None or np.shape(shape.uv) != (len(v), 2):
+            raise ValueError(f"shape {shape.name!r} (instance {shape.instance_id}): an image texture needs uv (V, 2)")
+        st = np.asarray(shape.uv, np.float64)[f].reshape(-1, 2)
+    else:
+        st = pos[:, :2].copy()  # scenes/materials.py convention: meshes use object (x, y)
+    faces = np.arange(len(pos), dtype=np.int64).reshape(-1, 3)
+    return pos, nrm, st, faces
+
+
+def mesh_data(shape: Shape, tile_m: float, eye: np.ndarray | None = None) -> MeshData:
+    """World-space triangles of a box / rectangle / mesh shape; uv = surface coordinates / tile_m.
+    Boxes are wound outward; rectangles and open meshes turn their front side toward `eye` (camera
+    0's centre, world) because the BSDFs are one-sided."""
+    shape.validate()
+    T = np.asarray(shape.pose, np.float64)
+    eye_obj = (np.linalg.inv(T) @ np.append(np.zeros(3) if eye is None else np.asarray(eye, np.float64), 1.0))[:3]
+    if shape.kind == "box":
+        pos, nrm, st, faces = box_local(shape.size)
+    elif shape.kind == "rectangle":
+        pos, nrm, st, faces = rectangle_local(shape.size)
+        if eye_obj[2] < 0:  # the camera is behind the +z face
+            nrm, faces = -nrm, faces[:, [0, 2, 1]]
+    else:
+        pos, nrm, st, faces = _mesh_local(shape, eye_obj)
+    nmat = np.linalg.inv(T[:3, :3]).T  # normals transform with the inverse transpose (poses may carry scale)
+    wn = rotate(nmat, nrm)
+    wn /= np.maximum(np.linalg.norm(wn, axis=1, keepdims=True), 1e-30)
+    return MeshData(transform(T, pos), wn, st / tile_m, faces)
 
 
 @lru_cache(maxsize=8)
 def _unit_cylinder(sections: int) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
     m = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=sections)
     return np.asarray(m.vertices), np.asarray(m.faces, np.int64)
 
 
 @lru_cache(maxsize=8)
 def _unit_sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
     return np.asarray(m.vertices), np.asarray(m.faces, np.int64)
 
 
+def _welded(pos: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge exactly equal vertices (sorted lexicographically) and re-index the faces."""
+    v, inv = np.unique(pos, axis=0, return_inverse=True)
+    return v, inv.reshape(-1)[faces]
+
+
 def shape_object_mesh(shape: Shape, sections: int = CYLINDER_SECTIONS,
                       subdivisions: int = SPHERE_SUBDIVISIONS) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (V, 3) object frame, faces (F, 3)) of one shape."""
+    """(vertices (V, 3) object frame, faces (F, 3)) of one shape; boxes and rectangles are closed /
+    welded (8 and 4 vertices), faces wound counter-clockwise seen from outside (rectangles: from +z)."""
     sx, sy, sz = shape.size
     if shape.kind == "box":
-        return _BOX_V * np.array([sx, sy, sz]), _BOX_F
+        pos, _, _, faces = box_local((sx, sy, sz))
+        return _welded(pos, faces)
     if shape.kind == "rectangle":
-        return _RECT_V * np.array([sx, sy, 0.0]), _RECT_F
+        pos, _, _, faces = rectangle_local((sx, sy))
+        return pos, faces
     if shape.kind == "cylinder":
         v, f = _unit_cylinder(sections)
         return v * np.array([sx, sx, sz]), f
@@ -64,15 +196,13 @@ def shape_object_mesh(shape: Shape, sections: int = CYLINDER_SECTIONS,
     raise ValueError(f"unknown shape kind {shape.kind!r} (instance {shape.instance_id})")
 
 
-def _world(T: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return v @ np.asarray(T, np.float64)[:3, :3].T + np.asarray(T, np.float64)[:3, 3]
-
-
 def shape_to_trimesh(shape: Shape, sections: int = CYLINDER_SECTIONS,
                      subdivisions: int = SPHERE_SUBDIVISIONS) -> trimesh.Trimesh:
     """One shape as a `trimesh.Trimesh` in WORLD coordinates (faces in a fixed order, unprocessed)."""
+    import trimesh
+
     v, f = shape_object_mesh(shape, sections, subdivisions)
-    return trimesh.Trimesh(vertices=_world(shape.pose, v), faces=f, process=False)
+    return trimesh.Trimesh(vertices=transform(np.asarray(shape.pose, np.float64), v), faces=f, process=False)
 
 
 def scene_to_trimesh(scene: Scene, sections: int = CYLINDER_SECTIONS,
@@ -82,11 +212,13 @@ def scene_to_trimesh(scene: Scene, sections: int = CYLINDER_SECTIONS,
     `mesh.face_attributes["shape_index"]` is the index into `scene.shapes` of each face and
     `mesh.face_attributes["instance"]` its instance id.
     """
+    import trimesh
+
     verts, faces, owner = [], [], []
     base = 0
     for i, s in enumerate(scene.shapes):
         v, f = shape_object_mesh(s, sections, subdivisions)
-        verts.append(_world(s.pose, v))
+        verts.append(transform(np.asarray(s.pose, np.float64), v))
         faces.append(f + base)
         owner.append(np.full(len(f), i, np.int64))
         base += len(v)

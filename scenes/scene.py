@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 SHAPE_KINDS = ("box", "cylinder", "sphere", "rectangle", "mesh")
-LIGHT_KINDS = ("area", "point", "constant", "directional")
+LIGHT_KINDS = ("area", "point", "directional", "constant")
 
 
 def _tolist(a: Any) -> Any:
@@ -132,6 +132,49 @@ class Shape:
             uv=None if d.get("uv") is None else np.asarray(d["uv"], np.float64),
         )
 
+    def validate(self) -> None:
+        """Raise ValueError naming the shape when it cannot be rendered: an unknown texture kind (image
+        textures only on meshes), a
+        non-finite or singular pose, a non-positive size (rectangles: x, y; meshes: none), an
+        instance id < 1, or mesh vertices / faces that are missing, mis-shaped, out of range or
+        non-finite."""
+        from scenes.materials import IMAGE_TEXTURE, TEXTURE_KINDS
+
+        tex = self.material.texture
+        kinds = TEXTURE_KINDS + ((IMAGE_TEXTURE,) if self.kind == "mesh" else ())
+        if tex and tex.get("kind") not in kinds:
+            raise ValueError(f"shape {self.name!r}: unknown texture kind {tex.get('kind')!r} "
+                             f"for a {self.kind} ({', '.join(kinds)})")
+        T = np.asarray(self.pose, np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"shape {self.name!r} (instance {self.instance_id}): pose must be a finite 4x4 matrix")
+        if abs(np.linalg.det(T[:3, :3])) < 1e-12:
+            raise ValueError(f"shape {self.name!r} (instance {self.instance_id}): pose rotation is singular")
+        size = np.asarray(self.size, np.float64)
+        need = 2 if self.kind == "rectangle" else (0 if self.kind == "mesh" else 3)
+        if not np.isfinite(size).all() or (need and (size[:need] <= 0).any()):
+            raise ValueError(f"shape {self.name!r} (instance {self.instance_id}) of kind {self.kind!r}: "
+                             f"size must be positive, got {tuple(self.size)}")
+        if self.instance_id < 1:
+            raise ValueError(f"shape {self.name!r}: instance_id must be >= 1 (0 is background), "
+                             f"got {self.instance_id}")
+        if self.kind == "mesh":
+            self._validate_mesh()
+
+    def _validate_mesh(self) -> None:
+        where = f"shape {self.name!r} (instance {self.instance_id})"
+        if self.vertices is None or self.faces is None:
+            raise ValueError(f"{where}: kind 'mesh' needs vertices and faces")
+        v = np.asarray(self.vertices, np.float64)
+        f = np.asarray(self.faces, np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise ValueError(f"{where}: mesh vertices must be (V, 3) and faces (F, 3) with F >= 1, "
+                             f"got {v.shape} and {f.shape}")
+        if f.min() < 0 or f.max() >= len(v):
+            raise ValueError(f"{where}: face index out of range [0, {len(v)})")
+        if not np.isfinite(v).all():
+            raise ValueError(f"{where}: mesh vertices contain NaN/inf")
+
 
 @dataclass
 class Light:
@@ -208,6 +251,23 @@ class Camera:
             near=float(d.get("near", 0.01)),
             far=float(d.get("far", 1000.0)),
         )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the camera unless K is a finite intrinsic matrix (fx, fy > 0,
+        K[2, 2] = 1), T_world_cam a finite pose with an orthonormal right-handed rotation, and the
+        resolution at least 1 x 1."""
+        K = np.asarray(self.K, np.float64)
+        T = np.asarray(self.T_world_cam, np.float64)
+        if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1:
+            raise ValueError(f"camera {self.name!r}: K must be a finite 3x3 intrinsic matrix with fx, fy > 0 and "
+                             f"K[2,2] = 1, got {K.tolist()}")
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"camera {self.name!r}: T_world_cam must be a finite 4x4 matrix")
+        R = T[:3, :3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ValueError(f"camera {self.name!r}: T_world_cam rotation must be orthonormal and right-handed")
+        if int(self.width) < 1 or int(self.height) < 1:
+            raise ValueError(f"camera {self.name!r}: resolution must be >= 1x1, got {self.width}x{self.height}")
 
 
 @dataclass

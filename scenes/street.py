@@ -31,17 +31,9 @@ STATIC_RECTS = 1  # road surface
 
 
 def validate(cfg: dict, scene: str) -> None:
-    C.check_resolution(cfg, scene)
-    C.check_intrinsics(cfg, "camera.intrinsics", scene)
-    C.check_value(cfg, "camera.focal_jitter", 0.0, 0.5, scene)
-    C.check_value(cfg, "camera.principal_jitter_px", 0.0, 100.0, scene)
-    C.check_range(cfg, "camera.height", 0.3, 5.0, scene)
+    C.check_camera(cfg, scene, height=(0.3, 5.0))
     for k in ("pitch_deg", "yaw_deg", "roll_deg"):
         C.check_value(cfg, f"camera.{k}", 0.0, 45.0, scene)
-    near, far = cfg["camera"]["near"], cfg["camera"]["far"]
-    if not 0 < near < far:
-        raise C.SceneConfigError(f"{scene}: config keys 'camera.near'/'camera.far' need 0 < near < far, "
-                                 f"got {near}, {far}")
     C.check_range(cfg, "camera.lidar_height", 0.3, 5.0, scene)
     C.check_value(cfg, "camera.lidar_behind", -5.0, 5.0, scene)
     C.check_range(cfg, "street.length", 20.0, 1000.0, scene)

@@ -62,8 +62,3 @@ def camera_forward(eye, yaw: float, pitch: float = 0.0, roll: float = 0.0) -> np
     R0 = np.array([[0.0, 0, 1], [-1.0, 0, 0], [0, -1.0, 0]])
     R = rot_z(yaw) @ R0 @ rot_x(-pitch) @ rot_z(roll)
     return pose(eye, R)
-
-
-def transform_points(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    pts = np.asarray(pts, np.float64)
-    return pts @ T[:3, :3].T + T[:3, 3]

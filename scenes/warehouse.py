@@ -50,19 +50,11 @@ CROSS_TAPE_SHARE = 4  # at most max_packages // 4 boxes get a second, crossing t
 
 
 def validate(cfg: dict, scene: str) -> None:
-    C.check_resolution(cfg, scene)
-    C.check_intrinsics(cfg, "camera.intrinsics", scene)
-    C.check_value(cfg, "camera.focal_jitter", 0.0, 0.5, scene)
-    C.check_value(cfg, "camera.principal_jitter_px", 0.0, 100.0, scene)
-    C.check_range(cfg, "camera.height", 0.3, 10.0, scene)
+    C.check_camera(cfg, scene, height=(0.3, 10.0))
     C.check_value(cfg, "camera.xy_jitter", 0.0, 1.0, scene)
     C.check_value(cfg, "camera.tilt_deg", 0.0, 30.0, scene)
     C.check_value(cfg, "camera.yaw_jitter_deg", 0.0, 180.0, scene)
     C.check_range(cfg, "camera.tof_baseline", 0.0, 0.5, scene)
-    near, far = cfg["camera"]["near"], cfg["camera"]["far"]
-    if not 0 < near < far:
-        raise C.SceneConfigError(f"{scene}: config keys 'camera.near'/'camera.far' need 0 < near < far, "
-                                 f"got {near}, {far}")
     C.check_weights(cfg, "support.weights", scene, valid=SUPPORTS)
     C.check_range(cfg, "support.conveyor_width", 0.3, 2.0, scene)
     C.check_range(cfg, "support.conveyor_height", 0.2, 1.5, scene)

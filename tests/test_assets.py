@@ -75,7 +75,7 @@ def test_folder_loads_in_metres_z_up(folder):
 
 
 def test_warehouse_frame_of_assets_ids_nir_and_exact_depth(folder):
-    from datagen.render import Renderer
+    from datagen.mitsuba.renderer import Renderer
     from scenes.raycast import TrimeshRayCaster
 
     scene = asset_scene(folder)
@@ -259,7 +259,7 @@ def test_each_bad_asset_gives_its_error(tmp_path):
 def test_glb_texture_orientation_in_the_render(tmp_path):
     """Texture rows run top-down in the image and trimesh's v runs up: a slab whose texture is red in its
     top rows and on its left columns must render red at +y (v = 1) and at -x (u = 0)."""
-    from datagen.render import Renderer
+    from datagen.mitsuba.renderer import Renderer
     from scenes.assets import Asset
     from scenes.scene import Camera, Light, Scene, Shape
 

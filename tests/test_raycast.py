@@ -171,8 +171,8 @@ def test_generated_scenes_convert_and_box_tops_match_geometry():
 def test_labels_and_tape_lie_on_top_of_their_packages():
     """Rays from straight above through any interior point of a label or tape strip (box or bag)
     hit it, unless something stacked above (not its own package) hides it."""
+    from scenes.geometry import transform as transform_points
     from scenes.mesh import shape_object_mesh
-    from scenes.transforms import transform_points
 
     n_bag_labels = 0
     for seed in range(6):

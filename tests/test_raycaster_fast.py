@@ -1,4 +1,4 @@
-"""datagen.raycaster: the preliminary-intersection fast path (numpy normals and albedo from the slot data)
+"""datagen.mitsuba.raycaster: the preliminary-intersection fast path (numpy normals and albedo from the slot data)
 gives the same hits, ranges, ids, normals and albedo as Mitsuba's full surface interaction, on generated
 scenes with every Mitsuba shape type (meshes, spheres, cylinders with disk caps, light panels) and
 after a pool slot has been parked."""
@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 import scenes
-from datagen.mitsuba_scene import CLS_OBJECT, CLS_PASS, ScenePool, camera_rays
+from datagen.mitsuba.loaded import CLS_OBJECT, CLS_PASS
+from datagen.mitsuba.pool import ScenePool
+from scenes.geometry import camera_rays
 
 MESH_NORMAL_TOL = 1e-6  # same float32 vertices and winding; only the rounding of the cross product differs
 # analytic shapes: Mitsuba evaluates the normal in float32 from the float32 hit point (error ~ 1e-6 m / radius,
@@ -31,7 +33,8 @@ def pool():
 def _rays(scene, n_random: int, seed: int):
     """Every 3rd pixel ray of camera 0 plus random directions from the camera and from points around it
     (these reach ceilings, light panels, pole sides and caps)."""
-    o, d = camera_rays(scene.cameras[0])
+    cam = scene.cameras[0]
+    o, d = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height)
     d = d[::3]
     rng = np.random.default_rng(seed)
     dr = rng.standard_normal((n_random, 3))
@@ -41,7 +44,8 @@ def _rays(scene, n_random: int, seed: int):
 
 
 def _compare(loaded, o, d):
-    from datagen.raycaster import PART_MESH, _geometry, _intersect_jit_fast, _intersect_jit_full
+    from datagen.mitsuba.raycaster import _intersect_jit_fast, _intersect_jit_full
+    from datagen.mitsuba.surface import PART_MESH, geometry
 
     fast = _intersect_jit_fast(loaded, o, d, False, True)
     full = _intersect_jit_full(loaded, o, d, False, True)
@@ -61,7 +65,7 @@ def _compare(loaded, o, d):
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[obj, k].astype(np.float32)) for k in range(3)]),
                    mi.Vector3f(*[mi.Float(d[obj, k].astype(np.float32)) for k in range(3)]))
     pi = loaded.mi_scene.ray_intersect_preliminary(ray, False)
-    part = _geometry(loaded)["part"][np.array(dr.reinterpret_array(mi.UInt32, pi.shape), np.int64)]
+    part = geometry(loaded)["part"][np.array(dr.reinterpret_array(mi.UInt32, pi.shape), np.int64)]
     err = np.abs(nf - nm).max(axis=1)
     mesh = part == PART_MESH
     assert err[mesh].max() <= MESH_NORMAL_TOL
@@ -75,7 +79,7 @@ def _compare(loaded, o, d):
 
 @pytest.mark.parametrize("name", ["street", "warehouse_black"])
 def test_fast_path_equals_full_interaction(pool, name):
-    from datagen.raycaster import PART_CYLINDER, PART_DISK, PART_MESH, PART_SPHERE
+    from datagen.mitsuba.surface import PART_CYLINDER, PART_DISK, PART_MESH, PART_SPHERE
 
     scene = scenes.generate(name, 0)
     loaded, _ = pool.get(scene)
@@ -95,7 +99,7 @@ def test_fast_path_equals_full_interaction(pool, name):
 def test_intersect_with_pass_through_and_parked_slots_matches_full_path(pool, name, monkeypatch):
     """A smaller scene written into the same pool (parked slots), through the public `intersect`
     (light-panel pass-through included): identical output to the full-interaction path."""
-    import datagen.raycaster as rc
+    import datagen.mitsuba.raycaster as rc
 
     big = scenes.generate(name, 0)
     small = scenes.generate(name, 1)

@@ -61,7 +61,7 @@ def _analytic_truth(scene: Scene):
 
 @pytest.fixture(scope="module")
 def renderer():
-    from datagen.render import Renderer
+    from datagen.mitsuba.renderer import Renderer
 
     return Renderer(variant="llvm_ad_rgb")
 
@@ -119,7 +119,7 @@ def test_same_seed_bit_identical_and_pool_reuse_without_recompile(renderer):
 def test_frame_independent_of_pool_capacity(renderer):
     """Sample i must not depend on what a worker rendered before: the same scene rendered into a
     larger, already loaded pool (more parked shapes and emitters) gives bit-identical arrays."""
-    from datagen.render import Renderer
+    from datagen.mitsuba.renderer import Renderer
 
     a = _analytic_scene()
     big = _analytic_scene()
@@ -192,12 +192,13 @@ def test_perspective_sensor_matches_own_rays():
     same rays through pixel centres as our K-based rays."""
     import mitsuba as mi
 
-    from datagen.mitsuba_scene import camera_rays, perspective_sensor_dict
+    from datagen.mitsuba.renderer import perspective_sensor_dict
+    from scenes.geometry import camera_rays
 
     mi.set_variant("llvm_ad_rgb")
     cam = Camera("c", np.array([[70.0, 0, 35.3], [0, 70.0, 33.1], [0, 0, 1]]), _look_down((0.3, 0.2, 2.0), 20.0), W, H)
     sensor = mi.load_dict(perspective_sensor_dict(cam, 1))
-    _, d = camera_rays(cam)
+    _, d = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height)
     idx = np.arange(W * H)
     uv = mi.Point2f(mi.Float((idx % W + 0.5) / W), mi.Float((idx // W + 0.5) / H))
     ray, _ = sensor.sample_ray(0.0, 0.5, uv, mi.Point2f(0.5))
@@ -206,7 +207,7 @@ def test_perspective_sensor_matches_own_rays():
 
 
 def test_scalar_fallback_matches_llvm(renderer):
-    from datagen.render import Renderer
+    from datagen.mitsuba.renderer import Renderer
 
     scene = _analytic_scene(K=np.array([[71.0, 0.0, 37.3], [0.0, 71.0, 32.6], [0.0, 0.0, 1.0]]))
     fl = renderer.render(scene, spp=4, denoise=False)
@@ -243,19 +244,20 @@ def test_bad_input_is_rejected(renderer):
     dup.shapes[1].instance_id = 1
     with pytest.raises(ValueError, match="unique"):
         renderer.render(dup)
-    from datagen.render import Renderer
+    from datagen.mitsuba.renderer import Renderer
 
     with pytest.raises(ValueError, match="variant"):
         Renderer(variant="llvm_ad_spectral_polarized_nope")
 
 
 def test_texture_tiles_are_periodic():
-    from datagen.mitsuba_scene import TEXTURE_RES, bake_tile
+    from datagen.mitsuba.loaded import TEXTURE_RES
+    from scenes.materials import bake_tile
 
     for tex in ({"kind": "checker", "scale": 0.03, "albedo2": [1.0, 1.0, 1.0]},
                 {"kind": "stripes", "scale": 0.004, "albedo2": [1.0, 1.0, 1.0]},
                 {"kind": "noise", "scale": 0.05, "albedo2": [1.0, 1.0, 1.0], "seed": 3}):
-        tile = bake_tile(Material("t", (0.0, 0.0, 0.0), 0.5, texture=tex))
+        tile = bake_tile(Material("t", (0.0, 0.0, 0.0), 0.5, texture=tex), TEXTURE_RES)
         assert tile.shape == (TEXTURE_RES, TEXTURE_RES, 3)
         assert tile.min() >= 0 and tile.max() <= 1 and tile.std() > 0.01
         # wrapping across the tile border changes the pattern no more than one step inside it
@@ -301,7 +303,7 @@ def test_render_frame_is_lazy_export():
     code = "import sys, datagen; assert 'mitsuba' not in sys.modules; f = datagen.render_frame; print(f.__module__)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "datagen.render"
+    assert out.stdout.strip() == "datagen.mitsuba.renderer"
 
 
 def test_drjit_cache_dir_set_when_home_is_unset(tmp_path):
@@ -312,7 +314,7 @@ def test_drjit_cache_dir_set_when_home_is_unset(tmp_path):
 
     env = {k: v for k, v in os.environ.items() if k not in ("HOME", "DRJIT_CACHE_DIR")}
     env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1])
-    code = "import os, datagen; print(os.environ.get('DRJIT_CACHE_DIR', ''))"
+    code = "import os, datagen.mitsuba; print(os.environ.get('DRJIT_CACHE_DIR', ''))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env,
                          cwd=tmp_path)
     assert out.returncode == 0, out.stderr
@@ -322,12 +324,12 @@ def test_drjit_cache_dir_set_when_home_is_unset(tmp_path):
 def test_missing_llvm_falls_back_to_scalar_with_warning(monkeypatch):
     import mitsuba as mi
 
-    from datagen import render
+    import datagen.mitsuba as backend
 
-    monkeypatch.setattr(render, "_llvm_works", lambda: "simulated: libLLVM not found")
+    monkeypatch.setattr(backend, "_llvm_works", lambda: "simulated: libLLVM not found")
     try:
         with pytest.warns(RuntimeWarning, match="scalar_rgb"):
-            assert render.select_variant(None) == "scalar_rgb"
+            assert backend.select_variant(None) == "scalar_rgb"
         assert mi.variant() == "scalar_rgb"
     finally:
         mi.set_variant("llvm_ad_rgb")
@@ -336,7 +338,7 @@ def test_missing_llvm_falls_back_to_scalar_with_warning(monkeypatch):
 def test_denoiser_removes_noise_and_matches_pyoidn():
     import pyoidn
 
-    from datagen.denoise import Denoiser
+    from datagen.mitsuba.denoise import Denoiser
 
     rng = np.random.default_rng(0)
     clean = np.full((60, 80, 3), 0.4, np.float32)
@@ -353,7 +355,7 @@ def test_denoiser_removes_noise_and_matches_pyoidn():
 
 
 def test_structure_policy_grows_by_union_and_shrinks_only_when_oversized():
-    from datagen.mitsuba_scene import StructureKey, choose_structure
+    from datagen.mitsuba.pool import StructureKey, choose_structure
 
     cur = StructureKey(64, 0, 16, 4, 0, 0, 1)
     tgt = StructureKey(16, 8, 0, 2, 2, 0, 1)

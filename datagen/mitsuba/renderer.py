@@ -3,9 +3,9 @@
 Per frame (shared/reference/mitsuba.md is the source of every number and pitfall cited here):
 
 1. Scene: written into a pooled, already compiled Mitsuba scene that it fits, through `mi.traverse`
-   (no per-frame LLVM recompile, sec. 10.2; see `datagen.mitsuba_scene` for the pool policy).
+   (no per-frame LLVM recompile, sec. 10.2; see `datagen.mitsuba.pool` for the pool policy).
 2. G-buffer: our own rays through the exact pixel centres, d = R K^-1 [c + 0.5, r + 0.5, 1], from
-   the camera centre (`datagen.raycaster.intersect`). Planar depth z = range * dot(d, forward) in
+   the camera centre (`datagen.mitsuba.raycaster.intersect`). Planar depth z = range * dot(d, forward) in
    float64: no near-clip offset (sec. 3) and no reconstruction-filter blur (sec. 4.1). Instance,
    semantic and NIR reflectance come from id tables gathered by registry id (sec. 6); the normal is
    the geometric normal, turned to face the camera, expressed in the OpenCV camera frame.
@@ -29,59 +29,20 @@ import math
 import time
 import warnings
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
-from datagen.mitsuba_scene import ScenePool, camera_rays, check_camera, perspective_sensor_dict, rotate_rows
-from datagen.raycaster import MitsubaRayCaster, intersect
+from datagen.mitsuba import select_variant
+from datagen.mitsuba.denoise import Denoiser
+from datagen.mitsuba.pool import ScenePool
+from datagen.mitsuba.raycaster import MitsubaRayCaster, intersect
 from scenes.frame import Frame
-from scenes.scene import Scene
+from scenes.geometry import camera_rays, rotate
+from scenes.scene import Camera, Scene
 
-SUPPORTED_VARIANTS = ("llvm_ad_rgb", "scalar_rgb", "cuda_ad_rgb")
 MAX_SAMPLES_PER_PASS = 1 << 23  # ~8.4 M paths per kernel launch keeps peak memory < ~1 GB
 DENOISE_QUALITY = "fast"  # 33.4 dB at spp 4 for 0.15 s; "high" adds ~0.6 dB for ~0.5 s more (sec. 13)
-
-
-def _llvm_works() -> str | None:
-    """None if the LLVM backend initializes, else the reason it does not."""
-    try:
-        import drjit as dr
-        import mitsuba as mi
-
-        mi.set_variant("llvm_ad_rgb")
-        x = mi.Float([1.0, 2.0])
-        dr.eval(x)
-        if not np.allclose(np.array(x), [1.0, 2.0]):
-            return "LLVM backend returned wrong values"
-    except Exception as exc:  # drjit raises RuntimeError/ImportError variants depending on what failed
-        return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    return None
-
-
-def select_variant(variant: str | None) -> str:
-    """The Mitsuba variant to use: `variant` if given (validated), else llvm_ad_rgb, falling back to
-    scalar_rgb with a warning when the LLVM backend (libLLVM >= 16 via DRJIT_LIBLLVM_PATH) is missing."""
-    import mitsuba as mi
-
-    if variant is not None:
-        if variant not in SUPPORTED_VARIANTS:
-            raise ValueError(f"Renderer variant must be one of {', '.join(SUPPORTED_VARIANTS)}, got {variant!r}")
-        if variant not in mi.variants():
-            raise ValueError(f"Mitsuba variant {variant!r} is not in this Mitsuba build ({', '.join(mi.variants())})")
-        if variant == "llvm_ad_rgb":
-            why = _llvm_works()
-            if why:
-                raise RuntimeError(f"Mitsuba variant llvm_ad_rgb does not work here: {why}. Install libLLVM >= 16 "
-                                   f"(Debian: libllvm19) or set DRJIT_LIBLLVM_PATH")
-        mi.set_variant(variant)
-        return variant
-    why = _llvm_works()
-    if why is None:
-        return "llvm_ad_rgb"
-    warnings.warn(f"Mitsuba's LLVM backend is unavailable ({why}); falling back to scalar_rgb, which renders "
-                  f"~3x slower and builds the G-buffer with a per-ray Python loop. Install libLLVM >= 16 (Debian: "
-                  f"libllvm19) or set DRJIT_LIBLLVM_PATH.", RuntimeWarning, stacklevel=3)
-    mi.set_variant("scalar_rgb")
-    return "scalar_rgb"
 
 
 def linear_to_srgb8(rgb: np.ndarray) -> np.ndarray:
@@ -111,9 +72,6 @@ class Renderer:
 
     def __init__(self, variant: str | None = None, threads: int | None = None, denoise_quality: str = DENOISE_QUALITY,
                  max_structures: int = 1):
-        import drjit as dr
-        import mitsuba as mi
-
         self.variant = select_variant(variant)
         if threads is not None:
             if int(threads) < 1:
@@ -134,8 +92,6 @@ class Renderer:
     def render(self, scene: Scene, camera: int = 0, spp: int = 4, denoise: bool = True, seed: int = 0) -> Frame:
         """Render camera `camera` of `scene`: RGB at `spp` samples per pixel (OIDN-denoised when
         `denoise`), exact G-buffer, and a `MitsubaRayCaster` over the same scene."""
-        import mitsuba as mi
-
         if not isinstance(scene, Scene):
             raise TypeError(f"Renderer.render: scene must be a scenes.Scene, got {type(scene).__name__}")
         if not scene.cameras:
@@ -154,13 +110,13 @@ class Renderer:
             raise ValueError(f"scene {scene.name!r}: params['exposure'] must be a positive number, got {exposure!r}")
         exposure = float(exposure)
         cam = scene.cameras[int(camera)]
-        check_camera(cam)
+        cam.validate()
         mi.set_variant(self.variant)
         t0 = time.perf_counter()
         loaded, built = self.pool.get(scene)
         t1 = time.perf_counter()
 
-        origin, dirs = camera_rays(cam)
+        origin, dirs = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height)
         g = intersect(loaded, origin, dirs, coherent=True, with_albedo=bool(denoise))
         T = np.asarray(cam.T_world_cam, np.float64)
         R = T[:3, :3]
@@ -171,7 +127,7 @@ class Renderer:
         H, W = int(cam.height), int(cam.width)
         depth = np.where(hit, z, 0.0).astype(np.float32).reshape(H, W)
         n_world = np.where(hit[:, None], g["normal"], 0.0)
-        normal = rotate_rows(n_world, R.T).astype(np.float32).reshape(H, W, 3)  # world -> camera: R^T n
+        normal = rotate(R.T, n_world).astype(np.float32).reshape(H, W, 3)  # world -> camera: R^T n
         instance = np.where(hit, g["instance"], 0).astype(np.int32).reshape(H, W)
         semantic = np.where(hit, g["semantic"], 0).astype(np.int32).reshape(H, W)
         nir = np.where(hit, g["nir"], 0.0).astype(np.float32).reshape(H, W)
@@ -184,8 +140,6 @@ class Renderer:
         t3 = time.perf_counter()
         if denoise:
             if self._denoiser is None:
-                from datagen.denoise import Denoiser
-
                 self._denoiser = Denoiser(threads=self.threads)  # same thread budget as Dr.Jit
             albedo = np.where(hit[:, None], g["albedo"], 0.0).reshape(H, W, 3)
             lin = self._denoiser(lin, albedo, n_world.reshape(H, W, 3), quality=self.denoise_quality)
@@ -212,9 +166,6 @@ class Renderer:
         return (acc / spp).astype(np.float32).reshape(H, W, 3)
 
     def _trace_pass(self, loaded, cam, s: int, seed: int) -> np.ndarray:
-        import drjit as dr
-        import mitsuba as mi
-
         W, H = int(cam.width), int(cam.height)
         n = W * H * s
         K = np.asarray(cam.K, np.float64)
@@ -246,8 +197,6 @@ class Renderer:
         return np.stack(out, axis=1)
 
     def _path_trace_scalar(self, loaded, cam, spp: int, seed: int) -> np.ndarray:
-        import mitsuba as mi
-
         K = np.asarray(cam.K, np.float64)
         if (abs(K[0, 0] - K[1, 1]) > 1e-9 * K[0, 0] or K[0, 1] != 0) and not self._warned_square:
             warnings.warn("scalar_rgb fallback: Mitsuba's perspective sensor has square pixels and no skew; the RGB "
@@ -256,6 +205,39 @@ class Renderer:
         sensor = mi.load_dict(perspective_sensor_dict(cam, spp))
         img = mi.render(loaded.mi_scene, sensor=sensor, spp=spp, seed=seed & 0xFFFFFFFF)
         return np.nan_to_num(np.array(img, np.float32)[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def perspective_sensor_dict(camera: Camera, spp: int, jitter: bool = True) -> dict:
+    """A Mitsuba `perspective` sensor matching an OpenCV camera (used by the scalar fallback, which
+    cannot trace rays it builds itself fast enough).
+
+    Mitsuba cameras look along local +z with +y up and image x toward local -x, so
+    to_world = T_world_cam @ diag(-1, -1, 1) (a 180-degree turn about z). The horizontal field of
+    view comes from fx; the principal point enters as `principal_point_offset_x/y` in units of the
+    film size, (W/2 - cx)/W and (H/2 - cy)/H (signs checked against our own rays in
+    tests/test_render.py). Mitsuba has square pixels: when fy != fx, the vertical axis follows fx (error
+    |fx/fy - 1| in the vertical scale; the caller warns).
+    """
+    W, H = int(camera.width), int(camera.height)
+    K = np.asarray(camera.K, np.float64)
+    fx, cx, cy = K[0, 0], K[0, 2], K[1, 2]
+    flip = np.diag([-1.0, -1.0, 1.0, 1.0])
+    to_world = mi.ScalarTransform4f(np.asarray(camera.T_world_cam, np.float64) @ flip)
+    sampler = {"type": "independent", "sample_count": int(spp)} if jitter else \
+        {"type": "stratified", "sample_count": 1, "jitter": False}
+    return {
+        "type": "perspective",
+        "fov_axis": "x",
+        "fov": math.degrees(2.0 * math.atan(W / (2.0 * fx))),
+        "principal_point_offset_x": -(cx - W / 2.0) / W,
+        "principal_point_offset_y": -(cy - H / 2.0) / H,
+        "near_clip": float(min(camera.near, 1e-3)),
+        "far_clip": float(camera.far),
+        "to_world": to_world,
+        "sampler": sampler,
+        "film": {"type": "hdrfilm", "width": W, "height": H, "rfilter": {"type": "box"}, "pixel_format": "rgb",
+                 "component_format": "float32"},
+    }
 
 
 _DEFAULT: Renderer | None = None

@@ -1,0 +1,131 @@
+"""The Mitsuba 3 backend: the only package of the project that imports `mitsuba` or `drjit`.
+
+    pool.py       StructureKey / ScenePool: which compiled Mitsuba scene a `scenes.Scene` is written into
+    loaded.py     LoadedScene: one loaded Mitsuba scene of fixed structure, edited in place per Scene
+    renderer.py   Renderer / render_frame: Scene -> scenes.frame.Frame (path-traced RGB + exact G-buffer)
+    emitters.py   the pooled emitters: Mitsuba dicts, writing a scenes.Light, parking
+    raycaster.py  intersect / MitsubaRayCaster: ray queries against a LoadedScene (scenes.frame.RayCaster)
+    surface.py    numpy normals, texture coordinates and albedo of hits, from what LoadedScene wrote
+    denoise.py    Denoiser: OIDN on the CPU
+
+Importing this package prepares the process for Dr.Jit's LLVM backend before anything imports
+drjit: DRJIT_LIBLLVM_PATH (libLLVM >= 16; 14/15 crash with drjit 1.5, 19 works) when unset, and a
+kernel cache folder when HOME is unset. `select_variant` picks llvm_ad_rgb, falling back to
+scalar_rgb with a warning. Everything numpy-only (meshing, texture baking, camera geometry,
+validation) lives in `scenes/`.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+SUPPORTED_VARIANTS = ("llvm_ad_rgb", "scalar_rgb", "cuda_ad_rgb")
+
+_CANDIDATES = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
+    "/usr/lib/x86_64-linux-gnu/libLLVM-19.so",
+    "/usr/lib/aarch64-linux-gnu/libLLVM.so.19.1",
+    "/usr/lib/aarch64-linux-gnu/libLLVM-19.so",
+    "/usr/lib/llvm-19/lib/libLLVM.so.19.1",
+    "/usr/lib/llvm-19/lib/libLLVM-19.so",
+)
+
+
+def find_libllvm() -> str | None:
+    """Path of a shared libLLVM >= 16 on this machine, or None."""
+    for path in _CANDIDATES:
+        if os.path.exists(path):
+            return path
+    patterns = ("/usr/lib/*/libLLVM*.so.1[6-9]*", "/usr/lib/*/libLLVM-1[6-9].so", "/usr/lib/*/libLLVM.so.2*")
+    for pattern in patterns:
+        hits = sorted(glob.glob(pattern))
+        if hits:
+            return hits[-1]
+    return None
+
+
+def ensure_llvm_env() -> str | None:
+    """Set DRJIT_LIBLLVM_PATH when unset; return the path in use (None if none was found)."""
+    current = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if current:
+        return current
+    path = find_libllvm()
+    if path:
+        os.environ["DRJIT_LIBLLVM_PATH"] = path
+    return path
+
+
+def ensure_drjit_cache() -> None:
+    """Dr.Jit caches compiled kernels under $HOME/.drjit; with HOME unset the disk cache is off and
+    every process recompiles (0.5-0.7 s per kernel set), so point DRJIT_CACHE_DIR at a project-local
+    folder (ignored by git), else a temporary one, in that case."""
+    if os.environ.get("HOME") or os.environ.get("DRJIT_CACHE_DIR"):
+        return
+    for base in (Path(__file__).resolve().parents[2] / ".drjit", Path(tempfile.gettempdir()) / "any2full-drjit"):
+        try:
+            base.mkdir(parents=True, exist_ok=True)
+            if os.access(base, os.W_OK):
+                os.environ["DRJIT_CACHE_DIR"] = str(base)
+                return
+        except OSError:
+            continue
+
+
+ensure_llvm_env()
+ensure_drjit_cache()
+
+
+def _llvm_works() -> str | None:
+    """None if the LLVM backend initializes, else the reason it does not."""
+    try:
+        import drjit as dr
+        import mitsuba as mi
+        import numpy as np
+
+        mi.set_variant("llvm_ad_rgb")
+        x = mi.Float([1.0, 2.0])
+        dr.eval(x)
+        if not np.allclose(np.array(x), [1.0, 2.0]):
+            return "LLVM backend returned wrong values"
+    except Exception as exc:  # drjit raises RuntimeError/ImportError variants depending on what failed
+        return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return None
+
+
+def select_variant(variant: str | None) -> str:
+    """The Mitsuba variant to use (and now set): `variant` if given (validated), else llvm_ad_rgb,
+    falling back to scalar_rgb with a warning when the LLVM backend (libLLVM >= 16 via
+    DRJIT_LIBLLVM_PATH) is missing."""
+    import mitsuba as mi
+
+    if variant is not None:
+        if variant not in SUPPORTED_VARIANTS:
+            raise ValueError(f"Renderer variant must be one of {', '.join(SUPPORTED_VARIANTS)}, got {variant!r}")
+        if variant not in mi.variants():
+            raise ValueError(f"Mitsuba variant {variant!r} is not in this Mitsuba build ({', '.join(mi.variants())})")
+        if variant == "llvm_ad_rgb":
+            why = _llvm_works()
+            if why:
+                raise RuntimeError(f"Mitsuba variant llvm_ad_rgb does not work here: {why}. Install libLLVM >= 16 "
+                                   f"(Debian: libllvm19) or set DRJIT_LIBLLVM_PATH")
+        mi.set_variant(variant)
+        return variant
+    why = _llvm_works()
+    if why is None:
+        return "llvm_ad_rgb"
+    warnings.warn(f"Mitsuba's LLVM backend is unavailable ({why}); falling back to scalar_rgb, which renders "
+                  f"~3x slower and builds the G-buffer with a per-ray Python loop. Install libLLVM >= 16 (Debian: "
+                  f"libllvm19) or set DRJIT_LIBLLVM_PATH.", RuntimeWarning, stacklevel=3)
+    mi.set_variant("scalar_rgb")
+    return "scalar_rgb"
+
+
+def set_thread_count(n: int) -> None:
+    """Dr.Jit worker threads for this process (LLVM kernels and scalar rendering alike)."""
+    import drjit as dr
+
+    dr.set_thread_count(int(n))

@@ -1,0 +1,93 @@
+"""Camera and rigid-body geometry, in one place: pixel rays, rotations, point transforms, projection
+and intrinsics scaling. Used by the scene generators, `sensors/` and the renderer backend.
+
+Conventions (DESIGN.md, scenes/scene.py): metres; camera frames are OpenCV's (x right, y down,
+z forward); a pixel (c, r) covers [c, c+1) x [r, r+1) and its ray goes through (c + 0.5, r + 0.5).
+
+Rotations and transforms of (N, 3) row vectors are written out per component rather than as a
+matmul: a skinny (N, 3) x (3, 3) product goes through multithreaded OpenBLAS, which costs ~15x more
+CPU here (118 ms vs 8 ms for 307k vectors on a shared 2-core machine) and whose threads compete
+with the renderer's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pixel_xy(K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-z camera-frame ray components (x, y) through the pixel centres, float64, broadcastable to
+    (H, W): x = (u - cx - s y) / fx, y = (v - cy) / fy with u = c + 0.5, v = r + 0.5, skew s = K[0, 1].
+    x is (H, W) when K has skew, else (1, W); y is (H, 1)."""
+    fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    u = (np.arange(width, dtype=np.float64) + 0.5)[None, :]
+    v = (np.arange(height, dtype=np.float64) + 0.5)[:, None]
+    y = (v - cy) / fy
+    x = (u - cx - s * y) / fx if s != 0 else (u - cx) / fx
+    return x, y
+
+
+def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Unit-z camera-frame ray directions through every pixel centre, (H, W, 3) float64:
+    d = K^-1 [c + 0.5, r + 0.5, 1]^T, so d.z == 1 and planar depth z scales it to the hit."""
+    x, y = pixel_xy(K, width, height)
+    x, y = np.broadcast_arrays(x, y)
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
+
+
+def ray_grid(K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """`pixel_xy` as float32 (the sensors' working precision); the full ray is (x, y, 1)."""
+    x, y = pixel_xy(K, width, height)
+    return x.astype(np.float32), y.astype(np.float32)
+
+
+def rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R @ v_i for every row v_i of v (N, 3); R is 3x3 or the top-left block of a 4x4."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    return np.stack([R[0, 0] * x + R[0, 1] * y + R[0, 2] * z,
+                     R[1, 0] * x + R[1, 1] * y + R[1, 2] * z,
+                     R[2, 0] * x + R[2, 1] * y + R[2, 2] * z], axis=1)
+
+
+def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 affine transform (rigid, or with scale) to (N, 3) points."""
+    return rotate(T, pts) + T[:3, 3]
+
+
+def project_points(K: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project camera-frame points (N, 3) to pixel coordinates (N, 2) (continuous, pixel-centre
+    convention: a point on the ray through pixel (c, r)'s centre lands at (c + 0.5, r + 0.5)) and
+    return (uv, z)."""
+    z = points_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uvw = points_cam @ K.T
+        uv = uvw[:, :2] / uvw[:, 2:3]
+    return uv, z
+
+
+def camera_rays(K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """World-space pinhole rays through every pixel centre (row-major, H*W): origin (3,) float64 and
+    unit directions (H*W, 3) float64, d = R K^-1 [c + 0.5, r + 0.5, 1] / |.|."""
+    K = np.asarray(K, np.float64)
+    T = np.asarray(T_world_cam, np.float64)
+    d = rotate(T[:3, :3], pixel_rays(K, width, height).reshape(-1, 3))
+    d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
+    return T[:3, 3].copy(), d
+
+
+def resize_intrinsics(K: np.ndarray, width: int, height: int, new_width: int, new_height: int) -> np.ndarray:
+    """K of the same camera imaged at new_width x new_height instead of width x height (same field of
+    view). With the pixel-centre convention, image coordinates map exactly by u' = sx u, v' = sy v with
+    (sx, sy) = (W'/W, H'/H), so the first row of K scales by sx and the second by sy."""
+    sx, sy = new_width / width, new_height / height
+    K2 = np.array(K, dtype=np.float64, copy=True)
+    K2[0, :] *= sx
+    K2[1, :] *= sy
+    return K2
+
+
+def scaled_intrinsics(K: np.ndarray, width: int, height: int, scale: float) -> tuple[np.ndarray, int, int]:
+    """Camera K resampled to a grid `scale` times as fine (same field of view): returns (K', W', H')."""
+    w2 = max(1, int(round(width * scale)))
+    h2 = max(1, int(round(height * scale)))
+    return resize_intrinsics(K, width, height, w2, h2), w2, h2
