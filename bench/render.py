@@ -1,20 +1,33 @@
-"""Render benchmark: warehouse_black at 640x480, per-frame time split, frames/s and denoised PSNR.
+"""Render benchmark, one row per scene: cold first frame, warm frames/s on new seeds, PSNR vs a reference.
 
-    .venv/bin/python bench/render.py [--scene warehouse_black] [--frames 6] [--spp 4] [--ref-spp 512]
+    .venv/bin/python bench/render.py [--scenes warehouse_black,warehouse,indoor_room,street] [--frames 5]
+                                     [--spp 4] [--ref-spp 512] [--no-merge]
 
-Frame i is `scenes.generate(scene, seed=i)` rendered with `Renderer.render(spp, denoise=True,
-seed=i)`. The first frame builds and compiles the pooled Mitsuba scene (reported separately as
-"cold"); frames/s counts the warm frames (scene generation included). PSNR is measured on the
-8-bit sRGB output of one warm frame against the same frame path-traced at --ref-spp samples (box
-filter, no denoiser; rendered in passes of <= 8.4 M paths), side by side with the undenoised image
-and OIDN's "high" quality. Targets (issue 2): >= 1 frame/s on 2 cores at >= 30 dB.
+What `datagen render` does, per scene: sample i is scene `seeding.derive(0, i).scene` rendered with
+`Renderer.render(spp, denoise=True, seed=seeding.derive(0, i).render)`, so every frame is a new
+layout (a new seed), and the pool may have to load a new Mitsuba structure. Each scene runs in a
+fresh process (the per-process Mitsuba scene pool starts empty; the on-disk kernel cache is whatever
+this machine has, reported as "cache"):
+
+- cold: seconds of the first `render` call (Mitsuba scene build + kernel compile + first frame);
+- warm f/s: frames 1..N-1 (scene generation included) per second; "rebuilt" counts warm frames that
+  had to load a new structure;
+- ms/frame split of the warm frames: scene_build, gbuffer, path_trace, denoise (medians);
+- PSNR: frame 1's 8-bit sRGB output against the same frame path-traced at --ref-spp (no denoiser),
+  skipped with --ref-spp 0;
+- shapes: live Mitsuba shapes in the pool after the last frame.
+
+`--no-merge` renders with one Mitsuba shape per object (`Renderer(merge=False)`), for side-by-side
+runs. Targets (issue 15): warm >= 1.4 frames/s, cold <= 5 s, PSNR >= 30 dB, at 640x480 on 2 cores.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,6 +36,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+SCENES = ("warehouse_black", "warehouse", "indoor_room", "street")
+STAGES = ("scene_build", "gbuffer", "path_trace", "denoise")
+
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     """PSNR in dB of two uint8 images (peak 255)."""
@@ -30,78 +46,79 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
 
 
+def one_scene(args) -> dict:
+    """Measure one scene in this (fresh) process; returns the row as a dict."""
+    import scenes
+    from datagen import seeding
+    from datagen.mitsuba.renderer import Renderer
+
+    kw = {} if args.merge else {"merge": False}
+    t_start = time.perf_counter()
+    r = Renderer(threads=args.threads, **kw)
+    rows, keep = [], None
+    for i in range(args.frames):
+        seeds = seeding.derive(0, i)
+        t0 = time.perf_counter()
+        scene = scenes.generate(args.one, seeds.scene, width=args.width, height=args.height)
+        f = r.render(scene, spp=args.spp, denoise=True, seed=seeds.render)
+        tm = dict(r.last_timings)
+        tm["frame"] = time.perf_counter() - t0
+        if i == 0:
+            tm["since_start"] = time.perf_counter() - t_start
+        rows.append(tm)
+        if i == min(1, args.frames - 1):
+            keep = (scene, f, seeds.render)
+    warm = rows[1:]
+    out = {"scene": args.one, "cold": rows[0]["frame"], "cold_since_start": rows[0]["since_start"],
+           "warm_fps": len(warm) / sum(t["frame"] for t in warm),
+           "rebuilt": sum(bool(t["structure_built"]) for t in warm),
+           "shapes": sum(len(loaded.mi_scene.shapes()) for loaded in r.pool._loaded.values()),
+           **{s: 1000 * statistics.median(t[s] for t in warm) for s in STAGES}}
+    if args.ref_spp > 0:
+        scene, f, seed = keep
+        ref = r.render(scene, spp=args.ref_spp, denoise=False, seed=10_000 + seed)
+        out["psnr"] = psnr(f.rgb, ref.rgb)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default="warehouse_black")
-    ap.add_argument("--frames", type=int, default=6, help="frames to time (the first one is the cold start)")
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--frames", type=int, default=5, help="frames per scene (the first one is the cold start)")
     ap.add_argument("--spp", type=int, default=4)
-    ap.add_argument("--ref-spp", type=int, default=512)
+    ap.add_argument("--ref-spp", type=int, default=512, help="PSNR reference spp (0: skip PSNR)")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--psnr-frame", type=int, default=1, help="which frame gets the PSNR reference")
+    ap.add_argument("--no-merge", dest="merge", action="store_false", help="one Mitsuba shape per object")
+    ap.add_argument("--one", help=argparse.SUPPRESS)  # internal: measure this scene in this process
     args = ap.parse_args(argv)
     if args.frames < 2:
         ap.error("--frames must be >= 2 (one cold frame plus warm ones)")
+    if args.one:
+        print(json.dumps(one_scene(args)))
+        return 0
 
-    import scenes
-    from datagen.mitsuba.renderer import Renderer
-
-    r = Renderer(threads=args.threads)
-    rows = []
-    frames = {}
-    for i in range(args.frames):
-        t0, c0 = time.perf_counter(), time.process_time()
-        scene = scenes.generate(args.scene, i, width=args.width, height=args.height)
-        t_gen = time.perf_counter() - t0
-        f = r.render(scene, spp=args.spp, denoise=True, seed=i)
-        tm = dict(r.last_timings)
-        tm["generate"] = t_gen
-        tm["frame"] = time.perf_counter() - t0
-        tm["cpu"] = time.process_time() - c0  # CPU seconds of all this process's threads
-        rows.append(tm)
-        if i == args.psnr_frame:
-            frames[i] = (scene, f)
-
-    print(f"# render benchmark: {args.scene} {args.width}x{args.height}, spp {args.spp} + OIDN {r.denoise_quality}, "
-          f"variant {r.variant}, {args.frames} frames")
-    cols = ("generate", "scene_build", "gbuffer", "path_trace", "denoise", "frame", "cpu")
-    print(f"{'frame':>6} " + " ".join(f"{c:>11}" for c in cols) + "  new structure")
-    for i, tm in enumerate(rows):
-        print(f"{i:>6} " + " ".join(f"{tm[c]:>10.3f}s" for c in cols) + f"  {bool(tm['structure_built'])}")
-    warm = rows[1:]
-    med = {c: statistics.median(t[c] for t in warm) for c in cols}
-    print(f"{'median':>6} " + " ".join(f"{med[c]:>10.3f}s" for c in cols) + "  (warm frames)")
-    fps = len(warm) / sum(t["frame"] for t in warm)
-    rebuilt = sum(bool(t["structure_built"]) for t in warm)
-    print(f"warm frames/s: {fps:.2f} (target >= 1.0: {'PASS' if fps >= 1.0 else 'FAIL'}); "
-          f"cold first frame {rows[0]['frame']:.2f} s; warm frames that loaded a new structure: {rebuilt}")
-    cpu = statistics.median(t["cpu"] for t in warm)
-    load = os.getloadavg()[0]
-    print(f"machine load average {load:.1f} on {os.cpu_count()} cores; median CPU per warm frame {cpu:.3f} s -> "
-          f"frames/s if this process had the cores to itself: {1 / cpu:.2f} (1 core) .. {2 / cpu:.2f} (2 cores)")
-
-    scene, f = frames[args.psnr_frame]
-    seed = args.psnr_frame
-    t0 = time.perf_counter()
-    ref = r.render(scene, spp=args.ref_spp, denoise=False, seed=10_000 + seed)
-    t_ref = time.perf_counter() - t0
-    noisy = r.render(scene, spp=args.spp, denoise=False, seed=seed)
-    r.denoise_quality = "high"
-    high = r.render(scene, spp=args.spp, denoise=True, seed=seed)
-    t_high = r.last_timings["denoise"]
-    r.denoise_quality = "fast"
-    p_fast, p_noisy, p_high = psnr(f.rgb, ref.rgb), psnr(noisy.rgb, ref.rgb), psnr(high.rgb, ref.rgb)
-    print(f"\n# PSNR vs {args.ref_spp} spp reference of frame {args.psnr_frame} "
-          f"(sRGB 8-bit; reference took {t_ref:.1f} s)")
-    print(f"{'image':<28}{'PSNR dB':>9}{'denoise s':>11}{'vs default':>12}")
-    print(f"{f'spp {args.spp} noisy':<28}{p_noisy:>9.2f}{0.0:>11.3f}{p_noisy - p_fast:>+12.2f}")
-    print(f"{f'spp {args.spp} + OIDN fast (default)':<28}{p_fast:>9.2f}{rows[args.psnr_frame]['denoise']:>11.3f}"
-          f"{0.0:>+12.2f}")
-    print(f"{f'spp {args.spp} + OIDN high':<28}{p_high:>9.2f}{t_high:>11.3f}{p_high - p_fast:>+12.2f}")
-    print(f"PSNR target >= 30 dB: {'PASS' if p_fast >= 30.0 else 'FAIL'}")
-    depth_same = np.array_equal(ref.depth, f.depth) and np.array_equal(ref.instance, f.instance)
-    print(f"G-buffer identical across spp/seed (exact, sample-free): {depth_same}")
+    cache = os.environ.get("DRJIT_CACHE_DIR") or str(Path.home() / ".drjit")
+    print(f"# render benchmark: {args.width}x{args.height}, spp {args.spp} + OIDN, {args.frames} frames per scene "
+          f"(new seed each), merge {'on' if args.merge else 'off'}, kernel cache {cache}, "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    head = (f"{'scene':<16}{'cold s':>8}{'warm f/s':>10}{'rebuilt':>8}{'shapes':>8}"
+            + "".join(f"{s + ' ms':>15}" for s in STAGES) + f"{'PSNR dB':>9}")
+    print(head)
+    for name in args.scenes.split(","):
+        cmd = [sys.executable, __file__, "--one", name, "--frames", str(args.frames), "--spp", str(args.spp),
+               "--ref-spp", str(args.ref_spp), "--width", str(args.width), "--height", str(args.height)]
+        cmd += (["--threads", str(args.threads)] if args.threads else []) + ([] if args.merge else ["--no-merge"])
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            why = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
+            print(f"{name:<16} failed: {why}")
+            continue
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        p = f"{row['psnr']:>9.2f}" if "psnr" in row else f"{'-':>9}"
+        print(f"{name:<16}{row['cold']:>8.2f}{row['warm_fps']:>10.2f}{row['rebuilt']:>8}{row['shapes']:>8}"
+              + "".join(f"{row[s]:>15.0f}" for s in STAGES) + p, flush=True)
     return 0
 
 

@@ -288,16 +288,18 @@ def _sofa(b, cfg, rng, plan) -> None:
     fab = sample_material("fabric", rng)
     seat_h = rng.uniform(0.38, 0.45)
     arm_w = rng.uniform(0.12, 0.22)
-    base = b.box(_local(cx, cy, q, 0, 0, (seat_h - 0.12) / 2), (L, Dp, seat_h - 0.12), fab, "sofa", R=_R(q),
-                 name="sofa_base")
     back_t = rng.uniform(0.15, 0.25)
     back_h = rng.uniform(0.75, 0.9)
+    arm_h = rng.uniform(0.55, 0.65)
+    # base between the arms and in front of the back, arms in front of the back: parts touch but no two
+    # share a face plane over an area (that would make the visible instance id ambiguous)
+    base = b.box(_local(cx, cy, q, 0, back_t / 2, (seat_h - 0.12) / 2), (L - 2 * arm_w, Dp - back_t, seat_h - 0.12),
+                 fab, "sofa", R=_R(q), name="sofa_base")
     b.box(_local(cx, cy, q, 0, -Dp / 2 + back_t / 2, back_h / 2), (L, back_t, back_h), fab, "sofa", R=_R(q),
           name="sofa_back", parent=base)
-    arm_h = rng.uniform(0.55, 0.65)
     for s in (-1, 1):
-        b.box(_local(cx, cy, q, s * (L / 2 - arm_w / 2), 0, arm_h / 2), (arm_w, Dp, arm_h), fab, "sofa", R=_R(q),
-              name="sofa_arm", parent=base)
+        b.box(_local(cx, cy, q, s * (L / 2 - arm_w / 2), back_t / 2, arm_h / 2), (arm_w, Dp - back_t, arm_h), fab,
+              "sofa", R=_R(q), name="sofa_arm", parent=base)
     n = int(rng.integers(2, 4))
     inner = L - 2 * arm_w
     cw = inner / n

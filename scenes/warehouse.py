@@ -149,7 +149,8 @@ def _build_pallet(b: SceneBuilder, cfg: dict, rng) -> tuple[float, float, float]
     wood = sample_material("pallet_wood", rng)
     L, W = 1.2, 0.8
     n_top = int(rng.integers(5, 8))
-    board_w = rng.uniform(0.09, 0.145)
+    # boards at least 1 cm apart: wider boards would overlap their neighbours in one plane (ambiguous ids)
+    board_w = min(rng.uniform(0.09, 0.145), W / n_top - 0.01)
     deck = 0.144
     ys = np.linspace(-W / 2 + board_w / 2, W / 2 - board_w / 2, n_top)
     first = 0

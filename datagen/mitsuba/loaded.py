@@ -43,7 +43,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from datagen.mitsuba import emitters
+from datagen.mitsuba import emitters, merged
 from scenes.materials import IMAGE_TEXTURE, bake_surface, bake_tile, image_tile, texture_tile_metres
 from scenes.mesh import MeshData, mesh_data
 from scenes.scene import LIGHT_KINDS, Material, Scene, Shape
@@ -56,10 +56,18 @@ PARK_POINT = np.array([0.0, 0.0, -1.0e4])  # where unused slots wait (metres, wo
 PARK_SIZE = 1.0e-3  # metres
 MIN_ROUGHNESS = 0.02  # principled GGX with alpha ~ 0 is a near-delta lobe: noisy and slow to converge
 MAX_DEPTH = 6  # path length; 6 bounces as in the reference benchmark (sec. 10.1)
+# Analytic shapes are committed (`params.update()`) in groups of this many: one update traces every changed
+# shape's derived quantities (inverse transform, bounds) into ONE kernel, whose LLVM compile time grows
+# faster than linearly with its size (measured: 6,372 operations, 2.3 s, for 30 cylinders; ~37 s for a new
+# street structure with ~130 cylinders and ~40 spheres, cold kernel cache). Equal-sized groups of one
+# kind trace identical kernels, so one compile serves every group.
+UPDATE_CHUNK = 8
 
 MESH_KINDS = ("box", "rectangle", "mesh")
 SLOT_KINDS = ("mesh", "sphere", "cylinder")
-CLS_NONE, CLS_OBJECT, CLS_PASS = 0, 1, 2  # per-shape query class: miss, scene object, look through
+# per-shape query class: miss, scene object, look through, the merged mesh (ids per face)
+CLS_NONE, CLS_OBJECT, CLS_PASS, CLS_MERGED = 0, 1, 2, 3
+MERGED = "merged"  # name of the merged mesh (untextured boxes, rectangles and meshes of the scene)
 
 
 def slot_kind(shape_kind: str) -> str:
@@ -120,6 +128,8 @@ class LoadedScene:
             d[name + "_cap1"] = {"type": "disk", "bsdf": b, "to_world": self._park_transform()}
             self.slot_names["cylinder"].append(name)
             self.cap_names.append((name + "_cap0", name + "_cap1"))
+        if key.merge:
+            d[MERGED] = merged.merged_mesh()
         self.light_names: dict[str, list[str]] = {k: [] for k in LIGHT_KINDS}
         caps = {"area": key.n_area, "point": key.n_point, "directional": key.n_directional, "constant": key.n_constant}
         for kind in LIGHT_KINDS:
@@ -129,8 +139,9 @@ class LoadedScene:
                 d[name] = emitters.emitter_dict(kind, self._park_transform())
         self.mi_scene = mi.load_dict(d, optimize=False)  # optimize=True would merge equal meshes (sec. 7)
         self.params = mi.traverse(self.mi_scene)
-        self._float = type(self.params[self.slot_names["mesh"][0] + ".vertex_positions"]) if key.n_mesh else None
-        self._uint = type(self.params[self.slot_names["mesh"][0] + ".faces"]) if key.n_mesh else None
+        any_mesh = ([MERGED] if key.merge else []) + self.slot_names["mesh"][:1]
+        self._float = type(self.params[any_mesh[0] + ".vertex_positions"]) if any_mesh else None
+        self._uint = type(self.params[any_mesh[0] + ".faces"]) if any_mesh else None
         self._tensor = mi.TensorXf
         self._used = dict.fromkeys(SLOT_KINDS, 0)
         self.jit = not variant.startswith("scalar")
@@ -149,6 +160,10 @@ class LoadedScene:
                 self.to_world[name + ".to_world"] = self._park_matrix()
         for name in self.slot_names["mesh"]:
             self._park_mesh(name)
+        self.n_flat = key.n_mesh + key.n_sphere + key.n_cylinder + int(key.merge)  # flat slots (merged last)
+        self.merged_faces: dict[str, np.ndarray] = merged.empty_face_tables()
+        if key.merge:
+            merged.park(self)
         self.params.update()
         self._build_id_maps()
 
@@ -165,6 +180,8 @@ class LoadedScene:
             index[c1] = ("cylinder", i)
         for name in self.light_names["area"]:
             index[name] = ("light", -1)
+        if self.key.merge:
+            index[MERGED] = ("merged", 0)
         self.shape_slot: dict = {}
         self.shape_name: dict = {}  # same keys -> the Mitsuba shape's id (cylinder caps have their own)
         for s in self.mi_scene.shapes():
@@ -175,7 +192,8 @@ class LoadedScene:
             self.shape_slot[k] = index[sid]
             self.shape_name[k] = sid
         self.n_slots = {k: len(v) for k, v in self.slot_names.items()}
-        self._slot_offset = {"mesh": 0, "sphere": self.key.n_mesh, "cylinder": self.key.n_mesh + self.key.n_sphere}
+        self._slot_offset = {"mesh": 0, "sphere": self.key.n_mesh, "cylinder": self.key.n_mesh + self.key.n_sphere,
+                             "merged": self.key.n_mesh + self.key.n_sphere + self.key.n_cylinder}
         if self.jit:
             max_rid = max(self.shape_slot) if self.shape_slot else 0
             self.rid_flat = np.full(max_rid + 1, -1, np.int64)  # rid -> flat slot index, -2 = light panel
@@ -186,8 +204,9 @@ class LoadedScene:
                              for sid, (kind, i) in self.shape_slot.items()}
 
     def id_tables(self) -> dict[str, np.ndarray]:
-        """Per flat slot: class (CLS_*), instance, semantic, NIR reflectance of the current scene."""
-        n = self.key.n_mesh + self.key.n_sphere + self.key.n_cylinder
+        """Per flat slot: class (CLS_*), instance, semantic, NIR reflectance of the current scene (the
+        merged mesh, last, has CLS_MERGED and its ids per face in `merged_faces`)."""
+        n = self.n_flat
         return {"cls": self._cls[:n], "instance": self._inst[:n], "semantic": self._sem[:n], "nir": self._nir[:n]}
 
     # -- writing a scene -----------------------------------------------------------------------
@@ -242,18 +261,23 @@ class LoadedScene:
 
     def apply(self, scene: Scene) -> None:
         """Write `scene` (shapes, materials, lights) into the slots and rebuild the id tables."""
-        if not self.key.fits(type(self.key).needs(scene)):
+        if not self.key.fits(type(self.key).needs(scene, self.key.merge)):
             raise ValueError("scene does not fit this loaded structure (renderer bug)")
         cams = scene.cameras
         eye = np.asarray(cams[0].T_world_cam, np.float64)[:3, 3] if cams else np.zeros(3)
         by_kind: dict[str, list[Shape]] = {k: [] for k in SLOT_KINDS}
+        to_merge: list[Shape] = []
         for s in scene.shapes:
-            by_kind[slot_kind(s.kind)].append(s)
+            kind = slot_kind(s.kind)
+            if self.key.merge and kind == "mesh" and not s.material.texture:
+                to_merge.append(s)
+            else:
+                by_kind[kind].append(s)
         ids = [s.instance_id for s in scene.shapes]
         if len(set(ids)) != len(ids):
             dup = sorted({i for i in ids if ids.count(i) > 1})
             raise ValueError(f"scene {scene.name!r}: instance ids must be unique, duplicated: {dup[:10]}")
-        n_total = self.key.n_mesh + self.key.n_sphere + self.key.n_cylinder
+        n_total = self.n_flat
         self._cls = np.zeros(n_total, np.int32)
         self._inst = np.zeros(n_total, np.int32)
         self._sem = np.zeros(n_total, np.int32)
@@ -264,6 +288,8 @@ class LoadedScene:
             names = self.slot_names[kind]
             for i, shape in enumerate(shapes):
                 self._write_shape(kind, i, names[i], shape, eye)
+                if kind != "mesh" and i % UPDATE_CHUNK == UPDATE_CHUNK - 1:
+                    self.params.update()
                 flat = self._slot_offset[kind] + i
                 self._cls[flat] = CLS_OBJECT
                 self._inst[flat] = shape.instance_id
@@ -272,6 +298,9 @@ class LoadedScene:
             for i in range(len(shapes), self._used[kind]):  # park what the previous scene used
                 self._park(kind, i)
             self._used[kind] = len(shapes)
+        if self.key.merge:
+            if merged.write(self, to_merge, eye):
+                self._cls[self._slot_offset["merged"]] = CLS_MERGED
         for kind in LIGHT_KINDS:
             lights = [x for x in scene.lights if x.kind == kind]
             for i, name in enumerate(self.light_names[kind]):

@@ -49,12 +49,15 @@ class StructureKey:
     n_point: int
     n_directional: int
     n_constant: int
+    merge: bool = True  # untextured boxes / rectangles / meshes share one merged mesh (not counted in n_mesh)
 
     @staticmethod
-    def needs(scene: Scene) -> StructureKey:
+    def needs(scene: Scene, merge: bool = True) -> StructureKey:
         counts = dict.fromkeys(SLOT_KINDS + LIGHT_KINDS, 0)
         for s in scene.shapes:
-            counts[slot_kind(s.kind)] += 1
+            kind = slot_kind(s.kind)
+            if not (merge and kind == "mesh" and not s.material.texture):
+                counts[kind] += 1
         for light in scene.lights:
             if light.kind not in LIGHT_KINDS:
                 raise ValueError(f"scene {scene.name!r}: light kind {light.kind!r} is not supported "
@@ -65,16 +68,16 @@ class StructureKey:
                              f"got {counts['constant']}")
         if not scene.lights:
             raise ValueError(f"scene {scene.name!r} has no lights; its RGB would be black")
-        return StructureKey(**{f"n_{k}": counts[k] for k in SLOT_KINDS + LIGHT_KINDS})
+        return StructureKey(**{f"n_{k}": counts[k] for k in SLOT_KINDS + LIGHT_KINDS}, merge=bool(merge))
 
     @staticmethod
-    def for_scene(scene: Scene) -> StructureKey:
-        n = StructureKey.needs(scene)
+    def for_scene(scene: Scene, merge: bool = True) -> StructureKey:
+        n = StructureKey.needs(scene, merge)
         return StructureKey(_bucket(n.n_mesh), _bucket(n.n_sphere), _bucket(n.n_cylinder), _light_bucket(n.n_area),
-                            _light_bucket(n.n_point), _light_bucket(n.n_directional), n.n_constant)
+                            _light_bucket(n.n_point), _light_bucket(n.n_directional), n.n_constant, n.merge)
 
     def fits(self, need: StructureKey) -> bool:
-        return all(a >= b for a, b in zip(self._counts(), need._counts()))
+        return self.merge == need.merge and all(a >= b for a, b in zip(self._counts(), need._counts()))
 
     def slots(self) -> int:
         return self.n_mesh + self.n_sphere + self.n_cylinder
@@ -86,7 +89,7 @@ class StructureKey:
         return self.slots() > 3 * target.slots() + 16
 
     def union(self, other: StructureKey) -> StructureKey:
-        return StructureKey(*(max(a, b) for a, b in zip(self._counts(), other._counts())))
+        return StructureKey(*(max(a, b) for a, b in zip(self._counts(), other._counts())), merge=self.merge)
 
     def _counts(self) -> tuple[int, ...]:
         return (self.n_mesh, self.n_sphere, self.n_cylinder, self.n_area, self.n_point, self.n_directional,
@@ -97,7 +100,7 @@ def choose_structure(current: StructureKey | None, target: StructureKey) -> Stru
     """Capacities for a new structure: the union of the current one and `target` (so scenes that
     alternate between needing spheres and point lights, say, converge to one structure), unless that
     union would be wasteful for `target`."""
-    if current is None:
+    if current is None or current.merge != target.merge:
         return target
     merged = current.union(target)
     return target if merged.wasteful_for(target) else merged
@@ -111,17 +114,18 @@ class ScenePool:
     640x480 with two idle copies alive). Frames keep their scene alive through their ray caster;
     drop old Frames to release it."""
 
-    def __init__(self, variant: str, max_structures: int = 1):
+    def __init__(self, variant: str, max_structures: int = 1, merge: bool = True):
         if int(max_structures) < 1:
             raise ValueError(f"max_structures must be >= 1, got {max_structures!r}")
         self.variant = variant
+        self.merge = bool(merge)
         self.max_structures = int(max_structures)
         self._loaded: OrderedDict[StructureKey, LoadedScene] = OrderedDict()
 
     def get(self, scene: Scene) -> tuple[LoadedScene, bool]:
         """The loaded scene now holding `scene` (applied); second value: True if it was built now."""
-        need = StructureKey.needs(scene)
-        target = StructureKey.for_scene(scene)
+        need = StructureKey.needs(scene, self.merge)
+        target = StructureKey.for_scene(scene, self.merge)
         built = False
         loaded = None
         for key in reversed(self._loaded):  # most recently used first

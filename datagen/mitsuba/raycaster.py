@@ -30,7 +30,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from datagen.mitsuba.loaded import CLS_OBJECT, CLS_PASS, LoadedScene
+from datagen.mitsuba import merged
+from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT, CLS_PASS, LoadedScene
 from datagen.mitsuba.surface import albedo, surface
 from scenes.frame import RayHits
 from scenes.scene import Scene
@@ -155,6 +156,8 @@ def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
     nrm = np.zeros((len(d), 3), np.float32)
     out = {"cls": cls, "t": t_np, "instance": tabs["instance"][rid_np], "semantic": tabs["semantic"][rid_np],
            "nir": tabs["nir"][rid_np], "normal": nrm}
+    prim_np = np.array(prim, np.int64)
+    merged.resolve(loaded, cls, prim_np, out)
     if with_albedo:
         out["albedo"] = np.zeros((len(d), 3), np.float32)
     obj = np.flatnonzero(cls == CLS_OBJECT)
@@ -164,10 +167,11 @@ def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
         puv = None
         if with_albedo:
             puv = np.stack([np.array(pi.prim_uv.x), np.array(pi.prim_uv.y)], axis=1)[obj].astype(np.float64)
-        n_obj, uv = surface(loaded, r_obj, np.array(prim, np.int64)[obj], p, puv)
+        p_obj = prim_np[obj]
+        n_obj, uv = surface(loaded, r_obj, p_obj, p, puv)
         nrm[obj] = _facing(n_obj, d_obj)
         if with_albedo:
-            out["albedo"][obj] = albedo(loaded, r_obj, uv)
+            out["albedo"][obj] = albedo(loaded, r_obj, uv, p_obj)
     return out
 
 
@@ -188,7 +192,7 @@ def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
     valid = si.is_valid()
     rid = dr.reinterpret_array(mi.UInt32, si.shape)
     t = dr.select(valid, si.t, 0.0)
-    outs = [t, si.n, rid, valid]
+    outs = [t, si.n, rid, valid, si.prim_index]
     if with_albedo:
         alb = si.bsdf(ray).eval_diffuse_reflectance(si, valid)
         outs.append(alb)
@@ -200,6 +204,7 @@ def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
     nrm = np.stack([np.array(si.n.x), np.array(si.n.y), np.array(si.n.z)], axis=1).astype(np.float32)
     out = {"cls": cls, "t": np.array(t, np.float64), "instance": tabs["instance"][rid_np],
            "semantic": tabs["semantic"][rid_np], "nir": tabs["nir"][rid_np], "normal": _facing(nrm, d)}
+    merged.resolve(loaded, cls, np.array(si.prim_index, np.int64), out)
     if with_albedo:
         out["albedo"] = np.stack([np.array(alb.x), np.array(alb.y), np.array(alb.z)], axis=1).astype(np.float32)
     return out
@@ -211,6 +216,7 @@ def _intersect_scalar(loaded, o, d, coherent, with_albedo):
     cls = np.zeros(n, np.int32)
     t = np.zeros(n, np.float64)
     flat = np.zeros(n, np.int64)
+    prim = np.zeros(n, np.int64)
     nrm = np.zeros((n, 3), np.float32)
     alb = np.zeros((n, 3), np.float32)
     scene = loaded.mi_scene
@@ -225,11 +231,12 @@ def _intersect_scalar(loaded, o, d, coherent, with_albedo):
             cls[k] = CLS_PASS
             t[k] = si.t
             continue
-        if f < 0 or tabs["cls"][f] != CLS_OBJECT:
+        if f < 0 or tabs["cls"][f] not in (CLS_OBJECT, CLS_MERGED):
             continue
-        cls[k] = CLS_OBJECT
+        cls[k] = tabs["cls"][f]
         t[k] = si.t
         flat[k] = f
+        prim[k] = si.prim_index
         nrm[k] = (si.n[0], si.n[1], si.n[2])
         if with_albedo:
             a = si.bsdf().eval_diffuse_reflectance(si)
@@ -237,6 +244,7 @@ def _intersect_scalar(loaded, o, d, coherent, with_albedo):
     out = {"cls": cls, "t": t, "instance": np.where(cls == CLS_OBJECT, tabs["instance"][flat], 0),
            "semantic": np.where(cls == CLS_OBJECT, tabs["semantic"][flat], 0),
            "nir": np.where(cls == CLS_OBJECT, tabs["nir"][flat], 0).astype(np.float32), "normal": _facing(nrm, d)}
+    merged.resolve(loaded, cls, prim, out)
     if with_albedo:
         out["albedo"] = alb
     return out

@@ -68,10 +68,13 @@ class Renderer:
     After each `render`, `last_timings` holds seconds per stage: scene_build (pool lookup and
     parameter update, incl. a first-time load), gbuffer, path_trace, denoise, total, and
     `structure_built` (True when a new Mitsuba scene had to be loaded and compiled).
+    merge: put every untextured box / rectangle / mesh into one Mitsuba mesh with per-face ids
+        (`datagen.mitsuba.merged`; far fewer live shapes, same G-buffer); False keeps one Mitsuba
+        shape per object.
     """
 
     def __init__(self, variant: str | None = None, threads: int | None = None, denoise_quality: str = DENOISE_QUALITY,
-                 max_structures: int = 1):
+                 max_structures: int = 1, merge: bool = True):
         self.variant = select_variant(variant)
         if threads is not None:
             if int(threads) < 1:
@@ -82,7 +85,7 @@ class Renderer:
         self.denoise_quality = denoise_quality
         self.threads = None if threads is None else int(threads)
         self._denoiser = None  # created on first use (OIDN start-up costs ~1 s)
-        self.pool = ScenePool(self.variant, max_structures=max_structures)
+        self.pool = ScenePool(self.variant, max_structures=max_structures, merge=merge)
         mi.set_variant(self.variant)
         self._sampler = mi.load_dict({"type": "independent"})
         self.last_timings: dict = {}

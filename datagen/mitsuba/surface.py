@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.mitsuba.loaded import CLS_OBJECT, SLOT_KINDS, LoadedScene
+from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT, MERGED, SLOT_KINDS, LoadedScene
 
 PART_MESH, PART_SPHERE, PART_CYLINDER, PART_DISK = 0, 1, 2, 3  # how a registry id's surface is evaluated
 
@@ -28,10 +28,15 @@ def geometry(loaded: LoadedScene) -> dict[str, np.ndarray]:
     if cache is not None and cache[0] == loaded.generation:
         return cache[1]
     cls = loaded.id_tables()["cls"]
-    tris, tri_uvs, first = [], [], np.zeros(loaded.key.n_mesh + 1, np.int64)
-    for i, name in enumerate(loaded.slot_names["mesh"]):
+    names = list(loaded.slot_names["mesh"])
+    live = [cls[i] == CLS_OBJECT for i in range(len(names))]
+    if loaded.key.merge:  # the merged mesh's faces come last
+        names.append(MERGED)
+        live.append(cls[loaded.n_flat - 1] == CLS_MERGED)
+    tris, tri_uvs, first = [], [], np.zeros(len(names) + 1, np.int64)
+    for i, name in enumerate(names):
         count = 0
-        if cls[i] == CLS_OBJECT:
+        if live[i]:
             pos, faces, uv = loaded.mesh_geometry[name]
             tris.append(pos[faces])
             tri_uvs.append(uv[faces])
@@ -53,9 +58,10 @@ def geometry(loaded: LoadedScene) -> dict[str, np.ndarray]:
     rids, mats = [], []
     last = np.zeros(n_rid, np.int64)
     for rid, (kind, i) in loaded.shape_slot.items():
-        if kind == "mesh":
-            face0[rid] = first[i]
-            last[rid] = max(first[i + 1] - first[i] - 1, 0)
+        if kind in ("mesh", "merged"):
+            j = i if kind == "mesh" else len(names) - 1
+            face0[rid] = first[j]
+            last[rid] = max(first[j + 1] - first[j] - 1, 0)
         elif kind in ("sphere", "cylinder"):
             name = loaded.shape_name[rid]
             part[rid] = PART_SPHERE if kind == "sphere" else (
@@ -80,8 +86,8 @@ def _base_colors(loaded: LoadedScene) -> dict[str, np.ndarray]:
         return cache[1]
     cls = loaded.id_tables()["cls"]
     names = [n for kind in SLOT_KINDS for n in loaded.slot_names[kind]]  # flat slot order
-    const = np.zeros((len(names), 3), np.float32)
-    tex = np.full(len(names), -1, np.int64)
+    const = np.zeros((loaded.n_flat, 3), np.float32)  # (+ the merged mesh, last: colours per face)
+    tex = np.full(loaded.n_flat, -1, np.int64)
     stack = []
     for f, name in enumerate(names):
         if cls[f] != CLS_OBJECT:
@@ -168,10 +174,10 @@ def surface(loaded: LoadedScene, rid: np.ndarray, prim: np.ndarray, p: np.ndarra
     return n, uv
 
 
-def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray, prim: np.ndarray) -> np.ndarray:
     """The principled BSDF's diffuse reflectance = its bitmap base colour at uv (Mitsuba's
     `eval_diffuse_reflectance` of `principled` returns base_color regardless of metallic,
-    shared/reference/mitsuba.md sec. 9), (N, 3) float32."""
+    shared/reference/mitsuba.md sec. 9), (N, 3) float32; on the merged mesh the colour of face `prim`."""
     c = _base_colors(loaded)
     flat = loaded.rid_flat[rid]
     k = c["tex"][flat]
@@ -181,4 +187,9 @@ def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray) -> np.ndarray:
         return _bilinear_repeat(c["tiles"], k, uv)
     if t.any():
         out[t] = _bilinear_repeat(c["tiles"], k[t], uv[t])
+    if loaded.key.merge:
+        m = flat == loaded.n_flat - 1
+        if m.any():
+            fc = loaded.merged_faces["color"]
+            out[m] = fc[np.minimum(prim[m], max(len(fc) - 1, 0))]
     return out

@@ -1,0 +1,125 @@
+"""datagen.mitsuba.merged: untextured boxes / rectangles / meshes rendered as one Mitsuba mesh give the
+same G-buffer as one Mitsuba shape per object (depth bit-exact, instance / semantic / NIR pixel for
+pixel, on a scene without coplanar faces), exact depth against an independent trimesh cast, the
+same bytes for the same seed, and correct ids after the pool is reused for a smaller scene."""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+import pytest
+
+from scenes.geometry import camera_rays
+from scenes.raycast import TrimeshRayCaster
+from scenes.scene import Camera, Light, Material, Scene, Shape
+from scenes.transforms import camera_look_at, pose, rot_x, rot_z
+
+W, H = 96, 72
+
+
+def _scene(n_boxes: int = 12, seed: int = 0) -> Scene:
+    """Separated boxes of distinct materials on a floor (no two faces coplanar and overlapping), an open
+    two-triangle mesh, one textured box, a cylinder and a sphere; ids 1.."""
+    rng = np.random.default_rng(seed)
+    shapes = [Shape("rectangle", pose((0.0, 0.0, 0.0)), (6.0, 6.0, 0.0),
+                    Material("floor", (0.5, 0.45, 0.4), 0.35, roughness=0.9), 1, 1, name="floor")]
+    iid = 2
+    for i in range(n_boxes):
+        x, y = -2.0 + 1.1 * (i % 4), -1.5 + 1.1 * (i // 4)
+        size = tuple(rng.uniform(0.3, 0.7, 3))
+        R = rot_z(rng.uniform(0, np.pi)) @ rot_x(rng.uniform(-0.2, 0.2))
+        mat = Material(f"m{i}", tuple(rng.uniform(0.05, 0.9, 3)), float(rng.uniform(0.05, 0.9)),
+                       roughness=float(rng.uniform(0.1, 0.9)), metallic=float(rng.uniform(0, 1)))
+        shapes.append(Shape("box", pose((x, y, size[2] / 2 + 0.05 + 0.01 * i), R), size, mat, iid, 9 + i % 5,
+                            name=f"box{i}"))
+        iid += 1
+    tex = Material("tex", (0.6, 0.2, 0.1), 0.5, texture={"kind": "checker", "scale": 0.05, "albedo2": [0.1, 0.6, 0.2]})
+    shapes.append(Shape("box", pose((2.3, 1.9, 0.3)), (0.4, 0.5, 0.6), tex, iid, 7, name="textured"))
+    shapes.append(Shape("mesh", pose((0.2, 2.2, 0.9)), (1.0, 1.0, 1.0), Material("sheet", (0.2, 0.3, 0.8), 0.7),
+                        iid + 1, 19, vertices=np.array([[-0.4, -0.3, 0.0], [0.4, -0.3, 0.1], [0.4, 0.3, 0.3],
+                                                          [-0.4, 0.3, 0.2]]),
+                        faces=np.array([[0, 1, 2], [0, 2, 3]]), name="sheet"))
+    shapes.append(Shape("cylinder", pose((-2.4, 2.0, 0.5)), (0.2, 0.2, 1.0), Material("pole", (0.3, 0.3, 0.3), 0.4),
+                        iid + 2, 26, name="pole"))
+    shapes.append(Shape("sphere", pose((1.5, -2.3, 0.35)), (0.3, 0.3, 0.3), Material("ball", (0.8, 0.1, 0.1), 0.6),
+                        iid + 3, 19, name="ball"))
+    K = np.array([[70.0, 0.0, W / 2 + 0.3], [0.0, 70.0, H / 2 - 0.2], [0.0, 0.0, 1.0]])
+    cam = Camera("rgb", K, camera_look_at((0.3, -4.5, 4.0), (0.0, 0.2, 0.2)), W, H, near=0.01, far=50.0)
+    lights = [Light("area", pose((0.0, 0.0, 5.0), rot_x(np.pi)), (8.0, 8.0, 8.0), (2.0, 2.0)),
+              Light("constant", np.eye(4), (0.2, 0.2, 0.25))]
+    return Scene("merge_test", seed, shapes, lights, [cam])
+
+
+@pytest.fixture(scope="module")
+def renderers():
+    from datagen.mitsuba.renderer import Renderer
+
+    r = {True: Renderer(threads=2, merge=True), False: Renderer(threads=2, merge=False)}
+    yield r
+    r.clear()
+    gc.collect()
+
+
+def _shapes(r) -> int:
+    return sum(len(loaded.mi_scene.shapes()) for loaded in r.pool._loaded.values())
+
+
+def test_merged_gbuffer_equals_unmerged_and_has_fewer_shapes(renderers):
+    scene = _scene()
+    fm = renderers[True].render(scene, spp=1, denoise=True, seed=3)
+    fu = renderers[False].render(scene, spp=1, denoise=True, seed=3)
+    np.testing.assert_array_equal(fm.depth, fu.depth)
+    for key in ("instance", "semantic", "nir_reflectance"):
+        np.testing.assert_array_equal(getattr(fm, key), getattr(fu, key), err_msg=key)
+    np.testing.assert_allclose(fm.normal, fu.normal, atol=1e-6)
+    assert len(np.unique(fm.instance)) >= 12  # most objects are in view
+    assert _shapes(renderers[True]) < _shapes(renderers[False])
+    # the ray caster (LiDAR / ToF rays from elsewhere) agrees as well
+    rng = np.random.default_rng(1)
+    d = rng.standard_normal((4000, 3))
+    d[:, 2] = -np.abs(d[:, 2])
+    o = np.array([0.1, -0.3, 2.5])
+    hm, hu = fm.raycaster.cast(o, d), fu.raycaster.cast(o, d)
+    np.testing.assert_array_equal(hm.range, hu.range)
+    for key in ("hit", "instance", "semantic", "nir_reflectance"):
+        np.testing.assert_array_equal(getattr(hm, key), getattr(hu, key), err_msg=key)
+    np.testing.assert_allclose(hm.normal, hu.normal, atol=2e-4)
+
+
+def test_merged_depth_matches_trimesh_at_every_mesh_pixel(renderers):
+    scene = _scene(seed=2)
+    f = renderers[True].render(scene, spp=1, denoise=False, seed=0)
+    cam = scene.cameras[0]
+    o, d = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height)
+    hits = TrimeshRayCaster(scene).cast(np.broadcast_to(o, d.shape), d)
+    forward = np.asarray(cam.T_world_cam)[:3, 2]
+    z = (hits.range.astype(np.float64) * (d @ forward)).reshape(H, W)
+    kinds = {s.instance_id: s.kind for s in scene.shapes}
+    on_mesh = np.isin(hits.instance.reshape(H, W), [i for i, k in kinds.items() if k in ("box", "rectangle", "mesh")])
+    assert on_mesh.mean() > 0.5
+    err = np.abs(f.depth.astype(np.float64) - z)[on_mesh]
+    assert err.max() < 1e-3, err.max()
+    np.testing.assert_array_equal(f.instance[on_mesh], hits.instance.reshape(H, W)[on_mesh])
+
+
+def test_same_seed_same_bytes_and_pool_reuse_keeps_ids(renderers):
+    r = renderers[True]
+    big, small = _scene(12, seed=4), _scene(5, seed=5)
+    a = r.render(big, spp=2, seed=7)
+    s1 = r.render(small, spp=2, seed=8)  # fewer merged faces, written into the same structure
+    b = r.render(big, spp=2, seed=7)
+    for key in ("rgb", "depth", "normal", "instance", "semantic", "nir_reflectance"):
+        assert getattr(a, key).tobytes() == getattr(b, key).tobytes(), key
+    ref = renderers[False].render(small, spp=2, seed=8)
+    np.testing.assert_array_equal(s1.instance, ref.instance)
+    np.testing.assert_array_equal(s1.nir_reflectance, ref.nir_reflectance)
+
+
+def test_structure_key_counts_only_unmerged_meshes():
+    from datagen.mitsuba.pool import StructureKey
+
+    scene = _scene(12)
+    merged, unmerged = StructureKey.needs(scene), StructureKey.needs(scene, merge=False)
+    assert merged.n_mesh == 1 and unmerged.n_mesh == 15  # textured box only vs floor + 12 boxes + box + sheet
+    assert not merged.fits(unmerged) and not unmerged.fits(merged)
