@@ -1,8 +1,12 @@
 """Benchmark of the data service: pipeline overhead over the bare render, bytes, memory, scaling.
 
-    python bench/datagen.py [--scene warehouse_black] [--n 6] [--width 640 --height 480]
+    python bench/datagen.py [--scenes warehouse_black,warehouse,indoor_room,street] [--n 6] [--skip-cli]
+    python bench/datagen.py --scene street [--n 6]      (one scene, with the per-stage table)
 
-In one run, on the same frames (samples 0..n-1 of seed 0, the scene's default sensors):
+With --scenes (the default: all four) every scene runs in its own process and the summary prints one
+row per scene: bare and pipeline frames/s, overhead, KiB/sample, the 1-worker `datagen render`
+frames/s (unless --skip-cli) and peak RSS. Per scene, in one run, on the same frames (samples 0..n-1
+of seed 0, the scene's default sensors):
   bare      `datagen.render_frame` only (warm renderer, kernels compiled), frames/s
   pipeline  the in-process data path of one worker: scene generation + render + sensors + row
             encoding + zstd Parquet shard write, frames/s  -> overhead = bare_fps / pipeline_fps - 1
@@ -18,9 +22,11 @@ lines of one run with each other, not with other runs.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -31,7 +37,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scene", default="warehouse_black")
+    ap.add_argument("--scene", default=None, help="one scene, with the detailed table")
+    ap.add_argument("--scenes", default="warehouse_black,warehouse,indoor_room,street",
+                    help="scenes of the one-row-per-scene summary (used when --scene is not given)")
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)  # internal: print the row as JSON
     ap.add_argument("--n", type=int, default=6, help="frames of the bare-vs-pipeline comparison (>= 3)")
     ap.add_argument("--pool-n", type=int, default=12,
                     help="frames of each local-engine run (its workers warm up on the first ones)")
@@ -41,6 +50,8 @@ def main() -> int:
     ap.add_argument("--soak", type=int, default=0,
                     help="also render this many 64x48 samples in one worker-like process and report RSS growth")
     args = ap.parse_args()
+    if args.scene is None:
+        return summary(args)
 
     import psutil
 
@@ -176,6 +187,11 @@ def main() -> int:
     print(f"{'peak RSS this process':<56} {peak_self:>8.0f} MiB")
     if cli:
         print(f"{'peak RSS largest worker':<56} {peak_child:>8.0f} MiB")
+    if args.json:
+        print(json.dumps({"scene": args.scene, "bare_fps": bare_fps, "pipe_fps": pipe_fps,
+                          "overhead": 100 * (bare_fps / pipe_fps - 1), "kib": info.bytes / n / 1024,
+                          "cli_fps": args.pool_n / cli["cli"] if cli else None,
+                          "rss": max(peak_self, peak_child if cli else 0.0)}))
     if args.soak:
         soak = SampleMaker(SampleSpec(scene=args.scene, seed=1, config={"width": 64, "height": 48},
                                       sensors=tuple(sensors), spp=1, denoise=False), renderer=maker.renderer)
@@ -187,6 +203,28 @@ def main() -> int:
                 marks.append(proc.memory_info().rss / 2**20)
         print(f"{'soak: RSS after 10 % / 100 % of ' + str(args.soak) + ' samples (64x48)':<56} "
               f"{marks[0]:>5.0f} / {marks[-1]:.0f} MiB")
+    return 0
+
+
+def summary(args) -> int:
+    """One row per scene, each measured by this script in its own process (`--scene NAME --json`)."""
+    print(f"datagen benchmark, one row per scene: {args.width}x{args.height}, default sensors, {args.n} frames "
+          f"(bare vs pipeline interleaved), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"{'scene':<16}{'bare f/s':>9}{'pipeline f/s':>13}{'overhead %':>11}{'KiB/sample':>11}"
+          f"{'datagen f/s':>12}{'peak RSS MiB':>13}")
+    for name in args.scenes.split(","):
+        cmd = [sys.executable, __file__, "--scene", name, "--json", "--n", str(args.n), "--pool-n", str(args.pool_n),
+               "--width", str(args.width), "--height", str(args.height)] + (["--skip-cli"] if args.skip_cli else [])
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        lines = [x for x in proc.stdout.splitlines() if x.startswith("{")]
+        if proc.returncode != 0 or not lines:
+            why = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
+            print(f"{name:<16} failed: {why}")
+            continue
+        r = json.loads(lines[-1])
+        cli = f"{r['cli_fps']:>12.3f}" if r["cli_fps"] is not None else f"{'-':>12}"
+        print(f"{name:<16}{r['bare_fps']:>9.3f}{r['pipe_fps']:>13.3f}{r['overhead']:>11.1f}{r['kib']:>11.0f}{cli}"
+              f"{r['rss']:>13.0f}", flush=True)
     return 0
 
 

@@ -56,7 +56,7 @@ PARK_POINT = np.array([0.0, 0.0, -1.0e4])  # where unused slots wait (metres, wo
 PARK_SIZE = 1.0e-3  # metres
 MIN_ROUGHNESS = 0.02  # principled GGX with alpha ~ 0 is a near-delta lobe: noisy and slow to converge
 MAX_DEPTH = 6  # path length; 6 bounces as in the reference benchmark (sec. 10.1)
-# Analytic shapes are committed (`params.update()`) in groups of this many: one update traces every changed
+# Analytic shapes are committed (`_commit_children`) in groups of this many: one update traces every changed
 # shape's derived quantities (inverse transform, bounds) into ONE kernel, whose LLVM compile time grows
 # faster than linearly with its size (measured: 6,372 operations, 2.3 s, for 30 cylinders; ~37 s for a new
 # street structure with ~130 cylinders and ~40 spheres, cold kernel cache). Equal-sized groups of one
@@ -254,6 +254,16 @@ class LoadedScene:
         P[prefix + "roughness.value"] = float(np.clip(material.roughness, MIN_ROUGHNESS, 1.0))
         P[prefix + "metallic.value"] = float(np.clip(material.metallic, 0.0, 1.0))
 
+    def _commit_children(self) -> None:
+        """What `params.update()` does for the objects below the scene (shapes, BSDFs, textures,
+        emitters) changed since the last commit: `parameters_changed` bottom-up, then one `dr.eval`.
+        The scene itself (acceleration structure) stays pending for the final `update()`, so it is
+        rebuilt once per `apply`, and the keys of all parameters are not re-scheduled each time."""
+        pending = self.params.nodes_to_update
+        for dn in sorted((dn for dn in pending if dn[0] > 0), key=lambda dn: -dn[0]):
+            dn[1].parameters_changed(list(pending.pop(dn)))
+        dr.eval()
+
     def _set_transform(self, key: str, M: np.ndarray) -> None:
         M = np.array(M, np.float64)
         self.params[key] = mi.Transform4f(M)
@@ -289,7 +299,7 @@ class LoadedScene:
             for i, shape in enumerate(shapes):
                 self._write_shape(kind, i, names[i], shape, eye)
                 if kind != "mesh" and i % UPDATE_CHUNK == UPDATE_CHUNK - 1:
-                    self.params.update()
+                    self._commit_children()
                 flat = self._slot_offset[kind] + i
                 self._cls[flat] = CLS_OBJECT
                 self._inst[flat] = shape.instance_id
@@ -297,6 +307,8 @@ class LoadedScene:
                 self._nir[flat] = shape.material.nir_reflectance
             for i in range(len(shapes), self._used[kind]):  # park what the previous scene used
                 self._park(kind, i)
+                if kind != "mesh" and i % UPDATE_CHUNK == UPDATE_CHUNK - 1:
+                    self._commit_children()
             self._used[kind] = len(shapes)
         if self.key.merge:
             if merged.write(self, to_merge, eye):
