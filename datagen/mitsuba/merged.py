@@ -6,9 +6,9 @@ untextured boxes: car bodies, windows, kerbs). Merging them keeps the shape coun
 of textured and analytic shapes. Mitsuba's own `merge` shape and `optimize=True` merge only meshes
 that share one BSDF; here every face keeps its own material instead:
 
-- one `principled` BSDF whose base colour, roughness and metallic are `mesh_attribute` textures
-  (per-vertex attributes `vertex_color`, `vertex_roughness`, `vertex_metallic`; the vertices of a
-  shape carry its material, so interpolation inside a face returns it unchanged);
+- one `principled` BSDF whose base colour, roughness and metallic are `mesh_attribute` textures of
+  per-face attributes (`face_color`, `face_roughness`, `face_metallic`: the faces of a shape carry its
+  material; face attributes are looked up without interpolation, which per-vertex ones would need);
 - per-face tables (instance id, semantic class, NIR reflectance, base colour) indexed by Mitsuba's
   `prim_index`: face k of the merged mesh is face k of the concatenation of the shapes' triangles in
   scene order, so the G-buffer recovers the same ids as with one Mitsuba shape per object.
@@ -33,7 +33,7 @@ from scenes.scene import Shape
 if TYPE_CHECKING:
     from datagen.mitsuba.loaded import LoadedScene
 
-ATTRIBUTES = (("vertex_color", 3), ("vertex_roughness", 1), ("vertex_metallic", 1))
+ATTRIBUTES = (("face_color", 3), ("face_roughness", 1), ("face_metallic", 1))
 
 
 def merged_mesh() -> mi.Mesh:
@@ -41,15 +41,15 @@ def merged_mesh() -> mi.Mesh:
     from datagen.mitsuba.loaded import MERGED
 
     bsdf = mi.load_dict({"type": "principled", "specular": 0.5,
-                         "base_color": {"type": "mesh_attribute", "name": "vertex_color"},
-                         "roughness": {"type": "mesh_attribute", "name": "vertex_roughness"},
-                         "metallic": {"type": "mesh_attribute", "name": "vertex_metallic"}})
+                         "base_color": {"type": "mesh_attribute", "name": "face_color"},
+                         "roughness": {"type": "mesh_attribute", "name": "face_roughness"},
+                         "metallic": {"type": "mesh_attribute", "name": "face_metallic"}})
     props = mi.Properties()
     props["bsdf"] = bsdf
     mesh = mi.Mesh(MERGED, 3, 1, props, True, True)
     buffer = type(mesh.vertex_positions_buffer())  # mi.Float in JIT variants, a dynamic array in scalar ones
     for name, channels in ATTRIBUTES:
-        mesh.add_attribute(name, channels, buffer(np.full(3 * channels, 0.5, np.float32)))
+        mesh.add_attribute(name, channels, buffer(np.full(channels, 0.5, np.float32)))  # one face
     return mesh
 
 
@@ -70,8 +70,8 @@ def park(loaded: LoadedScene) -> None:
     from datagen.mitsuba.loaded import MERGED
 
     loaded._park_mesh(MERGED)
-    _set_attributes(loaded, {"vertex_color": np.full((3, 3), 0.5), "vertex_roughness": np.full(3, 0.5),
-                             "vertex_metallic": np.zeros(3)})
+    _set_attributes(loaded, {"face_color": np.full((1, 3), 0.5), "face_roughness": np.full(1, 0.5),
+                             "face_metallic": np.zeros(1)})
     loaded.merged_faces = empty_face_tables()
 
 
@@ -84,7 +84,7 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
         park(loaded)
         return False
     pos, nrm, uv, faces = [], [], [], []
-    color, rough, metal = [], [], []
+    rough, metal = [], []
     inst, sem, nir, fcolor = [], [], [], []
     base = 0
     for s in shapes:
@@ -96,9 +96,8 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
         nrm.append(m.normals)
         uv.append(m.uv)
         faces.append(m.faces + base)
-        color.append(np.broadcast_to(c, (nv, 3)))
-        rough.append(np.full(nv, np.clip(mat.roughness, MIN_ROUGHNESS, 1.0), np.float32))
-        metal.append(np.full(nv, np.clip(mat.metallic, 0.0, 1.0), np.float32))
+        rough.append(np.full(nf, np.clip(mat.roughness, MIN_ROUGHNESS, 1.0), np.float32))
+        metal.append(np.full(nf, np.clip(mat.metallic, 0.0, 1.0), np.float32))
         inst.append(np.full(nf, s.instance_id, np.int32))
         sem.append(np.full(nf, s.semantic, np.int32))
         nir.append(np.full(nf, mat.nir_reflectance, np.float32))
@@ -106,10 +105,11 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
         base += nv
     loaded._set_mesh(MERGED, MeshData(np.concatenate(pos), np.concatenate(nrm), np.concatenate(uv),
                                       np.concatenate(faces)))
-    _set_attributes(loaded, {"vertex_color": np.concatenate(color), "vertex_roughness": np.concatenate(rough),
-                             "vertex_metallic": np.concatenate(metal)})
+    fcolor = np.ascontiguousarray(np.concatenate(fcolor))
+    _set_attributes(loaded, {"face_color": fcolor, "face_roughness": np.concatenate(rough),
+                             "face_metallic": np.concatenate(metal)})
     loaded.merged_faces = {"instance": np.concatenate(inst), "semantic": np.concatenate(sem),
-                           "nir": np.concatenate(nir), "color": np.ascontiguousarray(np.concatenate(fcolor))}
+                           "nir": np.concatenate(nir), "color": fcolor}
     return True
 
 
