@@ -3,7 +3,7 @@
 OIDN's "RT" filter takes the noisy linear HDR colour plus noise-free albedo and normal guides
 (here: the G-buffer's pixel-centre first hit) and returns the denoised colour. It only works on
 independent per-pixel noise, i.e. a **box** reconstruction filter; with Mitsuba's default gaussian
-splatting it is nearly a no-op (shared/reference/mitsuba.md sec. 13). Measured there at 640x480:
+splatting it is nearly a no-op (docs/mitsuba.md sec. 13). Measured there at 640x480:
 spp 4 -> 33.4 dB with quality "fast" (0.15 s), 34.0 dB with "high" (0.6-0.7 s).
 
 `Denoiser` owns one OIDN device and filter and caps the device's worker threads (OIDN otherwise

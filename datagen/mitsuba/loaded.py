@@ -2,7 +2,7 @@
 
 A `LoadedScene` is built for a `datagen.mitsuba.pool.StructureKey` (shape slots per kind, emitters
 per light kind) and `apply(scene)` writes a `scenes.Scene` into it through `mi.traverse` parameter
-updates, which do not recompile (shared/reference/mitsuba.md sec. 10.2). Unused slots are parked: a
+updates, which do not recompile (docs/mitsuba.md sec. 10). Unused slots are parked: a
 1 mm triangle / sphere 10 km below the origin, and their registry ids map to "no object" in the id
 tables, so no query ever reports them.
 
@@ -55,7 +55,7 @@ TEXTURE_RES = 64  # texels per side of every slot's base-colour bitmap
 PARK_POINT = np.array([0.0, 0.0, -1.0e4])  # where unused slots wait (metres, world)
 PARK_SIZE = 1.0e-3  # metres
 MIN_ROUGHNESS = 0.02  # principled GGX with alpha ~ 0 is a near-delta lobe: noisy and slow to converge
-MAX_DEPTH = 6  # path length; 6 bounces as in the reference benchmark (sec. 10.1)
+MAX_DEPTH = 6  # path length (bounces) of the path tracer
 # Analytic shapes are committed (`_commit_children`) in groups of this many: one update traces every changed
 # shape's derived quantities (inverse transform, bounds) into ONE kernel, whose LLVM compile time grows
 # faster than linearly with its size (measured: 6,372 operations, 2.3 s, for 30 cylinders; ~37 s for a new

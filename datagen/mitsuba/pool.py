@@ -2,7 +2,7 @@
 
 Why a pool: Dr.Jit compiles one LLVM kernel per scene *structure* (which shapes, BSDFs and emitters
 exist, and their registry ids). Loading a fresh scene whose object count differs from the last one
-recompiles every frame (0.5-0.7 s, shared/reference/mitsuba.md sec. 10.2). So a `LoadedScene` is
+recompiles every frame (0.5-0.7 s, docs/mitsuba.md sec. 10). So a `LoadedScene` is
 built for a `StructureKey` (a number of shape *slots* of each kind and emitters of each light kind),
 and each new `Scene` is written into it with `mi.traverse` parameter updates, which do not recompile.
 

@@ -2,7 +2,7 @@
 
 `intersect` casts N world-space rays and returns, per ray, the range along the unit direction
 (metres, from the ray origin: these rays start exactly at their origin, so there is no near-clip
-offset to correct, unlike Mitsuba's sensor rays, shared/reference/mitsuba.md sec. 3), the hit flag,
+offset to correct, unlike Mitsuba's sensor rays, docs/mitsuba.md sec. 3), the hit flag,
 instance / semantic / NIR reflectance gathered from the per-scene id tables through the shape's
 registry id (sec. 6), the geometric normal turned to face the ray, and optionally the BSDF's diffuse
 reflectance (the denoiser's albedo guide). Hits on area-light panels are looked through (the panel

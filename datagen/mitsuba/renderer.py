@@ -1,17 +1,17 @@
 """Mitsuba 3 ground truth: `Renderer.render(scene) -> scenes.frame.Frame` and `render_frame`.
 
-Per frame (shared/reference/mitsuba.md is the source of every number and pitfall cited here):
+Per frame (docs/mitsuba.md is the source of every number and pitfall cited here):
 
 1. Scene: written into a pooled, already compiled Mitsuba scene that it fits, through `mi.traverse`
-   (no per-frame LLVM recompile, sec. 10.2; see `datagen.mitsuba.pool` for the pool policy).
+   (no per-frame LLVM recompile, sec. 10; see `datagen.mitsuba.pool` for the pool policy).
 2. G-buffer: our own rays through the exact pixel centres, d = R K^-1 [c + 0.5, r + 0.5, 1], from
    the camera centre (`datagen.mitsuba.raycaster.intersect`). Planar depth z = range * dot(d, forward) in
-   float64: no near-clip offset (sec. 3) and no reconstruction-filter blur (sec. 4.1). Instance,
+   float64: no near-clip offset (sec. 3) and no reconstruction-filter blur (sec. 3). Instance,
    semantic and NIR reflectance come from id tables gathered by registry id (sec. 6); the normal is
    the geometric normal, turned to face the camera, expressed in the OpenCV camera frame.
 3. RGB: Mitsuba's `path` integrator (max depth 6) driven with our own primary rays: pixel
    (c, r) takes spp samples at (c + xi_1, r + xi_2) from an `independent` sampler seeded with
-   `seed`, and each sample lands in its own pixel (a box filter, sec. 4.1 / 13). Tracing the rays
+   `seed`, and each sample lands in its own pixel (a box filter, sec. 3 / 13). Tracing the rays
    ourselves maps every OpenCV camera exactly (fx != fy, off-centre principal point, skew), which
    Mitsuba's square-pixel `perspective` sensor cannot. The scalar fallback renders through a
    matching `perspective` sensor instead (a Python loop over rays would be too slow).

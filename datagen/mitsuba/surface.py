@@ -177,7 +177,7 @@ def surface(loaded: LoadedScene, rid: np.ndarray, prim: np.ndarray, p: np.ndarra
 def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray, prim: np.ndarray) -> np.ndarray:
     """The principled BSDF's diffuse reflectance = its bitmap base colour at uv (Mitsuba's
     `eval_diffuse_reflectance` of `principled` returns base_color regardless of metallic,
-    shared/reference/mitsuba.md sec. 9), (N, 3) float32; on the merged mesh the colour of face `prim`."""
+    docs/mitsuba.md sec. 9), (N, 3) float32; on the merged mesh the colour of face `prim`."""
     c = _base_colors(loaded)
     flat = loaded.rid_flat[rid]
     k = c["tex"][flat]
