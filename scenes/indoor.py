@@ -42,18 +42,10 @@ ITEM_KINDS = ("book", "jar", "ball", "box")
 
 
 def validate(cfg: dict, scene: str) -> None:
-    C.check_resolution(cfg, scene)
-    C.check_intrinsics(cfg, "camera.intrinsics", scene)
-    C.check_value(cfg, "camera.focal_jitter", 0.0, 0.5, scene)
-    C.check_value(cfg, "camera.principal_jitter_px", 0.0, 100.0, scene)
-    C.check_range(cfg, "camera.height", 0.2, 3.0, scene)
+    C.check_camera(cfg, scene, height=(0.2, 3.0))
     C.check_range(cfg, "camera.pitch_deg", -60.0, 80.0, scene)
     C.check_value(cfg, "camera.roll_deg", 0.0, 45.0, scene)
     C.check_value(cfg, "camera.yaw_jitter_deg", 0.0, 180.0, scene)
-    near, far = cfg["camera"]["near"], cfg["camera"]["far"]
-    if not 0 < near < far:
-        raise C.SceneConfigError(f"{scene}: config keys 'camera.near'/'camera.far' need 0 < near < far, "
-                                 f"got {near}, {far}")
     C.check_range(cfg, "room.width", 2.0, 30.0, scene)
     C.check_range(cfg, "room.depth", 2.0, 30.0, scene)
     hlo, _ = C.check_range(cfg, "room.height", 2.0, 10.0, scene)
@@ -296,16 +288,18 @@ def _sofa(b, cfg, rng, plan) -> None:
     fab = sample_material("fabric", rng)
     seat_h = rng.uniform(0.38, 0.45)
     arm_w = rng.uniform(0.12, 0.22)
-    base = b.box(_local(cx, cy, q, 0, 0, (seat_h - 0.12) / 2), (L, Dp, seat_h - 0.12), fab, "sofa", R=_R(q),
-                 name="sofa_base")
     back_t = rng.uniform(0.15, 0.25)
     back_h = rng.uniform(0.75, 0.9)
+    arm_h = rng.uniform(0.55, 0.65)
+    # base between the arms and in front of the back, arms in front of the back: parts touch but no two
+    # share a face plane over an area (that would make the visible instance id ambiguous)
+    base = b.box(_local(cx, cy, q, 0, back_t / 2, (seat_h - 0.12) / 2), (L - 2 * arm_w, Dp - back_t, seat_h - 0.12),
+                 fab, "sofa", R=_R(q), name="sofa_base")
     b.box(_local(cx, cy, q, 0, -Dp / 2 + back_t / 2, back_h / 2), (L, back_t, back_h), fab, "sofa", R=_R(q),
           name="sofa_back", parent=base)
-    arm_h = rng.uniform(0.55, 0.65)
     for s in (-1, 1):
-        b.box(_local(cx, cy, q, s * (L / 2 - arm_w / 2), 0, arm_h / 2), (arm_w, Dp, arm_h), fab, "sofa", R=_R(q),
-              name="sofa_arm", parent=base)
+        b.box(_local(cx, cy, q, s * (L / 2 - arm_w / 2), back_t / 2, arm_h / 2), (arm_w, Dp - back_t, arm_h), fab,
+              "sofa", R=_R(q), name="sofa_arm", parent=base)
     n = int(rng.integers(2, 4))
     inner = L - 2 * arm_w
     cw = inner / n
