@@ -1,6 +1,6 @@
 """Local engine: a pool of spawned worker processes that render samples, results in index order.
 
-Each worker process builds one `SampleMaker` (so one `datagen.render.Renderer`: Mitsuba's kernels
+Each worker process builds one `SampleMaker` (so one `datagen.mitsuba.renderer.Renderer`: Mitsuba's kernels
 are compiled once per worker, not per frame) with `threads` Dr.Jit threads; the caller picks
 workers x threads <= cores. Workers are *spawned* (not forked) because Dr.Jit/LLVM thread pools do
 not survive fork.

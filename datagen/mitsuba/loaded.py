@@ -146,7 +146,7 @@ class LoadedScene:
         self._used = dict.fromkeys(SLOT_KINDS, 0)
         self.jit = not variant.startswith("scalar")
         # what was last written per Mitsuba shape, for normals and albedo computed without Mitsuba's
-        # surface-interaction and BSDF vcalls (datagen.raycaster): mesh name -> (float32 world positions
+        # surface-interaction and BSDF vcalls (datagen.mitsuba.raycaster): mesh name -> (float32 world positions
         # (V, 3), faces (F, 3), float32 texture coordinates (V, 2)); `<shape>.to_world` key -> 4x4 float64
         # object-to-world of analytic shapes; slot name -> (base-colour bitmap, True if it is uniform)
         self.mesh_geometry: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
