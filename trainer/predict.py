@@ -24,6 +24,24 @@ from pathlib import Path
 import numpy as np
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+MAX_MEGAPIXELS = 50.0  # a 24-bit 8K frame is 33 MP; far larger input is a mistake or a decompression bomb
+
+
+def check_image_size(path: Path, max_megapixels: float) -> None:
+    """Refuse an image whose header declares more than `max_megapixels` before it is decoded (the
+    header is read lazily by Pillow; a file it cannot parse is left to the decoder's own error)."""
+    from PIL import Image
+
+    from trainer.errors import CLIError
+
+    try:
+        with Image.open(path) as im:
+            w, h = im.size
+    except (OSError, ValueError, Image.DecompressionBombError):
+        return
+    if w * h > max_megapixels * 1e6:
+        raise CLIError(f"{path}: {w}x{h} is {w * h / 1e6:.1f} megapixels, above the limit of {max_megapixels:g} "
+                       "(--max-megapixels)")
 
 
 def add_parser(subparsers) -> None:
@@ -53,6 +71,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--name", default=None, help="output name for a single pair (default: the RGB file stem)")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--seed", type=int, default=0, help="seed of the reference alignment's 1e-10 jitter")
+    p.add_argument("--max-megapixels", type=float, default=MAX_MEGAPIXELS,
+                   help=f"refuse larger images before decoding them (default {MAX_MEGAPIXELS:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
 
 
@@ -83,9 +103,13 @@ def _pairs(args) -> list[tuple[str, Path, Path]]:
             if f.stem in depth_by_stem:
                 raise CLIError(f"{args.depth_dir}: two depth files for stem {f.stem!r}")
             depth_by_stem[f.stem] = f
-    pairs, unmatched = [], []
+    pairs, unmatched, rgb_by_stem = [], [], {}
     for f in sorted(args.rgb_dir.iterdir()):
         if f.suffix.lower() in RGB_SUFFIXES:
+            if f.stem in rgb_by_stem:  # a.png and a.jpg would both write a.npy / a.png / a.ply
+                raise CLIError(f"{args.rgb_dir}: two RGB files for stem {f.stem!r} ({rgb_by_stem[f.stem].name}, "
+                               f"{f.name}); their outputs would overwrite each other: rename or remove one")
+            rgb_by_stem[f.stem] = f
             if f.stem in depth_by_stem:
                 pairs.append((f.stem, f, depth_by_stem[f.stem]))
             else:
@@ -131,6 +155,8 @@ def _file_frames(pairs, args):
     from trainer.depth_io import read_depth, read_rgb
 
     for name, rgb_path, depth_path in pairs:
+        check_image_size(rgb_path, args.max_megapixels)
+        check_image_size(depth_path, args.max_megapixels)
         rgb = read_rgb(rgb_path)
         raw = read_depth(depth_path, args.depth_scale, args.nonfinite_as_missing)
         if raw.shape != rgb.shape[:2]:
@@ -170,8 +196,9 @@ def run(args) -> int:
         raise CLIError(str(e)) from e
     if args.checkpoint is None:
         print(f"trainer predict: no --checkpoint given: the newest run, {desc}", flush=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    while True:
+    if args.out.exists() and not args.out.is_dir():
+        raise CLIError(f"--out {args.out}: exists and is not a directory")
+    while True:  # the output folder is made by the first write, so a bad first input leaves nothing behind
         try:
             item = next(frames, None)
             if item is None:
