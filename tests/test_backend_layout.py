@@ -47,3 +47,18 @@ def test_only_the_backend_imports_mitsuba_or_drjit():
             if _IMPORT.search(path.read_text()):
                 offenders.append(str(path.relative_to(REPO)))
     assert not offenders, f"import mitsuba/drjit outside datagen/mitsuba/: {offenders}"
+
+
+def test_kernel_cache_folder_must_be_private(tmp_path):
+    """A cache folder another user could write to is refused (Dr.Jit loads machine code from it)."""
+    from datagen.mitsuba import private_dir
+
+    mine = tmp_path / "cache"
+    assert private_dir(mine) and (mine.stat().st_mode & 0o777) == 0o700
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    assert not private_dir(shared)
+    link = tmp_path / "link"
+    link.symlink_to(mine)
+    assert not private_dir(link)

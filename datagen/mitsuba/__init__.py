@@ -59,20 +59,33 @@ def ensure_llvm_env() -> str | None:
     return path
 
 
+def private_dir(path: Path) -> bool:
+    """True when `path` is (or was just made) a folder owned by this user that no one else can write:
+    Dr.Jit loads compiled machine code from its kernel cache, so a cache another user can write to
+    would run their code in this process."""
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = path.lstat()
+    except OSError:
+        return False
+    import stat
+
+    return (stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o022
+            and os.access(path, os.W_OK))
+
+
 def ensure_drjit_cache() -> None:
     """Dr.Jit caches compiled kernels under $HOME/.drjit; with HOME unset the disk cache is off and
     every process recompiles (0.5-0.7 s per kernel set), so point DRJIT_CACHE_DIR at a project-local
-    folder (ignored by git), else a temporary one, in that case."""
+    folder (ignored by git), else a per-user one in the temporary folder, in that case; each only
+    when `private_dir` holds (no cache at all beats one another user can write)."""
     if os.environ.get("HOME") or os.environ.get("DRJIT_CACHE_DIR"):
         return
-    for base in (Path(__file__).resolve().parents[2] / ".drjit", Path(tempfile.gettempdir()) / "any2full-drjit"):
-        try:
-            base.mkdir(parents=True, exist_ok=True)
-            if os.access(base, os.W_OK):
-                os.environ["DRJIT_CACHE_DIR"] = str(base)
-                return
-        except OSError:
-            continue
+    for base in (Path(__file__).resolve().parents[2] / ".drjit",
+                 Path(tempfile.gettempdir()) / f"any2full-drjit-{os.getuid()}"):
+        if private_dir(base):
+            os.environ["DRJIT_CACHE_DIR"] = str(base)
+            return
 
 
 ensure_llvm_env()
