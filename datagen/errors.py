@@ -3,7 +3,7 @@
 Every fault a long run meets (a full disk, a folder that turned read-only or vanished, a manifest
 replaced under it, a sample that hangs or crashes twice, a SIGTERM) ends as one `DatagenError`
 subclass; the CLI prints its message (no traceback unless `--debug`) and exits non-zero. The
-message text is the contract tested by tests/test_faults_datagen.py.
+message text is the contract tested by tests/datagen/test_faults_datagen.py.
 """
 
 from __future__ import annotations

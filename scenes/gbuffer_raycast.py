@@ -27,7 +27,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenes.frame import RayHits, pixel_rays
+from scenes.frame import RayHits
+from scenes.geometry import pixel_rays, rotate, transform
 
 _MIN_AXIS_COS = 0.1  # rays beyond ~84 deg off the bundle axis leave the tangent plane: misses
 _MAX_CELLS = 16  # the virtual image has at most this many times camera 0's pixel count
@@ -52,8 +53,8 @@ class GBufferRayCaster:
         valid = np.flatnonzero(depth.reshape(-1) > 0)
         rays = pixel_rays(np.asarray(K, np.float64), w, h).reshape(-1, 3)[valid]
         pts_cam = rays * depth.reshape(-1)[valid, None].astype(np.float64)
-        self._pts = pts_cam @ T[:3, :3].T + T[:3, 3]
-        self._nrm = np.asarray(normal, np.float64).reshape(-1, 3)[valid] @ T[:3, :3].T
+        self._pts = transform(T, pts_cam)
+        self._nrm = rotate(T, np.asarray(normal, np.float64).reshape(-1, 3)[valid])
         self._nir = np.asarray(nir_reflectance, np.float32).reshape(-1)[valid]
         zeros = np.zeros(len(valid), np.int32)
         self._inst = np.asarray(instance, np.int32).reshape(-1)[valid] if instance is not None else zeros

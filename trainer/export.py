@@ -8,7 +8,7 @@
 folder, one checkpoint folder, our `.safetensors` model file, or an official Any2Full `.pth` / `.pth.tar`.
 
 official: every tensor of the model under the release's key names (those of `trainer.model.Any2Full`, checked
-against the release's manifest by tests/test_model.py; 325 keys for ViT-S) as a plain state_dict written with
+against the release's manifest by tests/trainer/test_model.py; 325 keys for ViT-S) as a plain state_dict written with
 `torch.save`: the official `run_any2full.py` loads it with `strict=True` (it also accepts a plain dict) and so
 does `trainer.checkpoint`. The file is reloaded through `trainer.checkpoint.model_from_checkpoint` and compared
 tensor by tensor (bit-exact or the export fails).

@@ -13,7 +13,7 @@ with 256, 1.8 s with 1024, and 2x slower with a second idle copy of the scene al
 reuse while a scene fits and the pool has at most 3x (+ 16) the slots the scene would get alone,
 and growth to the union of the old and new capacities (hysteresis: over 150 generated frames this
 rebuilt 7 times for warehouse_black, 12 for indoor_room, once for street). A frame rendered into a larger
-pool is bit-identical to one rendered into a tight pool (tests/test_render.py).
+pool is bit-identical to one rendered into a tight pool (tests/datagen/test_renderer.py).
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ with the number of live shapes (measured on a generated street, ~1,300 Mitsuba s
 with few shapes (the warehouse G-buffer) is Mitsuba's own evaluation faster, so it is used there
 (`ALBEDO_RAYS_PER_SHAPE`). Both paths give the same hits, ranges and ids; normals agree to 1e-6 on
 meshes and ~1e-4 on thin analytic shapes, where Mitsuba's float32 hit point limits its own normal,
-albedo to ~1e-4 (tests/test_raycaster_fast.py). The scalar fallback loops in Python (~10-20 us per
+albedo to ~1e-4 (tests/datagen/test_raycaster.py). The scalar fallback loops in Python (~10-20 us per
 ray) and gives the same answers.
 """
 

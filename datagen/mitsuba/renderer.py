@@ -218,7 +218,7 @@ def perspective_sensor_dict(camera: Camera, spp: int, jitter: bool = True) -> di
     to_world = T_world_cam @ diag(-1, -1, 1) (a 180-degree turn about z). The horizontal field of
     view comes from fx; the principal point enters as `principal_point_offset_x/y` in units of the
     film size, (W/2 - cx)/W and (H/2 - cy)/H (signs checked against our own rays in
-    tests/test_render.py). Mitsuba has square pixels: when fy != fx, the vertical axis follows fx (error
+    tests/datagen/test_renderer.py). Mitsuba has square pixels: when fy != fx, the vertical axis follows fx (error
     |fx/fy - 1| in the vertical scale; the caller warns).
     """
     W, H = int(camera.width), int(camera.height)

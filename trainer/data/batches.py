@@ -58,6 +58,7 @@ class TrainStream(torch.utils.data.IterableDataset):
         self.micro_batch = int(micro_batch)
         self.seed = int(seed)
         self.start_batch = int(start_batch)
+        single_threaded_opencv()  # built in the process that forks the workers (see worker_init)
 
     def example(self, k: int) -> dict:
         """Mixed-stream position k -> augmented example with its raw input."""
@@ -88,9 +89,17 @@ class TrainStream(torch.utils.data.IterableDataset):
 
 
 def worker_init(_worker_id: int) -> None:
-    """Keep each DataLoader worker single-threaded (decoding is per-sample; threads just contend)."""
+    """Keep each DataLoader worker single-threaded (decoding is per-sample; threads just contend).
+    OpenCV's thread count is set by `single_threaded_opencv` in the parent before the fork: calling
+    `cv2.setNumThreads` in a forked child whose parent had started OpenCV's thread pool deadlocks."""
+    torch.set_num_threads(1)
+    keep_freed_memory()
+
+
+def single_threaded_opencv() -> None:
+    """Make OpenCV run its parallel loops inline in this process (and so in every child forked from
+    it): a forked DataLoader worker inherits OpenCV's thread-pool state but not its threads, and
+    its first parallel resize or its own setNumThreads call would then wait forever."""
     import cv2
 
-    torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    keep_freed_memory()

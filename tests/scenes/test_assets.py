@@ -23,7 +23,7 @@ import scenes
 from scenes.assets import AssetError, load_folder
 from scenes.materials import SEMANTIC_IDS, sample_material
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 NIR = {"box": 0.11, "tex": 0.22, "blob": 0.33}  # one fixed NIR per asset's user material
 
 

@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_sensors_image import shard_frame
+from shard_fixtures import shard_frame
 
 import sensors
 from sensors import SensorConfigError
 
 REQUIRED = ["tof_ds77c", "tof_kinect_nfov", "mixed_ds77c", "lidar_hdl64", "lidar_hdl64_16", "lidar_hdl64_4",
             "lidar_hdl32", "lidar_vlp16", "range_20_80", "random_500", "holes", "sfm_orb"]
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_required_presets_exist_and_round_trip_exactly():

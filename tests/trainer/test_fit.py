@@ -172,7 +172,7 @@ def test_shipped_configs_read_datagen_default_paths(tmp_path, monkeypatch):
     import scenes
     from trainer.config import load_config
 
-    root = Path(__file__).resolve().parents[1] / "configs" / "train"
+    root = Path(__file__).resolve().parents[2] / "configs" / "train"
     for name in scenes.names():
         write_shards(tmp_path / "data" / name, n=2, h=24, w=32, scene=name)
     write_hypersim(tmp_path / "data" / "hypersim", frames=1, h=24, w=32)
@@ -213,7 +213,7 @@ def test_torchrun_ddp_two_ranks(data, tmp_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", f"--master_port={port}",
            "-m", "trainer.cli", "fit", "--config", str(path)]

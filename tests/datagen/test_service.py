@@ -21,7 +21,7 @@ import pytest
 from datagen import manifest, schema, seeding
 from datagen.writer import ShardWriter
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SCENE = "warehouse_black"
 SEED = 11
 TINY = {"width": 32, "height": 24}

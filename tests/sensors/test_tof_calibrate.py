@@ -15,7 +15,7 @@ import sensors.tof_filters
 from sensors.tof import ToFParams, simulate_tof
 from sensors.tof_calibrate import CalibrationError, Capture, fit_tof, load_capture
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 W, H, FX = 224, 172, 160.0
 
 TRUE = ToFParams(grid="camera", exposure=2.5, falloff_exponent=2.0, amplitude_min=0.06, amplitude_max=3.0,

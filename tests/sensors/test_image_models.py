@@ -5,33 +5,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from shard_fixtures import shard_frame
 
 import sensors
-from scenes.frame import Frame
 from sensors import holes as H
-
-
-def shard_frame(w=160, h=120, seed=0) -> Frame:
-    """What the trainer has from a shard row: rgb, depth, instance, semantic, K; no geometry."""
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:h, 0:w]
-    depth = (1.0 + 4.0 * yy / h + 0.5 * np.sin(xx / 9.0)).astype(np.float32)
-    depth[:6, :] = 0  # a strip of no-hit
-    inst = np.ones((h, w), np.int32)
-    inst[20:50, 20:60] = 2
-    inst[60:100, 90:140] = 3
-    inst[80:95, 10:30] = 4
-    sem = np.where(inst > 1, inst + 10, 1).astype(np.int32)
-    checker = (((xx // 8) + (yy // 8)) % 2).astype(np.float32)
-    rgb = np.stack([60 + 120 * checker] * 3, -1) + rng.integers(0, 10, (h, w, 3))
-    rgb[10:20, 100:130] = 250  # a specular highlight
-    rgb[30:40, 100:110] = (3, 2, 5)  # a black patch
-    rgb[30:40, 120:125] = (3, 20, 5)  # dark but not black (G > 5)
-    rgb = np.clip(rgb, 0, 255).astype(np.uint8)
-    K = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
-    z = np.zeros((h, w), np.float32)
-    return Frame(rgb=rgb, depth=depth, normal=np.zeros((h, w, 3), np.float32), instance=inst, semantic=sem,
-                 nir_reflectance=z, K=K, T_world_cam=np.eye(4), raycaster=None)
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 _IMPORT = re.compile(r"^\s*(import|from)\s+(mitsuba|drjit)\b", re.MULTILINE)
 
 

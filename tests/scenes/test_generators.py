@@ -324,7 +324,7 @@ def test_scene_json_identical_across_processes():
 
     code = ("import hashlib, scenes; print(';'.join(hashlib.sha256(scenes.generate(n, 42, width=32, height=24)"
             ".to_json().encode()).hexdigest() for n in scenes.names()))")
-    repo = str(Path(__file__).resolve().parents[1])
+    repo = str(Path(__file__).resolve().parents[2])
     outs = []
     for hs in ("1", "12345"):
         env = {**os.environ, "PYTHONHASHSEED": hs, "PYTHONPATH": repo}

@@ -22,7 +22,7 @@ import pytest
 from datagen import manifest, schema
 from datagen.validate import validate_dataset
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SCENE = "warehouse_black"
 SEED = 5
 N = 6

@@ -265,7 +265,7 @@ def test_paper_original_config_mixes_the_papers_training_sets():
 
     from trainer.config import load_config
 
-    cfg = load_config(Path(__file__).resolve().parents[1] / "configs" / "train" / "paper_vits_original.yaml")
+    cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / "train" / "paper_vits_original.yaml")
     got = {s.name: (s.kind, s.weight) for s in cfg.data.sources}
     assert got == {"hypersim": ("hypersim", 60.0), "vkitti2": ("vkitti2", 10.0), "tartanair": ("tartanair", 15.0)}
     assert all(Path(s.path).is_absolute() and ":" not in Path(s.path).name for s in cfg.data.sources)

@@ -313,7 +313,7 @@ def test_drjit_cache_dir_set_when_home_is_unset(tmp_path):
     from pathlib import Path
 
     env = {k: v for k, v in os.environ.items() if k not in ("HOME", "DRJIT_CACHE_DIR")}
-    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = str(Path(__file__).resolve().parents[2])
     code = "import os, datagen.mitsuba; print(os.environ.get('DRJIT_CACHE_DIR', ''))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env,
                          cwd=tmp_path)

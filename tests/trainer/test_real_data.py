@@ -152,7 +152,7 @@ def test_import_then_fit_on_the_imported_shards(tmp_path, capsys):
 def _readme_section(title: str) -> str:
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     start = text.index(f"## {title}")
     end = text.find("\n## ", start + 3)
     return text[start:end if end > 0 else None]
