@@ -30,6 +30,7 @@ from trainer.data.readers.base import (
     ReaderDataset,
     check_shapes,
     clean_depth,
+    complete_items,
     need,
     read_png16,
     read_rgb8,
@@ -91,27 +92,21 @@ class KittiDC(ReaderDataset):
         img_dir = d / "image"
         if not img_dir.is_dir():
             raise DataError(f"{img_dir}: missing folder (expected {self.layout})")
-        items, missing = [], []
-        for p in sorted(img_dir.iterdir()):
-            m = _IMAGE_RE.match(p.name)
-            if not m:
-                continue
-            drive, frame, cam = m["drive"], m["frame"], m["cam"]
-            files = {
-                "image": p,
-                "gt": d / "groundtruth_depth" / f"{drive}_sync_groundtruth_depth_{frame}_image_0{cam}.png",
-                "velodyne": d / "velodyne_raw" / f"{drive}_sync_velodyne_raw_{frame}_image_0{cam}.png",
-                "K": d / "intrinsics" / f"{drive}_sync_image_{frame}_image_0{cam}.txt",
-            }
-            gone = [f for f in files.values() if not f.is_file()]
-            if gone:
-                missing.append(gone[0])
-                continue
-            items.append(Item(f"kitti_dc/{drive}/{frame}/image_0{cam}", files))
-        if missing:
-            raise DataError(f"{missing[0]}: missing ({len(missing)} frame(s) of {img_dir} lack their "
-                            f"groundtruth_depth / velodyne_raw / intrinsics file; expected {self.layout})")
-        return items
+        def candidates():
+            for p in sorted(img_dir.iterdir()):
+                m = _IMAGE_RE.match(p.name)
+                if not m:
+                    continue
+                drive, frame, cam = m["drive"], m["frame"], m["cam"]
+                yield f"kitti_dc/{drive}/{frame}/image_0{cam}", {
+                    "image": p,
+                    "gt": d / "groundtruth_depth" / f"{drive}_sync_groundtruth_depth_{frame}_image_0{cam}.png",
+                    "velodyne": d / "velodyne_raw" / f"{drive}_sync_velodyne_raw_{frame}_image_0{cam}.png",
+                    "K": d / "intrinsics" / f"{drive}_sync_image_{frame}_image_0{cam}.txt",
+                }
+
+        return complete_items(candidates(), f"their groundtruth_depth / velodyne_raw / intrinsics file in {d}",
+                              self.layout)
 
     def load(self, it: Item) -> Sample:
         f = it.files

@@ -31,6 +31,7 @@ from trainer.data.readers.base import (
     ReaderDataset,
     check_shapes,
     clean_depth,
+    complete_items,
     need,
     read_png16,
     read_rgb8,
@@ -72,21 +73,15 @@ class VOID(ReaderDataset):
             if bad:
                 raise DataError(f"{self.root / _PREFIX.sub('', bad[0])}: missing ({len(bad)} of {len(lines)} "
                                 f"images listed in {lst.name} not found)")
-        items, missing = [], []
-        for img in images:
-            seq = img.parent.parent
-            files = {"image": img, "sparse": seq / "sparse_depth" / img.name,
-                     "gt": seq / "ground_truth" / img.name, "K": seq / "K.txt",
-                     "validity": seq / "validity_map" / img.name}
-            gone = [f for k, f in files.items() if k != "validity" and not f.is_file()]
-            if gone:
-                missing.append(gone[0])
-                continue
-            items.append(Item(f"{self.root.name}/{seq.name}/{img.stem}", files))
-        if missing:
-            raise DataError(f"{missing[0]}: missing ({len(missing)} frame(s) lack sparse_depth/, ground_truth/ "
-                            f"or K.txt; expected {self.layout})")
-        return items
+        def candidates():
+            for img in images:
+                seq = img.parent.parent
+                yield f"{self.root.name}/{seq.name}/{img.stem}", {
+                    "image": img, "sparse": seq / "sparse_depth" / img.name, "gt": seq / "ground_truth" / img.name,
+                    "K": seq / "K.txt", "validity": seq / "validity_map" / img.name}
+
+        return complete_items(candidates(), "sparse_depth/, ground_truth/ or K.txt", self.layout,
+                              optional=("validity",))
 
     def load(self, it: Item) -> Sample:
         f = it.files
