@@ -53,12 +53,7 @@ def fill_within_patches(values: torch.Tensor, valid: torch.Tensor) -> torch.Tens
     indexing or early exit (`fill_within_patches_static`)."""
     if torch.compiler.is_exporting():
         return fill_within_patches_static(values, valid)
-    vf = valid.flatten(1)
-    partial = vf.any(1) & ~vf.all(1)
-    flat = values.flatten(1)
-    inf = torch.tensor(float("inf"), dtype=values.dtype, device=values.device)
-    hi = torch.where(vf, flat, -inf).amax(1)
-    lo = torch.where(vf, flat, inf).amin(1)
+    partial, hi, lo = _valid_span(values, valid)
     # Fast path, same result: if all valid cells of a map hold one value (e.g. a single sparse point in the
     # patch), every filled cell is a mean of copies of it, so the whole map takes that value.
     const = partial & (hi == lo)
@@ -79,16 +74,19 @@ def fill_within_patches(values: torch.Tensor, valid: torch.Tensor) -> torch.Tens
     return out
 
 
+def _valid_span(values: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per map: (partly valid, the largest valid value, the smallest valid value)."""
+    vf = valid.flatten(1)
+    flat = values.flatten(1)
+    inf = torch.tensor(float("inf"), dtype=values.dtype, device=values.device)
+    return vf.any(1) & ~vf.all(1), torch.where(vf, flat, -inf).amax(1), torch.where(vf, flat, inf).amin(1)
+
+
 def fill_within_patches_static(values: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """`fill_within_patches` with shapes fixed at trace time (ONNX export): every map takes all g dilations
     (the eager loop's bound; once nothing grows, a dilation changes nothing) and the one-value fast path is a
     select. Same result as the eager function."""
-    vf = valid.flatten(1)
-    partial = vf.any(1) & ~vf.all(1)
-    flat = values.flatten(1)
-    inf = torch.tensor(float("inf"), dtype=values.dtype, device=values.device)
-    hi = torch.where(vf, flat, -inf).amax(1)
-    lo = torch.where(vf, flat, inf).amin(1)
+    partial, hi, lo = _valid_span(values, valid)
     const = (partial & (hi == lo))[:, None, None, None] & ~valid
     d, m = values, valid
     for _ in range(values.shape[-1]):
