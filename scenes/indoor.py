@@ -395,16 +395,10 @@ def _wall_box(b, k, W, D, u, z, lu, lz, thick, offset, mat, sem, name, parent) -
     return b.box((-offset, u, z), (thick, lu, lz), mat, sem, name=name, parent=parent)
 
 
-def generate(name: str, seed: int, cfg: dict) -> Scene:
-    validate(cfg, name)
-    rng = np.random.default_rng(seed)
-    b = SceneBuilder(name, seed)
-    room, fur, li, cam = cfg["room"], cfg["furniture"], cfg["lights"], cfg["camera"]
-    W, D, H = rng.uniform(*room["width"]), rng.uniform(*room["depth"]), rng.uniform(*room["height"])
-
-    window = _shell(b, cfg, rng, W, D, H)
-
-    # camera first, so furniture keeps clear of it
+def _camera(b: SceneBuilder, cfg: dict, rng, W: float, D: float):
+    """The RGB camera somewhere in the room looking roughly at its centre; returns (x, y) (placed
+    first, so furniture keeps clear of it)."""
+    cam = cfg["camera"]
     cx, cy = rng.uniform(0.5, W - 0.5), rng.uniform(0.5, D - 0.5)
     ch = rng.uniform(*cam["height"])
     to_centre = np.arctan2(D / 2 - cy, W / 2 - cx)
@@ -415,8 +409,13 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     K = jittered_intrinsics(cam["intrinsics"], cfg["width"], cfg["height"], rng, cam["focal_jitter"],
                             cam["principal_jitter_px"])
     b.camera("rgb", K, T_cam, cfg["width"], cfg["height"], cam["near"], cam["far"])
-    plan = _Floorplan(W, D, (cx, cy, 0.55), fur["max_items"])
+    return cx, cy
 
+
+def _furniture(b: SceneBuilder, cfg: dict, rng, plan: _Floorplan, name: str) -> list:
+    """Sofas, shelves, tables (with chairs and items), the user's asset furniture, floor lamps;
+    returns the floor lamps' light positions."""
+    fur = cfg["furniture"]
     for _ in range(int(rng.integers(fur["sofas"][0], fur["sofas"][1] + 1))):
         _sofa(b, cfg, rng, plan)
     for _ in range(int(rng.integers(fur["shelves"][0], fur["shelves"][1] + 1))):
@@ -432,6 +431,12 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
         spot = _floor_lamp(b, cfg, rng, plan)
         if spot is not None:
             lamp_lights.append(spot)
+    return lamp_lights
+
+
+def _decor(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, window) -> None:
+    """A rug (sometimes) and pictures on the walls, never over the window."""
+    fur = cfg["furniture"]
     if rng.random() < fur["rug_probability"]:
         rx, ry = rng.uniform(1.2, min(3.0, W - 0.4)), rng.uniform(0.8, min(2.2, D - 0.4))
         b.box((rng.uniform(rx / 2 + 0.1, W - rx / 2 - 0.1), rng.uniform(ry / 2 + 0.1, D - ry / 2 - 0.1), 0.005),
@@ -448,7 +453,10 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
             continue  # would cover the window
         _wall_box(b, k, W, D, u, z, pw, ph, 0.03, 0.015, sample_material("picture", rng), "decor", "picture", 0)
 
-    # lights: ceiling panels (emitter 1 mm below a white fixture), the window sky, floor lamps, ambient
+
+def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, window, lamp_lights: list) -> None:
+    """Ceiling panels (emitter 1 mm below a white fixture), the window's sky, floor lamps, ambient."""
+    li = cfg["lights"]
     fixture = sample_material("white_laminate", rng)
     down = np.diag([1.0, -1.0, -1.0])
     for _ in range(int(rng.integers(li["ceiling_lamps"][0], li["ceiling_lamps"][1] + 1))):
@@ -480,6 +488,22 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     amb = rng.uniform(*li["ambient"])
     b.light("constant", np.eye(4), (amb, amb, amb))
 
+
+def generate(name: str, seed: int, cfg: dict) -> Scene:
+    """One furnished room. The steps run in this order, each drawing from one generator seeded by
+    `seed` (the order is part of the output: a new step goes at the end): room size, shell (walls,
+    floor, ceiling, window), camera, furniture, decor, lights."""
+    validate(cfg, name)
+    rng = np.random.default_rng(seed)
+    b = SceneBuilder(name, seed)
+    room = cfg["room"]
+    W, D, H = rng.uniform(*room["width"]), rng.uniform(*room["depth"]), rng.uniform(*room["height"])
+    window = _shell(b, cfg, rng, W, D, H)
+    cx, cy = _camera(b, cfg, rng, W, D)
+    plan = _Floorplan(W, D, (cx, cy, 0.55), cfg["furniture"]["max_items"])
+    lamp_lights = _furniture(b, cfg, rng, plan, name)
+    _decor(b, cfg, rng, W, D, H, window)
+    _lights(b, cfg, rng, W, D, H, window, lamp_lights)
     params = dict(cfg)
     params["derived"] = {"room": [round(W, 6), round(D, 6), round(H, 6)], "window_wall": -1 if window is None
                          else int(window[0])}

@@ -150,13 +150,9 @@ def _buildings(b, cfg, rng, caps, side: int, y_face: float, x_end: float, cam_x:
         x += w + (rng.uniform(0.0, 3.0) if rng.random() < 0.25 else 0.0)
 
 
-def generate(name: str, seed: int, cfg: dict) -> Scene:
-    validate(cfg, name)
-    rng = np.random.default_rng(seed)
-    b = SceneBuilder(name, seed)
-    st, cam, li = cfg["street"], cfg["camera"], cfg["lights"]
-    caps = _Caps(cfg)
-
+def _road(b: SceneBuilder, cfg: dict, rng, caps: _Caps) -> dict:
+    """Road, sidewalks with curbs and the dashed centre line; returns the street's dimensions."""
+    st = cfg["street"]
     length = rng.uniform(*st["length"])
     x_end = length
     lane = rng.uniform(*st["lane_width"])
@@ -180,17 +176,13 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     while xm + 3 < x_end and caps.take("markings"):
         b.rectangle((xm + 1.5, 0.0, 0.002), (3.0, 0.12), paint, "road_marking", name="lane_marking")
         xm += 9.0
+    return {"x_end": x_end, "lane": lane, "half_road": half_road, "sw": sw, "curb_h": curb_h}
 
-    cam_x = 0.0
-    facade_y = half_road + 0.15 + sw
-    for side in (-1, 1):
-        _buildings(b, cfg, rng, caps, side, facade_y, x_end, cam_x)
-    # the row of buildings closing the street
-    b.box((x_end + 6.0, 0.0, 12.0), (12.0, 2 * facade_y + 60.0, rng.uniform(8.0, 30.0)),
-          sample_material("facade_plaster", rng), "building", name="building_end")
 
-    # parked cars along both curbs (not beside the ego car's own position)
-    park_y = half_road - 1.1
+def _traffic(b: SceneBuilder, cfg: dict, rng, caps: _Caps, g: dict) -> None:
+    """Parked cars along both curbs, then oncoming cars in the left lane."""
+    st, x_end = cfg["street"], g["x_end"]
+    park_y = g["half_road"] - 1.1
     for side in (-1, 1):
         x = X_START + rng.uniform(0, 6)
         while x < x_end - 8:
@@ -201,21 +193,23 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
                 x += 5.0 + gap
             else:
                 x += rng.uniform(3.0, 12.0)
-    # oncoming traffic in the left lane
     for _ in range(int(rng.integers(cfg["oncoming_cars"][0], cfg["oncoming_cars"][1] + 1))):
         if not caps.take("cars"):
             break
         x_hi = min(90.0, x_end - 10.0)
-        _car(b, rng, rng.uniform(min(12.0, x_hi), x_hi), lane / 2 + rng.normal(0, 0.2),
+        _car(b, rng, rng.uniform(min(12.0, x_hi), x_hi), g["lane"] / 2 + rng.normal(0, 0.2),
              np.pi + rng.normal(0, 0.04))
 
-    # street lights / sign poles and trees on the sidewalks
+
+def _poles(b: SceneBuilder, cfg: dict, rng, caps: _Caps, g: dict) -> None:
+    """Street lights (pole, arm over the road, lamp head) and sign posts along both sidewalks."""
+    st, x_end, curb_h = cfg["street"], g["x_end"], g["curb_h"]
     pole_mat = sample_material("pole_metal", rng)
     for side in (-1, 1):
         x = X_START + rng.uniform(0, st["pole_spacing"])
-        y = side * (half_road + 0.5)
+        y = side * (g["half_road"] + 0.5)
         while x < x_end and caps.take("poles"):
-            if rng.random() < 0.6:  # street light: pole, arm over the road, lamp head
+            if rng.random() < 0.6:
                 h = rng.uniform(6.0, 8.0)
                 pid = b.cylinder((x, y, curb_h + h / 2), 0.08, h, pole_mat, "pole", name="street_light")
                 arm = rng.uniform(1.0, 2.0)
@@ -223,18 +217,23 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
                       parent=pid)
                 b.box((x, y - side * arm, curb_h + h - 0.12), (0.5, 0.25, 0.12), pole_mat, "pole", name="lamp_head",
                       parent=pid)
-            else:  # sign post with a sign plate
+            else:
                 h = rng.uniform(2.2, 3.0)
                 pid = b.cylinder((x, y, curb_h + h / 2), 0.035, h, pole_mat, "pole", name="sign_post")
                 b.box((x, y, curb_h + h - 0.35), (0.03, 0.6, 0.6), sample_material("road_paint", rng), "pole",
                       name="sign", parent=pid)
             x += st["pole_spacing"] * rng.uniform(0.7, 1.3)
+
+
+def _trees(b: SceneBuilder, cfg: dict, rng, caps: _Caps, g: dict) -> None:
+    """Trees (trunk and one or two crowns) along the sidewalks; some sides have none."""
+    st, x_end, curb_h, sw = cfg["street"], g["x_end"], g["curb_h"], g["sw"]
     bark, leaves = sample_material("tree_bark", rng), sample_material("vegetation", rng)
     for side in (-1, 1):
         if rng.random() < 0.3:
-            continue  # a side without trees
+            continue
         x = X_START + rng.uniform(0, st["tree_spacing"])
-        y = side * (half_road + 0.15 + min(sw / 2, 1.5))
+        y = side * (g["half_road"] + 0.15 + min(sw / 2, 1.5))
         while x < x_end and caps.take("trees"):
             trunk_h = rng.uniform(2.0, 4.0)
             r = rng.uniform(0.1, 0.25)
@@ -248,8 +247,11 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
                          name="crown", parent=tid)
             x += st["tree_spacing"] * rng.uniform(0.6, 1.4)
 
-    # ego rig: camera in the right lane at x = 0
-    y_ego = -lane / 2 + rng.normal(0, 0.15)
+
+def _ego_rig(b: SceneBuilder, cfg: dict, rng, g: dict, cam_x: float) -> None:
+    """The ego camera in the right lane at x = cam_x, and the LiDAR above and behind it (rig "lidar")."""
+    cam = cfg["camera"]
+    y_ego = -g["lane"] / 2 + rng.normal(0, 0.15)
     yaw = np.deg2rad(rng.uniform(-cam["yaw_deg"], cam["yaw_deg"]))
     pitch = np.deg2rad(rng.uniform(-cam["pitch_deg"], cam["pitch_deg"]))
     roll = np.deg2rad(rng.uniform(-cam["roll_deg"], cam["roll_deg"]))
@@ -262,7 +264,10 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     lh = rng.uniform(*cam["lidar_height"])
     b.rig["lidar"] = pose((cam_x - cam["lidar_behind"] * fwd[0], y_ego - cam["lidar_behind"] * fwd[1], lh), rot_z(yaw))
 
-    # sun (directional light travels along its pose's +z) and sky
+
+def _sun_and_sky(b: SceneBuilder, cfg: dict, rng) -> float:
+    """A directional sun (travelling along its pose's +z) and a constant sky; returns the elevation (rad)."""
+    li = cfg["lights"]
     el = np.deg2rad(rng.uniform(*li["sun_elevation_deg"]))
     az = rng.uniform(0, 2 * np.pi)
     travel = -np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
@@ -274,8 +279,30 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     b.light("directional", pose((0, 0, 0), np.column_stack([xa, ya, z])), (E, E * 0.96, E * 0.88))
     S = rng.uniform(*li["sky_radiance"])
     b.light("constant", np.eye(4), (S * 0.75, S * 0.87, S))
+    return el
 
+
+def generate(name: str, seed: int, cfg: dict) -> Scene:
+    """A street seen from a car. The steps run in this order, each drawing from one generator seeded
+    by `seed` (the order is part of the output: a new step goes at the end): road, buildings on both
+    sides and the row closing the street, traffic, poles, trees, ego camera and LiDAR rig, sun and sky."""
+    validate(cfg, name)
+    rng = np.random.default_rng(seed)
+    b = SceneBuilder(name, seed)
+    caps = _Caps(cfg)
+    g = _road(b, cfg, rng, caps)
+    cam_x = 0.0
+    facade_y = g["half_road"] + 0.15 + g["sw"]
+    for side in (-1, 1):
+        _buildings(b, cfg, rng, caps, side, facade_y, g["x_end"], cam_x)
+    b.box((g["x_end"] + 6.0, 0.0, 12.0), (12.0, 2 * facade_y + 60.0, rng.uniform(8.0, 30.0)),
+          sample_material("facade_plaster", rng), "building", name="building_end")
+    _traffic(b, cfg, rng, caps, g)
+    _poles(b, cfg, rng, caps, g)
+    _trees(b, cfg, rng, caps, g)
+    _ego_rig(b, cfg, rng, g, cam_x)
+    el = _sun_and_sky(b, cfg, rng)
     params = dict(cfg)
-    params["derived"] = {"street_length": round(float(x_end), 6), "sun_elevation_deg": round(float(np.rad2deg(el)),
-                                                                                          6)}
+    params["derived"] = {"street_length": round(float(g["x_end"]), 6),
+                         "sun_elevation_deg": round(float(np.rad2deg(el)), 6)}
     return b.build(params, max_shapes(cfg))

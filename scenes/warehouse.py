@@ -268,24 +268,20 @@ def _add_packages(b: SceneBuilder, cfg: dict, rng, support: str, top_z: float, p
     return placed
 
 
-def generate(name: str, seed: int, cfg: dict) -> Scene:
-    validate(cfg, name)
-    rng = np.random.default_rng(seed)
-    b = SceneBuilder(name, seed)
-
-    b.rectangle((0, 0, 0), (12.0, 12.0), sample_material("concrete", rng), "floor", name="floor")
-    support = _choice(cfg["support"]["weights"], rng)
-    top_z, pack_l, pack_w = {"conveyor": _build_conveyor, "tote": _build_tote, "pallet": _build_pallet}[support](
-        b, cfg, rng)
-    for _ in range(int(rng.integers(0, 3))):  # safety markings on the floor, beside the support
+def _floor_extras(b: SceneBuilder, rng) -> None:
+    """Safety markings beside the support and, half the time, a hall column in the periphery."""
+    for _ in range(int(rng.integers(0, 3))):
         y = rng.choice([-1, 1]) * rng.uniform(0.7, 1.6)
         b.rectangle((0, y, 0.0005), (8.0, rng.uniform(0.05, 0.1)), sample_material("floor_paint_yellow", rng),
                     "floor", name="floor_marking")
-    if rng.random() < 0.5:  # a hall column in the periphery
+    if rng.random() < 0.5:
         b.box((rng.choice([-1, 1]) * rng.uniform(1.8, 2.5), rng.choice([-1, 1]) * rng.uniform(1.5, 2.2), 3.0),
               (0.3, 0.3, 6.0), sample_material("painted_metal", rng), "structure", name="column")
-    n_placed = _add_packages(b, cfg, rng, support, top_z, pack_l, pack_w, assets.library(cfg, name, "package"))
 
+
+def _camera_and_tof(b: SceneBuilder, cfg: dict, rng, top_z: float) -> None:
+    """The top-down RGB camera above the support, and the ToF beside it (rig "tof", a small baseline
+    along the camera's x axis, same orientation)."""
     cam = cfg["camera"]
     K = jittered_intrinsics(cam["intrinsics"], cfg["width"], cfg["height"], rng, cam["focal_jitter"],
                             cam["principal_jitter_px"])
@@ -298,7 +294,10 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     baseline = rng.uniform(*cam["tof_baseline"])
     b.rig["tof"] = T_cam @ pose((baseline, 0.0, 0.0))
 
-    lights = cfg["lights"]
+
+def _lights(b: SceneBuilder, cfg: dict, rng, top_z: float) -> None:
+    """LED ceiling panels above the highest camera, facing down, plus a constant ambient term."""
+    lights, cam = cfg["lights"], cfg["camera"]
     ceiling = top_z + cam["height"][1] + rng.uniform(*lights["ceiling_clearance"])
     n_panels = int(rng.integers(lights["panels"][0], lights["panels"][1] + 1))
     down = np.diag([1.0, -1.0, -1.0])  # rectangle normal +z -> emits toward -z (down)
@@ -311,6 +310,22 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     amb = rng.uniform(*lights["ambient"])
     b.light("constant", np.eye(4), (amb, amb, amb))
 
+
+def generate(name: str, seed: int, cfg: dict) -> Scene:
+    """One picking cell seen top-down. The steps run in this order, each drawing from one generator
+    seeded by `seed` (the order is part of the output: a new step goes at the end): floor, support
+    (conveyor, tote or pallet), floor extras, packages, camera and ToF rig, lights."""
+    validate(cfg, name)
+    rng = np.random.default_rng(seed)
+    b = SceneBuilder(name, seed)
+    b.rectangle((0, 0, 0), (12.0, 12.0), sample_material("concrete", rng), "floor", name="floor")
+    support = _choice(cfg["support"]["weights"], rng)
+    top_z, pack_l, pack_w = {"conveyor": _build_conveyor, "tote": _build_tote, "pallet": _build_pallet}[support](
+        b, cfg, rng)
+    _floor_extras(b, rng)
+    n_placed = _add_packages(b, cfg, rng, support, top_z, pack_l, pack_w, assets.library(cfg, name, "package"))
+    _camera_and_tof(b, cfg, rng, top_z)
+    _lights(b, cfg, rng, top_z)
     params = dict(cfg)
     params["derived"] = {"support": support, "packages_placed": n_placed}
     return b.build(params, max_shapes(cfg))
