@@ -113,19 +113,20 @@ class ReaderDataset:
 
 
 # -- decoding helpers ---------------------------------------------------------------------------------
-def complete_items(candidates, what_lacks: str, layout: str, optional: tuple[str, ...] = ()) -> list[Item]:
-    """The `Item`s of (key, files) `candidates` whose files all exist (those named in `optional` may be
-    absent); any frame lacking one is a `DataError` naming the first missing file and how many
-    frames lack theirs (`what_lacks` says which files those are)."""
+def complete_items(candidates, what_lacks: str, layout: str, optional: tuple[str, ...] = (),
+                   noun: str = "frame") -> list[Item]:
+    """The candidate `Item`s whose files all exist (the roles named in `optional` may be absent); any
+    frame lacking one is a `DataError` naming the first missing file and how many `noun`s lack theirs
+    (`what_lacks` says which files those are)."""
     items, missing = [], []
-    for key, files in candidates:
-        gone = [f for k, f in files.items() if k not in optional and not f.is_file()]
+    for it in candidates:
+        gone = [f for k, f in it.files.items() if k not in optional and not f.is_file()]
         if gone:
             missing.append(gone[0])
             continue
-        items.append(Item(key, files))
+        items.append(it)
     if missing:
-        raise DataError(f"{missing[0]}: missing ({len(missing)} frame(s) lack {what_lacks}; expected {layout})")
+        raise DataError(f"{missing[0]}: missing ({len(missing)} {noun}(s) lack {what_lacks}; expected {layout})")
     return items
 
 

@@ -23,7 +23,16 @@ import cv2
 import numpy as np
 
 from trainer.data.errors import DataError
-from trainer.data.readers.base import Item, K_from, ReaderDataset, check_shapes, clean_depth, read_npy, read_rgb8
+from trainer.data.readers.base import (
+    Item,
+    K_from,
+    ReaderDataset,
+    check_shapes,
+    clean_depth,
+    complete_items,
+    read_npy,
+    read_rgb8,
+)
 from trainer.data.sample import Sample
 
 K_FULL = K_from(886.81, 927.06, 512.0, 384.0)
@@ -51,22 +60,16 @@ class DIODE(ReaderDataset):
     depth_range = (0.1, 350.0)
 
     def scan(self, split):
-        items, missing = [], []
-        for img in sorted(self.root.rglob("scan_*/*.png")):
-            domain = "indoors" if "_indoors_" in img.name else "outdoor" if "_outdoor_" in img.name else None
-            if domain is None:
-                continue
-            files = {"image": img, "depth": img.with_name(img.stem + "_depth.npy"),
-                     "mask": img.with_name(img.stem + "_depth_mask.npy")}
-            gone = [f for f in files.values() if not f.is_file()]
-            if gone:
-                missing.append(gone[0])
-                continue
-            items.append(Item(f"diode/{domain}/{img.stem}", files, {"domain": domain}))
-        if missing:
-            raise DataError(f"{missing[0]}: missing ({len(missing)} image(s) lack <name>_depth.npy or "
-                            f"<name>_depth_mask.npy; expected {self.layout})")
-        return items
+        def candidates():
+            for img in sorted(self.root.rglob("scan_*/*.png")):
+                domain = "indoors" if "_indoors_" in img.name else "outdoor" if "_outdoor_" in img.name else None
+                if domain is not None:
+                    yield Item(f"diode/{domain}/{img.stem}",
+                               {"image": img, "depth": img.with_name(img.stem + "_depth.npy"),
+                                "mask": img.with_name(img.stem + "_depth_mask.npy")}, {"domain": domain})
+
+        return complete_items(candidates(), "<name>_depth.npy or <name>_depth_mask.npy", self.layout,
+                              noun="image")
 
     def load(self, it: Item) -> Sample:
         f = it.files

@@ -24,7 +24,17 @@ import cv2
 import numpy as np
 
 from trainer.data.errors import DataError
-from trainer.data.readers.base import NATIVE, Item, K_from, ReaderDataset, clean_depth, need, read_npy, read_rgb8
+from trainer.data.readers.base import (
+    NATIVE,
+    Item,
+    K_from,
+    ReaderDataset,
+    clean_depth,
+    complete_items,
+    need,
+    read_npy,
+    read_rgb8,
+)
 from trainer.data.sample import Sample
 
 VAL_SCENES = ("office", "courtyard")
@@ -76,23 +86,19 @@ class ETH3D(ReaderDataset):
         images = sorted(rgb_root.glob("*/images/dslr_images/*.JPG"))
         if not images:
             raise DataError(f"{rgb_root}: no <scene>/images/dslr_images/*.JPG files (expected {self.layout})")
-        items, missing = [], []
-        for img in images:
-            scene = img.parents[2].name
-            if split == "test" and scene in VAL_SCENES:
-                continue
-            gt = (self.root / "depth" / f"{scene}_dslr_depth" / scene / "ground_truth_depth" / "dslr_images"
-                  / img.name)
-            if not gt.is_file():
-                missing.append(gt)
-                continue
-            files = {"image": img, "gt": gt, "sparse": self.root / "sparse_depth" / scene / f"{img.stem}.npy",
-                     "calib": rgb_root / scene / "dslr_calibration_jpg"}
-            items.append(Item(f"eth3d/{scene}/{img.stem}", files, {"scene": scene}))
-        if missing:
-            raise DataError(f"{missing[0]}: missing ({len(missing)} image(s) lack their ground_truth_depth file; "
-                            f"expected {self.layout})")
-        return items
+        def candidates():
+            for img in images:
+                scene = img.parents[2].name
+                if split == "test" and scene in VAL_SCENES:
+                    continue
+                gt = (self.root / "depth" / f"{scene}_dslr_depth" / scene / "ground_truth_depth" / "dslr_images"
+                      / img.name)
+                yield Item(f"eth3d/{scene}/{img.stem}",
+                           {"image": img, "gt": gt, "sparse": self.root / "sparse_depth" / scene / f"{img.stem}.npy",
+                            "calib": rgb_root / scene / "dslr_calibration_jpg"}, {"scene": scene})
+
+        return complete_items(candidates(), "their ground_truth_depth file", self.layout,
+                              optional=("image", "sparse", "calib"), noun="image")
 
     def _K(self, it: Item) -> np.ndarray:
         calib = it.files["calib"]

@@ -98,12 +98,12 @@ class KittiDC(ReaderDataset):
                 if not m:
                     continue
                 drive, frame, cam = m["drive"], m["frame"], m["cam"]
-                yield f"kitti_dc/{drive}/{frame}/image_0{cam}", {
+                yield Item(f"kitti_dc/{drive}/{frame}/image_0{cam}", {
                     "image": p,
                     "gt": d / "groundtruth_depth" / f"{drive}_sync_groundtruth_depth_{frame}_image_0{cam}.png",
                     "velodyne": d / "velodyne_raw" / f"{drive}_sync_velodyne_raw_{frame}_image_0{cam}.png",
                     "K": d / "intrinsics" / f"{drive}_sync_image_{frame}_image_0{cam}.txt",
-                }
+                })
 
         return complete_items(candidates(), f"their groundtruth_depth / velodyne_raw / intrinsics file in {d}",
                               self.layout)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from trainer.data.errors import DataError
-from trainer.data.readers.base import Item, K_from, ReaderDataset, check_shapes, read_npy, read_rgb8
+from trainer.data.readers.base import Item, K_from, ReaderDataset, check_shapes, complete_items, read_npy, read_rgb8
 from trainer.data.sample import Sample
 
 K_TARTANAIR = K_from(320.0, 320.0, 320.0, 240.0)
@@ -33,19 +33,15 @@ class TartanAir(ReaderDataset):
     def scan(self, split):
         pattern = "image_left/*_left.png"
         images = sorted(self.root.glob(pattern)) or sorted(self.root.rglob(pattern))
-        items, missing = [], []
-        for img in images:
-            traj = img.parent.parent
-            depth = traj / "depth_left" / f"{img.stem}_depth.npy"
-            if not depth.is_file():
-                missing.append(depth)
-                continue
-            rel = traj.relative_to(self.root).as_posix() if traj != self.root else traj.name
-            items.append(Item(f"tartanair/{rel}/{img.stem}", {"image": img, "depth": depth}))
-        if missing:
-            raise DataError(f"{missing[0]}: missing ({len(missing)} image(s) lack depth_left/<n>_left_depth.npy; "
-                            f"expected {self.layout})")
-        return items
+        def candidates():
+            for img in images:
+                traj = img.parent.parent
+                rel = traj.relative_to(self.root).as_posix() if traj != self.root else traj.name
+                yield Item(f"tartanair/{rel}/{img.stem}",
+                           {"image": img, "depth": traj / "depth_left" / f"{img.stem}_depth.npy"})
+
+        return complete_items(candidates(), "depth_left/<n>_left_depth.npy", self.layout, optional=("image",),
+                              noun="image")
 
     def load(self, it: Item) -> Sample:
         f = it.files

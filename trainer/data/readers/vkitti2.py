@@ -21,7 +21,16 @@ import re
 import numpy as np
 
 from trainer.data.errors import DataError
-from trainer.data.readers.base import Item, K_from, ReaderDataset, check_shapes, need, read_png16, read_rgb8
+from trainer.data.readers.base import (
+    Item,
+    K_from,
+    ReaderDataset,
+    check_shapes,
+    complete_items,
+    need,
+    read_png16,
+    read_rgb8,
+)
 from trainer.data.sample import Sample
 
 _RGB_RE = re.compile(r"^rgb_(\d{5})\.jpg$")
@@ -61,7 +70,7 @@ class VKITTI2(ReaderDataset):
 
     def scan(self, split):
         rgb_root, depth_root, gt_root = self._part("rgb"), self._part("depth"), self._part("textgt")
-        items, missing = [], []
+        candidates = []
         for img in sorted(rgb_root.glob("Scene*/*/frames/rgb/Camera_*/rgb_*.jpg")):
             m = _RGB_RE.match(img.name)
             if not m:
@@ -70,20 +79,13 @@ class VKITTI2(ReaderDataset):
             var_dir = cam_dir.parents[2]
             scene, var, cam = var_dir.parent.name, var_dir.name, cam_dir.name
             depth = depth_root / scene / var / "frames" / "depth" / cam / f"depth_{m[1]}.png"
-            intr = gt_root / scene / var / "intrinsic.txt"
-            gone = [f for f in (depth, intr) if not f.is_file()]
-            if gone:
-                missing.append(gone[0])
-                continue
-            items.append(Item(f"vkitti2/{scene}/{var}/{cam}/{m[1]}", {"image": img, "depth": depth, "K": intr},
-                              {"frame": int(m[1]), "camera": int(cam.split("_")[-1])}))
-        if not items and not missing:
+            candidates.append(Item(f"vkitti2/{scene}/{var}/{cam}/{m[1]}",
+                                   {"image": img, "depth": depth, "K": gt_root / scene / var / "intrinsic.txt"},
+                                   {"frame": int(m[1]), "camera": int(cam.split("_")[-1])}))
+        if not candidates:
             raise DataError(f"{rgb_root}: no SceneNN/<variation>/frames/rgb/Camera_<c>/rgb_NNNNN.jpg files "
                             f"(expected {self.layout})")
-        if missing:
-            raise DataError(f"{missing[0]}: missing ({len(missing)} frame(s) lack their depth PNG or "
-                            f"intrinsic.txt; expected {self.layout})")
-        return items
+        return complete_items(candidates, "their depth PNG or intrinsic.txt", self.layout, optional=("image",))
 
     def load(self, it: Item) -> Sample:
         f = it.files

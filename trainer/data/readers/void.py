@@ -76,9 +76,9 @@ class VOID(ReaderDataset):
         def candidates():
             for img in images:
                 seq = img.parent.parent
-                yield f"{self.root.name}/{seq.name}/{img.stem}", {
+                yield Item(f"{self.root.name}/{seq.name}/{img.stem}", {
                     "image": img, "sparse": seq / "sparse_depth" / img.name, "gt": seq / "ground_truth" / img.name,
-                    "K": seq / "K.txt", "validity": seq / "validity_map" / img.name}
+                    "K": seq / "K.txt", "validity": seq / "validity_map" / img.name})
 
         return complete_items(candidates(), "sparse_depth/, ground_truth/ or K.txt", self.layout,
                               optional=("validity",))
