@@ -72,28 +72,27 @@ def _lookup(table, instance: np.ndarray):
     return rough.take(idx, mode=mode), (metal.take(idx, mode=mode) if metal.any() else None)
 
 
-def frame_materials(frame) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Per-pixel (roughness, metallic) of camera 0's G-buffer, or (None, None) when unknown."""
-    r = getattr(frame, "roughness", None)
+def _materials(src, instance, frame) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(roughness, metallic) carried by `src` itself, else looked up for its `instance` ids in the
+    frame's material table; (None, None) when neither is known."""
+    r = getattr(src, "roughness", None)
     if r is not None:
-        m = getattr(frame, "metallic", None)
+        m = getattr(src, "metallic", None)
         return np.asarray(r, np.float32), (None if m is None else np.asarray(m, np.float32))
     table = material_table(frame)
     if table is None:
         return None, None
-    return _lookup(table, frame.instance)
+    return _lookup(table, instance)
+
+
+def frame_materials(frame) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Per-pixel (roughness, metallic) of camera 0's G-buffer, or (None, None) when unknown."""
+    return _materials(frame, frame.instance, frame)
 
 
 def hit_materials(frame, hits) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Per-ray (roughness, metallic) of a `RayHits`, or (None, None) when unknown."""
-    r = getattr(hits, "roughness", None)
-    if r is not None:
-        m = getattr(hits, "metallic", None)
-        return np.asarray(r, np.float32), (None if m is None else np.asarray(m, np.float32))
-    table = material_table(frame)
-    if table is None:
-        return None, None
-    return _lookup(table, hits.instance)
+    return _materials(hits, hits.instance, frame)
 
 
 def _pow(x: np.ndarray, n: float) -> np.ndarray:
