@@ -112,6 +112,7 @@ class _Component:
     fn: object = None  # sensors.Sensor | sensors.grammar.Pattern
     prefer_column: str | None = None
     paper: bool = False  # the paper recipe, itself a two-term mixture (nested, so drawn by its Pattern)
+    fields: frozenset = frozenset()  # Frame fields its sensors read (set once: read on every sample)
 
     def sensors(self) -> list:
         if self.fn is None:
@@ -153,6 +154,9 @@ class RawInput:
                 self._whole = sensors.parse_pattern(PAPER_RECIPE if self.spec == "paper" else self.spec)
             except ValueError as e:
                 raise DataError(f"raw input {self.spec!r}: {e}") from None
+        for c in comps:
+            c.fields = frozenset(f for sensor in c.sensors() for f in sensor.reads)
+        self._all_fields = frozenset().union(*(c.fields for c in comps))
         self.components = comps
         total = sum(c.weight for c in comps)
         self.weights = np.array([c.weight / total for c in comps], np.float64)
@@ -206,12 +210,7 @@ class RawInput:
 
     def frame_fields(self, available: set[str] | None) -> set[str]:
         """Frame fields the on-the-fly components read (`sensors.registry.FRAME_READS`)."""
-        out: set[str] = set()
-        for c in self.components:
-            if self._uses_column(c, available) is None:
-                for sensor in c.sensors():
-                    out.update(sensor.reads)
-        return out
+        return set().union(*(c.fields for c in self.components if self._uses_column(c, available) is None))
 
     def needs_frame(self, available: set[str] | None) -> bool:
         """True when some component runs a sensor model on the decoded sample."""
@@ -230,8 +229,7 @@ class RawInput:
     def draw(self, sample: Sample, rng: np.random.Generator) -> tuple[int, np.ndarray]:
         """(component index, raw depth) for one sample; the index is -1 for a pure grammar spec."""
         if self._whole is not None:
-            fields = {f for c in self.components for s in c.sensors() for f in s.reads}
-            return -1, self._run(self._whole, sample, rng, fields)
+            return -1, self._run(self._whole, sample, rng, self._all_fields)
         k = int(rng.choice(len(self.components), p=self.weights)) if len(self.components) > 1 else 0
         c = self.components[k]
         col = c.column if c.column is not None else (c.prefer_column if c.prefer_column in sample.raw else None)
@@ -239,10 +237,9 @@ class RawInput:
             if col not in sample.raw:
                 raise DataError(f"{sample.source}: sample {sample.key} has no column {col}")
             return k, sample.raw[col]
-        fields = {f for s in c.sensors() for f in s.reads}
-        return k, self._run(c.fn, sample, rng, fields)
+        return k, self._run(c.fn, sample, rng, c.fields)
 
-    def _run(self, fn, sample: Sample, rng: np.random.Generator, fields: set[str]) -> np.ndarray:
+    def _run(self, fn, sample: Sample, rng: np.random.Generator, fields: frozenset) -> np.ndarray:
         frame = sample_frame(sample, fields)
         try:
             out = fn(frame, rng)
