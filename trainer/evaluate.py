@@ -114,6 +114,7 @@ def label(pattern: str, labels: dict[str, str] | None = None) -> str:
 def open_eval_data(path: str | Path, split: str | None, val_fraction: float, patterns: list[str] | None):
     """(dataset, patterns): a ShardDataset, HypersimDataset or dataset reader, and the pattern list
     (defaults resolved). split None: the benchmark's evaluation set, or "all"."""
+    from trainer.data.build import check_reader_columns, configure_shards
     from trainer.data.hypersim import HypersimDataset
     from trainer.data.readers import READERS, open_reader, split_source
     from trainer.data.shards import ShardDataset
@@ -125,10 +126,7 @@ def open_eval_data(path: str | Path, split: str | None, val_fraction: float, pat
             raise DataError(f"{path}: no gt/ folder, so there is nothing to score (trainer predict --input "
                             f"folder:{path} completes the frames)")
         pats = patterns or ds.default_patterns()
-        for col in (c for x in pats for c in RawInput(x).required_columns()):
-            if col not in ds.available_raw:
-                have = ", ".join(sorted(ds.available_raw)) or "none"
-                raise DataError(f"{path}: {kind} data has no raw column {col!r} (has: {have})")
+        check_reader_columns(ds, path, kind, [RawInput(x) for x in pats])
         return ds, pats
     split = split or "all"
     p = Path(path)
@@ -142,12 +140,7 @@ def open_eval_data(path: str | Path, split: str | None, val_fraction: float, pat
         raise DataError(f"{path}: shards have no test partition; use --split all (a dedicated test render) or val")
     ds = ShardDataset(p, split=split, val_fraction=val_fraction)
     pats = patterns or (list(IMAGE_SPACE_PATTERNS) + sorted(ds.available_raw or []))
-    ris = [RawInput(x) for x in pats]
-    cols = [c for ri in ris for c in ri.columns(ds.available_raw)]
-    if cols:
-        ds.set_raw_columns(cols)
-    ds.keep_labels({c for ri in ris for c in ri.optional_columns(ds.available_raw)} & ds.optional_columns)
-    return ds, pats
+    return configure_shards(ds, str(path), [RawInput(x) for x in pats]), pats
 
 
 @torch.no_grad()
