@@ -60,6 +60,20 @@ def test_bare_fit_then_eval_on_default_paths(rendered):
     assert all(res["results"][p]["n"] > 0 for p in res["results"])
 
 
+def test_bare_fit_leaves_out_a_dataset_still_being_rendered(rendered, tmp_path):
+    """One slice of a Slurm array (or a render still running) under data/ is left out with a note,
+    not a reason to stop: the complete datasets train."""
+    import shutil
+
+    shutil.copytree(rendered / "data", tmp_path / "data")
+    (tmp_path / "tiny.yaml").write_text(TINY_SCENE)
+    ok(cli("datagen", "render", "--scene", "warehouse", "--n", "4", "--shard-size", "2", "--shard-index", "0",
+           "--num-shards", "2", "--config", "tiny.yaml", "--spp", "1", "--no-progress", cwd=tmp_path))
+    r = ok(cli("trainer", "fit", *TINY_FIT, cwd=tmp_path))
+    assert re.search(r"warehouse_black\s+shards", r.stdout) and not re.search(r"\n\s+warehouse\s+shards", r.stdout)
+    assert "data/warehouse: incomplete (1 of 2 shards missing" in r.stderr and "--resume" in r.stderr
+
+
 def test_bare_fit_without_datasets_says_what_to_render(tmp_path):
     r = cli("trainer", "fit", cwd=tmp_path)
     assert r.returncode == 2 and "Traceback" not in r.stderr

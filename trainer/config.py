@@ -140,7 +140,7 @@ class TrainConfig:
     log: LogConfig = field(default_factory=LogConfig)
     val: ValConfig = field(default_factory=ValConfig)
     source_file: str = field(default="", metadata={"internal": True})
-    skipped_sources: list[str] = field(default_factory=list, metadata={"internal": True})
+    skipped_sources: list[str] = field(default_factory=list, metadata={"internal": True})  # notes, one a source
 
 
 def _convert(value: Any, tp: Any, key: str, where: str) -> Any:
@@ -250,7 +250,8 @@ def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None =
     if cfg.data.discover:
         _discover_sources(cfg, res(cfg.data.discover), where)
     kept = [s for s in cfg.data.sources if not (s.optional and not Path(s.path).exists())]
-    cfg.skipped_sources = [s.name for s in cfg.data.sources if s not in kept]
+    cfg.skipped_sources += [f"optional source {s.name!r} not found ({s.path}): training without it"
+                            for s in cfg.data.sources if s not in kept]
     cfg.data.sources = kept
     if not kept:
         raise ConfigError(f"{where}: data.sources: none of the optional sources exists")
@@ -267,11 +268,13 @@ def _discover_sources(cfg: TrainConfig, folder: str, where: str) -> None:
     """Replace data.sources by the datasets under `folder` (weights by name from the listed sources)."""
     from trainer.data.discover import find_datasets
 
-    found = find_datasets(folder)
+    found, skipped = find_datasets(folder)
+    cfg.skipped_sources.extend(skipped)
     if not found:
+        left_out = "".join(f"\n    ({note})" for note in skipped)
         raise ConfigError(
             f"{where}: data.discover: no datasets under {folder}/ (looked for <name>/shards/part-*.parquet written "
-            "by datagen, and Hypersim trees); make one first, e.g.\n"
+            f"by datagen, and Hypersim trees){left_out}; make one first, e.g.\n"
             "    datagen render --scene warehouse_black --n 5000      # writes data/warehouse_black\n"
             "then run trainer fit again")
     template = {s.name: s for s in cfg.data.sources}

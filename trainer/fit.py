@@ -88,8 +88,8 @@ def run(args) -> int:
             print(defaults.describe_choice(path, device, cfg), flush=True)
         else:
             cfg = load_config(args.config, over)
-        for name in cfg.skipped_sources:
-            print(f"trainer fit: optional source {name!r} not found, training without it", file=sys.stderr)
+        for note in cfg.skipped_sources:
+            print(f"trainer fit: {note}", file=sys.stderr)
         Trainer(cfg, allow_data_mismatch=args.allow_data_mismatch).fit(
             resume=args.resume, stop_after=args.stop_after, overwrite=args.overwrite)
     except (ConfigError, DataError, ResumeError, CheckpointNotFound, GuardError) as e:
