@@ -14,6 +14,14 @@ do not carry the tessellation error.
 `mesh_data` gives a renderer what it needs for a box, rectangle or mesh shape: world positions,
 shading normals, texture coordinates (surface coordinates of scenes/materials.py divided by the
 texture tile size) and faces wound so that the visible side is the front (one-sided BSDFs).
+
+`proxy_mesh_data` tessellates a sphere or cylinder the other way round: a circumscribed solid
+(every face plane at least r from the axis / centre), so every ray that meets the analytic surface
+meets the proxy first; a renderer finds candidates on the proxy and takes the exact hit from
+`scenes.quadric`. Its shading normals are the analytic ones and its uv Mitsuba's parametrization
+of the analytic shape, so it path-traces like the analytic shape up to the proxy's silhouette
+(corners within 0.48 % of r beyond the surface for cylinders at 32 sections, 0.45 % for spheres at
+subdivision 3).
 """
 
 from __future__ import annotations
@@ -33,6 +41,8 @@ if TYPE_CHECKING:
 
 CYLINDER_SECTIONS = 48
 SPHERE_SUBDIVISIONS = 3
+PROXY_SECTIONS = 32  # circumscribed cylinder proxies: faces at r, corners at r / cos(pi / 32) = 1.0048 r
+PROXY_SUBDIVISIONS = 3  # circumscribed icosphere proxies: faces at >= r, corners at 1.0045 r
 CREASE_COS = math.cos(math.radians(45.0))  # meshes: shading normals are smoothed below this angle
 
 
@@ -46,32 +56,44 @@ class MeshData:
     faces: np.ndarray
 
 
+@lru_cache(maxsize=1)
+def _box_template() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The unit box's corner signs (24, 3), normals (24, 3), surface axes (24, 2) and faces (12, 3):
+    faces normal to z use (x, y), to x use (y, z), to y use (x, z)."""
+    sign, nrm, axes, faces = [], [], [], []
+    uv_axes = {0: (1, 2), 1: (0, 2), 2: (0, 1)}
+    for ax in range(3):
+        a, b = uv_axes[ax]
+        for sgn in (-1.0, 1.0):
+            base = len(sign)
+            for ca, cb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                p = np.zeros(3)
+                p[ax], p[a], p[b] = sgn, ca, cb
+                sign.append(p)
+                n = np.zeros(3)
+                n[ax] = sgn
+                nrm.append(n)
+                axes.append((a, b))
+            # (a, b, ax) is right-handed for ax = 0 and 2, left-handed for ax = 1
+            ccw = (sgn > 0) == (ax != 1)
+            tri = [[0, 1, 2], [0, 2, 3]] if ccw else [[0, 2, 1], [0, 3, 2]]
+            faces += [[base + i for i in t] for t in tri]
+    out = (np.array(sign), np.array(nrm), np.array(axes, np.int64), np.array(faces, np.int64))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
 def box_local(size) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """24-vertex box centred at the origin: positions, normals, surface coordinates (metres, the
     scenes/materials.py convention: faces normal to z use (x, y), to x use (y, z), to y use (x, z)),
     faces wound counter-clockwise seen from outside."""
     half = np.asarray(size, np.float64) / 2.0
-    pos, nrm, st, faces = [], [], [], []
-    uv_axes = {0: (1, 2), 1: (0, 2), 2: (0, 1)}
-    for ax in range(3):
-        a, b = uv_axes[ax]
-        for sgn in (-1.0, 1.0):
-            base = len(pos)
-            for ca, cb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-                p = np.zeros(3)
-                p[ax] = sgn * half[ax]
-                p[a] = ca * half[a]
-                p[b] = cb * half[b]
-                pos.append(p)
-                n = np.zeros(3)
-                n[ax] = sgn
-                nrm.append(n)
-                st.append((p[a] + half[a], p[b] + half[b]))
-            # (a, b, ax) is right-handed for ax = 0 and 2, left-handed for ax = 1
-            ccw = (sgn > 0) == (ax != 1)
-            tri = [[0, 1, 2], [0, 2, 3]] if ccw else [[0, 2, 1], [0, 3, 2]]
-            faces += [[base + i for i in t] for t in tri]
-    return np.array(pos), np.array(nrm), np.array(st), np.array(faces, np.int64)
+    sign, nrm, axes, faces = _box_template()
+    pos = sign * half  # exact: a sign times a half-extent
+    rows = np.arange(len(pos))[:, None]
+    st = pos[rows, axes] + half[axes]
+    return pos, nrm.copy(), st, faces.copy()
 
 
 def rectangle_local(size):
@@ -164,6 +186,71 @@ def _unit_sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
 
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
     return np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+
+
+def _periodic_unwrap(c: np.ndarray, undefined: np.ndarray) -> np.ndarray:
+    """Per-corner periodic coordinate c (F, 3) in [0, 1): shift corners by +1 so that no triangle spans
+    the seam (max - min < 0.5); corners where c is undefined (a pole or disk centre) take the mean
+    of the triangle's other corners."""
+    c = c.copy()
+    c = np.where((c.max(axis=1, keepdims=True) - c.min(axis=1, keepdims=True) > 0.5) & (c < 0.5), c + 1.0, c)
+    if undefined.any():
+        known = np.where(undefined, 0.0, c)
+        n_known = np.maximum((~undefined).sum(axis=1, keepdims=True), 1)
+        c = np.where(undefined, known.sum(axis=1, keepdims=True) / n_known, c)
+    return c
+
+
+@lru_cache(maxsize=8)
+def _unit_proxy(kind: str, sections: int, subdivisions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Circumscribed proxy of the unit sphere (radius 1) or unit cylinder (radius 1, height 1, centred):
+    unindexed corners (F, 3, 3), analytic shading normals (F, 3, 3) and Mitsuba uv (F, 3, 2)."""
+    if kind == "sphere":
+        v, f = _unit_sphere(subdivisions)
+        tri = v[f]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        n /= np.linalg.norm(n, axis=2 if n.ndim == 3 else 1, keepdims=True)
+        plane = np.einsum("fi,fi->f", n, tri[:, 0])  # distance of each face plane from the centre
+        tri = tri / plane.min()
+        nrm = tri / np.linalg.norm(tri, axis=2, keepdims=True)
+        phi = np.arctan2(nrm[..., 1], nrm[..., 0])
+        u = np.where(phi < 0, phi + 2 * np.pi, phi) / (2 * np.pi)
+        pole = np.hypot(nrm[..., 0], nrm[..., 1]) < 1e-9
+        uv = np.stack([_periodic_unwrap(u, pole), np.arccos(np.clip(nrm[..., 2], -1, 1)) / np.pi], axis=-1)
+        return tri, nrm, uv
+    v, f = _unit_cylinder(sections)
+    tri = v[f] * np.array([1.0 / math.cos(math.pi / sections), 1.0 / math.cos(math.pi / sections), 1.0])
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cap = np.abs(fn[:, 2]) > 0.9 * np.linalg.norm(fn, axis=1)
+    radial = tri * np.array([1.0, 1.0, 0.0])
+    rho = np.linalg.norm(radial, axis=2)
+    nrm = np.where(cap[:, None, None], np.sign(fn[:, 2])[:, None, None] * np.array([0.0, 0.0, 1.0]),
+                   radial / np.maximum(rho, 1e-300)[..., None])
+    phi = np.arctan2(tri[..., 1], tri[..., 0])
+    ang = np.where(phi < 0, phi + 2 * np.pi, phi) / (2 * np.pi)
+    centre = rho < 1e-9
+    ang = _periodic_unwrap(ang, centre)
+    # side: (phi / 2 pi, z + 1/2); caps: Mitsuba's disk (radius in [0, 1], phi / 2 pi)
+    uv = np.where(cap[:, None, None], np.stack([np.minimum(rho, 1.0), ang], axis=-1),
+                  np.stack([ang, tri[..., 2] + 0.5], axis=-1))
+    return tri, nrm, uv
+
+
+def proxy_mesh_data(shape: Shape, sections: int = PROXY_SECTIONS, subdivisions: int = PROXY_SUBDIVISIONS) -> MeshData:
+    """World-space circumscribed proxy of a sphere / cylinder shape (see the module docstring): outward
+    winding, analytic shading normals, uv of the analytic shape's parametrization (whole surface once)."""
+    shape.validate()
+    if shape.kind not in ("sphere", "cylinder"):
+        raise ValueError(f"proxy_mesh_data: shape {shape.name!r} is a {shape.kind}, not a sphere or cylinder")
+    tri, nrm, uv = _unit_proxy(shape.kind, int(sections), int(subdivisions))
+    r = float(shape.size[0])
+    scale = np.array([r, r, r if shape.kind == "sphere" else float(shape.size[2])])
+    T = np.asarray(shape.pose, np.float64)
+    pos = transform(T, tri.reshape(-1, 3) * scale)
+    nmat = np.linalg.inv(T[:3, :3] @ np.diag(scale)).T
+    wn = rotate(nmat, nrm.reshape(-1, 3))
+    wn /= np.maximum(np.linalg.norm(wn, axis=1, keepdims=True), 1e-30)
+    return MeshData(pos, wn, uv.reshape(-1, 2), np.arange(len(pos), dtype=np.int64).reshape(-1, 3))
 
 
 def _welded(pos: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -56,6 +56,7 @@ PARK_POINT = np.array([0.0, 0.0, -1.0e4])  # where unused slots wait (metres, wo
 PARK_SIZE = 1.0e-3  # metres
 MIN_ROUGHNESS = 0.02  # principled GGX with alpha ~ 0 is a near-delta lobe: noisy and slow to converge
 MAX_DEPTH = 6  # path length (bounces) of the path tracer
+RR_DEPTH = 5  # Russian roulette from this path depth on (Mitsuba's default)
 # Analytic shapes are committed (`_commit_children`) in groups of this many: one update traces every changed
 # shape's derived quantities (inverse transform, bounds) into ONE kernel, whose LLVM compile time grows
 # faster than linearly with its size (measured: 6,372 operations, 2.3 s, for 30 cylinders; ~37 s for a new
@@ -99,7 +100,7 @@ class LoadedScene:
         self.generation = 0  # bumps on every apply; MitsubaRayCaster uses it to notice reuse
         mi.set_variant(variant)
         park_tile = np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32)
-        d: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": MAX_DEPTH}}
+        d: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": MAX_DEPTH, "rr_depth": RR_DEPTH}}
         self.slot_names: dict[str, list[str]] = {k: [] for k in SLOT_KINDS}
         self.cap_names: list[tuple[str, str]] = []  # cylinder caps (bottom, top), parallel to slots
 
@@ -128,8 +129,9 @@ class LoadedScene:
             d[name + "_cap1"] = {"type": "disk", "bsdf": b, "to_world": self._park_transform()}
             self.slot_names["cylinder"].append(name)
             self.cap_names.append((name + "_cap0", name + "_cap1"))
+        self.atlas_texture = None
         if key.merge:
-            d[MERGED] = merged.merged_mesh()
+            d[MERGED], self.atlas_texture = merged.merged_mesh()
         self.light_names: dict[str, list[str]] = {k: [] for k in LIGHT_KINDS}
         caps = {"area": key.n_area, "point": key.n_point, "directional": key.n_directional, "constant": key.n_constant}
         for kind in LIGHT_KINDS:
@@ -162,6 +164,8 @@ class LoadedScene:
             self._park_mesh(name)
         self.n_flat = key.n_mesh + key.n_sphere + key.n_cylinder + int(key.merge)  # flat slots (merged last)
         self.merged_faces: dict[str, np.ndarray] = merged.empty_face_tables()
+        self.merged_quadrics: dict[str, np.ndarray] = {}
+        self.atlas_texels = np.full((1, 3), 0.5, np.float32)
         if key.merge:
             merged.park(self)
         self.params.update()
@@ -279,7 +283,7 @@ class LoadedScene:
         to_merge: list[Shape] = []
         for s in scene.shapes:
             kind = slot_kind(s.kind)
-            if self.key.merge and kind == "mesh" and not s.material.texture:
+            if self.key.merge:
                 to_merge.append(s)
             else:
                 by_kind[kind].append(s)

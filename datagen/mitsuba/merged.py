@@ -1,47 +1,56 @@
-"""The merged mesh: every untextured box, rectangle and triangle mesh of a scene as ONE Mitsuba mesh.
+"""The merged mesh: every shape of a scene as ONE Mitsuba mesh with ONE BSDF.
 
-Why: Dr.Jit dispatches shape and BSDF calls over every live Mitsuba shape and BSDF instance, so a
-frame's cost grows with their number (a generated street had ~1,300 Mitsuba shapes, most of them
-untextured boxes: car bodies, windows, kerbs). Merging them keeps the shape count near the number
-of textured and analytic shapes. Mitsuba's own `merge` shape and `optimize=True` merge only meshes
-that share one BSDF; here every face keeps its own material instead:
+Why: Dr.Jit traces every live Mitsuba shape and BSDF instance at each of their call sites, on every
+frame, and Embree calls back into Mitsuba for each analytic shape; a generated street had ~860
+Mitsuba shapes (boxes, ~160 analytic cylinders with their caps, spheres) and spent more time
+tracing those calls than path tracing. One mesh and one BSDF make a frame's cost independent of the
+number of objects. Mitsuba's own `merge` shape and `optimize=True` merge only meshes that share a
+BSDF; here every face keeps its own material instead:
 
-- one `principled` BSDF whose base colour, roughness and metallic are `mesh_attribute` textures of
-  per-face attributes (`face_color`, `face_roughness`, `face_metallic`: the faces of a shape carry its
-  material; face attributes are looked up without interpolation, which per-vertex ones would need);
-- per-face tables (instance id, semantic class, NIR reflectance, base colour) indexed by Mitsuba's
-  `prim_index`: face k of the merged mesh is face k of the concatenation of the shapes' triangles in
-  scene order, so the G-buffer recovers the same ids as with one Mitsuba shape per object.
+- geometry: boxes, rectangles and triangle meshes exactly as `scenes.mesh.mesh_data` gives them
+  (the same float32 vertices and winding as one Mitsuba shape per object, so depth and normals are
+  unchanged); spheres and cylinders as circumscribed proxies (`scenes.mesh.proxy_mesh_data`) whose
+  hits the ray queries replace by the exact analytic ones (`refine`);
+- one `principled` BSDF: base colour from the texel atlas (`datagen.mitsuba.atlas`: each face reads
+  its material's repeating tile, or a 1 x 1 cell of its albedo), roughness and metallic from
+  per-face `mesh_attribute`s;
+- per-face tables (instance id, semantic class, NIR reflectance, atlas cell, analytic shape)
+  indexed by Mitsuba's `prim_index`: face k of the merged mesh is face k of the concatenation of the
+  shapes' triangles in scene order, so the G-buffer recovers the same ids as with one Mitsuba shape
+  per object.
 
-The triangles are exactly those an unmerged slot holds (`scenes.mesh.mesh_data`, the same float32
-vertices and winding), so depth and normals are unchanged; only the order of triangles in the
-acceleration structure differs, which can change path-traced RGB noise, not the G-buffer.
-Textured materials keep their own slot (their bitmap tiles repeat over each surface, which an atlas
-cannot reproduce).
+Only the order of triangles in the acceleration structure and the proxies' silhouettes (within
+0.5 % of r) differ from one shape per object: they change path-traced RGB noise, not the G-buffer.
 """
 
 from __future__ import annotations
 
+import json
+import math
 from typing import TYPE_CHECKING
 
 import mitsuba as mi
 import numpy as np
 
-from scenes.mesh import MeshData, mesh_data
+from datagen.mitsuba import atlas
+from scenes import quadric
+from scenes.materials import IMAGE_TEXTURE, bake_surface, bake_tile, image_tile, texture_tile_metres
+from scenes.mesh import MeshData, mesh_data, proxy_mesh_data
 from scenes.scene import Shape
 
 if TYPE_CHECKING:
     from datagen.mitsuba.loaded import LoadedScene
 
-ATTRIBUTES = (("face_color", 3), ("face_roughness", 1), ("face_metallic", 1))
+ATTRIBUTES = (("face_roughness", 1), ("face_metallic", 1))
+_QUADRIC = {"sphere": quadric.SPHERE, "cylinder": quadric.CYLINDER}
 
 
-def merged_mesh() -> mi.Mesh:
-    """An empty merged mesh (one triangle) with its attribute-driven principled BSDF."""
+def merged_mesh():
+    """An empty merged mesh (one triangle) with its principled BSDF; returns (mesh, atlas texture)."""
     from datagen.mitsuba.loaded import MERGED
 
-    bsdf = mi.load_dict({"type": "principled", "specular": 0.5,
-                         "base_color": {"type": "mesh_attribute", "name": "face_color"},
+    texture = atlas.make_texture()
+    bsdf = mi.load_dict({"type": "principled", "specular": 0.5, "base_color": texture,
                          "roughness": {"type": "mesh_attribute", "name": "face_roughness"},
                          "metallic": {"type": "mesh_attribute", "name": "face_metallic"}})
     props = mi.Properties()
@@ -50,12 +59,17 @@ def merged_mesh() -> mi.Mesh:
     buffer = type(mesh.vertex_positions_buffer())  # mi.Float in JIT variants, a dynamic array in scalar ones
     for name, channels in ATTRIBUTES:
         mesh.add_attribute(name, channels, buffer(np.full(channels, 0.5, np.float32)))  # one face
-    return mesh
+    return mesh, texture
 
 
 def empty_face_tables() -> dict[str, np.ndarray]:
     return {"instance": np.zeros(0, np.int32), "semantic": np.zeros(0, np.int32), "nir": np.zeros(0, np.float32),
-            "color": np.zeros((0, 3), np.float32)}
+            "offset": np.zeros(0, np.int64), "res": np.ones(0, np.int64), "quadric": np.zeros(0, np.int64)}
+
+
+def _empty_quadrics() -> dict[str, np.ndarray]:
+    return {"kind": np.zeros(0, np.int8), "A": np.zeros((0, 3, 3)), "b": np.zeros((0, 3)),
+            "radius": np.zeros(0), "half_height": np.zeros(0)}
 
 
 def _set_attributes(loaded: LoadedScene, values: dict[str, np.ndarray]) -> None:
@@ -70,60 +84,138 @@ def park(loaded: LoadedScene) -> None:
     from datagen.mitsuba.loaded import MERGED
 
     loaded._park_mesh(MERGED)
-    _set_attributes(loaded, {"face_color": np.full((1, 3), 0.5), "face_roughness": np.full(1, 0.5),
-                             "face_metallic": np.zeros(1)})
+    _set_attributes(loaded, {"face_roughness": np.full(1, 0.5), "face_metallic": np.zeros(1)})
+    loaded.atlas_texture.set(np.full((1, 3), 0.5, np.float32), np.zeros(1), np.ones(1))
+    loaded.atlas_texels = np.full((1, 3), 0.5, np.float32)
     loaded.merged_faces = empty_face_tables()
+    loaded.merged_quadrics = _empty_quadrics()
+
+
+def _material_key(mat) -> str:
+    return json.dumps([mat.name, mat.texture, list(map(float, mat.albedo))], sort_keys=True, default=str)
+
+
+def _cell(cells: atlas.Atlas, shape: Shape, res: int) -> tuple[int, int]:
+    """The atlas cell of `shape`'s base colour: its material's repeating tile (boxes, rectangles,
+    meshes), its whole-surface bitmap (textured spheres / cylinders), or a 1 x 1 cell of its albedo."""
+    mat = shape.material
+    if not mat.texture:
+        c = np.asarray(mat.albedo, np.float64).astype(np.float32)
+        return cells.add_cell(c.reshape(1, 1, 3), key=("albedo", c.tobytes()))
+    if shape.kind in _QUADRIC:
+        r = float(shape.size[0])
+        extent_v = math.pi * r if shape.kind == "sphere" else float(shape.size[2])
+        key = ("surface", _material_key(mat), 2 * math.pi * r, extent_v, res)
+        return cells.add_cell(bake_surface(mat, 2 * math.pi * r, extent_v, res), key=key)
+    key = ("tile", _material_key(mat), res)
+    if key in cells._keyed:
+        return cells._keyed[key]
+    image = mat.texture.get("kind") == IMAGE_TEXTURE
+    return cells.add_cell(image_tile(mat, res) if image else bake_tile(mat, res), key=key)
 
 
 def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
-    """Write the untextured mesh-kind `shapes` into the merged mesh (parked when there are none) and
-    fill `loaded.merged_faces`; True when it holds faces."""
-    from datagen.mitsuba.loaded import MERGED, MIN_ROUGHNESS
+    """Write `shapes` (any kinds) into the merged mesh (parked when there are none) and fill
+    `loaded.merged_faces` / `merged_quadrics` / `atlas_texels`; True when it holds faces."""
+    from datagen.mitsuba.loaded import MERGED, MIN_ROUGHNESS, TEXTURE_RES
 
     if not shapes:
         park(loaded)
         return False
+    cells = atlas.Atlas()
     pos, nrm, uv, faces = [], [], [], []
-    rough, metal = [], []
-    inst, sem, nir, fcolor = [], [], [], []
+    per_shape = {k: [] for k in ("nf", "rough", "metal", "inst", "sem", "nir", "offset", "res", "quadric")}
+    quads = {k: [] for k in ("kind", "A", "b", "radius", "half_height")}
     base = 0
     for s in shapes:
-        m = mesh_data(s, 1.0, eye)  # untextured: the tile size only scales unused texture coordinates
-        nv, nf = len(m.positions), len(m.faces)
         mat = s.material
-        c = np.asarray(mat.albedo, np.float64).astype(np.float32)
+        if s.kind in _QUADRIC:
+            m = proxy_mesh_data(s)
+            inv = np.linalg.inv(np.asarray(s.pose, np.float64))
+            per_shape["quadric"].append(len(quads["kind"]))
+            quads["kind"].append(_QUADRIC[s.kind])
+            quads["A"].append(inv[:3, :3])
+            quads["b"].append(inv[:3, 3])
+            quads["radius"].append(float(s.size[0]))
+            quads["half_height"].append(float(s.size[2]) / 2.0)
+        else:  # mesh_data validates the shape
+            m = mesh_data(s, texture_tile_metres(mat) if mat.texture else 1.0, eye)
+            per_shape["quadric"].append(-1)
+        off, res = _cell(cells, s, TEXTURE_RES)
         pos.append(m.positions)
         nrm.append(m.normals)
         uv.append(m.uv)
         faces.append(m.faces + base)
-        rough.append(np.full(nf, np.clip(mat.roughness, MIN_ROUGHNESS, 1.0), np.float32))
-        metal.append(np.full(nf, np.clip(mat.metallic, 0.0, 1.0), np.float32))
-        inst.append(np.full(nf, s.instance_id, np.int32))
-        sem.append(np.full(nf, s.semantic, np.int32))
-        nir.append(np.full(nf, mat.nir_reflectance, np.float32))
-        fcolor.append(np.broadcast_to(c, (nf, 3)))
-        base += nv
+        base += len(m.positions)
+        for key, value in (("nf", len(m.faces)), ("rough", np.clip(mat.roughness, MIN_ROUGHNESS, 1.0)),
+                           ("metal", np.clip(mat.metallic, 0.0, 1.0)), ("inst", s.instance_id), ("sem", s.semantic),
+                           ("nir", mat.nir_reflectance), ("offset", off), ("res", res)):
+            per_shape[key].append(value)
+    nf = np.asarray(per_shape["nf"], np.int64)
+
+    def per_face(key, dtype):
+        return np.repeat(np.asarray(per_shape[key], dtype), nf)
+
     loaded._set_mesh(MERGED, MeshData(np.concatenate(pos), np.concatenate(nrm), np.concatenate(uv),
                                       np.concatenate(faces)))
-    fcolor = np.ascontiguousarray(np.concatenate(fcolor))
-    _set_attributes(loaded, {"face_color": fcolor, "face_roughness": np.concatenate(rough),
-                             "face_metallic": np.concatenate(metal)})
-    loaded.merged_faces = {"instance": np.concatenate(inst), "semantic": np.concatenate(sem),
-                           "nir": np.concatenate(nir), "color": fcolor}
+    _set_attributes(loaded, {"face_roughness": per_face("rough", np.float32),
+                             "face_metallic": per_face("metal", np.float32)})
+    texels = cells.texels()
+    offset, res = per_face("offset", np.int64), per_face("res", np.int64)
+    loaded.atlas_texture.set(texels, offset, res)
+    loaded.atlas_texels = texels
+    loaded.merged_faces = {"instance": per_face("inst", np.int32), "semantic": per_face("sem", np.int32),
+                           "nir": per_face("nir", np.float32), "offset": offset, "res": res,
+                           "quadric": per_face("quadric", np.int64)}
+    loaded.merged_quadrics = ({"kind": np.asarray(quads["kind"], np.int8), "A": np.stack(quads["A"]),
+                               "b": np.stack(quads["b"]), "radius": np.asarray(quads["radius"]),
+                               "half_height": np.asarray(quads["half_height"])} if quads["kind"] else _empty_quadrics())
     return True
 
 
-def resolve(loaded: LoadedScene, cls: np.ndarray, prim: np.ndarray, out: dict[str, np.ndarray]) -> None:
+def resolve(loaded: LoadedScene, cls: np.ndarray, prim: np.ndarray, out: dict[str, np.ndarray]) -> tuple:
     """Hits on the merged mesh (cls == CLS_MERGED): take instance / semantic / NIR from its face tables
-    at `prim` and mark them CLS_OBJECT, in place."""
+    at `prim` and mark them CLS_OBJECT, in place. Returns (ray indices, faces) of those hits, for
+    `refine`."""
     from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT
 
     m = np.flatnonzero(cls == CLS_MERGED)
     if len(m) == 0:
-        return
+        return m, m
     ft = loaded.merged_faces
     # a stale prim index cannot occur (Mitsuba and the table hold the same faces); clip for safety
     f = np.minimum(np.asarray(prim, np.int64)[m], len(ft["instance"]) - 1)
     for key in ("instance", "semantic", "nir"):
         out[key][m] = ft[key][f]
     cls[m] = CLS_OBJECT
+    return m, f
+
+
+def refine(loaded: LoadedScene, o: np.ndarray, d: np.ndarray, hits: tuple, out: dict[str, np.ndarray]) -> None:
+    """Hits on a sphere / cylinder proxy (`hits` from `resolve`): the exact analytic hit of the same ray
+    (`scenes.quadric`) replaces range and normal (turned toward the ray); a ray that meets the proxy
+    but misses the shape inside it is reported as CLS_PASS (looked through, like a light panel)."""
+    from datagen.mitsuba.loaded import CLS_PASS
+
+    m, f = hits
+    if len(m) == 0:
+        return
+    q = loaded.merged_faces["quadric"][f]
+    sel = q >= 0
+    if not sel.any():
+        return
+    rays, q = m[sel], q[sel]
+    tab = loaded.merged_quadrics
+    t, n = quadric.intersect(tab["kind"][q], tab["A"][q], tab["b"][q], tab["radius"][q], tab["half_height"][q],
+                             o[rays], d[rays])
+    ok = np.isfinite(t)
+    hit, miss = rays[ok], rays[~ok]
+    out["t"][hit] = t[ok]
+    nh = n[ok]
+    flip = np.einsum("ij,ij->i", nh, d[hit]) > 0
+    nh[flip] *= -1.0
+    out["normal"][hit] = nh.astype(out["normal"].dtype)
+    out["cls"][miss] = CLS_PASS
+    out["normal"][miss] = 0.0
+    if "albedo" in out:
+        out["albedo"][miss] = 0.0

@@ -49,14 +49,14 @@ class StructureKey:
     n_point: int
     n_directional: int
     n_constant: int
-    merge: bool = True  # untextured boxes / rectangles / meshes share one merged mesh (not counted in n_mesh)
+    merge: bool = True  # every shape is in one merged mesh (no shape slots)
 
     @staticmethod
     def needs(scene: Scene, merge: bool = True) -> StructureKey:
         counts = dict.fromkeys(SLOT_KINDS + LIGHT_KINDS, 0)
         for s in scene.shapes:
             kind = slot_kind(s.kind)
-            if not (merge and kind == "mesh" and not s.material.texture):
+            if not merge:  # merged: every shape is in the one merged mesh
                 counts[kind] += 1
         for light in scene.lights:
             if light.kind not in LIGHT_KINDS:

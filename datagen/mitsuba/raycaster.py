@@ -36,7 +36,7 @@ from datagen.mitsuba.surface import albedo, surface
 from scenes.frame import RayHits
 from scenes.scene import Scene
 
-MAX_PASS_THROUGH = 4  # stacked light panels looked through before giving up (then: miss)
+MAX_PASS_THROUGH = 8  # light panels and analytic-shape proxies looked through before giving up (then: miss)
 PASS_EPS = 1e-4  # metres: restart offset behind a light panel
 # Albedo path choice. Mitsuba's full interaction + BSDF call costs ~0.13 ms per Mitsuba shape per call
 # (fixed, the vcalls) plus ~0.14 us per ray; the numpy uv/bitmap lookup costs ~0.3 us per ray more than
@@ -157,7 +157,7 @@ def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
     out = {"cls": cls, "t": t_np, "instance": tabs["instance"][rid_np], "semantic": tabs["semantic"][rid_np],
            "nir": tabs["nir"][rid_np], "normal": nrm}
     prim_np = np.array(prim, np.int64)
-    merged.resolve(loaded, cls, prim_np, out)
+    on_merged = merged.resolve(loaded, cls, prim_np, out)
     if with_albedo:
         out["albedo"] = np.zeros((len(d), 3), np.float32)
     obj = np.flatnonzero(cls == CLS_OBJECT)
@@ -172,6 +172,7 @@ def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
         nrm[obj] = _facing(n_obj, d_obj)
         if with_albedo:
             out["albedo"][obj] = albedo(loaded, r_obj, uv, p_obj)
+    merged.refine(loaded, o, d, on_merged, out)
     return out
 
 
@@ -204,9 +205,10 @@ def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
     nrm = np.stack([np.array(si.n.x), np.array(si.n.y), np.array(si.n.z)], axis=1).astype(np.float32)
     out = {"cls": cls, "t": np.array(t, np.float64), "instance": tabs["instance"][rid_np],
            "semantic": tabs["semantic"][rid_np], "nir": tabs["nir"][rid_np], "normal": _facing(nrm, d)}
-    merged.resolve(loaded, cls, np.array(si.prim_index, np.int64), out)
+    on_merged = merged.resolve(loaded, cls, np.array(si.prim_index, np.int64), out)
     if with_albedo:
         out["albedo"] = np.stack([np.array(alb.x), np.array(alb.y), np.array(alb.z)], axis=1).astype(np.float32)
+    merged.refine(loaded, o, d, on_merged, out)
     return out
 
 
@@ -244,9 +246,10 @@ def _intersect_scalar(loaded, o, d, coherent, with_albedo):
     out = {"cls": cls, "t": t, "instance": np.where(cls == CLS_OBJECT, tabs["instance"][flat], 0),
            "semantic": np.where(cls == CLS_OBJECT, tabs["semantic"][flat], 0),
            "nir": np.where(cls == CLS_OBJECT, tabs["nir"][flat], 0).astype(np.float32), "normal": _facing(nrm, d)}
-    merged.resolve(loaded, cls, prim, out)
+    on_merged = merged.resolve(loaded, cls, prim, out)
     if with_albedo:
         out["albedo"] = alb
+    merged.refine(loaded, o, d, on_merged, out)
     return out
 
 

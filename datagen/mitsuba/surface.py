@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from datagen.mitsuba import atlas
 from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT, MERGED, SLOT_KINDS, LoadedScene
 
 PART_MESH, PART_SPHERE, PART_CYLINDER, PART_DISK = 0, 1, 2, 3  # how a registry id's surface is evaluated
@@ -177,7 +178,7 @@ def surface(loaded: LoadedScene, rid: np.ndarray, prim: np.ndarray, p: np.ndarra
 def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray, prim: np.ndarray) -> np.ndarray:
     """The principled BSDF's diffuse reflectance = its bitmap base colour at uv (Mitsuba's
     `eval_diffuse_reflectance` of `principled` returns base_color regardless of metallic,
-    docs/mitsuba.md sec. 9), (N, 3) float32; on the merged mesh the colour of face `prim`."""
+    docs/mitsuba.md sec. 9), (N, 3) float32; on the merged mesh face `prim`'s atlas cell at uv."""
     c = _base_colors(loaded)
     flat = loaded.rid_flat[rid]
     k = c["tex"][flat]
@@ -190,6 +191,7 @@ def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray, prim: np.ndarra
     if loaded.key.merge:
         m = flat == loaded.n_flat - 1
         if m.any():
-            fc = loaded.merged_faces["color"]
-            out[m] = fc[np.minimum(prim[m], max(len(fc) - 1, 0))]
+            ft = loaded.merged_faces
+            f = np.minimum(prim[m], max(len(ft["res"]) - 1, 0))
+            out[m] = atlas.lookup(loaded.atlas_texels, ft["offset"][f], ft["res"][f], uv[m])
     return out

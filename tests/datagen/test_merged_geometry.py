@@ -1,7 +1,9 @@
-"""datagen.mitsuba.merged: untextured boxes / rectangles / meshes rendered as one Mitsuba mesh give the
-same G-buffer as one Mitsuba shape per object (depth bit-exact, instance / semantic / NIR pixel for
-pixel, on a scene without coplanar faces), exact depth against an independent trimesh cast, the
-same bytes for the same seed, and correct ids after the pool is reused for a smaller scene."""
+"""datagen.mitsuba.merged: every shape rendered as one Mitsuba mesh (spheres and cylinders as proxies
+refined analytically) gives the same G-buffer as one Mitsuba shape per object (instance / semantic /
+NIR pixel for pixel on a scene without coplanar faces; depth bit-exact on boxes, rectangles and
+meshes, within 1e-4 m on analytic shapes, where Mitsuba's own analytic hit is float32), exact depth
+against an independent trimesh cast, the same bytes for the same seed, and correct ids after the
+pool is reused for a smaller scene."""
 
 from __future__ import annotations
 
@@ -69,25 +71,29 @@ def test_merged_gbuffer_equals_unmerged_and_has_fewer_shapes(renderers):
     scene = _scene()
     fm = renderers[True].render(scene, spp=1, denoise=True, seed=3)
     fu = renderers[False].render(scene, spp=1, denoise=True, seed=3)
-    np.testing.assert_array_equal(fm.depth, fu.depth)
     for key in ("instance", "semantic", "nir_reflectance"):
         np.testing.assert_array_equal(getattr(fm, key), getattr(fu, key), err_msg=key)
-    np.testing.assert_allclose(fm.normal, fu.normal, atol=1e-6)
+    analytic = np.isin(fu.instance, [s.instance_id for s in scene.shapes if s.kind in ("sphere", "cylinder")])
+    assert analytic.sum() > 20  # the pole and the ball are in view
+    np.testing.assert_array_equal(fm.depth[~analytic], fu.depth[~analytic])
+    np.testing.assert_allclose(fm.depth[analytic], fu.depth[analytic], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(fm.normal[~analytic], fu.normal[~analytic], atol=1e-6)
+    np.testing.assert_allclose(fm.normal[analytic], fu.normal[analytic], atol=1e-3)
     assert len(np.unique(fm.instance)) >= 12  # most objects are in view
-    assert _shapes(renderers[True]) < _shapes(renderers[False])
+    assert _shapes(renderers[True]) == 2  # the merged mesh and the area-light panel
     # the ray caster (LiDAR / ToF rays from elsewhere) agrees as well
     rng = np.random.default_rng(1)
     d = rng.standard_normal((4000, 3))
     d[:, 2] = -np.abs(d[:, 2])
     o = np.array([0.1, -0.3, 2.5])
     hm, hu = fm.raycaster.cast(o, d), fu.raycaster.cast(o, d)
-    np.testing.assert_array_equal(hm.range, hu.range)
     for key in ("hit", "instance", "semantic", "nir_reflectance"):
         np.testing.assert_array_equal(getattr(hm, key), getattr(hu, key), err_msg=key)
-    np.testing.assert_allclose(hm.normal, hu.normal, atol=2e-4)
+    np.testing.assert_allclose(hm.range, hu.range, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(hm.normal, hu.normal, atol=1e-3)
 
 
-def test_merged_depth_matches_trimesh_at_every_mesh_pixel(renderers):
+def test_merged_depth_matches_trimesh_at_every_pixel(renderers):
     scene = _scene(seed=2)
     f = renderers[True].render(scene, spp=1, denoise=False, seed=0)
     cam = scene.cameras[0]
@@ -101,6 +107,12 @@ def test_merged_depth_matches_trimesh_at_every_mesh_pixel(renderers):
     err = np.abs(f.depth.astype(np.float64) - z)[on_mesh]
     assert err.max() < 1e-3, err.max()
     np.testing.assert_array_equal(f.instance[on_mesh], hits.instance.reshape(H, W)[on_mesh])
+    # spheres and cylinders: trimesh refines its inscribed tessellation analytically, the renderer its
+    # circumscribed proxy; where both see the same object the depths agree
+    inst = hits.instance.reshape(H, W)
+    both = ~on_mesh & (inst > 0) & (f.instance == inst)
+    assert both.sum() > 20
+    assert np.abs(f.depth.astype(np.float64) - z)[both].max() < 1e-3
 
 
 def test_same_seed_same_bytes_and_pool_reuse_keeps_ids(renderers):
@@ -116,10 +128,11 @@ def test_same_seed_same_bytes_and_pool_reuse_keeps_ids(renderers):
     np.testing.assert_array_equal(s1.nir_reflectance, ref.nir_reflectance)
 
 
-def test_structure_key_counts_only_unmerged_meshes():
+def test_structure_key_has_no_shape_slots_when_merged():
     from datagen.mitsuba.pool import StructureKey
 
     scene = _scene(12)
     merged, unmerged = StructureKey.needs(scene), StructureKey.needs(scene, merge=False)
-    assert merged.n_mesh == 1 and unmerged.n_mesh == 15  # textured box only vs floor + 12 boxes + box + sheet
+    assert merged.slots() == 0
+    assert (unmerged.n_mesh, unmerged.n_sphere, unmerged.n_cylinder) == (15, 1, 1)  # floor, 12 boxes, box, sheet
     assert not merged.fits(unmerged) and not unmerged.fits(merged)

@@ -1,7 +1,8 @@
 """datagen.mitsuba.raycaster: the preliminary-intersection fast path (numpy normals and albedo from the slot data)
 gives the same hits, ranges, ids, normals and albedo as Mitsuba's full surface interaction, on generated
-scenes with every Mitsuba shape type (meshes, spheres, cylinders with disk caps, light panels) and
-after a pool slot has been parked."""
+scenes, both with every shape in the merged mesh (sphere / cylinder proxies refined analytically, atlas
+albedo) and with one Mitsuba shape per object (meshes, spheres, cylinders with disk caps, light panels),
+and after a pool slot has been parked."""
 
 from __future__ import annotations
 
@@ -22,12 +23,20 @@ ANALYTIC_NORMAL_TOL = 2e-4
 ALBEDO_TOL = 2e-4  # bilinear texture lookups at uv that differ by float32 rounding (measured max 5e-5)
 
 
-@pytest.fixture(scope="module")
-def pool():
-    p = ScenePool("llvm_ad_rgb")
+@pytest.fixture(scope="module", params=[True, False], ids=["merged", "per-object"])
+def any_pool(request):
+    p = ScenePool("llvm_ad_rgb", merge=request.param)
     yield p
     del p
     gc.collect()  # do not leave a large live Mitsuba scene slowing later tests' kernels
+
+
+@pytest.fixture(scope="module")
+def pool():
+    p = ScenePool("llvm_ad_rgb", merge=False)
+    yield p
+    del p
+    gc.collect()
 
 
 def _rays(scene, n_random: int, seed: int):
@@ -78,26 +87,33 @@ def _compare(loaded, o, d):
 
 
 @pytest.mark.parametrize("name", ["street", "warehouse_black"])
-def test_fast_path_equals_full_interaction(pool, name):
+def test_fast_path_equals_full_interaction(any_pool, name):
     from datagen.mitsuba.surface import PART_CYLINDER, PART_DISK, PART_MESH, PART_SPHERE
 
     scene = scenes.generate(name, 0)
-    loaded, _ = pool.get(scene)
+    loaded, _ = any_pool.get(scene)
     o, d = _rays(scene, 20000, 1)
     part, fast = _compare(loaded, o, d)
     kinds = {s.kind for s in scene.shapes}
     assert (part == PART_MESH).sum() > 1000
-    if "sphere" in kinds:
-        assert (part == PART_SPHERE).sum() > 20
-    if "cylinder" in kinds:
-        assert (part == PART_CYLINDER).sum() > 20 and (part == PART_DISK).sum() > 5
+    if loaded.key.merge:
+        assert (part == PART_MESH).all()
+        by_id = {s.instance_id: s.kind for s in scene.shapes}
+        hit_kinds = [by_id.get(int(i)) for i in fast["instance"][fast["cls"] == CLS_OBJECT]]
+        for kind in {"sphere", "cylinder"} & kinds:
+            assert hit_kinds.count(kind) > 20, kind
+    else:
+        if "sphere" in kinds:
+            assert (part == PART_SPHERE).sum() > 20
+        if "cylinder" in kinds:
+            assert (part == PART_CYLINDER).sum() > 20 and (part == PART_DISK).sum() > 5
     if any(light.kind == "area" for light in scene.lights):
         assert (fast["cls"] == CLS_PASS).sum() > 10  # light panels are reported for look-through
 
 
 @pytest.mark.parametrize("name", ["street", "warehouse_black"])
 def test_intersect_with_pass_through_and_parked_slots_matches_full_path(pool, name, monkeypatch):
-    """A smaller scene written into the same pool (parked slots), through the public `intersect`
+    """A smaller scene written into the same per-object pool (parked slots), through the public `intersect`
     (light-panel pass-through included): identical output to the full-interaction path."""
     import datagen.mitsuba.raycaster as rc
 
