@@ -136,3 +136,39 @@ def test_structure_key_has_no_shape_slots_when_merged():
     assert merged.slots() == 0
     assert (unmerged.n_mesh, unmerged.n_sphere, unmerged.n_cylinder) == (15, 1, 1)  # floor, 12 boxes, box, sheet
     assert not merged.fits(unmerged) and not unmerged.fits(merged)
+
+
+def test_a_ray_through_the_proxy_but_past_the_shape_sees_what_is_behind(renderers):
+    """Sphere and cylinder proxies enclose the analytic shape; a ray between the two (outside the shape,
+    inside the proxy) is looked through and reports the wall behind it, at the wall's range."""
+    from scenes.mesh import proxy_mesh_data
+
+    wall = Shape("rectangle", pose((0.0, 3.0, 1.0), rot_x(np.pi / 2)), (8.0, 4.0, 0.0),
+                 Material("wall", (0.6, 0.6, 0.6), 0.5), 1, 1, name="wall")
+    pole = Shape("cylinder", pose((0.0, 0.0, 1.0)), (0.2, 0.2, 2.0), Material("pole", (0.3, 0.3, 0.3), 0.4), 2, 2,
+                 name="pole")
+    ball = Shape("sphere", pose((1.5, 0.0, 1.0)), (0.3, 0.3, 0.3), Material("ball", (0.8, 0.1, 0.1), 0.6), 3, 3,
+                 name="ball")
+    K = np.array([[60.0, 0.0, W / 2], [0.0, 60.0, H / 2], [0.0, 0.0, 1.0]])
+    cam = Camera("rgb", K, camera_look_at((0.5, -4.0, 1.0), (0.5, 0.0, 1.0)), W, H)
+    scene = Scene("proxy_test", 0, [wall, pole, ball], [Light("constant", np.eye(4), (1.0, 1.0, 1.0))], [cam])
+    f = renderers[True].render(scene, spp=1, denoise=False, seed=0)
+    o, d = [], []
+    for s in (pole, ball):
+        c = np.asarray(s.pose)[:3, 3]
+        corner = proxy_mesh_data(s).positions - c
+        mid = np.abs(corner[:, 2]) < 1e-9 if s.kind == "sphere" else np.ones(len(corner), bool)
+        x_out = corner[mid, 0].max()  # the proxy reaches this far in +x at the shape's centre height
+        r = s.size[0]
+        assert x_out > r
+        for x in (r * 0.999, (r + x_out) / 2, x_out * 1.001):  # inside the shape, in the sliver, outside both
+            o.append(c + [x, -2.0, 0.0])
+            d.append([0.0, 1.0, 0.0])
+    hits = f.raycaster.cast(np.array(o), np.array(d))
+    # per shape: the shape itself at its analytic range, then the wall twice
+    for k, s in enumerate((pole, ball)):
+        i = 3 * k
+        np.testing.assert_array_equal(hits.instance[i:i + 3], [s.instance_id, 1, 1])
+        xi = o[i][0] - np.asarray(s.pose)[0, 3]
+        np.testing.assert_allclose(hits.range[i], 2.0 - np.sqrt(s.size[0] ** 2 - xi ** 2), atol=1e-5)
+        np.testing.assert_allclose(hits.range[i + 1:i + 3], 5.0, atol=1e-5)
