@@ -14,7 +14,13 @@ this machine has, reported as "cache"):
   had to load a new structure;
 - ms/frame split of the warm frames: scene_build, gbuffer, path_trace, denoise (medians);
 - PSNR: frame 1's 8-bit sRGB output against the same frame path-traced at --ref-spp (no denoiser),
-  skipped with --ref-spp 0;
+  skipped with --ref-spp 0. A reference carries its own Monte Carlo noise, which bounds this PSNR
+  whatever the image: an indoor room lit through a window is far from converged at 512 spp. So a
+  second, independent reference is rendered too, and the table also prints
+  - "ref/ref": PSNR between the two references (their noise: MSE = 2 var_ref);
+  - "vs truth": the image's PSNR against the noise-free image, estimated without bias as
+    MSE(image, ref_1) - MSE(ref_1, ref_2) / 2 (the reference noise is independent of the image's);
+    skipped with --single-ref;
 - shapes: live Mitsuba shapes in the pool after the last frame.
 
 `--no-merge` renders with one Mitsuba shape per object (`Renderer(merge=False)`), for side-by-side
@@ -40,9 +46,13 @@ SCENES = ("warehouse_black", "warehouse", "indoor_room", "street")
 STAGES = ("scene_build", "gbuffer", "path_trace", "denoise")
 
 
+def mse_u8(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+
+
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     """PSNR in dB of two uint8 images (peak 255)."""
-    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    mse = mse_u8(a, b)
     return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
 
 
@@ -78,6 +88,11 @@ def one_scene(args) -> dict:
         scene, f, seed = keep
         ref = r.render(scene, spp=args.ref_spp, denoise=False, seed=10_000 + seed)
         out["psnr"] = psnr(f.rgb, ref.rgb)
+        if not args.single_ref:
+            ref2 = r.render(scene, spp=args.ref_spp, denoise=False, seed=20_000 + seed)
+            out["psnr_refs"] = psnr(ref.rgb, ref2.rgb)
+            mse = mse_u8(f.rgb, ref.rgb) - mse_u8(ref.rgb, ref2.rgb) / 2.0
+            out["psnr_truth"] = float("inf") if mse <= 0 else 10.0 * np.log10(255.0 ** 2 / mse)
     return out
 
 
@@ -87,6 +102,7 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=5, help="frames per scene (the first one is the cold start)")
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--ref-spp", type=int, default=512, help="PSNR reference spp (0: skip PSNR)")
+    ap.add_argument("--single-ref", action="store_true", help="one reference only (no ref/ref, no vs-truth estimate)")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--threads", type=int, default=None)
@@ -104,11 +120,12 @@ def main(argv=None) -> int:
           f"(new seed each), merge {'on' if args.merge else 'off'}, kernel cache {cache}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     head = (f"{'scene':<16}{'cold s':>8}{'warm f/s':>10}{'rebuilt':>8}{'shapes':>8}"
-            + "".join(f"{s + ' ms':>15}" for s in STAGES) + f"{'PSNR dB':>9}")
+            + "".join(f"{s + ' ms':>15}" for s in STAGES) + f"{'PSNR dB':>9}{'ref/ref':>9}{'vs truth':>9}")
     print(head)
     for name in args.scenes.split(","):
         cmd = [sys.executable, __file__, "--one", name, "--frames", str(args.frames), "--spp", str(args.spp),
                "--ref-spp", str(args.ref_spp), "--width", str(args.width), "--height", str(args.height)]
+        cmd += ["--single-ref"] if args.single_ref else []
         cmd += (["--threads", str(args.threads)] if args.threads else []) + ([] if args.merge else ["--no-merge"])
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
@@ -116,7 +133,7 @@ def main(argv=None) -> int:
             print(f"{name:<16} failed: {why}")
             continue
         row = json.loads(proc.stdout.strip().splitlines()[-1])
-        p = f"{row['psnr']:>9.2f}" if "psnr" in row else f"{'-':>9}"
+        p = "".join(f"{row[k]:>9.2f}" if k in row else f"{'-':>9}" for k in ("psnr", "psnr_refs", "psnr_truth"))
         print(f"{name:<16}{row['cold']:>8.2f}{row['warm_fps']:>10.2f}{row['rebuilt']:>8}{row['shapes']:>8}"
               + "".join(f"{row[s]:>15.0f}" for s in STAGES) + p, flush=True)
     return 0

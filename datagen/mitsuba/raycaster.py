@@ -16,12 +16,12 @@ object-space hit point, and the principled BSDF's base-colour bitmap looked up b
 Why: the full `ray_intersect` builds the SurfaceInteraction through a Dr.Jit virtual call over every
 shape (and the albedo through a second one over every BSDF), whose cost is fixed per call and grows
 with the number of live shapes (measured on a generated street, ~1,300 Mitsuba shapes, 2 cores:
-150 ms for 1,000 rays, vs 0.6 ms for the preliminary path). Only for albedo on many rays in a scene
-with few shapes (the warehouse G-buffer) is Mitsuba's own evaluation faster, so it is used there
-(`ALBEDO_RAYS_PER_SHAPE`). Both paths give the same hits, ranges and ids; normals agree to 1e-6 on
-meshes and ~1e-4 on thin analytic shapes, where Mitsuba's float32 hit point limits its own normal,
-albedo to ~1e-4 (tests/datagen/test_raycaster.py). The scalar fallback loops in Python (~10-20 us per
-ray) and gives the same answers.
+150 ms for 1,000 rays, vs 0.6 ms for the preliminary path). For many rays in a scene with few
+shapes (every scene once merged into one mesh, `datagen.mitsuba.merged`) Mitsuba's own vectorized
+evaluation is faster, so it is used there (`RAYS_PER_SHAPE`). Both paths give the same hits, ranges
+and ids; normals agree to 1e-6 on meshes and ~1e-4 on thin analytic shapes, where Mitsuba's float32
+hit point limits its own normal, albedo to ~1e-4 (tests/datagen/test_raycaster.py). The scalar
+fallback loops in Python (~10-20 us per ray) and gives the same answers.
 """
 
 from __future__ import annotations
@@ -41,8 +41,9 @@ PASS_EPS = 1e-4  # metres: restart offset behind a light panel
 # Albedo path choice. Mitsuba's full interaction + BSDF call costs ~0.13 ms per Mitsuba shape per call
 # (fixed, the vcalls) plus ~0.14 us per ray; the numpy uv/bitmap lookup costs ~0.3 us per ray more than
 # that (measured on 2 shared cores: generated street, 1,344 shapes; warehouse_black, 68 shapes; 640x480).
-# Break-even: n_rays ~ 0.13 ms / 0.3 us ~ 400 rays per shape.
-ALBEDO_RAYS_PER_SHAPE = 400
+# Break-even: n_rays ~ 0.13 ms / 0.3 us ~ 400 rays per shape. Without albedo the full path is also no slower
+# on the merged mesh (3 shapes, 307k incoherent rays: warehouse_black 85 vs 89 ms, street 203 vs 302 ms).
+RAYS_PER_SHAPE = 400
 
 
 def _rid_tables(loaded: LoadedScene) -> dict[str, np.ndarray]:
@@ -177,9 +178,9 @@ def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
 
 
 def _intersect_jit(loaded, o, d, coherent, with_albedo):
-    """The fast path, except for albedo on many rays in a scene with few shapes: there Mitsuba's own
-    vectorized uv + bitmap evaluation beats the numpy texture lookup (see ALBEDO_RAYS_PER_SHAPE)."""
-    if with_albedo and len(d) > ALBEDO_RAYS_PER_SHAPE * len(loaded.shape_slot):
+    """The fast path, except for many rays in a scene with few shapes: there Mitsuba's own vectorized
+    normal, uv and bitmap evaluation beats numpy (see RAYS_PER_SHAPE)."""
+    if len(d) > RAYS_PER_SHAPE * len(loaded.shape_slot):
         return _intersect_jit_full(loaded, o, d, coherent, with_albedo)
     return _intersect_jit_fast(loaded, o, d, coherent, with_albedo)
 
