@@ -6,6 +6,10 @@ updates, which do not recompile (docs/mitsuba.md sec. 10). Unused slots are park
 1 mm triangle / sphere 10 km below the origin, and their registry ids map to "no object" in the id
 tables, so no query ever reports them.
 
+With `merge` (the default) every shape goes into the one merged mesh (`datagen.mitsuba.merged`) and
+the structure has no shape slots at all, only the pooled emitters; the slots below serve
+`merge=False`, one Mitsuba shape per object (the reference the merged mesh is tested against).
+
 Slots (one BSDF and one texture each):
 - "mesh": boxes (24 vertices, flat faces), rectangles (2 triangles) and triangle meshes, all as
   `mi.Mesh` written in world coordinates (`scenes.mesh.mesh_data`); exact planar geometry for boxes

@@ -14,6 +14,10 @@ reuse while a scene fits and the pool has at most 3x (+ 16) the slots the scene 
 and growth to the union of the old and new capacities (hysteresis: over 150 generated frames this
 rebuilt 7 times for warehouse_black, 12 for indoor_room, once for street). A frame rendered into a larger
 pool is bit-identical to one rendered into a tight pool (tests/datagen/test_renderer.py).
+
+With `merge` (the default) a structure has no shape slots: every shape is in the one merged mesh,
+so only the emitter counts (a few light kinds) decide the structure, and a new layout practically
+never needs a new one.
 """
 
 from __future__ import annotations

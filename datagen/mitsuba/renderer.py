@@ -68,9 +68,9 @@ class Renderer:
     After each `render`, `last_timings` holds seconds per stage: scene_build (pool lookup and
     parameter update, incl. a first-time load), gbuffer, path_trace, denoise, total, and
     `structure_built` (True when a new Mitsuba scene had to be loaded and compiled).
-    merge: put every untextured box / rectangle / mesh into one Mitsuba mesh with per-face ids
-        (`datagen.mitsuba.merged`; far fewer live shapes, same G-buffer); False keeps one Mitsuba
-        shape per object.
+    merge: put every shape into one Mitsuba mesh with one BSDF and per-face ids and materials
+        (`datagen.mitsuba.merged`; the frame's cost no longer grows with the number of objects, same
+        G-buffer); False keeps one Mitsuba shape per object.
     """
 
     def __init__(self, variant: str | None = None, threads: int | None = None, denoise_quality: str = DENOISE_QUALITY,
