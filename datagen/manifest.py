@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import glob
 import json
 import os
 import platform
@@ -113,8 +114,15 @@ def read(out_dir: str | os.PathLike) -> dict | None:
 
 
 def _write(out_dir: Path, m: dict) -> None:
+    """Atomic replace of the manifest; call only under `locked` (which also makes any other
+    `manifest.json.tmp-*` the leftover of a writer killed mid-write, removed here)."""
     path = manifest_path(out_dir)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
+    for stale in Path(out_dir).glob(glob.escape(path.name) + ".tmp-*"):
+        try:
+            stale.unlink()
+        except FileNotFoundError:
+            pass
     try:
         with open(tmp, "w") as f:
             json.dump(m, f, indent=1, sort_keys=True)
