@@ -211,7 +211,7 @@ class Asset:
         mean = texture_image(self.file).reshape(-1, 3).mean(axis=0)
         return Material(name=m.name, albedo=tuple(round(float(c), 6) for c in mean),
                         nir_reflectance=m.nir_reflectance, roughness=m.roughness, metallic=m.metallic,
-                        texture={"kind": "image", "path": self.file})
+                        texture={"kind": "image", "path": self.file}, nir_roughness=m.nir_roughness)
 
 
 def _load_trimesh(path: Path):

@@ -14,6 +14,11 @@ Quantities
   and paints that look dark or saturated in RGB reflect strongly beyond ~700 nm, and chlorophyll has
   the "red edge" (green leaves ~0.05-0.15 visible, ~0.4-0.6 NIR).
 - Roughness: GGX roughness (principled-BSDF convention) in [0, 1]; metallic: principled metallic weight.
+- NIR roughness (`nir_roughness`, only where set): the GGX roughness the ToF/LiDAR sees at its pixel
+  footprint, for thin films whose gloss is visible-band micro-gloss on a wrinkled sheet that the
+  meshes do not model (docs/materials.md, "NIR roughness"). It is not a separate random draw: the
+  visible roughness's quantile in its range is mapped onto the NIR range, so adding it changes no
+  other draw of a scene.
 
 Sources and assumptions for the NIR ranges (the values are engineering estimates for simulation,
 not measurements made for this project; treat them as plausible priors, and widen them for
@@ -57,6 +62,7 @@ mesh (x, y). NIR reflectance is per material (not textured).
 
 from __future__ import annotations
 
+import dataclasses
 from contextvars import ContextVar
 from dataclasses import dataclass
 
@@ -116,12 +122,14 @@ class MaterialSpec:
     texture_scale: tuple[float, float] = (0.01, 0.01)  # metres, uniform
     texture_contrast: tuple[float, float] = (0.1, 0.1)  # albedo2 = albedo * (1 - contrast), uniform
     note: str = ""
+    nir_roughness: tuple[float, float] | None = None  # sensor-band roughness range; None = the visible one
 
 
 def _spec(palette, brightness, nir, roughness, metallic=(0.0, 0.0), texture=None, texture_scale=(0.01, 0.01),
-          texture_contrast=(0.1, 0.1), note=""):
+          texture_contrast=(0.1, 0.1), note="", nir_roughness=None):
     return MaterialSpec(tuple(tuple(float(c) for c in p) for p in palette), tuple(brightness), tuple(nir),
-                        tuple(roughness), tuple(metallic), texture, tuple(texture_scale), tuple(texture_contrast), note)
+                        tuple(roughness), tuple(metallic), texture, tuple(texture_scale), tuple(texture_contrast), note,
+                        None if nir_roughness is None else tuple(float(v) for v in nir_roughness))
 
 
 MATERIALS: dict[str, MaterialSpec] = {
@@ -134,10 +142,12 @@ MATERIALS: dict[str, MaterialSpec] = {
     "black_cardboard": _spec([(0.020, 0.020, 0.022), (0.030, 0.026, 0.024)], (0.7, 1.3), (0.05, 0.1), (0.7, 0.9),
                              texture="noise", texture_scale=(0.03, 0.1), texture_contrast=(0.1, 0.3),
                              note="black-dyed / printed board (docs/materials.md)"),
+    # films: visible gloss on a wrinkled sheet; at the ToF footprint the wrinkle slopes widen the lobe
+    # (docs/materials.md, "NIR roughness")
     "black_poly_mailer": _spec([(0.018, 0.018, 0.020), (0.025, 0.024, 0.026)], (0.7, 1.3), (0.02, 0.06), (0.25, 0.5),
-                               note="carbon-black LDPE mailer, glossy"),
+                               note="carbon-black LDPE mailer, glossy", nir_roughness=(0.8, 0.95)),
     "black_plastic_wrap": _spec([(0.015, 0.015, 0.017)], (0.8, 1.4), (0.02, 0.05), (0.15, 0.35),
-                                note="black stretch film / garbage-bag film"),
+                                note="black stretch film / garbage-bag film", nir_roughness=(0.8, 0.95)),
     "grey_poly_mailer": _spec([(0.45, 0.46, 0.48), (0.60, 0.60, 0.62)], (0.85, 1.1), (0.6, 0.8), (0.3, 0.5),
                               note="grey/white co-extruded mailer: white inner layer is NIR-bright"),
     "colored_poly_mailer": _spec([(0.60, 0.05, 0.25), (0.05, 0.20, 0.55), (0.65, 0.45, 0.03), (0.05, 0.35, 0.12)],
@@ -248,6 +258,25 @@ def material_names() -> list[str]:
     return sorted(material_table())
 
 
+def _nir_roughness(spec: MaterialSpec, roughness: float) -> float | None:
+    """The entry's NIR roughness for a drawn visible `roughness`: the same quantile of its range (no
+    extra random draw, module docstring); None when the entry has no NIR-band value."""
+    if spec.nir_roughness is None:
+        return None
+    lo, hi = spec.roughness
+    q = min(max((roughness - lo) / (hi - lo), 0.0), 1.0) if hi > lo else 0.5
+    return round(spec.nir_roughness[0] + q * (spec.nir_roughness[1] - spec.nir_roughness[0]), 6)
+
+
+def with_nir_roughness(material: Material) -> Material:
+    """`material` with the NIR roughness this table gives its entry, when it has none yet (a scene
+    serialized before the entry had one); unchanged otherwise or for a name not in the table."""
+    spec = material_table().get(material.name)
+    if material.nir_roughness is not None or spec is None or spec.nir_roughness is None:
+        return material
+    return dataclasses.replace(material, nir_roughness=_nir_roughness(spec, material.roughness))
+
+
 def sample_material(name: str, rng: np.random.Generator) -> Material:
     """Draw one concrete `Material` from table entry `name`.
 
@@ -261,6 +290,7 @@ def sample_material(name: str, rng: np.random.Generator) -> Material:
     albedo = np.clip(base * rng.uniform(*spec.brightness), 0.0, 1.0)
     nir = float(rng.uniform(*spec.nir))
     rough = float(rng.uniform(*spec.roughness))
+    nir_rough = _nir_roughness(spec, rough)
     metal = float(rng.uniform(*spec.metallic))
     texture = None
     if spec.texture is not None:
@@ -271,7 +301,7 @@ def sample_material(name: str, rng: np.random.Generator) -> Material:
         if spec.texture == "noise":
             texture["seed"] = int(rng.integers(0, 2**31 - 1))
     return Material(name=name, albedo=tuple(round(float(c), 6) for c in albedo), nir_reflectance=round(nir, 6),
-                    roughness=round(rough, 6), metallic=round(metal, 6), texture=texture)
+                    roughness=round(rough, 6), metallic=round(metal, 6), texture=texture, nir_roughness=nir_rough)
 
 
 def _hash_lattice(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:

@@ -51,6 +51,9 @@ class Material:
     texture: optional procedural texture, a dict with "kind" in {"checker", "noise", "stripes"}
         plus its parameters (e.g. {"kind": "checker", "scale": 0.05, "albedo2": [r, g, b]}).
     name: material-table entry this was drawn from (for provenance).
+    nir_roughness: GGX roughness the active sensor (ToF/LiDAR, NIR) sees at its pixel footprint,
+        when it differs from the visible `roughness` (docs/materials.md, "NIR roughness"); None =
+        same as `roughness`. Serialized only when set, so other materials' JSON is unchanged.
     """
 
     name: str
@@ -59,10 +62,18 @@ class Material:
     roughness: float = 0.8
     metallic: float = 0.0
     texture: dict | None = None
+    nir_roughness: float | None = None
+
+    @property
+    def sensor_roughness(self) -> float:
+        """The roughness an NIR active sensor sees: `nir_roughness` when set, else `roughness`."""
+        return self.roughness if self.nir_roughness is None else self.nir_roughness
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["albedo"] = list(self.albedo)
+        if self.nir_roughness is None:
+            del d["nir_roughness"]
         return d
 
     @staticmethod
@@ -74,6 +85,7 @@ class Material:
             roughness=float(d.get("roughness", 0.8)),
             metallic=float(d.get("metallic", 0.0)),
             texture=d.get("texture"),
+            nir_roughness=None if d.get("nir_roughness") is None else float(d["nir_roughness"]),
         )
 
 

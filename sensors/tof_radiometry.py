@@ -54,7 +54,7 @@ def material_table(frame) -> tuple[np.ndarray, np.ndarray] | None:
     rough = np.ones(n, np.float32)
     metal = np.zeros(n, np.float32)
     for s in shapes:
-        rough[s.instance_id] = float(s.material.roughness)
+        rough[s.instance_id] = float(s.material.sensor_roughness)  # the NIR-band value where one is set
         metal[s.instance_id] = float(s.material.metallic)
     table = (rough, metal)
     try:

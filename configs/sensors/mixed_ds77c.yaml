@@ -11,7 +11,7 @@ params:
   offset_m: [0.05, 0.0, 0.0]
   exposure: 1.0
   falloff_exponent: 1.0
-  specular: false
+  specular: true
   amplitude_min: 0.02
   amplitude_max: 8.0
   amplitude_noise_rel: 0.05

@@ -11,9 +11,9 @@ description: >
   CONF_REFLECTIVITY kind of test) removes black surfaces (rho < 0.045) at 1-2.5 m while cardboard
   (rho >= 0.5, rho_est >= 0.38 at 40 deg incidence) stays; an isolated-pixel filter (< 2 of 8
   valid neighbours) removes the speckle the noisy amplitude leaves near the thresholds. Specular
-  term off: with the scene table's visible-band roughness of black poly mailers (0.25-0.5) the GGX
-  lobe gives ~12 % specular returns on black films near normal incidence, which the real captures
-  do not show (see docs/tof.md). sigma0 2 mm at A=0.3 (cardboard at 1.5 m) grows to 3 cm at the
+  term on, with the material table's NIR roughness of black films (0.8-0.95 at the ToF footprint,
+  docs/materials.md), so black mailers no longer glint; glossy tape and metals return only near the
+  mirror direction (docs/tof.md). sigma0 2 mm at A=0.3 (cardboard at 1.5 m) grows to 3 cm at the
   threshold (Azure Kinect: sigma <= 17 mm, Toelgyessy et al. 2021). Saturation at A=8 (rho 0.9
   closer than ~0.34 m). No flying-pixel filter (mixed pixels kept); 1 cm multipath bias in
   enclosed concave corners.
@@ -27,7 +27,7 @@ params:
   offset_m: [0.0, 0.0, 0.0]
   exposure: 1.0
   falloff_exponent: 1.0
-  specular: false
+  specular: true
   amplitude_min: 0.02
   amplitude_max: 8.0
   amplitude_noise_rel: 0.05

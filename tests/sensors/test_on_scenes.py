@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import sensors
+from sensors.tof_radiometry import frame_materials
 
 scenes = pytest.importorskip("scenes")
 raycast = pytest.importorskip("scenes.raycast")
@@ -39,12 +40,17 @@ def test_tof_on_warehouse_black_loses_black_packages_and_keeps_bright_ones(wareh
     assert "tof" in f.rig  # the generator places the ToF beside the RGB camera: cast + reproject path
     raw = sensors.get("tof_ds77c")(f, np.random.default_rng(0))
     dark = _interior((f.nir_reflectance < 0.04) & (f.depth > 0))
-    bright = _interior((f.nir_reflectance > 0.5) & (f.depth > 0) & (f.depth < 3.0))
+    # metals (the steel frame, NIR 0.3-0.6) return only near the mirror direction with the specular
+    # term on (test_tof.test_glossy_plate_returns_at_normal_incidence_only): bright means non-metal here
+    metal = frame_materials(f)[1]
+    bright = _interior((f.nir_reflectance > 0.5) & (f.depth > 0) & (f.depth < 3.0) & (metal < 0.5))
     assert dark.sum() > 50 and bright.sum() > 500
     assert (raw.depth[dark] == 0).mean() > 0.95
     assert (raw.depth[bright] > 0).mean() > 0.9
     v = bright & (raw.depth > 0)
-    assert np.median(np.abs(raw.depth[v] - f.depth[v])) < 0.01
+    # mostly painted guards ~2.3 m away (A ~ 0.1: sigma ~ 7 mm, plus the 1 cm corner multipath bias);
+    # 1.06 cm with the specular term off, 1.11 cm with it on
+    assert np.median(np.abs(raw.depth[v] - f.depth[v])) < 0.015
 
 
 def test_lidar_on_street_uses_the_rig_and_hits_ring_elevations(street):

@@ -380,7 +380,7 @@ def test_materials_come_from_the_scene_behind_the_raycaster():
     scene = scenes.generate("warehouse_black", seed=3, width=160, height=120)
     f = TrimeshRayCaster(scene).frame(0)
     rough, _ = frame_materials(f)
-    table = {s.instance_id: s.material.roughness for s in scene.shapes}
+    table = {s.instance_id: s.material.sensor_roughness for s in scene.shapes}  # NIR-band where set
     ids = np.unique(f.instance[f.instance > 0])
     for i in ids[:10]:
         assert np.allclose(rough[f.instance == i], table[int(i)])
@@ -424,3 +424,39 @@ def test_distorted_tof_grid_reprojects_exactly():
     np.testing.assert_allclose(raw.depth[inner], f.depth[inner], rtol=0, atol=2e-5)
     # barrel distortion widens the field: the distorted ToF's returns reach the image corners
     assert v[:5, :5].any() and v[-5:, -5:].any()
+
+
+def test_black_film_does_not_glint_with_its_nir_roughness():
+    """A black poly mailer facing the camera 1.5 m away, under tof_ds77c with the specular term on:
+    with the material table's NIR roughness it returns nothing (as on the paper's real DS77C); with
+    its visible roughness alone the co-located GGX lobe would return it."""
+    import dataclasses
+
+    from scenes.raycast import TrimeshRayCaster
+    from scenes.scene import Camera, Scene, Shape
+
+    film = sensors_material("black_poly_mailer", seed=4)
+    assert film.nir_roughness is not None and film.nir_roughness > film.roughness
+    w, h, fx = 160, 120, 140.0
+    T_wc = look_at((0, 0, 0), (1, 0, 0))
+    plate = np.eye(4)
+    plate[:3, :3] = np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]])  # rectangle normal +z -> -x (faces the camera)
+    plate[:3, 3] = (1.5, 0, 0)
+
+    def frame(material):
+        sc = Scene("t", 0, [Shape("rectangle", plate, (2.0, 2.0, 0.0), material, 1, 10)], [],
+                   [Camera("c", make_K(w, h, fx), T_wc, w, h)])
+        return TrimeshRayCaster(sc).frame(0)
+
+    s = sensors.get("tof_ds77c")
+    assert s.params.specular
+    c = (slice(50, 70), slice(70, 90))
+    assert (s(frame(film), np.random.default_rng(0)).depth == 0).all()
+    glossy = s(frame(dataclasses.replace(film, nir_roughness=None)), np.random.default_rng(0))
+    assert (glossy.depth[c] > 0).mean() > 0.9
+
+
+def sensors_material(name, seed):
+    from scenes.materials import sample_material
+
+    return sample_material(name, np.random.default_rng(seed))
