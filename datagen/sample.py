@@ -92,6 +92,17 @@ def _aux_values(name: str, model: str | None, raw, h: int, w: int, index: int) -
     return out
 
 
+def _material_values(scene, frame) -> dict:
+    """The `roughness` / `metallic` columns of camera 0: the frame's own maps when it carries them,
+    else each pixel's material by instance id (`sensors.tof_radiometry.instance_materials`)."""
+    from sensors.tof_radiometry import instance_materials
+
+    rough, metal = getattr(frame, "roughness", None), getattr(frame, "metallic", None)
+    if rough is None or metal is None:
+        rough, metal = instance_materials(scene, frame.instance)
+    return {"roughness": schema.encode_unit(rough), "metallic": schema.encode_unit(metal)}
+
+
 def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_json: str,
               models: dict[str, str] | None = None) -> dict:
     """Encode one rendered sample as a shard row (`datagen.schema`); rejects NaN/inf/negative depth.
@@ -114,6 +125,7 @@ def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_js
         "semantic": schema.encode_array(frame.semantic, schema.dtype_of("semantic")),
         "nir": schema.encode_array(frame.nir_reflectance, schema.dtype_of("nir")),
         "normal": schema.encode_array(frame.normal, schema.dtype_of("normal")),
+        **_material_values(scene, frame),
         "K": [float(x) for x in np.asarray(frame.K, np.float64).reshape(9)],
         "T_world_cam": [float(x) for x in np.asarray(frame.T_world_cam, np.float64).reshape(16)],
     }

@@ -22,6 +22,9 @@ Columns (SCHEMA_VERSION 2; version 1 had no `normal` and no per-sensor auxiliary
     semantic      binary   int32 HxW, 0 = background
     nir           binary   float32 HxW NIR reflectance
     normal        binary   float32 HxWx3 unit surface normal in camera 0's frame (OpenCV axes), 0 = no hit
+    roughness     binary   uint8 HxW material roughness seen by the NIR sensors (`Material.sensor_roughness`),
+                           quantised q = round(255 r); 255 (matte) where nothing was hit. Optional (below)
+    metallic      binary   uint8 HxW material metallic weight, quantised the same way; 0 where nothing was hit
     K             list<float64>[9]   row-major 3x3
     T_world_cam   list<float64>[16]  row-major 4x4
     raw_<name>    binary   float32 HxW raw depth of sensor <name>, 0 = no return
@@ -34,6 +37,13 @@ Columns (SCHEMA_VERSION 2; version 1 had no `normal` and no per-sensor auxiliary
     points_<name> binary   float32 Nx5 LiDAR returns [x, y, z, intensity, ring] in the LiDAR's own
                            frame (x forward, y left, z up; metres), N from the byte length
     pose_<name>   list<float64>[16]  row-major T_cam_sensor (LiDAR frame -> camera 0 frame)
+
+`roughness` / `metallic` (`MATERIAL_COLUMNS`) are an additive, optional part of version 2: every
+shard this version writes has both, version-2 shards written before them have neither, and readers
+(the trainer, `datagen validate`) accept both. They let the ToF's specular term run at training time
+(`trainer.data.raw_input.sample_frame`). uint8 keeps them at 2 x 300 kB raw per 640x480 row, a few kB
+after zstd (constant per instance); the step 1/255 changes the GGX lobe of a roughness-0.1 surface by
+under 10 % (peak ~ 1/roughness^4).
 
 The file-level metadata key b"any2full" holds JSON {"schema_version", "sensors": [names],
 "sensor_models": {name: model}}.
@@ -58,6 +68,9 @@ ARRAY_COLUMNS: dict[str, str] = {
     "nir": "<f4",
     "normal": "<f4",
 }
+# Optional base columns (module docstring): per-pixel material parameters in [0, 1], quantised to uint8
+MATERIAL_COLUMNS: dict[str, str] = {"roughness": "|u1", "metallic": "|u1"}
+MATERIAL_SCALE = 255.0
 CHANNELS: dict[str, int] = {"normal": 3}  # columns storing HxWxC; every other array is HxW
 RAW_DTYPE = "<f4"
 
@@ -148,9 +161,22 @@ def decode_points(buf: bytes) -> np.ndarray:
     return a.reshape(-1, len(POINT_FIELDS))
 
 
+def encode_unit(a: np.ndarray) -> bytes:
+    """A [0, 1] map (a `MATERIAL_COLUMNS` value) as uint8 bytes, q = round(255 a)."""
+    q = np.rint(np.clip(np.asarray(a, np.float32), 0.0, 1.0) * np.float32(MATERIAL_SCALE))
+    return q.astype(np.uint8).tobytes()
+
+
+def decode_unit(buf: bytes, height: int, width: int) -> np.ndarray:
+    """A `MATERIAL_COLUMNS` value -> (height, width) float32 in [0, 1]."""
+    return decode_array(buf, "|u1", height, width).astype(np.float32) * np.float32(1.0 / MATERIAL_SCALE)
+
+
 def dtype_of(column: str) -> str:
     if column.startswith(RAW_PREFIX):
         return RAW_DTYPE
+    if column in MATERIAL_COLUMNS:
+        return MATERIAL_COLUMNS[column]
     for specs in AUX_COLUMNS.values():
         for prefix, (_, dt) in specs.items():
             if column.startswith(prefix):
@@ -194,6 +220,8 @@ _HF_COLUMNS: dict[str, dict] = {
     "semantic": _HF_BINARY,
     "nir": _HF_BINARY,
     "normal": _HF_BINARY,
+    "roughness": _HF_BINARY,
+    "metallic": _HF_BINARY,
     "K": {"feature": {"dtype": "float64", "_type": "Value"}, "length": 9, "_type": "List"},
     "T_world_cam": {"feature": {"dtype": "float64", "_type": "Value"}, "length": 16, "_type": "List"},
 }
@@ -211,7 +239,7 @@ def _sensor_columns(sensors) -> dict[str, str]:
 
 def column_names(sensors) -> list[str]:
     """All columns of a shard of `sensors` (names, or {name: model} to include aux columns), in file order."""
-    return list(BASE_COLUMNS) + list(_sensor_columns(sensors))
+    return list(BASE_COLUMNS) + list(MATERIAL_COLUMNS) + list(_sensor_columns(sensors))
 
 
 _HF_POSE = {"feature": {"dtype": "float64", "_type": "Value"}, "length": 16, "_type": "List"}
@@ -219,7 +247,7 @@ _HF_POSE = {"feature": {"dtype": "float64", "_type": "Value"}, "length": 16, "_t
 
 def hf_features(sensors) -> dict:
     """The Hugging Face `Features.to_dict()` of a shard (JSON-able)."""
-    feats = {c: dict(_HF_COLUMNS[c]) for c in BASE_COLUMNS}
+    feats = {c: dict(_HF_COLUMNS[c]) for c in (*BASE_COLUMNS, *MATERIAL_COLUMNS)}
     for c, kind in _sensor_columns(sensors).items():
         feats[c] = dict(_HF_POSE if kind == "pose" else _HF_BINARY)
     return feats
@@ -301,7 +329,8 @@ def decode_row(row: dict) -> dict:
     """A shard row (as pyarrow's `to_pylist` gives it) -> numpy arrays and plain values.
 
     Returns keys: index, seed, sample_id, scene, height, width, rgb (H, W, 3) uint8, depth, nir
-    (H, W) float32, instance, semantic (H, W) int32, K (3, 3), T_world_cam (4, 4) float64,
+    (H, W) float32, roughness, metallic (H, W) float32 in [0, 1] when the shard has them,
+    instance, semantic (H, W) int32, K (3, 3), T_world_cam (4, 4) float64,
     raw: {sensor name: (H, W) float32}, scene_json, sensors (parsed sensors_json)."""
     h, w = int(row["height"]), int(row["width"])
     out = {k: row[k] for k in ("index", "seed", "sample_id", "scene", "scene_json") if k in row}
@@ -311,6 +340,9 @@ def decode_row(row: dict) -> dict:
     for c, dt in ARRAY_COLUMNS.items():
         if c in row:  # version-1 shards have no normal
             out[c] = decode_array(row[c], dt, h, w, channels_of(c))
+    for c in MATERIAL_COLUMNS:
+        if row.get(c) is not None:  # optional (module docstring)
+            out[c] = decode_unit(row[c], h, w)
     out["K"] = np.asarray(row["K"], np.float64).reshape(3, 3)
     out["T_world_cam"] = np.asarray(row["T_world_cam"], np.float64).reshape(4, 4)
     out["raw"] = {c[len(RAW_PREFIX):]: decode_array(row[c], RAW_DTYPE, h, w) for c in row if c.startswith(RAW_PREFIX)}

@@ -42,7 +42,7 @@ def png_size(buf: bytes) -> tuple[int, int] | None:
 
 def _column_kind(c: str) -> tuple[str, str] | None:
     """(kind, dtype) of a binary array column ("map", "points" or "pose"); None for other columns."""
-    if c in schema.ARRAY_COLUMNS or c.startswith(schema.RAW_PREFIX):
+    if c in schema.ARRAY_COLUMNS or c in schema.MATERIAL_COLUMNS or c.startswith(schema.RAW_PREFIX):
         return ("map", schema.dtype_of(c))
     for specs in schema.AUX_COLUMNS.values():
         for prefix, spec in specs.items():
@@ -136,7 +136,8 @@ def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], da
             except ValueError as e:
                 bad(f"rgb: {e}")
         aux = {c: spec for sname, model in sensors.items() for c, spec in schema.aux_columns(sname, model).items()}
-        array_cols = list(schema.ARRAY_COLUMNS) + [schema.raw_column(s) for s in sensors] + list(aux)
+        array_cols = (list(schema.ARRAY_COLUMNS) + [c for c in schema.MATERIAL_COLUMNS if c in cols]
+                      + [schema.raw_column(s) for s in sensors] + list(aux))
         for c in array_cols:
             buf = cols[c][r]
             if buf is None:
@@ -211,9 +212,14 @@ def check_shard(path: Path, entry: dict | None, sensors: dict[str, str | None], 
     expected = schema.arrow_schema(sensors)
     for f in expected:
         if f.name not in file_schema.names:
-            out.append(Problem(name, f"missing column {f.name!r}"))
+            if f.name not in schema.MATERIAL_COLUMNS:  # optional: version-2 shards written before them
+                out.append(Problem(name, f"missing column {f.name!r}"))
         elif not file_schema.field(f.name).type.equals(f.type):
             out.append(Problem(name, f"column {f.name!r} has type {file_schema.field(f.name).type}, expected {f.type}"))
+    material = [c for c in schema.MATERIAL_COLUMNS if c in file_schema.names]
+    if material and len(material) != len(schema.MATERIAL_COLUMNS):
+        out.append(Problem(name, f"column {material[0]!r} without the other material columns "
+                                 f"({', '.join(schema.MATERIAL_COLUMNS)}: both or neither)"))
     extra = [c for c in file_schema.names if c not in expected.names]
     if extra:
         out.append(Problem(name, f"unexpected columns {extra}"))

@@ -27,6 +27,9 @@ class RayHits:
     normal: (N, 3) float32 unit geometric normal in world coordinates, facing the ray origin
         (dot(normal, direction) <= 0); zeros where nothing was hit.
     nir_reflectance: (N,) float32 NIR reflectance of the hit material; 0 where nothing was hit.
+    roughness, metallic: (N,) float32 of the hit material (its NIR-band roughness,
+        `Material.sensor_roughness`), or None when the caster does not know them (then a sensor looks
+        them up in the scene behind the caster, `sensors.tof_radiometry`).
     """
 
     range: np.ndarray
@@ -35,6 +38,8 @@ class RayHits:
     semantic: np.ndarray
     normal: np.ndarray
     nir_reflectance: np.ndarray
+    roughness: np.ndarray | None = None
+    metallic: np.ndarray | None = None
 
 
 class RayCaster(Protocol):
@@ -61,6 +66,9 @@ class Frame:
     T_world_cam: (4, 4) float64 camera -> world (OpenCV camera frame).
     raycaster: casts new rays in the same scene (world coordinates).
     rig: sensor name -> 4x4 T_world_sensor, copied from the scene.
+    roughness, metallic: (H, W) float32 of each pixel's material (roughness is the NIR-band
+        `Material.sensor_roughness`), or None: then sensors look them up in the scene behind
+        `raycaster` (a frame rebuilt from a shard carries them when the shard stores them).
     """
 
     rgb: np.ndarray
@@ -74,6 +82,8 @@ class Frame:
     raycaster: RayCaster | None = None
     rig: dict[str, np.ndarray] = field(default_factory=dict)
     scene_name: str = ""
+    roughness: np.ndarray | None = None
+    metallic: np.ndarray | None = None
 
     @property
     def height(self) -> int:

@@ -40,10 +40,13 @@ class GBufferRayCaster:
     depth: (H, W) planar metres, 0 = no sample. normal: (H, W, 3) camera-frame unit normals.
     nir_reflectance: (H, W). instance, semantic: (H, W) int32 or None (then 0). K: 3x3 intrinsics.
     T_world_cam: 4x4 camera -> world (rays are cast in world coordinates, as every RayCaster's).
+    roughness, metallic: (H, W) material maps or None; the hits carry the winning sample's values
+    (`RayHits.roughness` / `.metallic`, None when not given), so a ToF's specular term runs on them.
     """
 
     def __init__(self, depth: np.ndarray, normal: np.ndarray, nir_reflectance: np.ndarray, K: np.ndarray,
-                 T_world_cam: np.ndarray, instance: np.ndarray | None = None, semantic: np.ndarray | None = None):
+                 T_world_cam: np.ndarray, instance: np.ndarray | None = None, semantic: np.ndarray | None = None,
+                 roughness: np.ndarray | None = None, metallic: np.ndarray | None = None):
         depth = np.asarray(depth, np.float32)
         h, w = depth.shape
         if np.shape(normal) != (h, w, 3) or np.shape(nir_reflectance) != (h, w):
@@ -59,6 +62,11 @@ class GBufferRayCaster:
         zeros = np.zeros(len(valid), np.int32)
         self._inst = np.asarray(instance, np.int32).reshape(-1)[valid] if instance is not None else zeros
         self._sem = np.asarray(semantic, np.int32).reshape(-1)[valid] if semantic is not None else zeros
+        for name, a in (("roughness", roughness), ("metallic", metallic)):
+            if a is not None and np.shape(a) != (h, w):
+                raise ValueError(f"{name} must be ({h}, {w}), got {np.shape(a)}")
+        self._rough = None if roughness is None else np.asarray(roughness, np.float32).reshape(-1)[valid]
+        self._metal = None if metallic is None else np.asarray(metallic, np.float32).reshape(-1)[valid]
         self._cell = 1.0 / float(np.asarray(K)[0, 0])  # camera 0's angular pixel size (tangent units)
         self._max_cells = _MAX_CELLS * h * w
 
@@ -88,9 +96,11 @@ class GBufferRayCaster:
         flip = (normal * d).sum(axis=1) > 0  # face the ray origin, as RayHits promises
         normal[flip] *= -1.0
         take = (lambda a: np.where(hit, a[k], 0)) if len(self._pts) else (lambda a: np.zeros(n, a.dtype))
+        opt = (lambda a: None if a is None else take(a).astype(np.float32))
         return RayHits(range=np.where(hit, rng, 0).astype(np.float32), hit=hit,
                        instance=take(self._inst).astype(np.int32), semantic=take(self._sem).astype(np.int32),
-                       normal=normal.astype(np.float32), nir_reflectance=take(self._nir).astype(np.float32))
+                       normal=normal.astype(np.float32), nir_reflectance=take(self._nir).astype(np.float32),
+                       roughness=opt(self._rough), metallic=opt(self._metal))
 
     def _cast_bundle(self, origin: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Winning sample index (-1 = miss) and range for rays `d` (unit) from one origin."""

@@ -30,8 +30,9 @@ from sensors.sfm import SfmParams, simulate_sfm
 from sensors.tof import ToFParams, simulate_tof
 
 # What a model reads of a `Frame` beyond rgb, depth and K (which every model may read): label
-# maps, geometry (normal, nir_reflectance), the sensor rig and a ray caster for its own rays.
-FRAME_READS = ("instance", "semantic", "normal", "nir_reflectance", "rig", "raycaster")
+# maps, geometry (normal, nir_reflectance), the sensor rig, a ray caster for its own rays, and the
+# material maps a ToF's specular term reads (roughness, metallic).
+FRAME_READS = ("instance", "semantic", "normal", "nir_reflectance", "rig", "raycaster", "roughness", "metallic")
 _GEOMETRY = ("normal", "nir_reflectance", "rig", "raycaster")
 
 
@@ -43,6 +44,10 @@ def _reads_geometry(_params: Any) -> tuple[str, ...]:
     return _GEOMETRY
 
 
+def _reads_tof(params: Any) -> tuple[str, ...]:
+    return _GEOMETRY + (("roughness", "metallic") if getattr(params, "specular", False) else ())
+
+
 @dataclass(frozen=True)
 class ModelSpec:
     params: type
@@ -52,8 +57,8 @@ class ModelSpec:
 
 
 MODELS: dict[str, ModelSpec] = {
-    "tof": ModelSpec(ToFParams, simulate_tof, True, _reads_geometry),
-    "mixed": ModelSpec(MixedParams, simulate_mixed, True, _reads_geometry),
+    "tof": ModelSpec(ToFParams, simulate_tof, True, _reads_tof),
+    "mixed": ModelSpec(MixedParams, simulate_mixed, True, _reads_tof),
     "lidar": ModelSpec(LidarParams, simulate_lidar, True, _reads_geometry),
     "range": ModelSpec(RangeParams, simulate_range, False),
     "random": ModelSpec(RandomParams, simulate_random, False),

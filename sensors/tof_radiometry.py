@@ -28,7 +28,8 @@ returns only near that direction. Without roughness (a G-buffer that does not ca
 specular term is left out and A is the diffuse term alone.
 
 Roughness and metallic per pixel come from, in order: `frame.roughness` / `frame.metallic`
-((H, W) arrays, when the Frame carries them), else the scene behind the frame's ray caster
+((H, W) arrays, when the Frame carries them: a frame rebuilt from a shard's `roughness` /
+`metallic` columns, which datagen fills from `instance_materials`), else the scene behind the frame's ray caster
 (`frame.raycaster.scene`, a `scenes.scene.Scene`: each instance id's material); likewise for cast
 rays, `RayHits.roughness` / `.metallic` if present, else the scene's table by `RayHits.instance`.
 """
@@ -40,23 +41,41 @@ import numpy as np
 PI = np.float32(np.pi)
 
 
-def material_table(frame) -> tuple[np.ndarray, np.ndarray] | None:
-    """(roughness, metallic) float32 lookup tables indexed by instance id (0 = background) from the
-    scene behind `frame.raycaster`, or None when there is no such scene."""
-    scene = getattr(getattr(frame, "raycaster", None), "scene", None)
+def scene_material_table(scene) -> tuple[np.ndarray, np.ndarray] | None:
+    """(roughness, metallic) float32 lookup tables indexed by instance id (0 = background: matte,
+    non-metal) of a `scenes.scene.Scene`; roughness is each material's NIR-band `sensor_roughness`.
+    None when the scene has no shapes."""
     shapes = getattr(scene, "shapes", None)
     if not shapes:
         return None
-    cache = getattr(frame, "_tof_material_table", None)
-    if cache is not None:
-        return cache
     n = max(int(s.instance_id) for s in shapes) + 1
     rough = np.ones(n, np.float32)
     metal = np.zeros(n, np.float32)
     for s in shapes:
         rough[s.instance_id] = float(s.material.sensor_roughness)  # the NIR-band value where one is set
         metal[s.instance_id] = float(s.material.metallic)
-    table = (rough, metal)
+    return rough, metal
+
+
+def instance_materials(scene, instance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel (roughness, metallic) float32 of an instance-id map over `scene` (what datagen
+    stores in a shard); a scene without shapes gives matte non-metal (1, 0) everywhere."""
+    table = scene_material_table(scene)
+    if table is None:
+        return np.ones(np.shape(instance), np.float32), np.zeros(np.shape(instance), np.float32)
+    rough, metal = _lookup(table, instance)
+    return rough, (np.zeros_like(rough) if metal is None else metal)
+
+
+def material_table(frame) -> tuple[np.ndarray, np.ndarray] | None:
+    """`scene_material_table` of the scene behind `frame.raycaster` (cached on the frame), or None
+    when there is no such scene."""
+    cache = getattr(frame, "_tof_material_table", None)
+    if cache is not None:
+        return cache
+    table = scene_material_table(getattr(getattr(frame, "raycaster", None), "scene", None))
+    if table is None:
+        return None
     try:
         frame._tof_material_table = table  # per-frame cache; a Frame is a plain dataclass
     except AttributeError:

@@ -86,7 +86,7 @@ def shard_arrow_schema(sensors) -> pa.Schema:
         "K": pa.list_(pa.float64(), 9), "T_world_cam": pa.list_(pa.float64(), 16),
     }
     models = sensor_models(sensors)
-    cols = list(schema.BASE_COLUMNS) + [schema.raw_column(s) for s in sensors]
+    cols = list(schema.BASE_COLUMNS) + list(schema.MATERIAL_COLUMNS) + [schema.raw_column(s) for s in sensors]
     for s, m in models.items():
         for c, (kind, _) in schema.aux_columns(s, m).items():
             cols.append(c)
@@ -139,6 +139,8 @@ def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shar
             "semantic": schema.encode_array(fr["semantic"], "<i4"),
             "nir": schema.encode_array(fr["nir"], "<f4"),
             "normal": schema.encode_array(fr["normal"], "<f4"),
+            # matte dielectric everywhere (drop_columns=MATERIAL_COLUMNS gives a shard from before them)
+            "roughness": schema.encode_unit(np.full((h, w), 0.9)), "metallic": schema.encode_unit(np.zeros((h, w))),
             "K": fr["K"].reshape(-1).tolist(), "T_world_cam": np.eye(4).reshape(-1).tolist(),
         }
         for s in sensors:

@@ -33,6 +33,7 @@ def _row(i: int, h: int = 6, w: int = 8, seed: int = 3) -> dict:
         "semantic": schema.encode_array(np.full((h, w), 2), "<i4"),
         "nir": schema.encode_array(np.full((h, w), 0.3), "<f4"),
         "normal": schema.encode_array(np.broadcast_to([0.0, 0.0, -1.0], (h, w, 3)), "<f4"),
+        "roughness": schema.encode_unit(np.full((h, w), 0.3)), "metallic": schema.encode_unit(np.zeros((h, w))),
         "K": [float(x) for x in np.eye(3).reshape(9)], "T_world_cam": [float(x) for x in np.eye(4).reshape(16)],
     }
     for s in SENSORS:

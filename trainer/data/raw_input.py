@@ -29,7 +29,8 @@ on the same generator.
 On-the-fly models run on a `Frame` rebuilt from the sample (`sample_frame`): rgb, depth, K, the
 label maps, and, where the shard stores them (schema 2), camera-frame normals, NIR reflectance,
 the sensor rig and a `scenes.gbuffer_raycast.GBufferRayCaster` over that G-buffer, so a ToF with a
-baseline or its own grid (the Mixed pattern) measures the sample's geometry. A model that needs a
+baseline or its own grid (the Mixed pattern) measures the sample's geometry; and the material
+roughness / metallic maps (optional columns), so the ToF's specular term runs as at render time. A model that needs a
 field the sample lacks raises one `DataError` naming the missing column, never an empty input.
 """
 
@@ -55,7 +56,8 @@ _COLUMN_CALL = re.compile(r"^column\s*\(\s*([A-Za-z0-9_.\-]+)\s*\)$")
 
 # Frame field a sensor reads (sensors.registry.FRAME_READS) -> the shard column that carries it
 FIELD_COLUMNS = {"instance": "instance", "semantic": "semantic", "normal": "normal",
-                 "nir_reflectance": "nir", "rig": "rig_json", "raycaster": "normal"}
+                 "nir_reflectance": "nir", "rig": "rig_json", "raycaster": "normal",
+                 "roughness": "roughness", "metallic": "metallic"}
 
 
 def required_columns(fields) -> set[str]:
@@ -82,17 +84,22 @@ def sample_frame(s: Sample, fields: tuple[str, ...] | set[str] = ()) -> Frame:
     zeros_i = np.zeros((h, w), np.int32)
     normal = s.normal if s.normal is not None else np.broadcast_to(np.zeros(3, np.float32), (h, w, 3))
     nir = s.nir if s.nir is not None else np.broadcast_to(np.float32(0.0), (h, w))
+    # material maps (optional columns; without them the ToF's specular term is left out)
+    rough = s.roughness if "roughness" in fields else None
+    metal = s.metallic if rough is not None and "metallic" in fields else None
+    if metal is not None and not metal.any():
+        metal = None  # all dielectric: the radiometry's cheaper path
     raycaster = None
     if "raycaster" in fields:
         from scenes.gbuffer_raycast import GBufferRayCaster
 
-        raycaster = GBufferRayCaster(s.depth, normal, nir, s.K, _EYE4, s.instance, s.semantic)
+        raycaster = GBufferRayCaster(s.depth, normal, nir, s.K, _EYE4, s.instance, s.semantic, rough, metal)
     return Frame(
         rgb=s.rgb, depth=s.depth, normal=normal,
         instance=s.instance if s.instance is not None else zeros_i,
         semantic=s.semantic if s.semantic is not None else zeros_i,
         nir_reflectance=nir, K=s.K, T_world_cam=_EYE4, raycaster=raycaster,
-        rig=dict(s.rig or {}), scene_name=s.source,
+        rig=dict(s.rig or {}), scene_name=s.source, roughness=rough, metallic=metal,
     )
 
 

@@ -17,6 +17,8 @@ class Sample:
     normal: (H, W, 3) float32 unit normals in the camera (OpenCV) frame, or None (not read / not stored).
     nir: (H, W) float32 NIR reflectance, or None.
     rig: sensor name -> (4, 4) float64 T_cam_sensor (pose in this camera's frame), or None (not read).
+    roughness, metallic: (H, W) float32 in [0, 1] of each pixel's material (roughness: the NIR-band
+        value the ToF's specular term uses), or None (not read / not stored).
     """
 
     key: str
@@ -30,6 +32,8 @@ class Sample:
     normal: np.ndarray | None = None
     nir: np.ndarray | None = None
     rig: dict[str, np.ndarray] | None = None
+    roughness: np.ndarray | None = None
+    metallic: np.ndarray | None = None
 
     @property
     def height(self) -> int:

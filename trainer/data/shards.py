@@ -30,7 +30,7 @@ CORE_COLUMNS = ("sample_id", "height", "width", "rgb", "depth", "K")
 # read only when a sensor model run on the fly needs them: label maps (hole masks) and, for
 # geometry-aware models (a ToF with its own pose or grid), NIR reflectance, normals and the rig
 LABEL_COLUMNS = ("instance", "semantic")
-OPTIONAL_COLUMNS = LABEL_COLUMNS + ("nir", "normal", "rig_json")
+OPTIONAL_COLUMNS = LABEL_COLUMNS + ("nir", "normal", "rig_json") + tuple(schema.MATERIAL_COLUMNS)
 
 
 def is_validation(sample_id: str, fraction: float) -> bool:
@@ -237,6 +237,16 @@ class ShardDataset:
                 normal = schema.decode_array(buf, schema.dtype_of("normal"), h, w, schema.channels_of("normal"))
             except ValueError as e:
                 raise DataError(f"{where}: column normal: {e}") from None
+        unit = {}
+        for c in schema.MATERIAL_COLUMNS:  # optional: older version-2 shards have none
+            if c in names:
+                buf = _buf(col(c), row)
+                if buf is None:
+                    raise DataError(f"{where}: column {c} is null")
+                try:
+                    unit[c] = schema.decode_unit(buf, h, w)
+                except ValueError as e:
+                    raise DataError(f"{where}: column {c}: {e}") from None
         rig = None
         if "rig_json" in names:
             try:
@@ -248,6 +258,7 @@ class ShardDataset:
             instance=array("instance") if "instance" in names else None,
             semantic=array("semantic") if "semantic" in names else None,
             raw=raw, source=self.name, normal=normal, nir=array("nir") if "nir" in names else None, rig=rig,
+            roughness=unit.get("roughness"), metallic=unit.get("metallic"),
         )
 
     @property
