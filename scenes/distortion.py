@@ -85,15 +85,19 @@ def _jacobian(x, y, c):
 
 
 def undistort(xd: np.ndarray, yd: np.ndarray, coeffs, iterations: int = 20,
-              tol: float = 1e-13) -> tuple[np.ndarray, np.ndarray]:
-    """Undistorted normalised (x, y) whose `distort` is (xd, yd): Newton iterations from (xd, yd).
+              tol: float = 1e-13, start: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted normalised (x, y) whose `distort` is (xd, yd): Newton iterations from (xd, yd), or
+    from `start` (a close guess, e.g. interpolated from a grid: then one or two iterations suffice).
     Raises ValueError where it fails to converge (the distortion folds over there)."""
     c = check_distortion(coeffs)
     xd = np.asarray(xd, np.float64)
     yd = np.asarray(yd, np.float64)
     if not c:
         return xd, yd
-    x, y = xd.copy(), yd.copy()
+    if start is None:
+        x, y = xd.copy(), yd.copy()
+    else:
+        x, y = (np.array(a, np.float64) for a in np.broadcast_arrays(*start))
     for _ in range(iterations):
         fx, fy = distort(x, y, c)
         ex, ey = fx - xd, fy - yd
@@ -136,6 +140,17 @@ def unproject(uv: np.ndarray, K: np.ndarray, coeffs=()) -> np.ndarray:
     xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
     x, y = undistort(xd, yd, coeffs)
     return np.stack([x, y, np.ones_like(x)], axis=1)
+
+
+def image_border(width: int, height: int) -> np.ndarray:
+    """Continuous coordinates (N, 2) along the outer edge of the image, [0, W] x [0, H], every half
+    pixel and at the corners, plus its centre: where a lens's fold-over shows first (distortion grows
+    with the radius), and as far out as any sample of a pixel (c + xi, r + xi, xi in [0, 1)) can lie."""
+    u = np.linspace(0.0, float(width), 2 * int(width) + 1)
+    v = np.linspace(0.0, float(height), 2 * int(height) + 1)
+    ring = [np.stack([u, np.zeros_like(u)], 1), np.stack([u, np.full_like(u, float(height))], 1),
+            np.stack([np.zeros_like(v), v], 1), np.stack([np.full_like(v, float(width)), v], 1)]
+    return np.concatenate(ring + [np.array([[width / 2.0, height / 2.0]])])
 
 
 def pixel_ray_grid(K: np.ndarray, width: int, height: int, coeffs=()) -> tuple[np.ndarray, np.ndarray]:

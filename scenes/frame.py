@@ -66,6 +66,8 @@ class Frame:
     T_world_cam: (4, 4) float64 camera -> world (OpenCV camera frame).
     raycaster: casts new rays in the same scene (world coordinates).
     rig: sensor name -> 4x4 T_world_sensor, copied from the scene.
+    distortion: camera 0's Brown-Conrady coefficients (OpenCV order, `scenes.distortion`), () for a
+        pinhole; sensors project into camera 0 through them.
     roughness, metallic: (H, W) float32 of each pixel's material (roughness is the NIR-band
         `Material.sensor_roughness`), or None: then sensors look them up in the scene behind
         `raycaster` (a frame rebuilt from a shard carries them when the shard stores them).
@@ -84,6 +86,7 @@ class Frame:
     scene_name: str = ""
     roughness: np.ndarray | None = None
     metallic: np.ndarray | None = None
+    distortion: tuple[float, ...] = ()
 
     @property
     def height(self) -> int:

@@ -27,11 +27,16 @@ def pixel_xy(K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.nda
     return x, y
 
 
-def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
+def pixel_rays(K: np.ndarray, width: int, height: int, distortion=()) -> np.ndarray:
     """Unit-z camera-frame ray directions through every pixel centre, (H, W, 3) float64:
-    d = K^-1 [c + 0.5, r + 0.5, 1]^T, so d.z == 1 and planar depth z scales it to the hit."""
-    x, y = pixel_xy(K, width, height)
-    x, y = np.broadcast_arrays(x, y)
+    d = K^-1 [c + 0.5, r + 0.5, 1]^T, so d.z == 1 and planar depth z scales it to the hit. With
+    Brown-Conrady `distortion` (scenes.distortion), the undistorted direction each pixel looks along."""
+    if distortion:
+        from scenes.distortion import pixel_ray_grid
+
+        x, y = pixel_ray_grid(np.asarray(K, np.float64), width, height, distortion)
+    else:
+        x, y = np.broadcast_arrays(*pixel_xy(K, width, height))
     return np.stack([x, y, np.ones_like(x)], axis=-1)
 
 
@@ -65,12 +70,14 @@ def project_points(K: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, n
     return uv, z
 
 
-def camera_rays(K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """World-space pinhole rays through every pixel centre (row-major, H*W): origin (3,) float64 and
-    unit directions (H*W, 3) float64, d = R K^-1 [c + 0.5, r + 0.5, 1] / |.|."""
+def camera_rays(K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int,
+                distortion=()) -> tuple[np.ndarray, np.ndarray]:
+    """World-space rays through every pixel centre (row-major, H*W): origin (3,) float64 and unit
+    directions (H*W, 3) float64, d = R K^-1 [c + 0.5, r + 0.5, 1] / |.| for a pinhole, or through the
+    undistorted pixel centres with Brown-Conrady `distortion` (`pixel_rays`)."""
     K = np.asarray(K, np.float64)
     T = np.asarray(T_world_cam, np.float64)
-    d = rotate(T[:3, :3], pixel_rays(K, width, height).reshape(-1, 3))
+    d = rotate(T[:3, :3], pixel_rays(K, width, height, distortion).reshape(-1, 3))
     d /= np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
     return T[:3, 3].copy(), d
 

@@ -153,7 +153,7 @@ class TrimeshRayCaster:
         """
         cam = self.scene.cameras[camera]
         W, H = cam.width, cam.height
-        d_cam = pixel_rays(cam.K, W, H).reshape(-1, 3)  # z == 1
+        d_cam = pixel_rays(cam.K, W, H, cam.distortion).reshape(-1, 3)  # z == 1
         R, c = cam.T_world_cam[:3, :3], cam.T_world_cam[:3, 3]
         d_world = d_cam @ R.T
         length = np.linalg.norm(d_cam, axis=1)
@@ -177,4 +177,5 @@ class TrimeshRayCaster:
         return Frame(rgb=rgb, depth=depth, normal=n_cam.astype(np.float32).reshape(H, W, 3), instance=inst,
                      semantic=sem, nir_reflectance=nir, K=np.asarray(cam.K, np.float64),
                      T_world_cam=np.asarray(cam.T_world_cam, np.float64), raycaster=self,
-                     rig={k: np.asarray(v) for k, v in self.scene.rig.items()}, scene_name=self.scene.name)
+                     rig={k: np.asarray(v) for k, v in self.scene.rig.items()}, scene_name=self.scene.name,
+                     distortion=tuple(cam.distortion))

@@ -224,9 +224,13 @@ class Light:
 
 @dataclass
 class Camera:
-    """Pinhole camera in OpenCV convention.
+    """Pinhole camera in OpenCV convention, optionally with a Brown-Conrady lens.
 
     K: (3, 3) intrinsics in pixels (pixel-centre convention in the module docstring).
+    distortion: Brown-Conrady coefficients in OpenCV's order (k1, k2, p1, p2[, k3[, k4, k5, k6]]) with
+        this project's K (`scenes.distortion`, whose `k_from_opencv` converts a calibrated OpenCV K);
+        () = an ideal pinhole. Pixel (c, r) then looks along the undistorted ray of (c + 0.5, r + 0.5).
+        Serialized only when set, so pinhole cameras' JSON is unchanged.
     T_world_cam: (4, 4) camera -> world; the camera looks along its +z, image x along +x,
         image y (rows, downward) along +y.
     width, height: resolution in pixels.
@@ -240,9 +244,10 @@ class Camera:
     height: int
     near: float = 0.01
     far: float = 1000.0
+    distortion: tuple[float, ...] = ()
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "name": self.name,
             "K": _tolist(np.asarray(self.K, np.float64)),
             "T_world_cam": _tolist(np.asarray(self.T_world_cam, np.float64)),
@@ -251,6 +256,9 @@ class Camera:
             "near": float(self.near),
             "far": float(self.far),
         }
+        if self.distortion:  # only a lens with distortion writes the key (pinhole JSON unchanged)
+            d["distortion"] = [float(c) for c in self.distortion]
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> Camera:
@@ -262,12 +270,14 @@ class Camera:
             height=int(d["height"]),
             near=float(d.get("near", 0.01)),
             far=float(d.get("far", 1000.0)),
+            distortion=tuple(float(c) for c in d.get("distortion", ())),
         )
 
     def validate(self) -> None:
         """Raise ValueError naming the camera unless K is a finite intrinsic matrix (fx, fy > 0,
-        K[2, 2] = 1), T_world_cam a finite pose with an orthonormal right-handed rotation, and the
-        resolution at least 1 x 1."""
+        K[2, 2] = 1), T_world_cam a finite pose with an orthonormal right-handed rotation, the
+        resolution at least 1 x 1, and `distortion` 0, 4, 5 or 8 finite coefficients that are
+        invertible over the image (checked along its outer edge, where a fold-over shows first)."""
         K = np.asarray(self.K, np.float64)
         T = np.asarray(self.T_world_cam, np.float64)
         if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1:
@@ -280,6 +290,14 @@ class Camera:
             raise ValueError(f"camera {self.name!r}: T_world_cam rotation must be orthonormal and right-handed")
         if int(self.width) < 1 or int(self.height) < 1:
             raise ValueError(f"camera {self.name!r}: resolution must be >= 1x1, got {self.width}x{self.height}")
+        if self.distortion:
+            from scenes import distortion as lens
+
+            try:
+                lens.check_distortion(self.distortion, "distortion")
+                lens.unproject(lens.image_border(int(self.width), int(self.height)), K, self.distortion)
+            except ValueError as e:
+                raise ValueError(f"camera {self.name!r}: {e}") from None
 
 
 @dataclass

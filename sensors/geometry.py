@@ -13,10 +13,24 @@ import math
 
 import numpy as np
 
+from scenes import distortion as lens
 from scenes.geometry import ray_grid, rotate, scaled_intrinsics, transform
 
-__all__ = ["intrinsics_from_fov", "ray_grid", "rotate", "scaled_intrinsics", "transform", "translation",
-           "zbuffer_splat"]
+__all__ = ["camera_distortion", "intrinsics_from_fov", "ray_grid", "rotate", "scaled_intrinsics", "transform",
+           "translation", "zbuffer_splat", "zbuffer_camera0"]
+
+
+def camera_distortion(frame) -> tuple[float, ...]:
+    """Camera 0's Brown-Conrady coefficients when the Frame carries them (`frame.distortion`), else ()."""
+    return lens.check_distortion(getattr(frame, "distortion", None) or (), "frame.distortion")
+
+
+def zbuffer_camera0(points_cam: np.ndarray, frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`zbuffer_splat` of camera-0-frame points into camera 0's image, through its lens: each point
+    lands in the pixel its distorted projection falls in (`scenes.distortion.distorted_points`;
+    planar z is unchanged), so reprojection into a distorted camera 0 stays exact."""
+    pts = lens.distorted_points(points_cam, camera_distortion(frame))
+    return zbuffer_splat(pts, np.asarray(frame.K, np.float64), frame.width, frame.height)
 
 
 def intrinsics_from_fov(width: int, height: int, hfov_deg: float, vfov_deg: float) -> np.ndarray:

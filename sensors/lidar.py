@@ -229,7 +229,7 @@ def simulate_lidar(frame, p: LidarParams, rng: np.random.Generator, depth: np.nd
     idx = np.flatnonzero(keep)
     pts_l = d_l[idx] * R_meas[idx, None]
     pts_c = geometry.transform(T_cl, pts_l)
-    depth_img, winners, pix = geometry.zbuffer_splat(pts_c, frame.K, frame.width, frame.height)
+    depth_img, winners, pix = geometry.zbuffer_camera0(pts_c, frame)  # through camera 0's lens, if any
     pixel = np.full(len(idx), -1, np.int64)
     pixel[winners] = pix
     extras = {

@@ -164,11 +164,6 @@ class ToFParams:
 # ToF grid, lens and pose
 
 
-def camera_distortion(frame) -> tuple[float, ...]:
-    """Camera 0's Brown-Conrady coefficients when the Frame carries them (`frame.distortion`), else ()."""
-    return lens.check_distortion(getattr(frame, "distortion", None) or (), "frame.distortion")
-
-
 def tof_grid(frame, p: ToFParams) -> tuple[np.ndarray, int, int]:
     """(K_tof, W_tof, H_tof) of the ToF pixel grid."""
     if p.grid == "camera":
@@ -182,7 +177,7 @@ def tof_grid(frame, p: ToFParams) -> tuple[np.ndarray, int, int]:
 
 
 def tof_distortion(frame, p: ToFParams) -> tuple[float, ...]:
-    return camera_distortion(frame) if p.grid == "camera" else lens.check_distortion(p.distortion)
+    return geometry.camera_distortion(frame) if p.grid == "camera" else lens.check_distortion(p.distortion)
 
 
 def tof_pose(frame, p: ToFParams) -> np.ndarray:
@@ -196,7 +191,7 @@ def is_fast_path(frame, p: ToFParams, K_t: np.ndarray, w: int, h: int, T_wt: np.
     """True when the ToF samples exactly camera 0's pixels (same K and lens) from camera 0's centre."""
     return (w == frame.width and h == frame.height and np.allclose(K_t, frame.K, rtol=0, atol=1e-9)
             and np.allclose(T_wt, frame.T_world_cam, rtol=0, atol=1e-9)
-            and tof_distortion(frame, p) == camera_distortion(frame))
+            and tof_distortion(frame, p) == geometry.camera_distortion(frame))
 
 
 @functools.lru_cache(maxsize=16)
@@ -385,8 +380,7 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     pts_tof = np.stack([np.broadcast_to(x, (h_t, w_t)).ravel()[idx] * z_t,
                         np.broadcast_to(y, (h_t, w_t)).ravel()[idx] * z_t, z_t], axis=1)
     T_cam_tof = np.linalg.inv(np.asarray(frame.T_world_cam, np.float64)) @ T_wt
-    pts_cam = lens.distorted_points(geometry.transform(T_cam_tof, pts_tof), camera_distortion(frame))
-    zc, win, pix = geometry.zbuffer_splat(pts_cam, frame.K, frame.width, frame.height)
+    zc, win, pix = geometry.zbuffer_camera0(geometry.transform(T_cam_tof, pts_tof), frame)
     src = idx[win]
     shape = frame.depth.shape
     amp = np.zeros(shape, np.float32)

@@ -8,13 +8,19 @@ Per frame (docs/mitsuba.md is the source of every number and pitfall cited here)
    the camera centre (`datagen.mitsuba.raycaster.intersect`). Planar depth z = range * dot(d, forward) in
    float64: no near-clip offset (sec. 3) and no reconstruction-filter blur (sec. 3). Instance,
    semantic and NIR reflectance come from id tables gathered by registry id (sec. 6); the normal is
-   the geometric normal, turned to face the camera, expressed in the OpenCV camera frame.
+   the geometric normal, turned to face the camera, expressed in the OpenCV camera frame. A camera
+   with Brown-Conrady `distortion` casts the undistorted ray of each pixel centre instead
+   (`scenes.geometry.camera_rays` -> `scenes.distortion`).
 3. RGB: Mitsuba's `path` integrator (max depth 6) driven with our own primary rays: pixel
    (c, r) takes spp samples at (c + xi_1, r + xi_2) from an `independent` sampler seeded with
    `seed`, and each sample lands in its own pixel (a box filter, sec. 3 / 13). Tracing the rays
    ourselves maps every OpenCV camera exactly (fx != fy, off-centre principal point, skew), which
-   Mitsuba's square-pixel `perspective` sensor cannot. The scalar fallback renders through a
-   matching `perspective` sensor instead (a Python loop over rays would be too slow).
+   Mitsuba's square-pixel `perspective` sensor cannot. With lens distortion each jittered sample
+   interpolates the exact undistorted rays of its pixel's corners (`scenes.distortion.unproject`,
+   the G-buffer's model; error ~2e-4 px), a table passed as data, so RGB and G-buffer stay
+   registered and the kernel does not change from frame to frame. The scalar fallback renders
+   through a matching `perspective` sensor instead (a Python loop over rays would be too slow); it
+   has no lens model and refuses distorted cameras.
 4. Denoise: OIDN "fast" with the G-buffer albedo and normal as noise-free guides (sec. 13).
 5. Tone: linear radiance * exposure -> sRGB (IEC 61966-2-1 transfer curve) -> uint8. The exposure is
    `scene.params["exposure"]` when the generator sets it, else 1 (radiance 1 = white).
@@ -25,6 +31,7 @@ Determinism: the box filter makes the same seed give bit-identical RGB with any 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -119,7 +126,10 @@ class Renderer:
         loaded, built = self.pool.get(scene)
         t1 = time.perf_counter()
 
-        origin, dirs = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height)
+        if cam.distortion and not loaded.jit:
+            raise ValueError(f"camera {cam.name!r} has lens distortion, which the scalar_rgb fallback (Mitsuba's "
+                             "pinhole perspective sensor) cannot render; install libLLVM for llvm_ad_rgb")
+        origin, dirs = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height, cam.distortion)
         g = intersect(loaded, origin, dirs, coherent=True, with_albedo=bool(denoise))
         T = np.asarray(cam.T_world_cam, np.float64)
         R = T[:3, :3]
@@ -152,7 +162,8 @@ class Renderer:
                              "total": time.perf_counter() - t0, "structure_built": built}
         return Frame(rgb=rgb, depth=depth, normal=normal, instance=instance, semantic=semantic, nir_reflectance=nir,
                      K=np.array(cam.K, np.float64), T_world_cam=T.copy(), raycaster=MitsubaRayCaster(loaded, scene),
-                     rig={k: np.array(v, np.float64) for k, v in scene.rig.items()}, scene_name=scene.name)
+                     rig={k: np.array(v, np.float64) for k, v in scene.rig.items()}, scene_name=scene.name,
+                     distortion=tuple(cam.distortion))
 
     # ------------------------------------------------------------------------------------------
     def _path_trace_jit(self, loaded, cam, spp: int, seed: int) -> np.ndarray:
@@ -184,9 +195,24 @@ class Renderer:
         xi = sampler.next_2d()
         u = mi.Float(pix % W) + xi.x
         v = mi.Float(pix // W) + xi.y
-        fx, fy, cx, cy, sk = (op(K[0, 0]), op(K[1, 1]), op(K[0, 2]), op(K[1, 2]), op(K[0, 1]))
-        y = (v - cy) / fy
-        x = (u - cx - sk * y) / fx
+        if cam.distortion:
+            # the sample at (c + xi_1, r + xi_2) takes the bilinear interpolation of the exact rays
+            # through its pixel's four corners: within ~5e-7 of the Newton solution (~2e-4 px at
+            # f = 450 px, below what the box filter resolves); the table is data, not kernel code
+            gx, gy = _corner_rays(K, cam.distortion, W, H)
+            i00 = (pix // W) * (W + 1) + pix % W
+            i10 = i00 + (W + 1)
+
+            def lerp(g):
+                top = dr.lerp(dr.gather(mi.Float, g, i00), dr.gather(mi.Float, g, i00 + 1), xi.x)
+                bottom = dr.lerp(dr.gather(mi.Float, g, i10), dr.gather(mi.Float, g, i10 + 1), xi.x)
+                return dr.lerp(top, bottom, xi.y)
+
+            x, y = lerp(gx), lerp(gy)
+        else:
+            fx, fy, cx, cy, sk = (op(K[0, 0]), op(K[1, 1]), op(K[0, 2]), op(K[1, 2]), op(K[0, 1]))
+            y = (v - cy) / fy
+            x = (u - cx - sk * y) / fx
         Rm = [[op(T[i, j]) for j in range(3)] for i in range(3)]
         d = mi.Vector3f(Rm[0][0] * x + Rm[0][1] * y + Rm[0][2], Rm[1][0] * x + Rm[1][1] * y + Rm[1][2],
                         Rm[2][0] * x + Rm[2][1] * y + Rm[2][2])
@@ -208,6 +234,25 @@ class Renderer:
         sensor = mi.load_dict(perspective_sensor_dict(cam, spp))
         img = mi.render(loaded.mi_scene, sensor=sensor, spp=spp, seed=seed & 0xFFFFFFFF)
         return np.nan_to_num(np.array(img, np.float32)[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def _corner_rays(K: np.ndarray, distortion, W: int, H: int) -> tuple:
+    """Unit-z ray components (x, y) through the (W + 1) x (H + 1) pixel corners of a distorted camera
+    (`scenes.distortion.unproject`, exact to 1e-13), flattened row-major as mi.Float: the table the
+    path tracer interpolates its jittered samples in (`_trace_pass`). Cached: a calibrated rig keeps
+    one K and lens for every frame (the Newton solve costs ~0.1-0.2 s at 640x480)."""
+    return _corner_rays_cached(np.ascontiguousarray(K, np.float64).tobytes(), tuple(float(c) for c in distortion),
+                               int(W), int(H), mi.variant())
+
+
+@functools.lru_cache(maxsize=4)
+def _corner_rays_cached(K_bytes: bytes, distortion: tuple, W: int, H: int, variant: str) -> tuple:
+    from scenes.distortion import unproject
+
+    K = np.frombuffer(K_bytes, np.float64).reshape(3, 3)
+    cu, cv = np.meshgrid(np.arange(W + 1, dtype=np.float64), np.arange(H + 1, dtype=np.float64))
+    xy = unproject(np.stack([cu.ravel(), cv.ravel()], axis=1), K, distortion)
+    return mi.Float(xy[:, 0].astype(np.float32)), mi.Float(xy[:, 1].astype(np.float32))
 
 
 def perspective_sensor_dict(camera: Camera, spp: int, jitter: bool = True) -> dict:

@@ -366,3 +366,84 @@ def test_structure_policy_grows_by_union_and_shrinks_only_when_oversized():
     assert choose_structure(StructureKey(512, 0, 0, 1, 0, 0, 1), tgt) == tgt
     assert StructureKey(64, 8, 16, 4, 2, 0, 1).fits(StructureKey(60, 3, 16, 3, 1, 0, 1))
     assert not StructureKey(64, 8, 16, 4, 2, 0, 1).fits(StructureKey(10, 0, 0, 0, 3, 0, 1))
+
+
+# -- a camera with Brown-Conrady lens distortion (scenes.Camera.distortion) ----------------------------
+LENS = (-0.32, 0.11, 0.0015, -0.001, -0.015)  # strong barrel: ~6 px at the corners of this 80x60 image
+
+
+def _lensed_scene(distortion=LENS, box_center=(0.9, 0.7, 0.25)) -> Scene:
+    """The analytic scene, box near a corner (where distortion moves it most), flat constant light."""
+    sc = _analytic_scene(box_center=box_center)
+    sc.lights = [Light("constant", np.eye(4), (1.0, 1.0, 1.0))]
+    cam = sc.cameras[0]
+    sc.cameras[0] = Camera(cam.name, cam.K, cam.T_world_cam, W, H, distortion=tuple(distortion))
+    sc.shapes[1].material = Material("green", (0.05, 0.6, 0.1), 0.3, roughness=0.9)
+    return sc
+
+
+def test_distorted_camera_gbuffer_matches_trimesh_through_the_same_rays(renderer):
+    from scenes.raycast import TrimeshRayCaster
+
+    scene = _lensed_scene()
+    scene.cameras[0].validate()
+    f = renderer.render(scene, spp=1, denoise=False)
+    ref = TrimeshRayCaster(scene).frame(0)  # casts scenes.geometry.pixel_rays(K, W, H, distortion)
+    assert f.distortion == LENS and ref.distortion == LENS
+    both = (f.depth > 0) & (ref.depth > 0)
+    assert both.mean() > 0.99
+    err = np.abs(f.depth.astype(np.float64) - ref.depth)[both]
+    assert (err < 1e-3).mean() >= 0.999 and np.median(err) < 1e-4, (err.max(), np.median(err))
+    assert (f.instance == ref.instance).mean() > 0.99
+    # the lens moves what each pixel sees: the pinhole G-buffer of the same camera differs
+    pin = renderer.render(_lensed_scene(()), spp=1, denoise=False)
+    assert (pin.instance != f.instance).sum() > 20
+
+
+def _green(rgb: np.ndarray) -> np.ndarray:
+    c = rgb.astype(np.int32)
+    return (c[..., 1] - c[..., 0]) > 40
+
+
+def test_distorted_rgb_is_registered_with_its_gbuffer_and_compiles_once(renderer):
+    """The path-traced samples go through the same lens as the G-buffer: the green box's pixels in RGB
+    are its pixels in the instance map. A second lens reuses every compiled kernel."""
+    import cv2
+    import drjit as dr
+
+    def inner(mask):
+        return cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+
+    pin = renderer.render(_lensed_scene(()), spp=8, denoise=False, seed=2)
+    f = renderer.render(_lensed_scene(), spp=8, denoise=False, seed=2)
+    box = f.instance == 7
+    assert 40 < box.sum() < box.size - 40
+    g = _green(f.rgb)
+    assert g[inner(box)].mean() > 0.98 and (~g[inner(~box)]).mean() > 0.98
+    wrong = _green(pin.rgb) != box  # a pinhole RGB against the lensed G-buffer: misregistered
+    assert wrong.sum() > 2 * (g != box).sum()
+    # the next frame of a lensed camera, with another lens, scene content and seed: no new kernel
+    other = (-0.2, 0.05, -0.001, 0.002, 0.0)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        f2 = renderer.render(_lensed_scene(other, box_center=(-0.8, -0.6, 0.25)), spp=8, denoise=False, seed=3)
+        misses = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit")]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert misses == [], f"{len(misses)} kernels compiled for a second lens"
+    g2, box2 = _green(f2.rgb), f2.instance == 7
+    assert g2[inner(box2)].mean() > 0.98 and (~g2[inner(~box2)]).mean() > 0.98
+
+
+def test_scalar_fallback_refuses_a_distorted_camera():
+    from datagen.mitsuba.renderer import Renderer
+
+    scalar = Renderer(variant="scalar_rgb")
+    try:
+        with pytest.raises(ValueError, match="lens distortion.*scalar_rgb"):
+            scalar.render(_lensed_scene(), spp=1, denoise=False)
+    finally:
+        import mitsuba as mi
+
+        mi.set_variant("llvm_ad_rgb")

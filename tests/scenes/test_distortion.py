@@ -92,3 +92,61 @@ def test_distorted_points_make_a_pinhole_splat_distorted():
     q = lens.distorted_points(pts, c)
     uv_pin, _ = lens.project(q, K, ())
     np.testing.assert_allclose(uv_pin, uv, atol=1e-9)
+
+
+# -- the RGB camera's lens (scenes.Camera.distortion) ---------------------------------------------------
+def _camera(distortion=(), w=64, h=48):
+    from scenes.scene import Camera
+
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # looks along world +x
+    T[:3, 3] = (0.2, -0.1, 1.3)
+    Kc = np.array([[52.0, 0.0, 32.4], [0.0, 51.5, 24.3], [0.0, 0.0, 1.0]])
+    return Camera("rgb", Kc, T, w, h, distortion=tuple(distortion))
+
+
+def test_camera_json_unchanged_without_distortion_and_round_trips_with_it():
+    import json
+
+    from scenes.scene import Camera
+
+    plain = _camera()
+    assert "distortion" not in plain.to_dict()
+    assert json.dumps(plain.to_dict(), sort_keys=True) == json.dumps(
+        {k: v for k, v in Camera.from_dict(plain.to_dict()).to_dict().items()}, sort_keys=True)
+    lensed = _camera(COEFFS[1])
+    d = lensed.to_dict()
+    assert d["distortion"] == list(COEFFS[1])
+    back = Camera.from_dict(json.loads(json.dumps(d)))
+    assert back.distortion == COEFFS[1] and back.to_dict() == d
+
+
+@pytest.mark.parametrize("coeffs", COEFFS)
+def test_camera_rays_project_back_to_their_pixel_centres(coeffs):
+    """pixel -> undistorted world ray (scenes.geometry.camera_rays, what the renderer casts) -> the
+    camera's distorted projection gives the pixel centre back within 1e-6 px."""
+    from scenes.geometry import camera_rays, rotate
+
+    cam = _camera(coeffs)
+    cam.validate()
+    o, d = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height, cam.distortion)
+    pts_cam = rotate(cam.T_world_cam[:3, :3].T, d * 3.7)  # a point on each ray, in the camera frame
+    uv, z = lens.project(pts_cam, cam.K, cam.distortion)
+    uu, vv = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
+    assert (z > 0).all()
+    np.testing.assert_allclose(uv[:, 0], uu.ravel(), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(uv[:, 1], vv.ravel(), rtol=0, atol=1e-6)
+    # and the pinhole camera is untouched by the new argument
+    o2, d2 = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height)
+    o3, d3 = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height, ())
+    assert np.array_equal(d2, d3) and not np.allclose(d2, d)
+
+
+@pytest.mark.parametrize("coeffs,match", [
+    ((0.1, 0.2, 0.3), r"camera 'rgb': distortion: .*0, 4, 5 or 8 entries"),
+    ((0.1, float("inf"), 0.0, 0.0), r"camera 'rgb': distortion: .*finite"),
+    ((-1.5, 0.0, 0.0, 0.0), r"camera 'rgb': distortion .*does not converge"),
+])
+def test_bad_camera_distortion_is_one_clear_error(coeffs, match):
+    with pytest.raises(ValueError, match=match):
+        _camera(coeffs, w=640, h=480).validate()
