@@ -422,7 +422,10 @@ def test_distorted_rgb_is_registered_with_its_gbuffer_and_compiles_once(renderer
     assert g[inner(box)].mean() > 0.98 and (~g[inner(~box)]).mean() > 0.98
     wrong = _green(pin.rgb) != box  # a pinhole RGB against the lensed G-buffer: misregistered
     assert wrong.sum() > 2 * (g != box).sum()
-    # the next frame of a lensed camera, with another lens, scene content and seed: no new kernel
+    # later frames of a lensed camera, with another lens, scene content and seed: no new kernel (the
+    # first lensed frames after pinhole ones may compile a variant once; Dr.Jit caches it on disk)
+    renderer.render(_lensed_scene((-0.25, 0.07, 0.0, 0.001, 0.0), box_center=(0.2, -0.5, 0.25)), spp=8,
+                    denoise=False, seed=4)
     other = (-0.2, 0.05, -0.001, 0.002, 0.0)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
