@@ -1,17 +1,20 @@
 """Training-side benchmark: loader throughput and the training-step time split. Prints one table.
 
-1. Loader (one core, no DataLoader workers): samples/s decoding 640x480 datagen shards (PNG RGB,
-   float32 depth, labels) into training examples, stage by stage: decode only, + augmentation
+1. Loader (one core, no DataLoader workers): samples/s decoding 640x480 datagen shards (schema version 3:
+   QOI RGB, float32 depth, uint16 labels) into training examples, stage by stage: decode only, + augmentation
    (scale/crop/flip/jitter), + raw-depth sampling with the paper recipe through `sensors`, and with
    a baked raw column instead. Target: >= 100 samples/s (DESIGN.md "loader never starves training").
 2. Training step (this machine's device): data wait, frozen DA-v2 forward (bare `forward_relative`,
    no grad), Any2Full forward (frozen backbone + SAPE), loss + backward + Adam step.
 
 Shards: real rendered ones when `--shards DIR` is given, else synthetic 640x480 shards written with
-pyarrow in the datagen schema (tests/shard_fixtures.py). Other processes on the machine skew
-absolute numbers; the ratios in the table are measured in the same run.
+pyarrow in the datagen schema (tests/shard_fixtures.py). `--compare-v2` also writes the same frames as
+version-2 shards (PNG RGB, int32 labels) and prints their loader table too, measured in the same process
+right before the version-3 one. Other processes on the machine skew absolute numbers; the ratios
+in the table are measured in the same run.
 
     python bench/train.py [--shards DIR] [--n 96] [--encoder vitt] [--crop 126 168] [--batch 4] [--steps 5]
+                          [--compare-v2]
 """
 
 from __future__ import annotations
@@ -92,21 +95,25 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
         rng = np.random.default_rng(i)
         paper(ds[int(order[i])], rng)
 
-    # the floor every stage pays: decoding the PNG alone (bytes already in memory)
+    # the floor every stage pays: decoding the image alone (bytes already in memory), as ShardDataset does
     import cv2
     import pyarrow.parquet as pq
 
-    pngs = []
+    from datagen import schema
+
+    images = []
     for f in ds.files:
         col = pq.read_table(f, columns=["rgb"]).column("rgb").combine_chunks().field("bytes")
-        pngs += [np.frombuffer(col[i].as_buffer(), np.uint8) for i in range(len(col))]
+        images += [np.frombuffer(col[i].as_buffer(), np.uint8) for i in range(len(col))]
+    codec = "QOI" if bytes(images[0][:4]) == schema.QOI_MAGIC else "PNG"
 
-    def png_only(i):
-        cv2.imdecode(pngs[int(order[i]) % len(pngs)], cv2.IMREAD_COLOR_RGB)
+    def image_only(i):
+        buf = images[int(order[i]) % len(images)]
+        schema.decode_rgb(buf) if codec == "QOI" else cv2.imdecode(buf, cv2.IMREAD_COLOR_RGB)
 
     labels = "+".join(c for c in ("instance", "semantic") if c in ds.columns) or "no labels"
     rows = [(f"read + decode (rgb, depth, {labels})", _rate(decode, n, fresh(ds))),
-            ("  of which RGB PNG decode alone (floor)", _rate(png_only, n)),
+            (f"  of which RGB {codec} decode alone (floor)", _rate(image_only, n)),
             (f"+ augment -> {crop[0]}x{crop[1]}", _rate(augmented, n, fresh(ds))),
             ("+ augment + paper recipe (sensors)", _rate(with_sensor, n, fresh(ds))),
             ("read + decode + paper recipe at full res", _rate(sensor_native, n, fresh(ds)))]
@@ -181,6 +188,8 @@ def main() -> int:
     ap.add_argument("--loader-crop", type=int, nargs=2, default=[476, 630])
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--steps", type=int, default=5, help="training steps timed (0: loader table only)")
+    ap.add_argument("--compare-v2", action="store_true",
+                    help="also time the same synthetic frames stored as version-2 shards (PNG rgb, int32 labels)")
     args = ap.parse_args()
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -197,17 +206,26 @@ def main() -> int:
             t = time.perf_counter()
             shards = write_shards(Path(tmp), n=args.n, h=480, w=640, per_shard=32, row_group=16)
             src = f"synthetic 640x480 shards ({args.n} rows, written in {time.perf_counter() - t:.1f} s)"
+        tables = {}
+        if args.compare_v2 and not args.shards:
+            t = time.perf_counter()
+            v2 = write_shards(Path(tmp) / "v2", n=args.n, h=480, w=640, per_shard=32, row_group=16, version=2)
+            src_v2 = (f"the same frames as version-2 shards (PNG, int32 labels; written in "
+                      f"{time.perf_counter() - t:.1f} s)")
+            tables[src_v2] = loader_rows(v2, args.n, tuple(args.loader_crop))
         rows = loader_rows(shards, args.n, tuple(args.loader_crop))
+        tables = {src: rows, **tables}
         torch.set_num_threads(threads)  # the model step uses the machine; the loader above used one core
         srows, device = (step_rows(shards, args.encoder, tuple(args.crop), args.batch, args.steps)
                          if args.steps > 0 else ([], None))
     target = 100.0
-    print(f"\n## Loader throughput, one core ({src}); target >= {target:.0f} samples/s per CPU-s\n")
-    print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU rate vs target 100/s | vs read + decode |")
-    print("|---|---:|---:|---:|---:|")
-    base = rows[0][1][1]  # read + decode
-    for name, (wall, cpu) in rows:
-        print(f"| {name} | {wall:.1f} | {cpu:.1f} | {cpu / target:.2f}x | {cpu / base:.2f} |")
+    for source, rows in tables.items():
+        print(f"\n## Loader throughput, one core ({source}); target >= {target:.0f} samples/s per CPU-s\n")
+        print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU rate vs target 100/s | vs read + decode |")
+        print("|---|---:|---:|---:|---:|")
+        base = rows[0][1][1]  # read + decode
+        for name, (wall, cpu) in rows:
+            print(f"| {name} | {wall:.1f} | {cpu:.1f} | {cpu / target:.2f}x | {cpu / base:.2f} |")
     if not srows:
         return 0
     print(f"\n## Training step split: {args.encoder}, batch {args.batch}, crop {args.crop[0]}x{args.crop[1]}, "

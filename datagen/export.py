@@ -107,7 +107,9 @@ def export_dataset(out_dir: str | Path, fmt: str, folder: str | Path, limit: int
             (folder / sub).mkdir(exist_ok=True)
         for sub in subs.values():
             sub.mkdir(exist_ok=True)
-        _atomic_bytes(folder / "rgb" / f"{stem}.png", row["rgb"]["bytes"])
+        rgb = row["rgb"]["bytes"]  # PNG as stored up to schema version 2; QOI (version 3) is re-encoded
+        _atomic_bytes(folder / "rgb" / f"{stem}.png",
+                      rgb if bytes(rgb[:8]) == schema.PNG_MAGIC else schema.encode_png(s["rgb"]))
         for col, d in maps.items():
             if fmt == "png16":
                 data, c = depth_to_png16(d)

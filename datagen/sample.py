@@ -108,7 +108,7 @@ def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_js
         "sensors_json": sensors_json,
         "height": int(h),
         "width": int(w),
-        "rgb": {"bytes": schema.encode_png(frame.rgb), "path": None},
+        "rgb": {"bytes": schema.encode_rgb(frame.rgb), "path": None},
         "depth": schema.encode_array(frame.depth, schema.dtype_of("depth")),
         "instance": schema.encode_array(frame.instance, schema.dtype_of("instance")),
         "semantic": schema.encode_array(frame.semantic, schema.dtype_of("semantic")),

@@ -3,10 +3,13 @@
 This module is the contract between `datagen render` (writer) and `trainer` (reader); it imports
 neither Mitsuba nor torch. Arrays are stored losslessly as raw little-endian bytes in `binary`
 columns, with the image size in `height`/`width`; the RGB image uses the Hugging Face image
-convention (struct<bytes, path> holding PNG bytes) and the schema carries the `huggingface`
-metadata so `datasets.load_dataset("parquet", ...)` decodes it. pyarrow alone reads everything.
+convention (struct<bytes, path> holding QOI bytes, PNG before version 3) and the schema carries the
+`huggingface` metadata so `datasets.load_dataset("parquet", ...)` decodes it (Pillow reads both formats).
+pyarrow alone reads everything.
 
-Columns (SCHEMA_VERSION 2; version 1 had no `normal` and no per-sensor auxiliary columns):
+Columns (SCHEMA_VERSION 3; version 1 had no `normal` and no per-sensor auxiliary columns; versions 1-2
+stored `rgb` as PNG and `instance` / `semantic` as int32: readers tell them apart by the image's magic
+bytes and the array's byte length, `decode_rgb` / `decode_map`):
     sample_id     string   "<scene>/<global_seed>/<index>", unique and stable
     index         int64    global sample index i
     seed          int64    global seed S of the run (sample i depends only on (S, i))
@@ -16,10 +19,10 @@ Columns (SCHEMA_VERSION 2; version 1 had no `normal` and no per-sensor auxiliary
                            camera 0 (what a ToF with a baseline needs again at training time)
     sensors_json  string   {sensor column name: {"model": ..., "params": {...}}}
     height, width int32
-    rgb           struct<bytes: binary, path: string>   PNG, uint8 sRGB HxWx3
+    rgb           struct<bytes: binary, path: string>   QOI (qoiformat.org, lossless), uint8 sRGB HxWx3
     depth         binary   float32 HxW planar metres, 0 = no hit (exact ground truth)
-    instance      binary   int32 HxW, 0 = background
-    semantic      binary   int32 HxW, 0 = background
+    instance      binary   uint16 HxW, 0 = background (ids are consecutive per scene; > 65535 is an error)
+    semantic      binary   uint16 HxW, 0 = background
     nir           binary   float32 HxW NIR reflectance
     normal        binary   float32 HxWx3 unit surface normal in camera 0's frame (OpenCV axes), 0 = no hit
     K             list<float64>[9]   row-major 3x3
@@ -45,19 +48,24 @@ import json
 
 import numpy as np
 
-SCHEMA_VERSION = 2
-READABLE_VERSIONS = (1, 2)  # the trainer still reads version-1 shards (they lack `normal` and aux columns)
+SCHEMA_VERSION = 3
+# the trainer still reads version-1 shards (they lack `normal` and aux columns) and version-2 ones (PNG rgb,
+# int32 labels)
+READABLE_VERSIONS = (1, 2, 3)
 META_KEY = b"any2full"
 RAW_PREFIX = "raw_"
 
 # column -> numpy dtype of the HxW(xC) array it stores
 ARRAY_COLUMNS: dict[str, str] = {
     "depth": "<f4",
-    "instance": "<i4",
-    "semantic": "<i4",
+    "instance": "<u2",
+    "semantic": "<u2",
     "nir": "<f4",
     "normal": "<f4",
 }
+# What versions 1-2 stored instead (same column, told apart by the byte length: 2 vs 4 bytes a pixel).
+# uint16 halves what every reader decompresses and copies, and np.unique / resize on it are faster.
+LEGACY_DTYPES: dict[str, str] = {"instance": "<i4", "semantic": "<i4"}
 CHANNELS: dict[str, int] = {"normal": 3}  # columns storing HxWxC; every other array is HxW
 RAW_DTYPE = "<f4"
 
@@ -110,7 +118,17 @@ def sensor_models(sensors) -> dict[str, str | None]:
 
 
 def encode_array(a: np.ndarray, dtype: str) -> bytes:
-    return np.ascontiguousarray(a, dtype=np.dtype(dtype)).tobytes()
+    """Raw little-endian bytes of `a` as `dtype`; ValueError when an integer array does not fit it (a
+    silent wrap-around would corrupt labels)."""
+    a = np.asarray(a)
+    dt = np.dtype(dtype)
+    if dt.kind in "iu" and a.dtype != dt and a.size:
+        info = np.iinfo(dt)
+        lo, hi = a.min(), a.max()
+        if not (info.min <= lo and hi <= info.max):  # NaN fails too
+            raise ValueError(f"{a.dtype} array with values in [{lo}, {hi}] does not fit {dt.name} "
+                             f"[{info.min}, {info.max}]")
+    return np.ascontiguousarray(a, dtype=dt).tobytes()
 
 
 def decode_array(buf: bytes, dtype: str, height: int, width: int, channels: int = 1) -> np.ndarray:
@@ -160,6 +178,21 @@ def dtype_of(column: str) -> str:
 
 def channels_of(column: str) -> int:
     return CHANNELS.get(column, 1)
+
+
+def stored_dtype(column: str, nbytes: int, height: int, width: int) -> str:
+    """The dtype a map column was written with: `dtype_of(column)`, or its version-1/2 dtype
+    (`LEGACY_DTYPES`) when the byte length fits that one instead (then the length check passes)."""
+    dt = dtype_of(column)
+    legacy = LEGACY_DTYPES.get(column)
+    if legacy and nbytes == height * width * channels_of(column) * np.dtype(legacy).itemsize:
+        return legacy
+    return dt
+
+
+def decode_map(column: str, buf, height: int, width: int) -> np.ndarray:
+    """`decode_array` of a map column of any readable version (labels: uint16, int32 before version 3)."""
+    return decode_array(buf, stored_dtype(column, len(buf), height, width), height, width, channels_of(column))
 
 
 def sample_id(scene: str, seed: int, index: int) -> str:
@@ -287,6 +320,52 @@ def encode_png(rgb: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+QOI_MAGIC = b"qoif"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def encode_rgb(rgb: np.ndarray) -> bytes:
+    """uint8 sRGB (H, W, 3) -> QOI bytes (lossless, deterministic; the version-3 `rgb` format).
+
+    QOI over PNG: on rendered 640x480-class frames it decodes ~5x faster (2 vs 12-14 ms per frame, the largest
+    single cost of the training loader) and encodes ~5x faster, at ~5 % more bytes (docs/shard_codecs.md)."""
+    import qoi
+
+    a = np.ascontiguousarray(rgb)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"rgb must be uint8 (H, W, 3), got {a.dtype} {a.shape}")
+    return qoi.encode(a, qoi.QOIColorSpace.SRGB)
+
+
+def rgb_size(buf) -> tuple[int, int] | None:
+    """(width, height) from a QOI or PNG header, without decoding; None when it is neither."""
+    import struct
+
+    b = bytes(buf[:24]) if isinstance(buf, bytes | bytearray | memoryview | np.ndarray) else b""
+    if len(b) >= 14 and b[:4] == QOI_MAGIC:
+        return struct.unpack(">II", b[4:12])
+    if len(b) >= 24 and b[:8] == PNG_MAGIC and b[12:16] == b"IHDR":
+        return struct.unpack(">II", b[16:24])
+    return None
+
+
+def decode_rgb(buf) -> np.ndarray:
+    """QOI (version 3) or PNG (versions 1-2) bytes -> uint8 sRGB (H, W, 3), told apart by the magic bytes;
+    ValueError when the bytes are neither a 3-channel QOI nor an 8-bit 3-channel PNG."""
+    head = bytes(buf[:4])
+    if head == QOI_MAGIC:
+        import qoi
+
+        try:
+            img = qoi.decode(buf if isinstance(buf, bytes | bytearray | memoryview) else memoryview(buf))
+        except (RuntimeError, ValueError) as e:
+            raise ValueError(f"rgb bytes are not a valid QOI image: {e}") from None
+        if img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(f"rgb QOI image has {img.shape[2] if img.ndim == 3 else 1} channels, expected 3")
+        return img
+    return decode_png(bytes(buf))
+
+
 def decode_png(buf: bytes) -> np.ndarray:
     """PNG bytes -> uint8 sRGB (H, W, 3); ValueError when the bytes are not a colour PNG."""
     import cv2
@@ -301,16 +380,16 @@ def decode_row(row: dict) -> dict:
     """A shard row (as pyarrow's `to_pylist` gives it) -> numpy arrays and plain values.
 
     Returns keys: index, seed, sample_id, scene, height, width, rgb (H, W, 3) uint8, depth, nir
-    (H, W) float32, instance, semantic (H, W) int32, K (3, 3), T_world_cam (4, 4) float64,
-    raw: {sensor name: (H, W) float32}, scene_json, sensors (parsed sensors_json)."""
+    (H, W) float32, instance, semantic (H, W) uint16 (int32 from version-1/2 shards), K (3, 3),
+    T_world_cam (4, 4) float64, raw: {sensor name: (H, W) float32}, scene_json, sensors (parsed sensors_json)."""
     h, w = int(row["height"]), int(row["width"])
     out = {k: row[k] for k in ("index", "seed", "sample_id", "scene", "scene_json") if k in row}
     out["rig"] = decode_rig(row.get("rig_json"))
     out["height"], out["width"] = h, w
-    out["rgb"] = decode_png(row["rgb"]["bytes"])
-    for c, dt in ARRAY_COLUMNS.items():
+    out["rgb"] = decode_rgb(row["rgb"]["bytes"])
+    for c in ARRAY_COLUMNS:
         if c in row:  # version-1 shards have no normal
-            out[c] = decode_array(row[c], dt, h, w, channels_of(c))
+            out[c] = decode_map(c, row[c], h, w)
     out["K"] = np.asarray(row["K"], np.float64).reshape(3, 3)
     out["T_world_cam"] = np.asarray(row["T_world_cam"], np.float64).reshape(4, 4)
     out["raw"] = {c[len(RAW_PREFIX):]: decode_array(row[c], RAW_DTYPE, h, w) for c in row if c.startswith(RAW_PREFIX)}

@@ -8,8 +8,8 @@ Checks, each problem reported with its file (and row where there is one):
 - the Parquet schema has exactly the expected columns and types, its metadata names the same
   sensors and schema version;
 - row by row: index sequence, sample_id, seed, scene; every array decodes to height x width with
-  its dtype; RGB decodes as an 8-bit 3-channel PNG of that size; depth and raw depths are finite
-  and >= 0; K and T_world_cam are finite.
+  its dtype; RGB decodes as an 8-bit 3-channel QOI (PNG before schema version 3) of that size;
+  depth and raw depths are finite and >= 0; K and T_world_cam are finite.
 A shard whose checksum does not match is still opened and checked, so its actual defect (a NaN,
 a truncated file) is named too.
 """
@@ -17,7 +17,6 @@ a truncated file) is named too.
 from __future__ import annotations
 
 import json
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,17 +28,6 @@ from datagen.writer import sha256_file
 
 SHARDS_DIR = "shards"
 MAX_PIXELS = 1 << 26  # 67 Mpx (8192 x 8192): far above any frame this service renders
-_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-def png_size(buf: bytes) -> tuple[int, int] | None:
-    """(width, height) from a PNG's IHDR chunk, without decoding it; None when it is not a PNG."""
-    if not isinstance(buf, bytes | bytearray | memoryview) or len(buf) < 24 or bytes(buf[:8]) != _PNG_MAGIC \
-            or bytes(buf[12:16]) != b"IHDR":
-        return None
-    return struct.unpack(">II", bytes(buf[16:24]))
-
-
 def _column_kind(c: str) -> tuple[str, str] | None:
     """(kind, dtype) of a binary array column ("map", "points" or "pose"); None for other columns."""
     if c in schema.ARRAY_COLUMNS or c.startswith(schema.RAW_PREFIX):
@@ -52,11 +40,11 @@ def _column_kind(c: str) -> tuple[str, str] | None:
 
 
 def check_row_sizes(row: dict) -> str | None:
-    """What is wrong with a row's sizes, before any of its arrays or its PNG is decoded (so a crafted
+    """What is wrong with a row's sizes, before any of its arrays or its image is decoded (so a crafted
     height x width cannot make a reader allocate gigabytes); None when they agree.
 
     height and width must be positive ints with height x width <= MAX_PIXELS; every array column
-    must hold exactly height x width elements of its dtype; the RGB PNG header must say width x height."""
+    must hold exactly height x width elements of its dtype; the RGB QOI / PNG header must say width x height."""
     h, w = row.get("height"), row.get("width")
     if not (isinstance(h, int) and isinstance(w, int) and not isinstance(h, bool) and h > 0 and w > 0):
         return f"bad image size {h!r}x{w!r}"
@@ -69,6 +57,8 @@ def check_row_sizes(row: dict) -> str | None:
         if not isinstance(v, bytes | bytearray):
             return f"{c} is not bytes"
         item = np.dtype(kind[1]).itemsize
+        if kind[0] == "map":  # labels of version-1/2 shards are int32
+            item = np.dtype(schema.stored_dtype(c, len(v), h, w)).itemsize
         if kind[0] == "points":
             if len(v) % (len(schema.POINT_FIELDS) * item):
                 return f"{c} has {len(v)} bytes, not a whole number of {len(schema.POINT_FIELDS)}-float points"
@@ -77,11 +67,12 @@ def check_row_sizes(row: dict) -> str | None:
         if len(v) != h * w * ch * item:
             return f"{c} has {len(v)} bytes, expected {h}x{w}" + (f"x{ch}" if ch > 1 else "") + f"x{item}"
     rgb = row.get("rgb")
-    size = png_size((rgb or {}).get("bytes") or b"") if isinstance(rgb, dict) else None
+    size = schema.rgb_size((rgb or {}).get("bytes") or b"") if isinstance(rgb, dict) else None
     if size is None:
-        return "rgb is not a PNG"
+        return "rgb is not a QOI or PNG image"
     if size != (w, h):
-        return f"rgb PNG header says {size[0]}x{size[1]}, expected {w}x{h}"
+        fmt = "QOI" if bytes(rgb["bytes"][:4]) == schema.QOI_MAGIC else "PNG"
+        return f"rgb {fmt} header says {size[0]}x{size[1]}, expected {w}x{h}"
     return None
 
 
@@ -123,14 +114,14 @@ def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], da
             bad(f"image size {h}x{w} exceeds the {MAX_PIXELS} pixel limit")
             continue
         rgb = cols["rgb"][r]
-        size = png_size((rgb or {}).get("bytes") or b"")
+        size = schema.rgb_size((rgb or {}).get("bytes") or b"")
         if size is not None and size != (w, h):
             bad(f"rgb is {size[0]}x{size[1]}, expected {w}x{h}")
         elif size is None:
-            bad("rgb: rgb bytes are not an 8-bit 3-channel PNG")
+            bad("rgb: rgb bytes are neither a QOI nor a PNG image")
         else:
             try:
-                img = schema.decode_png(rgb["bytes"])
+                img = schema.decode_rgb(rgb["bytes"])
                 if img.shape != (h, w, 3):
                     bad(f"rgb is {img.shape[1]}x{img.shape[0]}, expected {w}x{h}")
             except ValueError as e:
@@ -151,7 +142,7 @@ def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], da
                     if a.shape != (16,):
                         raise ValueError(f"must be 16 numbers, got {a.shape}")
                 else:
-                    a = schema.decode_array(buf, schema.dtype_of(c), h, w, schema.channels_of(c))
+                    a = schema.decode_map(c, buf, h, w)
             except ValueError as e:
                 bad(f"{c}: {e}")
                 continue

@@ -77,7 +77,7 @@ def sensor_models(sensors) -> dict[str, str | None]:
     return {s: MODELS.get(s) for s in sensors}
 
 
-def shard_arrow_schema(sensors) -> pa.Schema:
+def shard_arrow_schema(sensors, version: int = schema.SCHEMA_VERSION) -> pa.Schema:
     types = {
         "sample_id": pa.string(), "index": pa.int64(), "seed": pa.int64(), "scene": pa.string(),
         "scene_json": pa.string(), "rig_json": pa.string(), "sensors_json": pa.string(),
@@ -93,7 +93,10 @@ def shard_arrow_schema(sensors) -> pa.Schema:
             if kind == "pose":
                 types[c] = pa.list_(pa.float64(), 16)
     fields = [pa.field(c, types.get(c, pa.binary())) for c in cols]
-    return pa.schema(fields, metadata=schema.file_metadata(models))
+    meta = schema.file_metadata(models)
+    info = json.loads(meta[schema.META_KEY])
+    info["schema_version"] = version
+    return pa.schema(fields, metadata={schema.META_KEY: json.dumps(info).encode()})
 
 
 def fake_aux(frame: dict, sensor: str, raw: np.ndarray) -> dict:
@@ -119,11 +122,16 @@ def fake_aux(frame: dict, sensor: str, raw: np.ndarray) -> dict:
 
 
 def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shard: int = 6, row_group: int = 3,
-                 seed: int = 0, scene: str = "synthetic", sensors=SENSORS, drop_columns=()) -> Path:
-    """Write n samples into part-NNNNN.parquet files under out_dir/shards; returns that folder."""
+                 seed: int = 0, scene: str = "synthetic", sensors=SENSORS, drop_columns=(),
+                 version: int = schema.SCHEMA_VERSION) -> Path:
+    """Write n samples into part-NNNNN.parquet files under out_dir/shards; returns that folder.
+    version < 3 writes what versions 1-2 stored: PNG rgb and int32 label maps."""
     out = Path(out_dir) / "shards"
     out.mkdir(parents=True, exist_ok=True)
-    sch = shard_arrow_schema(sensors)
+    sch = shard_arrow_schema(sensors, version)
+    legacy = version < 3
+    encode_rgb = schema.encode_png if legacy else schema.encode_rgb
+    label_dt = schema.LEGACY_DTYPES["instance"] if legacy else schema.dtype_of("instance")
     rows = []
     for i in range(n):
         rng = np.random.default_rng([seed, i])
@@ -133,10 +141,10 @@ def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shar
             "scene_json": json.dumps({"name": scene}), "rig_json": "{}",
             "sensors_json": json.dumps({schema.raw_column(s): {"model": s, "params": {}} for s in sensors}),
             "height": h, "width": w,
-            "rgb": {"bytes": schema.encode_png(fr["rgb"]), "path": None},
+            "rgb": {"bytes": encode_rgb(fr["rgb"]), "path": None},
             "depth": schema.encode_array(fr["depth"], "<f4"),
-            "instance": schema.encode_array(fr["instance"], "<i4"),
-            "semantic": schema.encode_array(fr["semantic"], "<i4"),
+            "instance": schema.encode_array(fr["instance"], label_dt),
+            "semantic": schema.encode_array(fr["semantic"], label_dt),
             "nir": schema.encode_array(fr["nir"], "<f4"),
             "normal": schema.encode_array(fr["normal"], "<f4"),
             "K": fr["K"].reshape(-1).tolist(), "T_world_cam": np.eye(4).reshape(-1).tolist(),

@@ -131,7 +131,7 @@ EXPORT_CASES = [
     ("path traversal column", "not a safe folder name"),
     ("height x width disagrees with bytes", "has 192 bytes, expected 7x8x4"),
     ("huge height x width", "exceeds the 67108864 pixel limit"),
-    ("png header disagrees", "rgb PNG header says 8x6, expected 6x8"),
+    ("png header disagrees", "rgb QOI header says 8x6, expected 6x8"),  # the fixture writes schema version 3
     ("out is a file", "is a file, not a folder"),
     ("--n 0", "--n must be >= 1"),
 ]

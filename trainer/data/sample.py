@@ -12,7 +12,8 @@ import numpy as np
 class Sample:
     """key: stable unique id (a shard's sample_id, or "hypersim/<scene>/<cam>/<frame>").
     rgb: (H, W, 3) uint8 sRGB. depth: (H, W) float32 planar metres, 0 = invalid (never NaN).
-    K: (3, 3) float64 intrinsics, OpenCV convention. instance / semantic: (H, W) int32 or None.
+    K: (3, 3) float64 intrinsics, OpenCV convention. instance / semantic: (H, W) integer label maps
+    (uint16 from version-3 shards, int32 from older shards and other sources) or None.
     raw: baked raw-depth columns, column name ("raw_<sensor>") -> (H, W) float32, 0 = no return.
     normal: (H, W, 3) float32 unit normals in the camera (OpenCV) frame, or None (not read / not stored).
     nir: (H, W) float32 NIR reflectance, or None.

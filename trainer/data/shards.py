@@ -203,17 +203,23 @@ class ShardDataset:
         where = f"{where}: sample {sid}"
         rgb_buf = _buf(col("rgb").field("bytes"), row)
         if rgb_buf is None or rgb_buf.size == 0:
-            raise DataError(f"{where}: rgb has no PNG bytes")
-        rgb = cv2.imdecode(rgb_buf, cv2.IMREAD_COLOR_RGB)  # decodes straight to RGB order (no cvtColor pass)
-        if rgb is None or rgb.shape[:2] != (h, w):
-            raise DataError(f"{where}: rgb is not a {h}x{w} colour PNG")
+            raise DataError(f"{where}: rgb has no image bytes")
+        if bytes(rgb_buf[:4]) == schema.QOI_MAGIC:  # schema version 3
+            try:
+                rgb = schema.decode_rgb(rgb_buf)
+            except ValueError as e:
+                raise DataError(f"{where}: {e}") from None
+        else:  # versions 1-2: PNG, decoded straight to RGB order (no cvtColor pass)
+            rgb = cv2.imdecode(rgb_buf, cv2.IMREAD_COLOR_RGB)
+        if rgb is None or rgb.ndim != 3 or rgb.shape != (h, w, 3):
+            raise DataError(f"{where}: rgb is not a {h}x{w} colour QOI or PNG image")
 
         def array(name: str) -> np.ndarray:
             buf = _buf(col(name), row)
             if buf is None:
                 raise DataError(f"{where}: column {name} is null")
             try:
-                return schema.decode_array(buf, schema.dtype_of(name), h, w)
+                return schema.decode_map(name, buf, h, w)  # labels: uint16, or int32 before version 3
             except ValueError as e:
                 raise DataError(f"{where}: column {name}: {e}") from None
 
