@@ -6,7 +6,10 @@ least-squares alignment). Repeats are interleaved (DA, A2F, DA, A2F, ...) so mac
 and the median and best (least disturbed) wall times and the median process CPU time are reported.
 Weights are random (no download possible); latency does not depend on values, except the in-patch fill,
 so two depth patterns are timed: sparse random points and a dense map with holes.
-Also printed: FLOPs of one forward of each (torch.utils.flop_counter), FLOP ratios for ViT-S/B/L (meta
+Each pattern's latency ratio is printed next to its own FLOP ratio (torch.utils.flop_counter on that input: the
+first prompt block attends only to patches holding depth, so a dense input costs more FLOPs than a sparse one);
+target (issue 15): latency ratio <= 1.05 x the FLOP ratio.
+Also printed: FLOPs of one forward of each, FLOP ratios for ViT-S/B/L (meta
 device), the parameter counts, and the Any2Full graph exported to ONNX (`trainer.onnx_graph`, preprocessing and
 alignment included) under onnxruntime vs the eager torch model on the same uint8 input, interleaved
 (`--no-onnx` skips the export, which takes a minute or more for ViT-S).
@@ -95,8 +98,11 @@ def main() -> int:
     h, w = args.height, args.width
     rgb = normalize_rgb(torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(1))).to(dev)
     mh, mw = any2full_size(h, w)
+    import os
+
     print(f"# {args.encoder}, input {h}x{w} -> model {mh}x{mw} ({mh // 14 * mw // 14} tokens), "
-          f"{args.threads} threads, device {dev}, {args.repeats} interleaved repeats, median; random weights")
+          f"{args.threads} torch threads (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
+          f"device {dev}, {args.repeats} interleaved repeats; random weights")
 
     def sync():
         if dev.type == "cuda":
@@ -124,15 +130,20 @@ def main() -> int:
                 c_a2f.append(c2 - c1)
             rows.append((name, t_bare, t_a2f, c_bare, c_a2f))
         f_bare = flops(lambda: bare(rgb))
-        f_a2f = flops(lambda: a2f(rgb, depth_patterns(h, w)["500 random points"].to(dev), generator=gen))
+        f_a2f = {name: flops(lambda d=depth: a2f(rgb, d.to(dev), generator=gen))
+                 for name, depth in depth_patterns(h, w).items()}
 
     med, best = statistics.median, min
-    print(f"{'depth input':18} {'statistic':13} {'DA-v2 [ms]':>11} {'Any2Full [ms]':>14} {'ratio':>7} {'target':>7}")
+    print(f"{'depth input':18} {'statistic':13} {'DA-v2 [ms]':>11} {'Any2Full [ms]':>14} {'ratio':>7} "
+          f"{'FLOP ratio':>10} {'target':>7}")
     for name, tb, ta, cb, ca in rows:
+        fr = f_a2f[name] / f_bare
         for label, xb, xa in (("wall median", med(tb), med(ta)), ("wall best", best(tb), best(ta)),
                               ("CPU median", med(cb), med(ca))):
-            print(f"{name:18} {label:13} {xb * 1e3:>11.1f} {xa * 1e3:>14.1f} {xa / xb:>7.3f} {'<=1.10':>7}")
-    print(f"{'FLOPs, one forward':32} {f_bare / 1e9:>10.1f}G {f_a2f / 1e9:>13.1f}G {f_a2f / f_bare:>7.3f}")
+            print(f"{name:18} {label:13} {xb * 1e3:>11.1f} {xa * 1e3:>14.1f} {xa / xb:>7.3f} {fr:>10.3f} "
+                  f"{'<=' + format(1.05 * fr, '.3f'):>7}")
+    for name, fa in f_a2f.items():
+        print(f"{'FLOPs, ' + name:32} {f_bare / 1e9:>10.1f}G {fa / 1e9:>13.1f}G {fa / f_bare:>7.3f}")
     print()
     print(f"# FLOPs at the {mh}x{mw} model grid per encoder (meta device; SAPE with the first block unmasked)")
     print(f"{'encoder':8} {'DA-v2':>10} {'SAPE':>10} {'ratio':>7}")

@@ -208,13 +208,18 @@ class Block(nn.Module):
             self.prompt_depth_norm2 = nn.LayerNorm(dim, eps=LN_EPS)
             self.prompt_depth_ls2 = LayerScale(dim)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + self.ls1(self.attn(self.norm1(x)))
+    def forward(self, x: torch.Tensor, x_normed: torch.Tensor | None = None) -> torch.Tensor:
+        """x_normed: norm1(x) when the caller already has it (a prompt block's Global Propagation step reads it
+        too: computing it once is the same arithmetic)."""
+        x = x + self.ls1(self.attn(self.norm1(x) if x_normed is None else x_normed))
         return x + self.ls2(self.mlp(self.norm2(x)))
 
-    def prompt_step(self, x_in: torch.Tensor, prompt: torch.Tensor, key_valid: torch.Tensor | None) -> torch.Tensor:
-        """One Global Propagation step guided by the MDE tokens `x_in` entering this block."""
-        prompt = prompt + self.attn.prompt_forward(self.norm1(x_in), prompt, key_valid)
+    def prompt_step(self, x_in: torch.Tensor, prompt: torch.Tensor, key_valid: torch.Tensor | None,
+                    x_normed: torch.Tensor | None = None) -> torch.Tensor:
+        """One Global Propagation step guided by the MDE tokens `x_in` entering this block (x_normed: norm1(x_in)
+        if already computed; it is detached before use)."""
+        normed = self.norm1(x_in) if x_normed is None else x_normed
+        prompt = prompt + self.attn.prompt_forward(normed, prompt, key_valid)
         return prompt + self.prompt_depth_ls2(self.prompt_depth_mlp(self.prompt_depth_norm2(prompt)))
 
 
@@ -285,17 +290,21 @@ class DinoVisionTransformer(nn.Module):
         with torch.set_grad_enabled(mde_grad and torch.is_grad_enabled()):
             t = self.tokens(x)
         for i, blk in enumerate(self.blocks):
+            normed = None
             if blk.has_prompt:
                 x_in = t.detach()
+                # norm1 of the tokens entering the block, once for both streams (the prompt stream detaches it)
+                with torch.set_grad_enabled(mde_grad and torch.is_grad_enabled()):
+                    normed = blk.norm1(t)
                 if p is None:
                     # Local Enrichment with the MDE tokens entering the first prompt block; only this
                     # first Global Propagation block is masked to valid patches.
                     p = emb.enrich(x_in, depth_tokens)
-                    p = blk.prompt_step(x_in, p, key_valid)
+                    p = blk.prompt_step(x_in, p, key_valid, normed)
                 else:
-                    p = blk.prompt_step(x_in, p, None)
+                    p = blk.prompt_step(x_in, p, None, normed)
             with torch.set_grad_enabled(mde_grad and torch.is_grad_enabled()):
-                t = blk(t)
+                t = blk(t, normed)
                 if i in self.tap_layers:
                     n = self.norm(t)
                     taps.append((n[:, 1:], n[:, 0]))

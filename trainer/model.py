@@ -74,14 +74,16 @@ def validate_inputs(rgb: torch.Tensor, depth: torch.Tensor | None = None) -> Non
         raise ValueError(f"depth must be a (B, 1, H, W) tensor, got {tuple(getattr(depth, 'shape', ()))}")
     if depth.shape[0] != rgb.shape[0] or depth.shape[-2:] != rgb.shape[-2:]:
         raise ValueError(f"rgb/depth size mismatch: rgb {tuple(rgb.shape)} vs depth {tuple(depth.shape)}")
-    if torch.isnan(depth).any():
+    # One pass: per-sample min and max. NaN propagates into both, +inf shows in the max and -inf in the
+    # min; with no negative value, a sample without a point (> 0) has max 0.
+    lo, hi = torch.aminmax(depth.detach().flatten(1), dim=1)
+    if torch.isnan(hi).any():
         raise ValueError("depth contains NaN (use 0 for 'no measurement')")
-    if torch.isinf(depth).any():
+    if torch.isinf(hi).any() or torch.isinf(lo).any():
         raise ValueError("depth contains inf (use 0 for 'no measurement')")
-    if (depth < 0).any():
-        raise ValueError(f"depth contains negative values (min {float(depth.min()):.4g} m; 0 = no measurement)")
-    counts = (depth > 0).flatten(1).sum(1)
-    empty = (counts == 0).nonzero().flatten().tolist()
+    if (lo < 0).any():
+        raise ValueError(f"depth contains negative values (min {float(lo.min()):.4g} m; 0 = no measurement)")
+    empty = (hi <= 0).nonzero().flatten().tolist()
     if empty:
         raise ValueError(f"depth has no valid point (all zero) in batch sample(s) {empty}")
 

@@ -6,9 +6,9 @@ import io
 
 import numpy as np
 import pytest
+from shard_fixtures import synthetic_frame, write_shards
 
 from datagen import schema
-from shard_fixtures import synthetic_frame, write_shards
 from trainer.data.errors import DataError
 from trainer.data.shards import ShardDataset
 
