@@ -312,6 +312,23 @@ def _hash_lattice(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     return (h & 0xFFFFFF).astype(np.float64) / float(0x1000000)
 
 
+def _corner_values(iu: np.ndarray, iv: np.ndarray, seed: int) -> tuple[np.ndarray, ...]:
+    """Lattice values at the four corners (iu, iv), (iu + 1, iv), (iu, iv + 1), (iu + 1, iv + 1) of each
+    query's cell. A texture bake queries thousands of points in a few cells, so the values are hashed
+    once per lattice point of the covered block and gathered (the same numbers as hashing each query)."""
+    if iu.size == 0:
+        z = np.zeros(iu.shape)
+        return z, z, z, z
+    lo_u, lo_v = iu.min(), iv.min()
+    nu, nv = int(iu.max() - lo_u) + 2, int(iv.max() - lo_v) + 2
+    if nu * nv > iu.size:  # scattered queries: hash them directly
+        return (_hash_lattice(iu, iv, seed), _hash_lattice(iu + 1, iv, seed), _hash_lattice(iu, iv + 1, seed),
+                _hash_lattice(iu + 1, iv + 1, seed))
+    lattice = _hash_lattice(lo_u + np.arange(nu)[None, :], lo_v + np.arange(nv)[:, None], seed)
+    ju, jv = (iu - lo_u).astype(np.int64), (iv - lo_v).astype(np.int64)
+    return lattice[jv, ju], lattice[jv, ju + 1], lattice[jv + 1, ju], lattice[jv + 1, ju + 1]
+
+
 def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Weight w in [0, 1] of `albedo2` at surface coordinates (u, v) in metres (same shape as u).
 
@@ -333,10 +350,7 @@ def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         iu, iv = np.floor(u), np.floor(v)
         fu, fv = u - iu, v - iv
         fu, fv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
-        a = _hash_lattice(iu, iv, seed)
-        b = _hash_lattice(iu + 1, iv, seed)
-        c = _hash_lattice(iu, iv + 1, seed)
-        d = _hash_lattice(iu + 1, iv + 1, seed)
+        a, b, c, d = _corner_values(iu, iv, seed)
         return (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
     raise SceneConfigError(f"unknown texture kind {kind!r}; valid kinds: {', '.join(TEXTURE_KINDS)}")
 

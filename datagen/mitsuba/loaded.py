@@ -60,9 +60,12 @@ PARK_POINT = np.array([0.0, 0.0, -1.0e4])  # where unused slots wait (metres, wo
 PARK_SIZE = 1.0e-3  # metres
 MIN_ROUGHNESS = 0.02  # principled GGX with alpha ~ 0 is a near-delta lobe: noisy and slow to converge
 MAX_DEPTH = 6  # path length (bounces) of the path tracer
-# Russian roulette from this path depth on (Mitsuba's default: 5). Unbiased; it ends low-throughput paths early,
-# which on 2 cores cut the street's path-tracing time by ~30-40 % for ~1 dB of PSNR (docs/mitsuba.md sec. 12)
-RR_DEPTH = 3
+# Russian roulette from this path depth on (Mitsuba's default: 5). Unbiased: after the first bounce a path
+# survives with probability ~ its throughput, so dark interreflections end early. Measured at 640x480, spp 4,
+# 2 idle cores, min of 6 frames, total ms per frame at rr_depth 5 / 3 / 2: street 1098 / 937 / 792, indoor_room
+# 999 / 942 / 808, warehouse_black 487 / 452 / 424; PSNR of the denoised frame against a 256-spp reference drops
+# by ~1-1.7 dB from 5 to 2 (street 33.0 -> 31.3 dB). docs/mitsuba.md sec. 12.
+RR_DEPTH = 2
 # Analytic shapes are committed (`_commit_children`) in groups of this many: one update traces every changed
 # shape's derived quantities (inverse transform, bounds) into ONE kernel, whose LLVM compile time grows
 # faster than linearly with its size (measured: 6,372 operations, 2.3 s, for 30 cylinders; ~37 s for a new
