@@ -29,6 +29,11 @@ from dataclasses import dataclass
 from datagen.mitsuba.loaded import SLOT_KINDS, LoadedScene, slot_kind
 from scenes.scene import LIGHT_KINDS, Scene
 
+# Emitter capacities a merged structure starts with. Its structure is nothing but its emitters, so without
+# these a generator that draws 1-3 ceiling lamps, a window and 0-2 floor lamps (indoor_room) built a new Mitsuba
+# scene (~1-2 s) on several of its first frames, in every worker. Parked emitters are never sampled (weight 0).
+MERGED_MIN_LIGHTS = {"area": 4, "point": 2, "directional": 1, "constant": 1}
+
 
 def _bucket(n: int) -> int:
     """Slot capacity for n shapes: 0 for none, else the next power of two >= max(n + 1, 8), so that
@@ -77,8 +82,11 @@ class StructureKey:
     @staticmethod
     def for_scene(scene: Scene, merge: bool = True) -> StructureKey:
         n = StructureKey.needs(scene, merge)
-        return StructureKey(_bucket(n.n_mesh), _bucket(n.n_sphere), _bucket(n.n_cylinder), _light_bucket(n.n_area),
-                            _light_bucket(n.n_point), _light_bucket(n.n_directional), n.n_constant, n.merge)
+        kinds = ("area", "point", "directional", "constant")
+        lights = [_light_bucket(c) for c in (n.n_area, n.n_point, n.n_directional, n.n_constant)]
+        if merge:  # emitters are the whole structure: start with room for the usual light rigs
+            lights = [max(c, MERGED_MIN_LIGHTS[k]) for c, k in zip(lights, kinds)]
+        return StructureKey(_bucket(n.n_mesh), _bucket(n.n_sphere), _bucket(n.n_cylinder), *lights, n.merge)
 
     def fits(self, need: StructureKey) -> bool:
         return self.merge == need.merge and all(a >= b for a, b in zip(self._counts(), need._counts()))

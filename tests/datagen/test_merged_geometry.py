@@ -80,7 +80,9 @@ def test_merged_gbuffer_equals_unmerged_and_has_fewer_shapes(renderers):
     np.testing.assert_allclose(fm.normal[~analytic], fu.normal[~analytic], atol=1e-6)
     np.testing.assert_allclose(fm.normal[analytic], fu.normal[analytic], atol=1e-3)
     assert len(np.unique(fm.instance)) >= 12  # most objects are in view
-    assert _shapes(renderers[True]) == 2  # the merged mesh and the area-light panel
+    from datagen.mitsuba.pool import MERGED_MIN_LIGHTS
+
+    assert _shapes(renderers[True]) == 1 + MERGED_MIN_LIGHTS["area"]  # the merged mesh and the area-light panels
     # the ray caster (LiDAR / ToF rays from elsewhere) agrees as well
     rng = np.random.default_rng(1)
     d = rng.standard_normal((4000, 3))
