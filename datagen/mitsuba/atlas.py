@@ -27,25 +27,24 @@ import numpy as np
 
 
 class Atlas:
-    """Cells of texels: `add_cell(tile)` -> (offset, res); `arrays()` -> the flat texel array."""
+    """Cells of texels: `cell(key, make)` -> (offset, res); `texels()` -> the flat texel array."""
 
     def __init__(self):
         self._cells: list[np.ndarray] = []
         self._n = 0
         self._keyed: dict = {}
 
-    def add_cell(self, tile: np.ndarray, key=None) -> tuple[int, int]:
-        """Append a square (res, res, 3) tile (or reuse the cell added under the same hashable `key`)."""
-        if key is not None and key in self._keyed:
+    def cell(self, key, make) -> tuple[int, int]:
+        """(texel offset, side) of the cell stored under the hashable `key`; the first time, `make()` gives
+        its square (res, res, 3) tile (so a tile shared by many faces is baked once per scene)."""
+        if key in self._keyed:
             return self._keyed[key]
-        tile = np.asarray(tile, np.float32)
+        tile = np.asarray(make(), np.float32)
         if tile.ndim != 3 or tile.shape[0] != tile.shape[1] or tile.shape[2] != 3:
             raise ValueError(f"atlas cells are square RGB tiles, got shape {tile.shape}")
-        cell = (self._n, int(tile.shape[0]))
+        cell = self._keyed[key] = (self._n, int(tile.shape[0]))
         self._cells.append(tile.reshape(-1, 3))
         self._n += tile.shape[0] * tile.shape[1]
-        if key is not None:
-            self._keyed[key] = cell
         return cell
 
     def texels(self) -> np.ndarray:

@@ -101,17 +101,14 @@ def _cell(cells: atlas.Atlas, shape: Shape, res: int) -> tuple[int, int]:
     mat = shape.material
     if not mat.texture:
         c = np.asarray(mat.albedo, np.float64).astype(np.float32)
-        return cells.add_cell(c.reshape(1, 1, 3), key=("albedo", c.tobytes()))
+        return cells.cell(("albedo", c.tobytes()), lambda: c.reshape(1, 1, 3))
     if shape.kind in _QUADRIC:
         r = float(shape.size[0])
         extent_v = math.pi * r if shape.kind == "sphere" else float(shape.size[2])
-        key = ("surface", _material_key(mat), 2 * math.pi * r, extent_v, res)
-        return cells.add_cell(bake_surface(mat, 2 * math.pi * r, extent_v, res), key=key)
-    key = ("tile", _material_key(mat), res)
-    if key in cells._keyed:
-        return cells._keyed[key]
+        return cells.cell(("surface", _material_key(mat), r, extent_v, res),
+                          lambda: bake_surface(mat, 2 * math.pi * r, extent_v, res))
     image = mat.texture.get("kind") == IMAGE_TEXTURE
-    return cells.add_cell(image_tile(mat, res) if image else bake_tile(mat, res), key=key)
+    return cells.cell(("tile", _material_key(mat), res), lambda: image_tile(mat, res) if image else bake_tile(mat, res))
 
 
 def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
