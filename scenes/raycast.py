@@ -7,10 +7,10 @@ tests. Method:
    Embree (through trimesh's `RayMeshIntersector`, single precision) finds the first triangle hit
    by each ray.
 2. The hit is then recomputed in double precision: the ray/plane intersection with that triangle
-   (exact for boxes, rectangles and meshes); for spheres and cylinder sides the analytic
-   quadric intersection of the primitive the triangle belongs to (removing the tessellation error).
+   (exact for boxes, rectangles and meshes); for spheres and cylinders the exact hit of the analytic
+   solid the triangle belongs to (`scenes.quadric`, removing the tessellation error).
 3. Range is the distance from the ray origin along the unit direction; the normal is the
-   geometric normal (analytic for spheres / cylinder sides) flipped to face the ray; instance,
+   geometric normal (analytic for spheres and cylinders) flipped to face the ray; instance,
    semantic and NIR reflectance come from the shape.
 
 Near-silhouette rays of spheres/cylinders that hit the inscribed tessellation can, in principle,
@@ -31,6 +31,7 @@ except ImportError:  # pragma: no cover - only without embreex
     warnings.warn("embreex is not installed: scenes.raycast falls back to trimesh's pure-numpy ray caster "
                   "(same results, 10-100x slower)", RuntimeWarning, stacklevel=1)
 
+from scenes import quadric
 from scenes.frame import Frame, RayHits, pixel_rays
 from scenes.mesh import CYLINDER_SECTIONS, SPHERE_SUBDIVISIONS, scene_to_trimesh
 from scenes.scene import Scene
@@ -100,7 +101,9 @@ class TrimeshRayCaster:
                        normal=normal.astype(np.float32), nir_reflectance=nir)
 
     def _refine_quadrics(self, o, d, ray, shape_idx, rng, normal) -> None:
-        """Replace triangle hits on spheres / cylinder sides by the analytic intersection."""
+        """Replace triangle hits on spheres / cylinders by the exact hit of the analytic solid
+        (`scenes.quadric`), where that hit lies near the triangle's (the analytic surface encloses the
+        inscribed mesh; a ray through the sliver between them keeps its triangle hit)."""
         kinds = self._kind[shape_idx]
         sel = np.nonzero((kinds == 3) | (kinds == 4))[0]
         if not len(sel):
@@ -108,38 +111,15 @@ class TrimeshRayCaster:
         r_ids, s_ids = ray[sel], shape_idx[sel]
         T = self._pose[s_ids]
         R, c = T[:, :3, :3], T[:, :3, 3]
-        # object-frame ray (poses are rigid)
-        ol = np.einsum("nji,nj->ni", R, o[r_ids] - c)
-        dl = np.einsum("nji,nj->ni", R, d[r_ids])
+        # poses are rigid: world -> object is (R^T, -R^T c)
+        A = np.transpose(R, (0, 2, 1))
+        b = -np.einsum("nij,nj->ni", A, c)
         radius = self._size[s_ids, 0]
-        half_h = self._size[s_ids, 2] / 2.0
-        is_cyl = self._kind[s_ids] == 3
-        # cylinder side: x^2 + y^2 = r^2 (only when the triangle hit is on the side, not a cap)
-        mask_xy = np.where(is_cyl[:, None], np.array([1.0, 1.0, 0.0]), 1.0)
-        a = np.einsum("ni,ni->n", dl * mask_xy, dl)
-        b = 2.0 * np.einsum("ni,ni->n", ol * mask_xy, dl)
-        cc = np.einsum("ni,ni->n", ol * mask_xy, ol) - radius**2
-        disc = b * b - 4 * a * cc
-        good = (disc >= 0) & (a > 1e-15)
-        sq = np.sqrt(np.where(good, disc, 0.0))
-        a_safe = np.where(a > 1e-15, a, 1.0)
-        t0 = (-b - sq) / (2 * a_safe)
-        t1 = (-b + sq) / (2 * a_safe)
-        t = np.where(t0 > 1e-9, t0, t1)
-        good &= t > 1e-9
-        p = ol + t[:, None] * dl
-        good &= ~is_cyl | (np.abs(p[:, 2]) <= half_h)
-        tri_t = rng[r_ids]
-        # a cap hit of a cylinder stays (caps are exact planes); the side hit must be the nearer one
-        side_tri = np.abs(np.einsum("nji,nj->ni", R, normal[r_ids])[:, 2]) < 0.5
-        good &= np.where(is_cyl, side_tri, True)
-        # the analytic surface encloses the inscribed mesh: accept only hits not far from the triangle
-        good &= np.abs(t - tri_t) < 0.05 * radius + 1e-6
+        code = np.where(self._kind[s_ids] == 3, quadric.CYLINDER, quadric.SPHERE)
+        t, nw = quadric.intersect(code, A, b, radius, self._size[s_ids, 2] / 2.0, o[r_ids], d[r_ids])
+        good = np.isfinite(t) & (np.abs(t - rng[r_ids]) < 0.05 * radius + 1e-6)
         if not good.any():
             return
-        nl = p * mask_xy
-        nl /= np.linalg.norm(nl, axis=1, keepdims=True).clip(1e-300)
-        nw = np.einsum("nij,nj->ni", R, nl)
         rng[r_ids[good]] = t[good]
         normal[r_ids[good]] = nw[good]
 
