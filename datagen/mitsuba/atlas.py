@@ -104,11 +104,15 @@ def _texture_class() -> type:
                 self._res = mi.UInt32(np.ascontiguousarray(res, np.uint32))
                 dr.eval(self._texels, self._offset, self._res)
 
+        def lookup(self, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
+            """The same colours in numpy: faces (N,) int, uv (N, 2) -> (N, 3) float32 (the G-buffer's albedo)."""
+            tex, off, res = self._np
+            f = np.minimum(np.asarray(faces, np.int64), len(off) - 1)
+            return lookup(tex, off[f], res[f], np.asarray(uv, np.float64))
+
         def eval(self, si, active=True):
             if not self._jit:  # scalar variants: one query at a time
-                tex, off, res = self._np
-                f = min(int(si.prim_index), len(off) - 1)
-                c = lookup(tex, off[f:f + 1], res[f:f + 1], np.array([[si.uv[0], si.uv[1]]], np.float64))[0]
+                c = self.lookup(np.array([int(si.prim_index)]), np.array([[si.uv[0], si.uv[1]]]))[0]
                 return mi.Color3f(float(c[0]), float(c[1]), float(c[2]))
             face = si.prim_index
             off = dr.gather(mi.UInt32, self._offset, face, active)

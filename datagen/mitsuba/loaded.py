@@ -174,7 +174,6 @@ class LoadedScene:
         self.n_flat = key.n_mesh + key.n_sphere + key.n_cylinder + int(key.merge)  # flat slots (merged last)
         self.merged_faces: dict[str, np.ndarray] = merged.empty_face_tables()
         self.merged_quadrics: dict[str, np.ndarray] = {}
-        self.atlas_texels = np.full((1, 3), 0.5, np.float32)
         if key.merge:
             merged.park(self)
         self.params.update()

@@ -64,7 +64,7 @@ def merged_mesh():
 
 def empty_face_tables() -> dict[str, np.ndarray]:
     return {"instance": np.zeros(0, np.int32), "semantic": np.zeros(0, np.int32), "nir": np.zeros(0, np.float32),
-            "offset": np.zeros(0, np.int64), "res": np.ones(0, np.int64), "quadric": np.zeros(0, np.int64)}
+            "quadric": np.zeros(0, np.int64)}
 
 
 def _empty_quadrics() -> dict[str, np.ndarray]:
@@ -86,7 +86,6 @@ def park(loaded: LoadedScene) -> None:
     loaded._park_mesh(MERGED)
     _set_attributes(loaded, {"face_roughness": np.full(1, 0.5), "face_metallic": np.zeros(1)})
     loaded.atlas_texture.set(np.full((1, 3), 0.5, np.float32), np.zeros(1), np.ones(1))
-    loaded.atlas_texels = np.full((1, 3), 0.5, np.float32)
     loaded.merged_faces = empty_face_tables()
     loaded.merged_quadrics = _empty_quadrics()
 
@@ -113,7 +112,7 @@ def _cell(cells: atlas.Atlas, shape: Shape, res: int) -> tuple[int, int]:
 
 def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
     """Write `shapes` (any kinds) into the merged mesh (parked when there are none) and fill
-    `loaded.merged_faces` / `merged_quadrics` / `atlas_texels`; True when it holds faces."""
+    `loaded.merged_faces` / `merged_quadrics` and the atlas texture; True when it holds faces."""
     from datagen.mitsuba.loaded import MERGED, MIN_ROUGHNESS, TEXTURE_RES
 
     if not shapes:
@@ -157,13 +156,9 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
                                       np.concatenate(faces)))
     _set_attributes(loaded, {"face_roughness": per_face("rough", np.float32),
                              "face_metallic": per_face("metal", np.float32)})
-    texels = cells.texels()
-    offset, res = per_face("offset", np.int64), per_face("res", np.int64)
-    loaded.atlas_texture.set(texels, offset, res)
-    loaded.atlas_texels = texels
+    loaded.atlas_texture.set(cells.texels(), per_face("offset", np.int64), per_face("res", np.int64))
     loaded.merged_faces = {"instance": per_face("inst", np.int32), "semantic": per_face("sem", np.int32),
-                           "nir": per_face("nir", np.float32), "offset": offset, "res": res,
-                           "quadric": per_face("quadric", np.int64)}
+                           "nir": per_face("nir", np.float32), "quadric": per_face("quadric", np.int64)}
     loaded.merged_quadrics = ({"kind": np.asarray(quads["kind"], np.int8), "A": np.stack(quads["A"]),
                                "b": np.stack(quads["b"]), "radius": np.asarray(quads["radius"]),
                                "half_height": np.asarray(quads["half_height"])} if quads["kind"] else _empty_quadrics())

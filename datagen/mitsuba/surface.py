@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from datagen.mitsuba import atlas
 from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT, MERGED, SLOT_KINDS, LoadedScene
 
 PART_MESH, PART_SPHERE, PART_CYLINDER, PART_DISK = 0, 1, 2, 3  # how a registry id's surface is evaluated
@@ -191,7 +190,5 @@ def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray, prim: np.ndarra
     if loaded.key.merge:
         m = flat == loaded.n_flat - 1
         if m.any():
-            ft = loaded.merged_faces
-            f = np.minimum(prim[m], max(len(ft["res"]) - 1, 0))
-            out[m] = atlas.lookup(loaded.atlas_texels, ft["offset"][f], ft["res"][f], uv[m])
+            out[m] = loaded.atlas_texture.lookup(prim[m], uv[m])
     return out
