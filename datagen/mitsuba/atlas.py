@@ -123,10 +123,15 @@ def _texture_class() -> type:
             y = (si.uv.y - dr.floor(si.uv.y)) * rf - 0.5
             xf, yf = dr.floor(x), dr.floor(y)
             wx, wy = x - xf, y - yf
-            # (floor + k) mod res for floor >= -1: add res before the unsigned remainder
-            xi, yi = mi.UInt32(mi.Int32(xf) + mi.Int32(res)), mi.UInt32(mi.Int32(yf) + mi.Int32(res))
-            x0, y0 = xi % res, yi % res
-            x1, y1 = (xi + 1) % res, (yi + 1) % res
+            # floor(x) lies in [-1, res - 1] (frac(u) in [0, 1)): wrap by selects, not by an integer
+            # remainder (no SIMD integer division on x86: LLVM scalarises it)
+            xi, yi = mi.Int32(xf), mi.Int32(yf)
+            ri = mi.Int32(res)
+            # (the clamp keeps a NaN uv's lanes inside the cell: a gather must never leave the array)
+            x0 = dr.minimum(mi.UInt32(dr.select(xi < 0, ri - 1, xi)), res - 1)
+            y0 = dr.minimum(mi.UInt32(dr.select(yi < 0, ri - 1, yi)), res - 1)
+            x1 = dr.select(x0 + 1 >= res, 0, x0 + 1)
+            y1 = dr.select(y0 + 1 >= res, 0, y0 + 1)
             r0, r1 = off + y0 * res, off + y1 * res
 
             def texel(i):
