@@ -239,7 +239,12 @@ def sofa(b, cfg, rng, plan) -> None:
               R=_R(q), name="sofa_cushion", parent=base)
 
 
-def floor_lamp(b, cfg, rng, plan) -> tuple[float, float, float] | None:
+SHADE_HEIGHT = 0.28  # metres: a floor lamp's shade (a closed cylinder)
+
+
+def floor_lamp(b, cfg, rng, plan) -> tuple[float, float, float, float] | None:
+    """A floor lamp (base, pole, shade) on a free spot; returns (x, y, z of the shade's bottom face,
+    shade radius), where `scenes.indoor` hangs its light, or None when no spot was free."""
     for _ in range(20):
         x, y = rng.uniform(0.3, plan.W - 0.3), rng.uniform(0.3, plan.D - 0.3)
         r = (x - 0.2, y - 0.2, x + 0.2, y + 0.2)
@@ -252,6 +257,7 @@ def floor_lamp(b, cfg, rng, plan) -> tuple[float, float, float] | None:
     h = rng.uniform(1.4, 1.7)
     base = b.cylinder((x, y, 0.015), rng.uniform(0.12, 0.17), 0.03, metal, "lamp", name="lamp_base")
     b.cylinder((x, y, 0.03 + h / 2), 0.012, h, metal, "lamp", name="lamp_pole", parent=base)
-    b.cylinder((x, y, h + 0.1), rng.uniform(0.15, 0.22), 0.28, sample_material("lamp_shade", rng), "lamp",
+    r_shade = rng.uniform(0.15, 0.22)
+    b.cylinder((x, y, h + 0.1), r_shade, SHADE_HEIGHT, sample_material("lamp_shade", rng), "lamp",
                name="lamp_shade", parent=base)
-    return x, y, h + 0.1
+    return x, y, h + 0.1 - SHADE_HEIGHT / 2, r_shade

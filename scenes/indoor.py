@@ -1,10 +1,16 @@
 """Indoor room: walls, floor, ceiling, a window and furniture built from primitives.
 
 The room spans [0, W] x [0, D] x [0, H] (inner faces; walls, floor and ceiling are 0.1 m thick
-boxes outside it). A window is an opening in one wall (the wall is built from four boxes around
-it, plus a frame); a bright area emitter 0.3 m outside the opening, facing in, stands in for the
-sky. Ceiling lamps are area emitters 1 mm below a thin white fixture box (so a G-buffer that stops
-at the emitter and one that ignores it differ by 1 mm). A dim constant term is the ambient bounce.
+boxes outside it; doors and pictures hang just in front of the walls' inner faces). A window is an
+opening in one wall (the wall is built from four boxes around it, plus a frame); a bright area
+emitter 5 mm outside the wall's outer face, covering the opening inside the frame, facing in, stands
+in for the sky. Ceiling lamps are area emitters 1 mm below a thin white fixture box (so a G-buffer
+that stops at the emitter and one that ignores it differ by 1 mm); a floor lamp's light is a
+downward-facing panel 1 mm below its shade (a diffuser in the shade's open bottom). The room is
+closed (no environment light reaches inside except through the window, which the sky panel covers),
+so there is no constant environment term: it would only cost light samples that are always
+occluded. Each light's sampling weight is its emitted power (radiance x area), so the path
+tracer spends its light samples where the light is (docs/mitsuba.md sec. 12).
 
 Furniture (`scenes.furniture`; all boxes / cylinders / spheres): tables with chairs around them, shelves against walls
 with items (books, jars, balls, boxes), a sofa against a wall, floor lamps, a rug, pictures on
@@ -31,6 +37,7 @@ from scenes.scene import Scene
 from scenes.transforms import camera_forward, pose, rot_x
 
 WALL_T = 0.1
+WINDOW_FRAME_W = 0.05  # metres: width of the window frame's boards, inside the opening
 # boxes of the shell: floor, ceiling, 4 walls of which one may be split into 4 around the window,
 # window frame (4), door (1), ceiling-lamp fixtures (counted from lights.ceiling_lamps)
 SHELL_BOXES = 2 + 3 + 4 + 4 + 1
@@ -66,7 +73,6 @@ def validate(cfg: dict, scene: str) -> None:
     C.check_range(cfg, "lights.lamp_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.window_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.floor_lamp_intensity", 0.0, 1e4, scene)
-    C.check_range(cfg, "lights.ambient", 0.0, 100.0, scene)
     if "assets" in cfg:
         C.check_range(cfg, "assets.count", 0, 50, scene)
         assets.library(cfg, scene, "furniture")  # loads and checks every asset (errors name the file)
@@ -124,7 +130,7 @@ def _shell(b, cfg, rng, W, D, H):
     if window is not None:
         k, c, sill, ww, wh = window
         frame = sample_material("white_laminate", rng)
-        fw = 0.05
+        fw = WINDOW_FRAME_W
         parent = 0
         for du, dz, lu, lz in ((0, -wh / 2 + fw / 2, ww, fw), (0, wh / 2 - fw / 2, ww, fw),
                                (-ww / 2 + fw / 2, 0, fw, wh - 2 * fw), (ww / 2 - fw / 2, 0, fw, wh - 2 * fw)):
@@ -147,13 +153,14 @@ def _shell(b, cfg, rng, W, D, H):
 def _wall_box(b, k, W, D, u, z, lu, lz, thick, offset, mat, sem, name, parent) -> int:
     """Box on wall k at position u along it, height z; `offset` is its centre's distance in front of
     the wall's inner face (negative = inside the wall)."""
+    # wall k's inner face: y = 0, x = W, y = D, x = 0 for k = 0..3; "in front" points into the room
     if k == 0:
-        return b.box((u, -offset, z), (lu, thick, lz), mat, sem, name=name, parent=parent)
+        return b.box((u, offset, z), (lu, thick, lz), mat, sem, name=name, parent=parent)
     if k == 1:
-        return b.box((W + offset, u, z), (thick, lu, lz), mat, sem, name=name, parent=parent)
+        return b.box((W - offset, u, z), (thick, lu, lz), mat, sem, name=name, parent=parent)
     if k == 2:
-        return b.box((u, D + offset, z), (lu, thick, lz), mat, sem, name=name, parent=parent)
-    return b.box((-offset, u, z), (thick, lu, lz), mat, sem, name=name, parent=parent)
+        return b.box((u, D - offset, z), (lu, thick, lz), mat, sem, name=name, parent=parent)
+    return b.box((offset, u, z), (thick, lu, lz), mat, sem, name=name, parent=parent)
 
 
 def _camera(b: SceneBuilder, cfg: dict, rng, W: float, D: float):
@@ -215,8 +222,14 @@ def _decor(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, window
         _wall_box(b, k, W, D, u, z, pw, ph, 0.03, 0.015, sample_material("picture", rng), "decor", "picture", 0)
 
 
+def _power_weight(radiance, area: float) -> float:
+    """Sampling weight of an area light: its emitted power up to pi (luminance of the radiance x area)."""
+    r, g, b = radiance
+    return max((0.2126 * r + 0.7152 * g + 0.0722 * b) * area, 1e-9)
+
+
 def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, window, lamp_lights: list) -> None:
-    """Ceiling panels (emitter 1 mm below a white fixture), the window's sky, floor lamps, ambient."""
+    """Ceiling panels (emitter 1 mm below a white fixture), the window's sky, floor lamps (module docstring)."""
     li = cfg["lights"]
     fixture = sample_material("white_laminate", rng)
     down = np.diag([1.0, -1.0, -1.0])
@@ -226,13 +239,17 @@ def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, windo
         b.box((x, y, H - 0.02), (s + 0.04, s + 0.04, 0.04), fixture, "lamp", name="ceiling_lamp")
         L = rng.uniform(*li["lamp_radiance"])
         warm = rng.uniform(0.85, 1.0)  # 2700-4000 K: redder than neutral
-        b.light("area", pose((x, y, H - 0.041), down), (L, L * (0.85 + 0.15 * warm), L * warm * 0.8), (s, s))
+        rad = (L, L * (0.85 + 0.15 * warm), L * warm * 0.8)
+        b.light("area", pose((x, y, H - 0.041), down), rad, (s, s), weight=_power_weight(rad, s * s))
     if window is not None:
         k, c, sill, ww, wh = window
         L = rng.uniform(*li["window_radiance"])
         sky = (0.8 * L, 0.9 * L, L)  # bluish daylight
         zc = sill + wh / 2
-        out = 0.3 + WALL_T
+        # 5 mm outside the wall's outer face, just larger than the frame's clear opening: every ray that
+        # leaves the room through the window meets it, and few light samples land behind the frame
+        out = WALL_T + 0.005
+        sx, sy = ww - 2 * WINDOW_FRAME_W + 0.02, wh - 2 * WINDOW_FRAME_W + 0.02
         # rectangle normal (+z local) must point into the room
         if k == 0:
             T = pose((c, -out, zc), rot_x(-np.pi / 2))
@@ -242,12 +259,14 @@ def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, windo
             T = pose((c, D + out, zc), rot_x(np.pi / 2))
         else:
             T = pose((-out, c, zc), np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]]))
-        b.light("area", T, sky, (ww + 0.6, wh + 0.6))
-    for x, y, z in lamp_lights:
+        b.light("area", T, sky, (sx, sy), weight=_power_weight(sky, sx * sy))
+    for x, y, z_bottom, r_shade in lamp_lights:
+        # on-axis intensity I (W/sr) from a square diffuser inscribed in the shade's bottom: L = I / area
         inten = rng.uniform(*li["floor_lamp_intensity"])
-        b.light("point", pose((x, y, z)), (inten, inten * 0.85, inten * 0.65))
-    amb = rng.uniform(*li["ambient"])
-    b.light("constant", np.eye(4), (amb, amb, amb))
+        side = r_shade * np.sqrt(2.0)
+        rad = tuple(inten * f / (side * side) for f in (1.0, 0.85, 0.65))
+        b.light("area", pose((x, y, z_bottom - 0.001), down), rad, (side, side),
+                weight=_power_weight(rad, side * side))
 
 
 def generate(name: str, seed: int, cfg: dict) -> Scene:

@@ -197,12 +197,18 @@ class Light:
     point: at pose translation, `intensity` in W/sr per channel.
     constant: uniform environment, `radiance`.
     directional: along the pose's +z axis, `irradiance` stored in `radiance`.
+
+    weight: this light's share of the renderer's light samples relative to the scene's other lights
+        (Mitsuba's emitter `sampling_weight`; > 0). It changes only the Monte Carlo noise, never the
+        image's expectation: generators give bright lights more samples (e.g. weights proportional to
+        the emitted power, radiance x area for panels).
     """
 
     kind: str
     pose: np.ndarray
     radiance: tuple[float, float, float]
     size: tuple[float, float] = (1.0, 1.0)
+    weight: float = 1.0
 
     def to_dict(self) -> dict:
         return {
@@ -210,6 +216,7 @@ class Light:
             "pose": _tolist(np.asarray(self.pose, np.float64)),
             "radiance": [float(x) for x in self.radiance],
             "size": [float(x) for x in self.size],
+            "weight": float(self.weight),
         }
 
     @staticmethod
@@ -219,6 +226,7 @@ class Light:
             pose=np.asarray(d["pose"], np.float64),
             radiance=tuple(float(x) for x in d["radiance"]),
             size=tuple(float(x) for x in d["size"]),
+            weight=float(d.get("weight", 1.0)),  # scenes stored before lights had weights sampled uniformly
         )
 
 

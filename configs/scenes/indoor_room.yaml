@@ -46,5 +46,4 @@ lights:
   ceiling_lamps: [1, 3]           # area emitters under white fixtures
   lamp_radiance: [6.0, 18.0]      # W/(m^2 sr) per channel
   window_radiance: [4.0, 15.0]    # sky seen through the window
-  floor_lamp_intensity: [1.0, 4.0]   # point lights inside the shades, W/sr
-  ambient: [0.02, 0.08]
+  floor_lamp_intensity: [1.0, 4.0]   # on-axis intensity of the diffuser under each shade, W/sr

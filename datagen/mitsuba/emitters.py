@@ -42,6 +42,9 @@ def write_light(loaded: LoadedScene, name: str, light: Light) -> None:
     rad = [float(x) for x in light.radiance]
     if not all(np.isfinite(rad)) or min(rad) < 0:
         raise ValueError(f"light {name}: radiance must be finite and >= 0, got {rad}")
+    weight = float(light.weight)
+    if not (np.isfinite(weight) and weight > 0):
+        raise ValueError(f"light {name}: sampling weight must be finite and > 0, got {light.weight}")
     T = np.asarray(light.pose, np.float64)
     P = loaded.params
     if light.kind == "area":
@@ -50,20 +53,20 @@ def write_light(loaded: LoadedScene, name: str, light: Light) -> None:
             raise ValueError(f"area light {name}: size must be positive, got {light.size}")
         loaded._set_transform(name + ".to_world", _rigid_scale(T, sx / 2, sy / 2, 1.0))
         P[name + ".emitter.radiance.value"] = mi.Color3f(*rad)
-        P[name + ".emitter.sampling_weight"] = 1.0
+        P[name + ".emitter.sampling_weight"] = weight
     elif light.kind == "point":
         P[name + ".position"] = mi.Point3f(*[float(x) for x in T[:3, 3]])
         P[name + ".intensity.value"] = mi.Color3f(*rad)
-        P[name + ".sampling_weight"] = 1.0
+        P[name + ".sampling_weight"] = weight
     elif light.kind == "constant":
         P[name + ".radiance.value"] = mi.Color3f(*rad)
-        P[name + ".sampling_weight"] = 1.0
+        P[name + ".sampling_weight"] = weight
     else:
         R = T.copy()
         R[:3, 3] = 0.0
         loaded._set_transform(name + ".to_world", R)
         P[name + ".irradiance.value"] = mi.Color3f(*rad)
-        P[name + ".sampling_weight"] = 1.0
+        P[name + ".sampling_weight"] = weight
 
 
 def park_light(loaded: LoadedScene, name: str, kind: str) -> None:

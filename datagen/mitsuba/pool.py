@@ -32,7 +32,7 @@ from scenes.scene import LIGHT_KINDS, Scene
 # Emitter capacities a merged structure starts with. Its structure is nothing but its emitters, so without
 # these a generator that draws 1-3 ceiling lamps, a window and 0-2 floor lamps (indoor_room) built a new Mitsuba
 # scene (~1-2 s) on several of its first frames, in every worker. Parked emitters are never sampled (weight 0).
-MERGED_MIN_LIGHTS = {"area": 4, "point": 2, "directional": 1, "constant": 1}
+MERGED_MIN_LIGHTS = {"area": 6, "point": 2, "directional": 1, "constant": 1}
 
 
 def _bucket(n: int) -> int:

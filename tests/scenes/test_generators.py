@@ -79,7 +79,41 @@ def test_generated_scene_is_well_formed(name):
         cam = s.cameras[0]
         assert (cam.width, cam.height) == (small(name)["width"], small(name)["height"])
         assert np.allclose(cam.T_world_cam[:3, :3] @ cam.T_world_cam[:3, :3].T, np.eye(3))
-        assert s.lights and any(light.kind == "constant" for light in s.lights)
+        assert s.lights and all(light.weight > 0 for light in s.lights)
+        if name == "indoor_room":  # a closed room: its window's sky panel is the only daylight
+            assert {light.kind for light in s.lights} == {"area"}
+        else:
+            assert any(light.kind == "constant" for light in s.lights)
+
+
+def test_indoor_room_is_closed_but_for_the_sky_panel():
+    """Every ray from the camera that leaves the room without hitting a shape goes through the window's
+    sky panel, so an environment light would be invisible inside (the generator has none)."""
+    from scenes.raycast import TrimeshRayCaster
+
+    checked = 0
+    for seed in range(6):
+        s = scenes.generate("indoor_room", seed, **small("indoor_room"))
+        rng = np.random.default_rng(seed)
+        d = rng.normal(size=(20000, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        o = s.cameras[0].T_world_cam[:3, 3]
+        miss = ~TrimeshRayCaster(s).cast(np.broadcast_to(o, d.shape).copy(), d).hit
+        window = s.params["derived"]["window_wall"]
+        if window < 0:
+            assert not miss.any(), seed
+            continue
+        panels = [lt for lt in s.lights if lt.kind == "area" and lt.pose[:3, 2] @ (o - lt.pose[:3, 3]) > 0.3]
+        through = np.zeros(len(d), bool)
+        for lt in panels:  # rays that meet the panel rectangle from its emitting side
+            n, c = lt.pose[:3, 2], lt.pose[:3, 3]
+            t = ((c - o) @ n) / (d @ n)
+            p = o + t[:, None] * d - c
+            u, v = p @ lt.pose[:3, 0], p @ lt.pose[:3, 1]
+            through |= (t > 0) & (np.abs(u) <= lt.size[0] / 2) & (np.abs(v) <= lt.size[1] / 2)
+        assert miss.any() and through[miss].all(), seed
+        checked += 1
+    assert checked > 0
 
 
 def test_intrinsics_scale_with_resolution():
@@ -253,9 +287,12 @@ def test_lights_point_into_the_scene():
         W, D, H = room.params["derived"]["room"]
         centre = np.array([W / 2, D / 2, H / 2])
         for a in (x for x in room.lights if x.kind == "area"):
-            to_centre = centre - a.pose[:3, 3]
-            assert a.pose[:3, 2] @ to_centre > 0  # ceiling lamps and the window sky face into the room
-            assert np.isclose(np.linalg.det(a.pose[:3, :3]), 1.0)
+            p = a.pose[:3, 3]
+            if a.pose[2, 2] < -0.999:  # ceiling lamps and floor-lamp diffusers: down, inside the room
+                assert 0 < p[0] < W and 0 < p[1] < D and 0 < p[2] < H
+            else:  # the window's sky: outside the walls, facing into the room
+                assert not (0 < p[0] < W and 0 < p[1] < D) and a.pose[:3, 2] @ (centre - p) > 0
+            assert np.isclose(np.linalg.det(a.pose[:3, :3]), 1.0) and min(a.radiance) > 0
         st = scenes.generate("street", seed, **small("street"))
         sun = [x for x in st.lights if x.kind == "directional"]
         assert len(sun) == 1 and sun[0].pose[2, 2] < -np.sin(np.deg2rad(14.9))  # travels downward
