@@ -59,6 +59,22 @@ def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return rotate(T, pts) + T[:3, 3]
 
 
+def rotate_many(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R_i @ v_ij for a stack of matrices R (N, 3, 3) (or the top-left blocks of (N, 4, 4)) and vectors v
+    (N, M, 3), or (M, 3) shared by every matrix: (N, M, 3). The same per-component arithmetic as `rotate`,
+    so row i is `rotate(R[i], v[i])` bit for bit, in one numpy pass instead of N."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    r = R[:, :3, :3, None]  # (N, 3, 3, 1): broadcasts against the M vectors of each matrix
+    return np.stack([r[:, 0, 0] * x + r[:, 0, 1] * y + r[:, 0, 2] * z,
+                     r[:, 1, 0] * x + r[:, 1, 1] * y + r[:, 1, 2] * z,
+                     r[:, 2, 0] * x + r[:, 2, 1] * y + r[:, 2, 2] * z], axis=-1)
+
+
+def transform_many(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """`transform` for a stack of 4x4 transforms T (N, 4, 4) and points (N, M, 3) or (M, 3): (N, M, 3)."""
+    return rotate_many(T, pts) + T[:, None, :3, 3]
+
+
 def project_points(K: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Project camera-frame points (N, 3) to pixel coordinates (N, 2) (continuous, pixel-centre
     convention: a point on the ray through pixel (c, r)'s centre lands at (c + 0.5, r + 0.5)) and

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from scenes.geometry import rotate, transform
+from scenes.geometry import rotate, rotate_many, transform, transform_many
 from scenes.scene import Scene, Shape
 
 if TYPE_CHECKING:
@@ -82,6 +82,32 @@ def _box_template() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     for a in out:
         a.setflags(write=False)
     return out
+
+
+def _unit_normals_many(nmat: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    """World shading normals (N, M, 3): object normals nrm (M, 3) through the stacked normal matrices
+    nmat (N, 3, 3), normalized."""
+    wn = rotate_many(nmat, nrm)
+    wn /= np.maximum(np.linalg.norm(wn, axis=-1, keepdims=True), 1e-30)
+    return wn
+
+
+def box_mesh_many(poses: np.ndarray, sizes: np.ndarray, tile_m: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                                       np.ndarray]:
+    """World-space triangles of N boxes at once (`mesh_data` of each box, bit for bit): positions (N, 24, 3),
+    shading normals (N, 24, 3) and uv (N, 24, 2) for poses (N, 4, 4), sizes (N, 3) and texture tile edges
+    tile_m (N,) metres; every box uses the faces of `box_faces()`."""
+    half = np.asarray(sizes, np.float64) / 2.0
+    sign, nrm, axes, _ = _box_template()
+    pos = sign * half[:, None, :]  # exact: a sign times a half-extent
+    st = pos[:, np.arange(len(sign))[:, None], axes] + half[:, axes]
+    nmat = np.linalg.inv(poses[:, :3, :3]).transpose(0, 2, 1)  # normals: inverse transpose (poses may carry scale)
+    return transform_many(poses, pos), _unit_normals_many(nmat, nrm), st / np.asarray(tile_m, np.float64)[:, None, None]
+
+
+def box_faces() -> np.ndarray:
+    """The (12, 3) faces of a box's 24 vertices (`box_local`, `box_mesh_many`), read-only."""
+    return _box_template()[3]
 
 
 def box_local(size) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -157,10 +183,11 @@ def mesh_data(shape: Shape, tile_m: float, eye: np.ndarray | None = None) -> Mes
     0's centre, world) because the BSDFs are one-sided."""
     shape.validate()
     T = np.asarray(shape.pose, np.float64)
-    eye_obj = (np.linalg.inv(T) @ np.append(np.zeros(3) if eye is None else np.asarray(eye, np.float64), 1.0))[:3]
     if shape.kind == "box":
-        pos, nrm, st, faces = box_local(shape.size)
-    elif shape.kind == "rectangle":
+        pos, nrm, uv = box_mesh_many(T[None], np.asarray(shape.size, np.float64)[None], np.array([tile_m], np.float64))
+        return MeshData(pos[0], nrm[0], uv[0], box_faces().copy())
+    eye_obj = (np.linalg.inv(T) @ np.append(np.zeros(3) if eye is None else np.asarray(eye, np.float64), 1.0))[:3]
+    if shape.kind == "rectangle":
         pos, nrm, st, faces = rectangle_local(shape.size)
         if eye_obj[2] < 0:  # the camera is behind the +z face
             nrm, faces = -nrm, faces[:, [0, 2, 1]]
@@ -236,21 +263,63 @@ def _unit_proxy(kind: str, sections: int, subdivisions: int) -> tuple[np.ndarray
     return tri, nrm, uv
 
 
+def proxy_mesh_many(kind: str, poses: np.ndarray, sizes: np.ndarray, sections: int = PROXY_SECTIONS,
+                    subdivisions: int = PROXY_SUBDIVISIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Circumscribed proxies of N spheres or N cylinders at once (`proxy_mesh_data` of each, bit for bit):
+    world positions (N, V, 3), shading normals (N, V, 3) and the uv (V, 2) they all share, for poses
+    (N, 4, 4) and sizes (N, 3); faces are consecutive vertex triples."""
+    if kind not in ("sphere", "cylinder"):
+        raise ValueError(f"proxy_mesh_many: kind {kind!r} is not a sphere or cylinder")
+    tri, nrm, uv = _unit_proxy(kind, int(sections), int(subdivisions))
+    sizes = np.asarray(sizes, np.float64)
+    r = sizes[:, 0]
+    scale = np.stack([r, r, r if kind == "sphere" else sizes[:, 2]], axis=1)  # (N, 3)
+    pos = transform_many(poses, tri.reshape(-1, 3) * scale[:, None, :])
+    diag = np.zeros((len(scale), 3, 3))
+    diag[:, [0, 1, 2], [0, 1, 2]] = scale
+    nmat = np.linalg.inv(poses[:, :3, :3] @ diag).transpose(0, 2, 1)
+    return pos, _unit_normals_many(nmat, nrm.reshape(-1, 3)), uv.reshape(-1, 2)
+
+
 def proxy_mesh_data(shape: Shape, sections: int = PROXY_SECTIONS, subdivisions: int = PROXY_SUBDIVISIONS) -> MeshData:
     """World-space circumscribed proxy of a sphere / cylinder shape (see the module docstring): outward
     winding, analytic shading normals, uv of the analytic shape's parametrization (whole surface once)."""
     shape.validate()
     if shape.kind not in ("sphere", "cylinder"):
         raise ValueError(f"proxy_mesh_data: shape {shape.name!r} is a {shape.kind}, not a sphere or cylinder")
-    tri, nrm, uv = _unit_proxy(shape.kind, int(sections), int(subdivisions))
-    r = float(shape.size[0])
-    scale = np.array([r, r, r if shape.kind == "sphere" else float(shape.size[2])])
-    T = np.asarray(shape.pose, np.float64)
-    pos = transform(T, tri.reshape(-1, 3) * scale)
-    nmat = np.linalg.inv(T[:3, :3] @ np.diag(scale)).T
-    wn = rotate(nmat, nrm.reshape(-1, 3))
-    wn /= np.maximum(np.linalg.norm(wn, axis=1, keepdims=True), 1e-30)
-    return MeshData(pos, wn, uv.reshape(-1, 2), np.arange(len(pos), dtype=np.int64).reshape(-1, 3))
+    pos, wn, uv = proxy_mesh_many(shape.kind, np.asarray(shape.pose, np.float64)[None],
+                                  np.asarray(shape.size, np.float64)[None], sections, subdivisions)
+    return MeshData(pos[0], wn[0], uv, np.arange(pos.shape[1], dtype=np.int64).reshape(-1, 3))
+
+
+def primitive_arrays(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (N, 4, 4) and sizes (N, 3) float64 of box / cylinder / sphere shapes, checked in one vectorised
+    pass for what `Shape.validate` refuses (non-finite or singular pose, non-positive size, instance id < 1,
+    unknown texture kind); the first bad shape's own `validate` raises its error."""
+    from scenes.materials import TEXTURE_KINDS
+
+    n = len(shapes)
+    try:
+        poses = np.asarray([s.pose for s in shapes], np.float64).reshape(n, 4, 4)
+        sizes = np.asarray([s.size for s in shapes], np.float64).reshape(n, 3)
+    except (TypeError, ValueError):  # a mis-shaped pose or size: find it the slow way
+        for s in shapes:
+            s.validate()
+            if np.shape(s.size) != (3,):
+                raise ValueError(f"shape {s.name!r} (instance {s.instance_id}) of kind {s.kind!r}: size must have "
+                                 f"3 entries, got {s.size!r}") from None
+        raise
+    finite = np.isfinite(poses).all(axis=(1, 2))
+    det = np.linalg.det(np.where(finite[:, None, None], poses[:, :3, :3], np.eye(3)))
+    bad = ~finite | (np.abs(det) < 1e-12) | ~(np.isfinite(sizes).all(axis=1) & (sizes > 0).all(axis=1))
+    bad |= np.array([s.instance_id < 1 or s.kind not in ("box", "cylinder", "sphere") for s in shapes], bool)
+    bad |= np.array([bool(t) and t.get("kind") not in TEXTURE_KINDS for t in (s.material.texture for s in shapes)],
+                    bool)
+    for i in np.flatnonzero(bad):
+        shapes[i].validate()
+        s = shapes[i]
+        raise ValueError(f"shape {s.name!r} (instance {s.instance_id}): a {s.kind!r} is not a box, cylinder or sphere")
+    return poses, sizes
 
 
 def _welded(pos: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

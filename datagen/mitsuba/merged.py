@@ -35,7 +35,7 @@ import numpy as np
 from datagen.mitsuba import atlas
 from scenes import quadric
 from scenes.materials import IMAGE_TEXTURE, bake_surface, bake_tile, image_tile, texture_tile_metres
-from scenes.mesh import MeshData, mesh_data, proxy_mesh_data
+from scenes.mesh import MeshData, box_faces, box_mesh_many, mesh_data, primitive_arrays, proxy_mesh_many
 from scenes.scene import Shape
 
 if TYPE_CHECKING:
@@ -110,58 +110,120 @@ def _cell(cells: atlas.Atlas, shape: Shape, res: int) -> tuple[int, int]:
     return cells.cell(("tile", _material_key(mat), res), lambda: image_tile(mat, res) if image else bake_tile(mat, res))
 
 
+def _cells(cells: atlas.Atlas, shapes: list[Shape], res: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per shape (scene order): atlas cell offset and side (`_cell`). Shapes that share a Material object
+    (and, for textured spheres / cylinders, a size) share the lookup, so its key is built once."""
+    offset, side = np.empty(len(shapes), np.int64), np.empty(len(shapes), np.int64)
+    memo: dict = {}
+    for i, s in enumerate(shapes):
+        mat = s.material
+        key = (id(mat), float(s.size[0]), float(s.size[2])) if mat.texture and s.kind in _QUADRIC else id(mat)
+        cell = memo.get(key)
+        if cell is None:
+            cell = memo[key] = _cell(cells, s, res)
+        offset[i], side[i] = cell
+    return offset, side
+
+
+_PRIMITIVES = ("box", "cylinder", "sphere")
+
+
+def _geometry(shapes: list[Shape], eye: np.ndarray, index_of: dict[str, np.ndarray], poses: np.ndarray,
+              sizes: np.ndarray) -> tuple[MeshData, np.ndarray]:
+    """The merged triangles of `shapes` in scene order, and the face count of each shape. Boxes, spheres and
+    cylinders are computed per kind in one vectorised pass (`scenes.mesh.box_mesh_many`, `proxy_mesh_many`,
+    the same numbers as one `mesh_data` / `proxy_mesh_data` call per shape); rectangles and triangle meshes
+    (few per scene) one by one. `index_of[kind]`: scene positions of that kind's shapes; `poses` / `sizes`:
+    those of the box / cylinder / sphere shapes, in scene order (`index_of["primitive"]`)."""
+    n = len(shapes)
+    blocks = {}  # kind -> (positions (k, V, 3), normals (k, V, 3), uv (k, V, 2) or (V, 2), faces (F, 3) local)
+    prim_pos = np.full(n, -1, np.int64)
+    prim_pos[index_of["primitive"]] = np.arange(len(index_of["primitive"]))
+    for kind in _PRIMITIVES:
+        idx = index_of[kind]
+        if len(idx) == 0:
+            continue
+        j = prim_pos[idx]
+        if kind == "box":
+            tile_m = np.array([texture_tile_metres(shapes[i].material) if shapes[i].material.texture else 1.0
+                               for i in idx], np.float64)
+            p, nr, uv = box_mesh_many(poses[j], sizes[j], tile_m)
+            blocks[kind] = (p, nr, uv, box_faces())
+        else:
+            p, nr, uv = proxy_mesh_many(kind, poses[j], sizes[j])
+            blocks[kind] = (p, nr, uv, np.arange(p.shape[1], dtype=np.int64).reshape(-1, 3))
+    single = {}
+    for i in index_of["single"]:
+        s = shapes[i]  # mesh_data validates the shape
+        single[i] = mesh_data(s, texture_tile_metres(s.material) if s.material.texture else 1.0, eye)
+    nv, nf = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    for kind, (p, _, _, f) in blocks.items():
+        nv[index_of[kind]], nf[index_of[kind]] = p.shape[1], len(f)
+    for i, m in single.items():
+        nv[i], nf[i] = len(m.positions), len(m.faces)
+    v0, f0 = np.cumsum(nv) - nv, np.cumsum(nf) - nf  # first vertex / face of each shape
+    # float32 throughout: what the Mitsuba mesh holds (a float64 value cast on assignment rounds the same way)
+    pos, nrm = np.empty((nv.sum(), 3), np.float32), np.empty((nv.sum(), 3), np.float32)
+    uv, faces = np.empty((nv.sum(), 2), np.float32), np.empty((nf.sum(), 3), np.int64)
+    for kind, (p, nr, st, f) in blocks.items():
+        idx = index_of[kind]
+        rows = (v0[idx][:, None] + np.arange(p.shape[1])).ravel()
+        pos[rows], nrm[rows] = p.reshape(-1, 3), nr.reshape(-1, 3)
+        uv[rows] = np.broadcast_to(st, p.shape[:2] + (2,)).reshape(-1, 2)
+        faces[(f0[idx][:, None] + np.arange(len(f))).ravel()] = (f[None] + v0[idx][:, None, None]).reshape(-1, 3)
+    for i, m in single.items():
+        pos[v0[i]:v0[i] + nv[i]], nrm[v0[i]:v0[i] + nv[i]], uv[v0[i]:v0[i] + nv[i]] = m.positions, m.normals, m.uv
+        faces[f0[i]:f0[i] + nf[i]] = m.faces + v0[i]
+    return MeshData(pos, nrm, uv, faces), nf
+
+
 def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
     """Write `shapes` (any kinds) into the merged mesh (parked when there are none) and fill
-    `loaded.merged_faces` / `merged_quadrics` and the atlas texture; True when it holds faces."""
+    `loaded.merged_faces` / `merged_quadrics` and the atlas texture; True when it holds faces.
+
+    Per-shape Python is kept to gathering attributes: the triangles of each primitive kind, the per-face
+    tables and the quadric tables are built by whole-array numpy operations (a street has ~500 shapes)."""
     from datagen.mitsuba.loaded import MERGED, MIN_ROUGHNESS, TEXTURE_RES
 
     if not shapes:
         park(loaded)
         return False
+    kinds = np.array([s.kind for s in shapes])
+    index_of = {k: np.flatnonzero(kinds == k) for k in _PRIMITIVES}
+    index_of["primitive"] = np.flatnonzero(np.isin(kinds, _PRIMITIVES))
+    index_of["single"] = np.flatnonzero(~np.isin(kinds, _PRIMITIVES))
+    prim = [shapes[i] for i in index_of["primitive"]]
+    poses, sizes = primitive_arrays(prim) if prim else (np.zeros((0, 4, 4)), np.zeros((0, 3)))
     cells = atlas.Atlas()
-    pos, nrm, uv, faces = [], [], [], []
-    per_shape = {k: [] for k in ("nf", "rough", "metal", "inst", "sem", "nir", "offset", "res", "quadric")}
-    quads = {k: [] for k in ("kind", "A", "b", "radius", "half_height")}
-    base = 0
-    for s in shapes:
-        mat = s.material
-        if s.kind in _QUADRIC:
-            m = proxy_mesh_data(s)
-            inv = np.linalg.inv(np.asarray(s.pose, np.float64))
-            per_shape["quadric"].append(len(quads["kind"]))
-            quads["kind"].append(_QUADRIC[s.kind])
-            quads["A"].append(inv[:3, :3])
-            quads["b"].append(inv[:3, 3])
-            quads["radius"].append(float(s.size[0]))
-            quads["half_height"].append(float(s.size[2]) / 2.0)
-        else:  # mesh_data validates the shape
-            m = mesh_data(s, texture_tile_metres(mat) if mat.texture else 1.0, eye)
-            per_shape["quadric"].append(-1)
-        off, res = _cell(cells, s, TEXTURE_RES)
-        pos.append(m.positions)
-        nrm.append(m.normals)
-        uv.append(m.uv)
-        faces.append(m.faces + base)
-        base += len(m.positions)
-        for key, value in (("nf", len(m.faces)), ("rough", np.clip(mat.roughness, MIN_ROUGHNESS, 1.0)),
-                           ("metal", np.clip(mat.metallic, 0.0, 1.0)), ("inst", s.instance_id), ("sem", s.semantic),
-                           ("nir", mat.nir_reflectance), ("offset", off), ("res", res)):
-            per_shape[key].append(value)
-    nf = np.asarray(per_shape["nf"], np.int64)
+    offset, side = _cells(cells, shapes, TEXTURE_RES)
+    mesh, nf = _geometry(shapes, eye, index_of, poses, sizes)
 
-    def per_face(key, dtype):
-        return np.repeat(np.asarray(per_shape[key], dtype), nf)
+    mats = [s.material for s in shapes]
+    quadric_of = np.full(len(shapes), -1, np.int64)  # per shape: its row in the quadric tables, or -1
+    is_q = np.isin(kinds[index_of["primitive"]], tuple(_QUADRIC))
+    quadric_of[index_of["primitive"][is_q]] = np.arange(int(is_q.sum()))
 
-    loaded._set_mesh(MERGED, MeshData(np.concatenate(pos), np.concatenate(nrm), np.concatenate(uv),
-                                      np.concatenate(faces)))
-    _set_attributes(loaded, {"face_roughness": per_face("rough", np.float32),
-                             "face_metallic": per_face("metal", np.float32)})
-    loaded.atlas_texture.set(cells.texels(), per_face("offset", np.int64), per_face("res", np.int64))
-    loaded.merged_faces = {"instance": per_face("inst", np.int32), "semantic": per_face("sem", np.int32),
-                           "nir": per_face("nir", np.float32), "quadric": per_face("quadric", np.int64)}
-    loaded.merged_quadrics = ({"kind": np.asarray(quads["kind"], np.int8), "A": np.stack(quads["A"]),
-                               "b": np.stack(quads["b"]), "radius": np.asarray(quads["radius"]),
-                               "half_height": np.asarray(quads["half_height"])} if quads["kind"] else _empty_quadrics())
+    def per_face(values, dtype):
+        return np.repeat(np.asarray(values, dtype), nf)
+
+    loaded._set_mesh(MERGED, mesh)
+    rough = np.clip(np.array([m.roughness for m in mats], np.float64), MIN_ROUGHNESS, 1.0)
+    metal = np.clip(np.array([m.metallic for m in mats], np.float64), 0.0, 1.0)
+    _set_attributes(loaded, {"face_roughness": per_face(rough, np.float32),
+                             "face_metallic": per_face(metal, np.float32)})
+    loaded.atlas_texture.set(cells.texels(), per_face(offset, np.int64), per_face(side, np.int64))
+    loaded.merged_faces = {"instance": per_face([s.instance_id for s in shapes], np.int32),
+                           "semantic": per_face([s.semantic for s in shapes], np.int32),
+                           "nir": per_face([m.nir_reflectance for m in mats], np.float32),
+                           "quadric": per_face(quadric_of, np.int64)}
+    if is_q.any():
+        inv = np.linalg.inv(poses[is_q])
+        qk = kinds[index_of["primitive"]][is_q]
+        loaded.merged_quadrics = {"kind": np.where(qk == "sphere", quadric.SPHERE, quadric.CYLINDER).astype(np.int8),
+                                  "A": np.ascontiguousarray(inv[:, :3, :3]), "b": np.ascontiguousarray(inv[:, :3, 3]),
+                                  "radius": sizes[is_q, 0].copy(), "half_height": sizes[is_q, 2] / 2.0}
+    else:
+        loaded.merged_quadrics = _empty_quadrics()
     return True
 
 
