@@ -63,6 +63,7 @@ mesh (x, y). NIR reflectance is per material (not textured).
 from __future__ import annotations
 
 import dataclasses
+import math
 from contextvars import ContextVar
 from dataclasses import dataclass
 
@@ -314,14 +315,16 @@ def _hash_lattice(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
 
 def _corner_values(iu: np.ndarray, iv: np.ndarray, seed: int) -> tuple[np.ndarray, ...]:
     """Lattice values at the four corners (iu, iv), (iu + 1, iv), (iu, iv + 1), (iu + 1, iv + 1) of each
-    query's cell. A texture bake queries thousands of points in a few cells, so the values are hashed
-    once per lattice point of the covered block and gathered (the same numbers as hashing each query)."""
-    if iu.size == 0:
-        z = np.zeros(iu.shape)
+    query's cell (iu, iv broadcast against each other). A texture bake queries thousands of points in a few
+    cells, so the values are hashed once per lattice point of the covered block and gathered (the same
+    numbers as hashing each query)."""
+    shape = np.broadcast_shapes(np.shape(iu), np.shape(iv))  # a bake passes a row of u and a column of v
+    if math.prod(shape) == 0:
+        z = np.zeros(shape)
         return z, z, z, z
     lo_u, lo_v = iu.min(), iv.min()
     nu, nv = int(iu.max() - lo_u) + 2, int(iv.max() - lo_v) + 2
-    if nu * nv > iu.size:  # scattered queries: hash them directly
+    if nu * nv > math.prod(shape):  # scattered queries: hash them directly
         return (_hash_lattice(iu, iv, seed), _hash_lattice(iu + 1, iv, seed), _hash_lattice(iu, iv + 1, seed),
                 _hash_lattice(iu + 1, iv + 1, seed))
     lattice = _hash_lattice(lo_u + np.arange(nu)[None, :], lo_v + np.arange(nv)[:, None], seed)
@@ -329,8 +332,24 @@ def _corner_values(iu: np.ndarray, iv: np.ndarray, seed: int) -> tuple[np.ndarra
     return lattice[jv, ju], lattice[jv, ju + 1], lattice[jv + 1, ju], lattice[jv + 1, ju + 1]
 
 
+def _noise_grid(iu: np.ndarray, iv: np.ndarray, fu: np.ndarray, fv: np.ndarray, seed: int) -> np.ndarray:
+    """The value noise of `texture_weight` on a separable grid (a bake's texels): lattice cells iu and
+    smoothed fractions fu (1, N) along u, iv (M,) and fv (M, 1) along v. Row interpolation along u
+    depends on a row only through its lattice row, so it is done once per distinct lattice row and
+    gathered: every texel gets the same operations on the same numbers as the general formula."""
+    rows, which = np.unique(iv, return_inverse=True)
+    rows = rows[:, None]
+
+    def along_u(r):
+        return _hash_lattice(iu, r, seed) * (1 - fu) + _hash_lattice(iu + 1, r, seed) * fu
+
+    top, bottom = np.take(along_u(rows), which, axis=0), np.take(along_u(rows + 1), which, axis=0)
+    return top * (1 - fv) + bottom * fv
+
+
 def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Weight w in [0, 1] of `albedo2` at surface coordinates (u, v) in metres (same shape as u).
+    """Weight w in [0, 1] of `albedo2` at surface coordinates (u, v) in metres (u and v broadcast against
+    each other; stripes depend on u alone and keep u's shape).
 
     checker: w = 1 on squares of edge `scale` where floor(u/s) + floor(v/s) is odd.
     stripes: w = 1 on the second half of each period `scale` along u (bands parallel to v).
@@ -350,6 +369,8 @@ def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         iu, iv = np.floor(u), np.floor(v)
         fu, fv = u - iu, v - iv
         fu, fv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
+        if u.ndim == v.ndim == 2 and u.shape[0] == 1 and v.shape[1] == 1 and u.size * v.size > 0:
+            return _noise_grid(iu, iv[:, 0], fu, fv, seed)
         a, b, c, d = _corner_values(iu, iv, seed)
         return (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
     raise SceneConfigError(f"unknown texture kind {kind!r}; valid kinds: {', '.join(TEXTURE_KINDS)}")
@@ -391,12 +412,18 @@ def bake_tile(material: Material, res: int) -> np.ndarray:
     tex = material.texture
     T = texture_tile_metres(material)
     c = (np.arange(res) + 0.5) * T / res
-    u, v = np.meshgrid(c, c)
-    if not tex or tex["kind"] != "noise":
+    if not tex:
+        u, v = np.meshgrid(c, c)
         return evaluate_texture(material, u, v).astype(np.float32)
-    w = (texture_weight(tex, u, v) * (T - u) * (T - v) + texture_weight(tex, u - T, v) * u * (T - v)
-         + texture_weight(tex, u - T, v - T) * u * v + texture_weight(tex, u, v - T) * (T - u) * v) / (T * T)
-    return _blend(material, w).astype(np.float32)
+    # the texel grid is separable (u along columns, v along rows, as np.meshgrid(c, c)): whatever depends on
+    # one coordinate is computed once per row or column, the same numbers as on the full grid
+    u, v = c[None, :], c[:, None]
+    if tex["kind"] != "noise":
+        w = texture_weight(tex, u, v)
+    else:
+        w = (texture_weight(tex, u, v) * (T - u) * (T - v) + texture_weight(tex, u - T, v) * u * (T - v)
+             + texture_weight(tex, u - T, v - T) * u * v + texture_weight(tex, u, v - T) * (T - u) * v) / (T * T)
+    return _blend(material, np.broadcast_to(w, (res, res))).astype(np.float32)
 
 
 def image_tile(material: Material, res: int) -> np.ndarray:
@@ -414,8 +441,11 @@ def bake_surface(material: Material, extent_u: float, extent_v: float, res: int)
     """(res, res, 3) float32 bitmap of the whole surface (u, v) in [0, extent_u] x [0, extent_v] metres
     at texel centres (analytic shapes, whose uv parametrization covers the surface once)."""
     c = (np.arange(res) + 0.5) / res
-    u, v = np.meshgrid(c * extent_u, c * extent_v)
-    return evaluate_texture(material, u, v).astype(np.float32)
+    if not material.texture:
+        return np.broadcast_to(np.asarray(material.albedo, np.float64), (res, res, 3)).astype(np.float32)
+    # separable texel grid, as in `bake_tile`: u = c extent_u along columns, v = c extent_v along rows
+    w = texture_weight(material.texture, (c * extent_u)[None, :], (c * extent_v)[:, None])
+    return _blend(material, np.broadcast_to(w, (res, res))).astype(np.float32)
 
 
 def bake_texture(material: Material, extent_u: float, extent_v: float, pixels_per_metre: float = 200.0,

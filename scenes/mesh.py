@@ -263,22 +263,49 @@ def _unit_proxy(kind: str, sections: int, subdivisions: int) -> tuple[np.ndarray
     return tri, nrm, uv
 
 
-def proxy_mesh_many(kind: str, poses: np.ndarray, sizes: np.ndarray, sections: int = PROXY_SECTIONS,
-                    subdivisions: int = PROXY_SUBDIVISIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Circumscribed proxies of N spheres or N cylinders at once (`proxy_mesh_data` of each, bit for bit):
-    world positions (N, V, 3), shading normals (N, V, 3) and the uv (V, 2) they all share, for poses
-    (N, 4, 4) and sizes (N, 3); faces are consecutive vertex triples."""
+@lru_cache(maxsize=8)
+def _unit_proxy_corners(kind: str, sections: int, subdivisions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct (position, normal) corners of `_unit_proxy` (U, 3) and (U, 3), and for each of its
+    unindexed corners (F * 3) its row among them (byte-exact rows: an icosphere's corner is shared by ~6
+    triangles). Per-shape work on U corners instead of F * 3 gives the same numbers, gathered."""
+    tri, nrm, _ = _unit_proxy(kind, sections, subdivisions)
+    both = np.ascontiguousarray(np.concatenate([tri.reshape(-1, 3), nrm.reshape(-1, 3)], axis=1))
+    _, first, corner = np.unique(both.view(np.dtype((np.void, both.shape[1] * both.itemsize))).ravel(),
+                                 return_index=True, return_inverse=True)
+    out = (both[first, :3].copy(), both[first, 3:].copy(), corner.reshape(-1).astype(np.int64))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def proxy_corners_many(kind: str, poses: np.ndarray, sizes: np.ndarray, sections: int = PROXY_SECTIONS,
+                       subdivisions: int = PROXY_SUBDIVISIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                                          np.ndarray]:
+    """Circumscribed proxies of N spheres or N cylinders at once, on their distinct corners: world positions
+    (N, U, 3) and shading normals (N, U, 3), the row (F * 3,) of each unindexed corner among them, and the
+    uv (F * 3, 2) every shape shares; `proxy_mesh_many` gathers them into triangles. Poses (N, 4, 4),
+    sizes (N, 3)."""
     if kind not in ("sphere", "cylinder"):
         raise ValueError(f"proxy_mesh_many: kind {kind!r} is not a sphere or cylinder")
-    tri, nrm, uv = _unit_proxy(kind, int(sections), int(subdivisions))
+    tri, nrm, corner = _unit_proxy_corners(kind, int(sections), int(subdivisions))
     sizes = np.asarray(sizes, np.float64)
     r = sizes[:, 0]
     scale = np.stack([r, r, r if kind == "sphere" else sizes[:, 2]], axis=1)  # (N, 3)
-    pos = transform_many(poses, tri.reshape(-1, 3) * scale[:, None, :])
+    pos = transform_many(poses, tri * scale[:, None, :])
     diag = np.zeros((len(scale), 3, 3))
     diag[:, [0, 1, 2], [0, 1, 2]] = scale
-    nmat = np.linalg.inv(poses[:, :3, :3] @ diag).transpose(0, 2, 1)
-    return pos, _unit_normals_many(nmat, nrm.reshape(-1, 3)), uv.reshape(-1, 2)
+    nmat = np.linalg.inv(poses[:, :3, :3] @ diag).transpose(0, 2, 1)  # inverse transpose of the scaled rotation
+    uv = _unit_proxy(kind, int(sections), int(subdivisions))[2]
+    return pos, _unit_normals_many(nmat, nrm), corner, uv.reshape(-1, 2)
+
+
+def proxy_mesh_many(kind: str, poses: np.ndarray, sizes: np.ndarray, sections: int = PROXY_SECTIONS,
+                    subdivisions: int = PROXY_SUBDIVISIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Circumscribed proxies of N spheres or N cylinders at once (`proxy_mesh_data` of each): world positions
+    (N, V, 3), shading normals (N, V, 3) and the uv (V, 2) they all share, for poses (N, 4, 4) and sizes
+    (N, 3); faces are consecutive vertex triples."""
+    pos, nrm, corner, uv = proxy_corners_many(kind, poses, sizes, sections, subdivisions)
+    return pos[:, corner], nrm[:, corner], uv
 
 
 def proxy_mesh_data(shape: Shape, sections: int = PROXY_SECTIONS, subdivisions: int = PROXY_SUBDIVISIONS) -> MeshData:

@@ -35,7 +35,7 @@ import numpy as np
 from datagen.mitsuba import atlas
 from scenes import quadric
 from scenes.materials import IMAGE_TEXTURE, bake_surface, bake_tile, image_tile, texture_tile_metres
-from scenes.mesh import MeshData, box_faces, box_mesh_many, mesh_data, primitive_arrays, proxy_mesh_many
+from scenes.mesh import MeshData, box_faces, box_mesh_many, mesh_data, primitive_arrays, proxy_corners_many
 from scenes.scene import Shape
 
 if TYPE_CHECKING:
@@ -130,15 +130,35 @@ _PRIMITIVES = ("box", "cylinder", "sphere")
 
 def _geometry(shapes: list[Shape], eye: np.ndarray, index_of: dict[str, np.ndarray], poses: np.ndarray,
               sizes: np.ndarray) -> tuple[MeshData, np.ndarray]:
-    """The merged triangles of `shapes` in scene order, and the face count of each shape. Boxes, spheres and
-    cylinders are computed per kind in one vectorised pass (`scenes.mesh.box_mesh_many`, `proxy_mesh_many`,
-    the same numbers as one `mesh_data` / `proxy_mesh_data` call per shape); rectangles and triangle meshes
-    (few per scene) one by one. `index_of[kind]`: scene positions of that kind's shapes; `poses` / `sizes`:
-    those of the box / cylinder / sphere shapes, in scene order (`index_of["primitive"]`)."""
+    """The merged triangles of `shapes` in scene order, and the face count of each shape.
+
+    Boxes, spheres and cylinders are computed per kind in one vectorised pass (`scenes.mesh.box_mesh_many`,
+    and `proxy_corners_many` on the proxies' distinct corners: the same numbers as one `mesh_data` /
+    `proxy_mesh_data` call per shape); rectangles and triangle meshes (few per scene) one by one. Every
+    shape's rows land in "source" tables, and one gather per array puts its vertices in scene order.
+    `index_of[kind]`: scene positions of that kind's shapes; `poses` / `sizes`: those of the box / cylinder
+    / sphere shapes, in scene order (`index_of["primitive"]`)."""
     n = len(shapes)
-    blocks = {}  # kind -> (positions (k, V, 3), normals (k, V, 3), uv (k, V, 2) or (V, 2), faces (F, 3) local)
     prim_pos = np.full(n, -1, np.int64)
     prim_pos[index_of["primitive"]] = np.arange(len(index_of["primitive"]))
+    src_p, src_n, src_uv = [], [], []  # source rows: positions, normals (float64, (R, 3)); uv ((R_uv, 2))
+    start, start_uv = np.zeros(n, np.int64), np.zeros(n, np.int64)  # each shape's first source row
+    nv, nf = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    local: list = [None] * n  # per shape: source row (from `start`) of each of its vertices
+    local_faces: list = [None] * n
+    rows = rows_uv = 0
+
+    def add(idx, p, nr, uv, per_shape_uv):
+        nonlocal rows, rows_uv
+        k, u = p.shape[:2]
+        start[idx] = rows + u * np.arange(k)
+        start_uv[idx] = rows_uv + (uv.shape[1] * np.arange(k) if per_shape_uv else 0)
+        src_p.append(p.reshape(-1, 3))
+        src_n.append(nr.reshape(-1, 3))
+        src_uv.append(uv.reshape(-1, 2))
+        rows += k * u
+        rows_uv += len(src_uv[-1])
+
     for kind in _PRIMITIVES:
         idx = index_of[kind]
         if len(idx) == 0:
@@ -148,32 +168,31 @@ def _geometry(shapes: list[Shape], eye: np.ndarray, index_of: dict[str, np.ndarr
             tile_m = np.array([texture_tile_metres(shapes[i].material) if shapes[i].material.texture else 1.0
                                for i in idx], np.float64)
             p, nr, uv = box_mesh_many(poses[j], sizes[j], tile_m)
-            blocks[kind] = (p, nr, uv, box_faces())
+            add(idx, p, nr, uv, True)
+            corner, f = np.arange(p.shape[1]), box_faces()
         else:
-            p, nr, uv = proxy_mesh_many(kind, poses[j], sizes[j])
-            blocks[kind] = (p, nr, uv, np.arange(p.shape[1], dtype=np.int64).reshape(-1, 3))
-    single = {}
+            p, nr, corner, uv = proxy_corners_many(kind, poses[j], sizes[j])
+            add(idx, p, nr, uv[None], False)
+            f = np.arange(len(corner), dtype=np.int64).reshape(-1, 3)
+        nv[idx], nf[idx] = len(corner), len(f)
+        for i in idx:
+            local[i], local_faces[i] = corner, f
     for i in index_of["single"]:
         s = shapes[i]  # mesh_data validates the shape
-        single[i] = mesh_data(s, texture_tile_metres(s.material) if s.material.texture else 1.0, eye)
-    nv, nf = np.zeros(n, np.int64), np.zeros(n, np.int64)
-    for kind, (p, _, _, f) in blocks.items():
-        nv[index_of[kind]], nf[index_of[kind]] = p.shape[1], len(f)
-    for i, m in single.items():
+        m = mesh_data(s, texture_tile_metres(s.material) if s.material.texture else 1.0, eye)
+        add(np.array([i]), m.positions[None], m.normals[None], m.uv[None], True)
         nv[i], nf[i] = len(m.positions), len(m.faces)
-    v0, f0 = np.cumsum(nv) - nv, np.cumsum(nf) - nf  # first vertex / face of each shape
-    # float32 throughout: what the Mitsuba mesh holds (a float64 value cast on assignment rounds the same way)
-    pos, nrm = np.empty((nv.sum(), 3), np.float32), np.empty((nv.sum(), 3), np.float32)
-    uv, faces = np.empty((nv.sum(), 2), np.float32), np.empty((nf.sum(), 3), np.int64)
-    for kind, (p, nr, st, f) in blocks.items():
-        idx = index_of[kind]
-        rows = (v0[idx][:, None] + np.arange(p.shape[1])).ravel()
-        pos[rows], nrm[rows] = p.reshape(-1, 3), nr.reshape(-1, 3)
-        uv[rows] = np.broadcast_to(st, p.shape[:2] + (2,)).reshape(-1, 2)
-        faces[(f0[idx][:, None] + np.arange(len(f))).ravel()] = (f[None] + v0[idx][:, None, None]).reshape(-1, 3)
-    for i, m in single.items():
-        pos[v0[i]:v0[i] + nv[i]], nrm[v0[i]:v0[i] + nv[i]], uv[v0[i]:v0[i] + nv[i]] = m.positions, m.normals, m.uv
-        faces[f0[i]:f0[i] + nf[i]] = m.faces + v0[i]
+        local[i], local_faces[i] = np.arange(nv[i]), m.faces
+    v0 = np.cumsum(nv) - nv  # first vertex of each shape
+    first = np.repeat(v0, nv)
+    within = np.arange(nv.sum()) - first  # vertex number inside its shape
+    at = np.repeat(start, nv) + np.concatenate(local)
+    at_uv = np.repeat(start_uv, nv) + within
+    # cast the (fewer) source rows to float32, what the Mitsuba mesh holds, then gather (same values)
+    pos = np.take(np.concatenate(src_p).astype(np.float32), at, axis=0)
+    nrm = np.take(np.concatenate(src_n).astype(np.float32), at, axis=0)
+    uv = np.take(np.concatenate(src_uv).astype(np.float32), at_uv, axis=0)
+    faces = np.concatenate(local_faces) + np.repeat(v0, nf)[:, None]
     return MeshData(pos, nrm, uv, faces), nf
 
 
