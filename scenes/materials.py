@@ -334,16 +334,16 @@ def _corner_values(iu: np.ndarray, iv: np.ndarray, seed: int) -> tuple[np.ndarra
 
 def _noise_grid(iu: np.ndarray, iv: np.ndarray, fu: np.ndarray, fv: np.ndarray, seed: int) -> np.ndarray:
     """The value noise of `texture_weight` on a separable grid (a bake's texels): lattice cells iu and
-    smoothed fractions fu (1, N) along u, iv (M,) and fv (M, 1) along v. Row interpolation along u
-    depends on a row only through its lattice row, so it is done once per distinct lattice row and
-    gathered: every texel gets the same operations on the same numbers as the general formula."""
-    rows, which = np.unique(iv, return_inverse=True)
-    rows = rows[:, None]
-
-    def along_u(r):
-        return _hash_lattice(iu, r, seed) * (1 - fu) + _hash_lattice(iu + 1, r, seed) * fu
-
-    top, bottom = np.take(along_u(rows), which, axis=0), np.take(along_u(rows + 1), which, axis=0)
+    smoothed fractions fu (1, N) along u, iv (M,) and fv (M, 1) along v. The lattice values of the
+    rows and columns in use are hashed in one block, and the interpolation along u, which depends on a
+    texel's row only through its lattice row, is done once per lattice row and gathered: every texel gets
+    the same operations on the same numbers as the general formula."""
+    cols, rows = np.unique(np.concatenate([iu[0], iu[0] + 1])), np.unique(np.concatenate([iv, iv + 1]))
+    lattice = _hash_lattice(cols[None, :], rows[:, None], seed)
+    c0, c1 = np.searchsorted(cols, iu[0]), np.searchsorted(cols, iu[0] + 1)
+    along_u = np.take(lattice, c0, axis=1) * (1 - fu) + np.take(lattice, c1, axis=1) * fu  # (rows, N)
+    top, bottom = np.take(along_u, np.searchsorted(rows, iv), axis=0), np.take(along_u, np.searchsorted(rows, iv + 1),
+                                                                                 axis=0)
     return top * (1 - fv) + bottom * fv
 
 
@@ -384,6 +384,19 @@ def _blend(material: Material, w: np.ndarray) -> np.ndarray:
     return a1 * (1.0 - w) + a2 * w
 
 
+def _blend32(material: Material, w: np.ndarray) -> np.ndarray:
+    """`_blend` cast to float32, one colour channel at a time (a broadcast over a trailing axis of 3 runs
+    numpy's inner loop once per texel); the same float64 operations, so the same float32 values."""
+    a1 = np.asarray(material.albedo, np.float64)
+    a2 = np.asarray(material.texture["albedo2"], np.float64)
+    w = np.asarray(w, np.float64)
+    out = np.empty(w.shape + (3,), np.float32)
+    w1 = 1.0 - w
+    for c in range(3):
+        out[..., c] = a1[c] * w1 + a2[c] * w
+    return out
+
+
 def evaluate_texture(material: Material, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Linear-RGB albedo of `material` at surface coordinates (u, v) in metres, shape u.shape + (3,)."""
     if material.texture is None:
@@ -421,9 +434,11 @@ def bake_tile(material: Material, res: int) -> np.ndarray:
     if tex["kind"] != "noise":
         w = texture_weight(tex, u, v)
     else:
-        w = (texture_weight(tex, u, v) * (T - u) * (T - v) + texture_weight(tex, u - T, v) * u * (T - v)
-             + texture_weight(tex, u - T, v - T) * u * v + texture_weight(tex, u, v - T) * (T - u) * v) / (T * T)
-    return _blend(material, np.broadcast_to(w, (res, res))).astype(np.float32)
+        # the four shifted copies n(u - iT, v - jT) are the quadrants of one (2 res, 2 res) grid
+        n = texture_weight(tex, np.concatenate([u, u - T], axis=1), np.concatenate([v, v - T], axis=0))
+        w00, w10, w11, w01 = n[:res, :res], n[:res, res:], n[res:, res:], n[res:, :res]
+        w = (w00 * (T - u) * (T - v) + w10 * u * (T - v) + w11 * u * v + w01 * (T - u) * v) / (T * T)
+    return _blend32(material, np.broadcast_to(w, (res, res)))
 
 
 def image_tile(material: Material, res: int) -> np.ndarray:
@@ -445,7 +460,7 @@ def bake_surface(material: Material, extent_u: float, extent_v: float, res: int)
         return np.broadcast_to(np.asarray(material.albedo, np.float64), (res, res, 3)).astype(np.float32)
     # separable texel grid, as in `bake_tile`: u = c extent_u along columns, v = c extent_v along rows
     w = texture_weight(material.texture, (c * extent_u)[None, :], (c * extent_v)[:, None])
-    return _blend(material, np.broadcast_to(w, (res, res))).astype(np.float32)
+    return _blend32(material, np.broadcast_to(w, (res, res)))
 
 
 def bake_texture(material: Material, extent_u: float, extent_v: float, pixels_per_metre: float = 200.0,
