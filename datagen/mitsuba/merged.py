@@ -133,32 +133,16 @@ def _geometry(shapes: list[Shape], eye: np.ndarray, index_of: dict[str, np.ndarr
     """The merged triangles of `shapes` in scene order, and the face count of each shape.
 
     Boxes, spheres and cylinders are computed per kind in one vectorised pass (`scenes.mesh.box_mesh_many`,
-    and `proxy_corners_many` on the proxies' distinct corners: the same numbers as one `mesh_data` /
-    `proxy_mesh_data` call per shape); rectangles and triangle meshes (few per scene) one by one. Every
-    shape's rows land in "source" tables, and one gather per array puts its vertices in scene order.
-    `index_of[kind]`: scene positions of that kind's shapes; `poses` / `sizes`: those of the box / cylinder
-    / sphere shapes, in scene order (`index_of["primitive"]`)."""
+    and `proxy_corners_many` on the proxies' distinct corners, gathered: the same numbers as one
+    `mesh_data` / `proxy_mesh_data` call per shape); rectangles and triangle meshes (few per scene) one by
+    one. Each kind's block is cast to float32 (what the Mitsuba mesh holds; the same values as casting at
+    the end) and its shapes' rows are concatenated in scene order. `index_of[kind]`: scene positions of
+    that kind's shapes; `poses` / `sizes`: those of the box / cylinder / sphere shapes, in scene order
+    (`index_of["primitive"]`)."""
     n = len(shapes)
     prim_pos = np.full(n, -1, np.int64)
     prim_pos[index_of["primitive"]] = np.arange(len(index_of["primitive"]))
-    src_p, src_n, src_uv = [], [], []  # source rows: positions, normals (float64, (R, 3)); uv ((R_uv, 2))
-    start, start_uv = np.zeros(n, np.int64), np.zeros(n, np.int64)  # each shape's first source row
-    nv, nf = np.zeros(n, np.int64), np.zeros(n, np.int64)
-    local: list = [None] * n  # per shape: source row (from `start`) of each of its vertices
-    local_faces: list = [None] * n
-    rows = rows_uv = 0
-
-    def add(idx, p, nr, uv, per_shape_uv):
-        nonlocal rows, rows_uv
-        k, u = p.shape[:2]
-        start[idx] = rows + u * np.arange(k)
-        start_uv[idx] = rows_uv + (uv.shape[1] * np.arange(k) if per_shape_uv else 0)
-        src_p.append(p.reshape(-1, 3))
-        src_n.append(nr.reshape(-1, 3))
-        src_uv.append(uv.reshape(-1, 2))
-        rows += k * u
-        rows_uv += len(src_uv[-1])
-
+    pos, nrm, uv, local_faces = [None] * n, [None] * n, [None] * n, [None] * n  # per shape, float32 / int64
     for kind in _PRIMITIVES:
         idx = index_of[kind]
         if len(idx) == 0:
@@ -167,33 +151,26 @@ def _geometry(shapes: list[Shape], eye: np.ndarray, index_of: dict[str, np.ndarr
         if kind == "box":
             tile_m = np.array([texture_tile_metres(shapes[i].material) if shapes[i].material.texture else 1.0
                                for i in idx], np.float64)
-            p, nr, uv = box_mesh_many(poses[j], sizes[j], tile_m)
-            add(idx, p, nr, uv, True)
-            corner, f = np.arange(p.shape[1]), box_faces()
+            p, nr, st = (a.astype(np.float32) for a in box_mesh_many(poses[j], sizes[j], tile_m))
+            f = box_faces()
+            for k, i in enumerate(idx.tolist()):
+                pos[i], nrm[i], uv[i], local_faces[i] = p[k], nr[k], st[k], f
         else:
-            p, nr, corner, uv = proxy_corners_many(kind, poses[j], sizes[j])
-            add(idx, p, nr, uv[None], False)
-            f = np.arange(len(corner), dtype=np.int64).reshape(-1, 3)
-        nv[idx], nf[idx] = len(corner), len(f)
-        for i in idx:
-            local[i], local_faces[i] = corner, f
-    for i in index_of["single"]:
+            p, nr, corner, st = proxy_corners_many(kind, poses[j], sizes[j])
+            p = np.take(p.astype(np.float32), corner, axis=1)
+            nr = np.take(nr.astype(np.float32), corner, axis=1)
+            st, f = st.astype(np.float32), np.arange(len(corner), dtype=np.int64).reshape(-1, 3)
+            for k, i in enumerate(idx.tolist()):
+                pos[i], nrm[i], uv[i], local_faces[i] = p[k], nr[k], st, f
+    for i in index_of["single"].tolist():
         s = shapes[i]  # mesh_data validates the shape
         m = mesh_data(s, texture_tile_metres(s.material) if s.material.texture else 1.0, eye)
-        add(np.array([i]), m.positions[None], m.normals[None], m.uv[None], True)
-        nv[i], nf[i] = len(m.positions), len(m.faces)
-        local[i], local_faces[i] = np.arange(nv[i]), m.faces
-    v0 = np.cumsum(nv) - nv  # first vertex of each shape
-    first = np.repeat(v0, nv)
-    within = np.arange(nv.sum()) - first  # vertex number inside its shape
-    at = np.repeat(start, nv) + np.concatenate(local)
-    at_uv = np.repeat(start_uv, nv) + within
-    # cast the (fewer) source rows to float32, what the Mitsuba mesh holds, then gather (same values)
-    pos = np.take(np.concatenate(src_p).astype(np.float32), at, axis=0)
-    nrm = np.take(np.concatenate(src_n).astype(np.float32), at, axis=0)
-    uv = np.take(np.concatenate(src_uv).astype(np.float32), at_uv, axis=0)
-    faces = np.concatenate(local_faces) + np.repeat(v0, nf)[:, None]
-    return MeshData(pos, nrm, uv, faces), nf
+        pos[i], nrm[i], uv[i], local_faces[i] = (m.positions.astype(np.float32), m.normals.astype(np.float32),
+                                                 m.uv.astype(np.float32), m.faces)
+    nv = np.array([len(a) for a in pos], np.int64)
+    nf = np.array([len(a) for a in local_faces], np.int64)
+    faces = np.concatenate(local_faces) + np.repeat(np.cumsum(nv) - nv, nf)[:, None]  # + its shape's first vertex
+    return MeshData(np.concatenate(pos), np.concatenate(nrm), np.concatenate(uv), faces), nf
 
 
 def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
