@@ -338,13 +338,22 @@ def _noise_grid(iu: np.ndarray, iv: np.ndarray, fu: np.ndarray, fv: np.ndarray, 
     rows and columns in use are hashed in one block, and the interpolation along u, which depends on a
     texel's row only through its lattice row, is done once per lattice row and gathered: every texel gets
     the same operations on the same numbers as the general formula."""
-    cols, rows = np.unique(np.concatenate([iu[0], iu[0] + 1])), np.unique(np.concatenate([iv, iv + 1]))
+    (cols, c0, c1), (rows, r0, r1) = _lattice_axis(iu[0]), _lattice_axis(iv)
     lattice = _hash_lattice(cols[None, :], rows[:, None], seed)
-    c0, c1 = np.searchsorted(cols, iu[0]), np.searchsorted(cols, iu[0] + 1)
     along_u = np.take(lattice, c0, axis=1) * (1 - fu) + np.take(lattice, c1, axis=1) * fu  # (rows, N)
-    top, bottom = np.take(along_u, np.searchsorted(rows, iv), axis=0), np.take(along_u, np.searchsorted(rows, iv + 1),
-                                                                                 axis=0)
-    return top * (1 - fv) + bottom * fv
+    return np.take(along_u, r0, axis=0) * (1 - fv) + np.take(along_u, r1, axis=0) * fv
+
+
+def _lattice_axis(i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lattice coordinates (float) covering cells i and i + 1 along one axis, and the positions of i and of
+    i + 1 among them: the dense range when it is short (a bake's coordinates increase along each axis, so
+    few cells repeat), else only the distinct cells."""
+    lo, hi = i.min(), i.max()
+    if hi - lo + 2 <= 2 * len(i):
+        at = (i - lo).astype(np.int64)
+        return lo + np.arange(int(hi - lo) + 2), at, at + 1
+    cells = np.unique(np.concatenate([i, i + 1]))
+    return cells, np.searchsorted(cells, i), np.searchsorted(cells, i + 1)
 
 
 def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:

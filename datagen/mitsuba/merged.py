@@ -90,8 +90,16 @@ def park(loaded: LoadedScene) -> None:
     loaded.merged_quadrics = _empty_quadrics()
 
 
-def _material_key(mat) -> str:
-    return json.dumps([mat.name, mat.texture, list(map(float, mat.albedo))], sort_keys=True, default=str)
+def _material_key(mat) -> tuple | str:
+    """What a textured material's atlas cell depends on: its name, texture parameters and albedo (a tuple;
+    JSON where a texture holds something unhashable)."""
+    try:
+        tex = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in mat.texture.items()))
+        key = (mat.name, tex, tuple(map(float, mat.albedo)))
+        hash(key)
+        return key
+    except TypeError:
+        return json.dumps([mat.name, mat.texture, list(map(float, mat.albedo))], sort_keys=True, default=str)
 
 
 def _cell(cells: atlas.Atlas, shape: Shape, res: int) -> tuple[int, int]:
