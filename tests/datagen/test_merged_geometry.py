@@ -174,3 +174,51 @@ def test_a_ray_through_the_proxy_but_past_the_shape_sees_what_is_behind(renderer
         xi = o[i][0] - np.asarray(s.pose)[0, 3]
         np.testing.assert_allclose(hits.range[i], 2.0 - np.sqrt(s.size[0] ** 2 - xi ** 2), atol=1e-5)
         np.testing.assert_allclose(hits.range[i + 1:i + 3], 5.0, atol=1e-5)
+
+
+def test_merged_arrays_are_each_shapes_own_mesh_in_scene_order(renderers):
+    """The merged mesh is built per shape kind in whole-array passes; its vertices, normals, uv, faces and
+    per-face tables are still exactly the per-shape meshes (`mesh_data` / `proxy_mesh_data`) concatenated
+    in scene order, with kinds interleaved."""
+    from scenes.materials import texture_tile_metres
+    from scenes.mesh import mesh_data, proxy_mesh_data
+
+    scene = _scene(8, seed=6)
+    extra = [Shape("sphere", pose((-1.0 + 0.6 * i, -2.6, 0.3), rot_z(0.4 * i)), (0.1 + 0.05 * i,) * 3,
+                   Material(f"s{i}", (0.2, 0.5, 0.3), 0.4), 100 + i, 27, name=f"s{i}") for i in range(3)]
+    extra += [Shape("cylinder", pose((2.6, -1.0 + 0.7 * i, 0.4), rot_x(0.2 * i)), (0.08, 0.08, 0.3 + 0.2 * i),
+                    Material(f"c{i}", (0.4, 0.4, 0.4), 0.3), 200 + i, 26, name=f"c{i}") for i in range(3)]
+    shapes = scene.shapes + extra
+    scene.shapes = [shapes[i] for i in np.random.default_rng(0).permutation(len(shapes))]
+    loaded, _ = renderers[True].pool.get(scene)
+    eye = np.asarray(scene.cameras[0].T_world_cam)[:3, 3]
+    parts, base = [], 0
+    for s in scene.shapes:
+        if s.kind in ("sphere", "cylinder"):
+            m = proxy_mesh_data(s)
+        else:
+            m = mesh_data(s, texture_tile_metres(s.material), eye)
+        parts.append((m.positions, m.normals, m.uv, m.faces + base, np.full(len(m.faces), s.instance_id)))
+        base += len(m.positions)
+    pos, nrm, uv, faces, inst = (np.concatenate(a) for a in zip(*parts))
+    got_pos, got_faces, got_uv = loaded.mesh_geometry["merged"]
+    assert got_pos.tobytes() == pos.astype(np.float32).tobytes()
+    assert got_uv.tobytes() == uv.astype(np.float32).tobytes()
+    np.testing.assert_array_equal(got_faces, faces)
+    got_nrm = np.array(loaded.params["merged.vertex_normals"], np.float32)
+    assert got_nrm.tobytes() == nrm.astype(np.float32).ravel().tobytes()
+    np.testing.assert_array_equal(loaded.merged_faces["instance"], inst)
+    quad = [s for s in scene.shapes if s.kind in ("sphere", "cylinder")]
+    inv = np.linalg.inv(np.array([s.pose for s in quad]))
+    np.testing.assert_array_equal(loaded.merged_quadrics["A"], inv[:, :3, :3])
+    np.testing.assert_array_equal(loaded.merged_quadrics["radius"], [s.size[0] for s in quad])
+
+
+@pytest.mark.parametrize("kind", ["box", "sphere"])
+def test_a_bad_shape_is_refused_with_its_name(renderers, kind):
+    scene = _scene(4, seed=7)
+    bad = next(s for s in scene.shapes if s.kind == kind)
+    bad.pose = np.array(bad.pose, np.float64)
+    bad.pose[1, 1] = np.nan
+    with pytest.raises(ValueError, match=f"shape {bad.name!r}.*finite 4x4"):
+        renderers[True].render(scene, spp=1, denoise=False)
