@@ -333,27 +333,41 @@ def _corner_values(iu: np.ndarray, iv: np.ndarray, seed: int) -> tuple[np.ndarra
 
 
 def _noise_grid(iu: np.ndarray, iv: np.ndarray, fu: np.ndarray, fv: np.ndarray, seed: int) -> np.ndarray:
-    """The value noise of `texture_weight` on a separable grid (a bake's texels): lattice cells iu and
-    smoothed fractions fu (1, N) along u, iv (M,) and fv (M, 1) along v. The lattice values of the
+    """The value noise of `texture_weight` on K separable grids (bakes' texels), (K, M, N): lattice cells
+    iu and smoothed fractions fu (K, 1, N) along u, iv and fv (K, M, 1) along v. The lattice values of the
     rows and columns in use are hashed in one block, and the interpolation along u, which depends on a
     texel's row only through its lattice row, is done once per lattice row and gathered: every texel gets
     the same operations on the same numbers as the general formula."""
-    (cols, c0, c1), (rows, r0, r1) = _lattice_axis(iu[0]), _lattice_axis(iv)
+    lo_u, lo_v = iu.min(axis=2, keepdims=True), iv.min(axis=1, keepdims=True)
+    span_u, span_v = iu.max(axis=2, keepdims=True) - lo_u + 2, iv.max(axis=1, keepdims=True) - lo_v + 2
+    if (span_u > 2 * iu.shape[2]).any() or (span_v > 2 * iv.shape[1]).any():
+        # features much smaller than a texel: hash only the distinct cells, one grid at a time
+        return np.stack([_noise_grid_sparse(iu[k, 0], iv[k, :, 0], fu[k], fv[k], seed) for k in range(len(iu))])
+    # a bake's coordinates increase along each axis, so the dense block of cells is short
+    K, R, C, N = len(iu), int(span_v.max()), int(span_u.max()), iu.shape[2]
+    lattice = _hash_lattice(lo_u + np.arange(C), lo_v + np.arange(R)[:, None], seed).ravel()  # (K, R, C) flat
+    at = (np.arange(K * R).reshape(K, R, 1) * C) + (iu - lo_u).astype(np.int64)  # cell (k, r, iu) of each column
+    along_u = (np.take(lattice, at) * (1 - fu) + np.take(lattice, at + 1) * fu).reshape(K * R, N)
+    r0 = ((iv - lo_v).astype(np.int64) + R * np.arange(K).reshape(K, 1, 1)).reshape(-1)  # row (k, iv) of each row
+    return (np.take(along_u, r0, axis=0).reshape(K, -1, N) * (1 - fv)
+            + np.take(along_u, r0 + 1, axis=0).reshape(K, -1, N) * fv)
+
+
+def _noise_grid_sparse(iu: np.ndarray, iv: np.ndarray, fu: np.ndarray, fv: np.ndarray, seed: int) -> np.ndarray:
+    """`_noise_grid` of one grid (iu (N,), iv (M,), fu (1, N), fv (M, 1)) over its distinct lattice cells."""
+    cols, rows = np.unique(np.concatenate([iu, iu + 1])), np.unique(np.concatenate([iv, iv + 1]))
     lattice = _hash_lattice(cols[None, :], rows[:, None], seed)
-    along_u = np.take(lattice, c0, axis=1) * (1 - fu) + np.take(lattice, c1, axis=1) * fu  # (rows, N)
-    return np.take(along_u, r0, axis=0) * (1 - fv) + np.take(along_u, r1, axis=0) * fv
+    c0, c1 = np.searchsorted(cols, iu), np.searchsorted(cols, iu + 1)
+    along_u = np.take(lattice, c0, axis=1) * (1 - fu) + np.take(lattice, c1, axis=1) * fu
+    return (np.take(along_u, np.searchsorted(rows, iv), axis=0) * (1 - fv)
+            + np.take(along_u, np.searchsorted(rows, iv + 1), axis=0) * fv)
 
 
-def _lattice_axis(i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Lattice coordinates (float) covering cells i and i + 1 along one axis, and the positions of i and of
-    i + 1 among them: the dense range when it is short (a bake's coordinates increase along each axis, so
-    few cells repeat), else only the distinct cells."""
-    lo, hi = i.min(), i.max()
-    if hi - lo + 2 <= 2 * len(i):
-        at = (i - lo).astype(np.int64)
-        return lo + np.arange(int(hi - lo) + 2), at, at + 1
-    cells = np.unique(np.concatenate([i, i + 1]))
-    return cells, np.searchsorted(cells, i), np.searchsorted(cells, i + 1)
+def _separable(u: np.ndarray, v: np.ndarray) -> bool:
+    """u (1, N) and v (M, 1), or u (K, 1, N) and v (K, M, 1): a bake's texel grid(s), non-empty."""
+    if u.ndim != v.ndim or u.ndim not in (2, 3) or u.size * v.size == 0:
+        return False
+    return u.shape[-2] == 1 and v.shape[-1] == 1 and (u.ndim == 2 or u.shape[0] == v.shape[0])
 
 
 def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -378,8 +392,10 @@ def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         iu, iv = np.floor(u), np.floor(v)
         fu, fv = u - iu, v - iv
         fu, fv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
-        if u.ndim == v.ndim == 2 and u.shape[0] == 1 and v.shape[1] == 1 and u.size * v.size > 0:
-            return _noise_grid(iu, iv[:, 0], fu, fv, seed)
+        if _separable(u, v):
+            if u.ndim == 2:
+                return _noise_grid(iu[None], iv[None], fu[None], fv[None], seed)[0]
+            return _noise_grid(iu, iv, fu, fv, seed)
         a, b, c, d = _corner_values(iu, iv, seed)
         return (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
     raise SceneConfigError(f"unknown texture kind {kind!r}; valid kinds: {', '.join(TEXTURE_KINDS)}")
@@ -464,12 +480,19 @@ def image_tile(material: Material, res: int) -> np.ndarray:
 def bake_surface(material: Material, extent_u: float, extent_v: float, res: int) -> np.ndarray:
     """(res, res, 3) float32 bitmap of the whole surface (u, v) in [0, extent_u] x [0, extent_v] metres
     at texel centres (analytic shapes, whose uv parametrization covers the surface once)."""
+    return bake_surfaces(material, [extent_u], [extent_v], res)[0]
+
+
+def bake_surfaces(material: Material, extent_u, extent_v, res: int) -> np.ndarray:
+    """`bake_surface` of one material for K surfaces of extents extent_u, extent_v (K,) metres at once:
+    (K, res, res, 3) float32, each the same bitmap as its own `bake_surface` call."""
+    eu, ev = np.asarray(extent_u, np.float64).reshape(-1), np.asarray(extent_v, np.float64).reshape(-1)
     c = (np.arange(res) + 0.5) / res
     if not material.texture:
-        return np.broadcast_to(np.asarray(material.albedo, np.float64), (res, res, 3)).astype(np.float32)
-    # separable texel grid, as in `bake_tile`: u = c extent_u along columns, v = c extent_v along rows
-    w = texture_weight(material.texture, (c * extent_u)[None, :], (c * extent_v)[:, None])
-    return _blend32(material, np.broadcast_to(w, (res, res)))
+        return np.broadcast_to(np.asarray(material.albedo, np.float64), (len(eu), res, res, 3)).astype(np.float32)
+    # separable texel grids, as in `bake_tile`: u = c extent_u along columns, v = c extent_v along rows
+    w = texture_weight(material.texture, (c * eu[:, None])[:, None, :], (c * ev[:, None])[:, :, None])
+    return _blend32(material, np.broadcast_to(w, (len(eu), res, res)))
 
 
 def bake_texture(material: Material, extent_u: float, extent_v: float, pixels_per_metre: float = 200.0,

@@ -34,7 +34,7 @@ import numpy as np
 
 from datagen.mitsuba import atlas
 from scenes import quadric
-from scenes.materials import IMAGE_TEXTURE, bake_surface, bake_tile, image_tile, texture_tile_metres
+from scenes.materials import IMAGE_TEXTURE, bake_surfaces, bake_tile, image_tile, texture_tile_metres
 from scenes.mesh import MeshData, box_faces, box_mesh_many, mesh_data, primitive_arrays, proxy_corners_many
 from scenes.scene import Shape
 
@@ -102,33 +102,52 @@ def _material_key(mat) -> tuple | str:
         return json.dumps([mat.name, mat.texture, list(map(float, mat.albedo))], sort_keys=True, default=str)
 
 
-def _cell(cells: atlas.Atlas, shape: Shape, res: int) -> tuple[int, int]:
-    """The atlas cell of `shape`'s base colour: its material's repeating tile (boxes, rectangles,
-    meshes), its whole-surface bitmap (textured spheres / cylinders), or a 1 x 1 cell of its albedo."""
-    mat = shape.material
+def _tile_cell(cells: atlas.Atlas, mat, res: int) -> tuple[int, int]:
+    """The atlas cell of a box's, rectangle's or mesh's base colour: its material's repeating tile, or a
+    1 x 1 cell of its albedo."""
     if not mat.texture:
         c = np.asarray(mat.albedo, np.float64).astype(np.float32)
         return cells.cell(("albedo", c.tobytes()), lambda: c.reshape(1, 1, 3))
-    if shape.kind in _QUADRIC:
-        r = float(shape.size[0])
-        extent_v = math.pi * r if shape.kind == "sphere" else float(shape.size[2])
-        return cells.cell(("surface", _material_key(mat), r, extent_v, res),
-                          lambda: bake_surface(mat, 2 * math.pi * r, extent_v, res))
     image = mat.texture.get("kind") == IMAGE_TEXTURE
     return cells.cell(("tile", _material_key(mat), res), lambda: image_tile(mat, res) if image else bake_tile(mat, res))
 
 
+def _surface(shape: Shape) -> tuple[float, float, float]:
+    """(radius, u extent, v extent) in metres of a sphere's or cylinder's whole surface (Mitsuba's uv
+    parametrization: u around the axis, v along it or from pole to pole)."""
+    r = float(shape.size[0])
+    return r, 2 * math.pi * r, (math.pi * r if shape.kind == "sphere" else float(shape.size[2]))
+
+
 def _cells(cells: atlas.Atlas, shapes: list[Shape], res: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per shape (scene order): atlas cell offset and side (`_cell`). Shapes that share a Material object
-    (and, for textured spheres / cylinders, a size) share the lookup, so its key is built once."""
+    """Per shape (scene order): atlas cell offset and side. Boxes, rectangles and meshes read their
+    material's tile (`_tile_cell`); spheres and cylinders an untextured albedo cell too, or, textured, the
+    bitmap of their whole surface, baked for all of one material's surfaces in one `bake_surfaces` call.
+    Shapes that share a Material object (and a surface size) share the lookup."""
     offset, side = np.empty(len(shapes), np.int64), np.empty(len(shapes), np.int64)
+
+    def key_of(s):
+        return (id(s.material),) + _surface(s) if s.material.texture and s.kind in _QUADRIC else id(s.material)
+
+    keys = [key_of(s) for s in shapes]
+    surfaces: dict = {}  # id(material) -> (material, {key: (u extent, v extent)})
+    for s, key in zip(shapes, keys):
+        if isinstance(key, tuple) and key not in surfaces.get(key[0], (None, {}))[1]:
+            surfaces.setdefault(key[0], (s.material, {}))[1][key] = key[2:]
+    baked: dict = {}  # key -> (res, res, 3) bitmap
+    for mat, extents in surfaces.values():
+        e = np.array(list(extents.values()), np.float64)
+        baked.update(zip(extents, bake_surfaces(mat, e[:, 0], e[:, 1], res)))
     memo: dict = {}
-    for i, s in enumerate(shapes):
-        mat = s.material
-        key = (id(mat), float(s.size[0]), float(s.size[2])) if mat.texture and s.kind in _QUADRIC else id(mat)
+    for i, (s, key) in enumerate(zip(shapes, keys)):
         cell = memo.get(key)
         if cell is None:
-            cell = memo[key] = _cell(cells, s, res)
+            if isinstance(key, tuple):
+                r, _, extent_v = key[1:]
+                cell = cells.cell(("surface", _material_key(s.material), r, extent_v, res), lambda key=key: baked[key])
+            else:
+                cell = _tile_cell(cells, s.material, res)
+            memo[key] = cell
         offset[i], side[i] = cell
     return offset, side
 

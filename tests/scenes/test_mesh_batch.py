@@ -161,3 +161,17 @@ def test_bakes_on_the_separable_grid_are_the_full_grid_formula_bit_for_bit(tex):
     flat = np.broadcast_to(np.float32([0.2, 0.5, 0.7]), (8, 8, 3)).copy()
     _same_bits(materials.bake_surface(plain, 1.0, 2.0, 8), flat)
     _same_bits(materials.bake_tile(plain, 8), flat)
+
+
+@pytest.mark.parametrize("tex", TEXTURES, ids=lambda t: f"{t['kind']}-{t['scale']}")
+def test_bake_surfaces_bakes_each_surface_as_its_own_bake_surface(tex):
+    mat = Material("t", (0.42, 0.25, 0.12), 0.6, texture=tex)
+    extents = [(2 * math.pi * r, math.pi * r) for r in (0.05, 0.7, 2.9)] + [(2 * math.pi * 0.2, 4.0), (40.0, 0.3)]
+    got = materials.bake_surfaces(mat, [e[0] for e in extents], [e[1] for e in extents], 32)
+    c = (np.arange(32) + 0.5) / 32
+    for k, (eu, ev) in enumerate(extents):
+        u, v = np.meshgrid(c * eu, c * ev)
+        _same_bits(got[k], materials.evaluate_texture(mat, u, v).astype(np.float32))
+        _same_bits(got[k], materials.bake_surface(mat, eu, ev, 32))
+    dense = materials.bake_surfaces(mat, [e[0] for e in extents[:4]], [e[1] for e in extents[:4]], 32)
+    _same_bits(dense, got[:4])  # without the (40 m, feature-size 4 mm) surface every grid takes the dense path
