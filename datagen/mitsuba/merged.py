@@ -21,6 +21,12 @@ BSDF; here every face keeps its own material instead:
 
 Only the order of triangles in the acceleration structure and the proxies' silhouettes (within
 0.5 % of r) differ from one shape per object: they change path-traced RGB noise, not the G-buffer.
+
+Every frame writes a new scene, so `write` is built for ~500 shapes: the triangles of each primitive
+kind come from one vectorised call (`scenes.mesh.box_mesh_many`, `proxy_corners_many`), the tables
+from whole-array operations, and the texture bakes from `scenes.materials` batched per material;
+the arrays are bit-identical to one `mesh_data` / `proxy_mesh_data` call per shape (docs/mitsuba.md
+sec. 12 gives the costs; the rest of a frame's scene build is Embree's BVH rebuild).
 """
 
 from __future__ import annotations
