@@ -305,9 +305,10 @@ def sample_material(name: str, rng: np.random.Generator) -> Material:
                     roughness=round(rough, 6), metallic=round(metal, 6), texture=texture, nir_roughness=nir_rough)
 
 
-def _hash_lattice(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+def _hash_lattice(ix: np.ndarray, iy: np.ndarray, seed) -> np.ndarray:
     """Deterministic pseudo-random value in [0, 1) per integer lattice point (integer hash, no RNG state)."""
-    h = (ix.astype(np.int64) * 374761393 + iy.astype(np.int64) * 668265263 + int(seed) * 2246822519) & 0xFFFFFFFF
+    salt = seed * 2246822519 if isinstance(seed, np.ndarray) else int(seed) * 2246822519  # int64 seeds < 2^31
+    h = (ix.astype(np.int64) * 374761393 + iy.astype(np.int64) * 668265263 + salt) & 0xFFFFFFFF
     h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
     h = h ^ (h >> 16)
     return (h & 0xFFFFFF).astype(np.float64) / float(0x1000000)
@@ -332,17 +333,19 @@ def _corner_values(iu: np.ndarray, iv: np.ndarray, seed: int) -> tuple[np.ndarra
     return lattice[jv, ju], lattice[jv, ju + 1], lattice[jv + 1, ju], lattice[jv + 1, ju + 1]
 
 
-def _noise_grid(iu: np.ndarray, iv: np.ndarray, fu: np.ndarray, fv: np.ndarray, seed: int) -> np.ndarray:
+def _noise_grid(iu: np.ndarray, iv: np.ndarray, fu: np.ndarray, fv: np.ndarray, seed) -> np.ndarray:
     """The value noise of `texture_weight` on K separable grids (bakes' texels), (K, M, N): lattice cells
     iu and smoothed fractions fu (K, 1, N) along u, iv and fv (K, M, 1) along v. The lattice values of the
     rows and columns in use are hashed in one block, and the interpolation along u, which depends on a
     texel's row only through its lattice row, is done once per lattice row and gathered: every texel gets
-    the same operations on the same numbers as the general formula."""
+    the same operations on the same numbers as the general formula. `seed`: an int, or (K, 1, 1) int64."""
     lo_u, lo_v = iu.min(axis=2, keepdims=True), iv.min(axis=1, keepdims=True)
     span_u, span_v = iu.max(axis=2, keepdims=True) - lo_u + 2, iv.max(axis=1, keepdims=True) - lo_v + 2
     if (span_u > 2 * iu.shape[2]).any() or (span_v > 2 * iv.shape[1]).any():
         # features much smaller than a texel: hash only the distinct cells, one grid at a time
-        return np.stack([_noise_grid_sparse(iu[k, 0], iv[k, :, 0], fu[k], fv[k], seed) for k in range(len(iu))])
+        seeds = np.broadcast_to(seed, (len(iu), 1, 1))[:, 0, 0] if isinstance(seed, np.ndarray) else [seed] * len(iu)
+        return np.stack([_noise_grid_sparse(iu[k, 0], iv[k, :, 0], fu[k], fv[k], int(seeds[k]))
+                         for k in range(len(iu))])
     # a bake's coordinates increase along each axis, so the dense block of cells is short
     K, R, C, N = len(iu), int(span_v.max()), int(span_u.max()), iu.shape[2]
     lattice = _hash_lattice(lo_u + np.arange(C), lo_v + np.arange(R)[:, None], seed).ravel()  # (K, R, C) flat
@@ -381,6 +384,12 @@ def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """
     kind = texture["kind"]
     s = float(texture["scale"])
+    return _weight(kind, u, v, s, int(texture.get("seed", 0)) if kind == "noise" else 0)
+
+
+def _weight(kind: str, u: np.ndarray, v: np.ndarray, s, seed) -> np.ndarray:
+    """`texture_weight` with the scale s and noise seed as numbers, or as (K, 1, 1) arrays for K separable
+    grids u (K, 1, N), v (K, M, 1) of K materials of one texture kind (`bake_tiles`)."""
     u = np.asarray(u, np.float64) / s
     v = np.asarray(v, np.float64) / s
     if kind == "checker":
@@ -388,7 +397,6 @@ def texture_weight(texture: dict, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     if kind == "stripes":
         return ((u - np.floor(u)) >= 0.5).astype(np.float64)
     if kind == "noise":
-        seed = int(texture.get("seed", 0))
         iu, iv = np.floor(u), np.floor(v)
         fu, fv = u - iu, v - iv
         fu, fv = fu * fu * (3 - 2 * fu), fv * fv * (3 - 2 * fv)
@@ -409,16 +417,17 @@ def _blend(material: Material, w: np.ndarray) -> np.ndarray:
     return a1 * (1.0 - w) + a2 * w
 
 
-def _blend32(material: Material, w: np.ndarray) -> np.ndarray:
+def _blend32(albedo, albedo2, w: np.ndarray) -> np.ndarray:
     """`_blend` cast to float32, one colour channel at a time (a broadcast over a trailing axis of 3 runs
-    numpy's inner loop once per texel); the same float64 operations, so the same float32 values."""
-    a1 = np.asarray(material.albedo, np.float64)
-    a2 = np.asarray(material.texture["albedo2"], np.float64)
+    numpy's inner loop once per texel); the same float64 operations, so the same float32 values. albedo,
+    albedo2: (3,), or (K, 3) for weights w (K, ...) of K materials."""
+    a1, a2 = np.asarray(albedo, np.float64), np.asarray(albedo2, np.float64)
     w = np.asarray(w, np.float64)
     out = np.empty(w.shape + (3,), np.float32)
     w1 = 1.0 - w
+    lead = a1.shape[:-1] + (1,) * (w.ndim - a1.ndim + 1)
     for c in range(3):
-        out[..., c] = a1[c] * w1 + a2[c] * w
+        out[..., c] = a1[..., c].reshape(lead) * w1 + a2[..., c].reshape(lead) * w
     return out
 
 
@@ -447,23 +456,41 @@ def bake_tile(material: Material, res: int) -> np.ndarray:
     tiles are exact periods; value noise is made seamless by the four-copy bilinear cross-fade
     w(u,v) = sum_{i,j} n(u - iT, v - jT) * weights, which equals the pattern's statistics away from the
     tile centre and tiles without seams."""
-    tex = material.texture
-    T = texture_tile_metres(material)
-    c = (np.arange(res) + 0.5) * T / res
-    if not tex:
+    if not material.texture:
+        T = texture_tile_metres(material)
+        c = (np.arange(res) + 0.5) * T / res
         u, v = np.meshgrid(c, c)
         return evaluate_texture(material, u, v).astype(np.float32)
-    # the texel grid is separable (u along columns, v along rows, as np.meshgrid(c, c)): whatever depends on
-    # one coordinate is computed once per row or column, the same numbers as on the full grid
-    u, v = c[None, :], c[:, None]
-    if tex["kind"] != "noise":
-        w = texture_weight(tex, u, v)
-    else:
-        # the four shifted copies n(u - iT, v - jT) are the quadrants of one (2 res, 2 res) grid
-        n = texture_weight(tex, np.concatenate([u, u - T], axis=1), np.concatenate([v, v - T], axis=0))
-        w00, w10, w11, w01 = n[:res, :res], n[:res, res:], n[res:, res:], n[res:, :res]
-        w = (w00 * (T - u) * (T - v) + w10 * u * (T - v) + w11 * u * v + w01 * (T - u) * v) / (T * T)
-    return _blend32(material, np.broadcast_to(w, (res, res)))
+    return bake_tiles([material], res)[0]
+
+
+def bake_tiles(materials: list[Material], res: int) -> np.ndarray:
+    """`bake_tile` of K materials with procedural textures at once, (K, res, res, 3) float32: each the same
+    tile as its own `bake_tile` call (one vectorised pass per texture kind)."""
+    out = np.empty((len(materials), res, res, 3), np.float32)
+    by_kind: dict = {}
+    for k, m in enumerate(materials):
+        by_kind.setdefault(m.texture["kind"], []).append(k)
+    for kind, ks in by_kind.items():
+        mats = [materials[k] for k in ks]
+        T = np.array([texture_tile_metres(m) for m in mats], np.float64).reshape(-1, 1, 1)
+        s = np.array([float(m.texture["scale"]) for m in mats], np.float64).reshape(-1, 1, 1)
+        seed = np.array([int(m.texture.get("seed", 0)) if kind == "noise" else 0 for m in mats],
+                        np.int64).reshape(-1, 1, 1)
+        # each texel grid is separable (u along columns, v along rows, as np.meshgrid(c, c)): whatever
+        # depends on one coordinate is computed once per row or column, the same numbers as on the full grid
+        u = (np.arange(res) + 0.5) * T / res  # (K, 1, res)
+        v = u.transpose(0, 2, 1)
+        if kind != "noise":
+            w = _weight(kind, u, v, s, seed)
+        else:
+            # the four shifted copies n(u - iT, v - jT) are the quadrants of one (2 res, 2 res) grid
+            n = _weight(kind, np.concatenate([u, u - T], axis=2), np.concatenate([v, v - T], axis=1), s, seed)
+            w00, w10, w11, w01 = n[:, :res, :res], n[:, :res, res:], n[:, res:, res:], n[:, res:, :res]
+            w = (w00 * (T - u) * (T - v) + w10 * u * (T - v) + w11 * u * v + w01 * (T - u) * v) / (T * T)
+        out[ks] = _blend32([m.albedo for m in mats], [m.texture["albedo2"] for m in mats],
+                           np.broadcast_to(w, (len(ks), res, res)))
+    return out
 
 
 def image_tile(material: Material, res: int) -> np.ndarray:
@@ -492,7 +519,7 @@ def bake_surfaces(material: Material, extent_u, extent_v, res: int) -> np.ndarra
         return np.broadcast_to(np.asarray(material.albedo, np.float64), (len(eu), res, res, 3)).astype(np.float32)
     # separable texel grids, as in `bake_tile`: u = c extent_u along columns, v = c extent_v along rows
     w = texture_weight(material.texture, (c * eu[:, None])[:, None, :], (c * ev[:, None])[:, :, None])
-    return _blend32(material, np.broadcast_to(w, (len(eu), res, res)))
+    return _blend32(material.albedo, material.texture["albedo2"], np.broadcast_to(w, (len(eu), res, res)))
 
 
 def bake_texture(material: Material, extent_u: float, extent_v: float, pixels_per_metre: float = 200.0,

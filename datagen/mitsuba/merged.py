@@ -40,7 +40,7 @@ import numpy as np
 
 from datagen.mitsuba import atlas
 from scenes import quadric
-from scenes.materials import IMAGE_TEXTURE, bake_surfaces, bake_tile, image_tile, texture_tile_metres
+from scenes.materials import IMAGE_TEXTURE, bake_surfaces, bake_tile, bake_tiles, image_tile, texture_tile_metres
 from scenes.mesh import MeshData, box_faces, box_mesh_many, mesh_data, primitive_arrays, proxy_corners_many
 from scenes.scene import Shape
 
@@ -108,14 +108,18 @@ def _material_key(mat) -> tuple | str:
         return json.dumps([mat.name, mat.texture, list(map(float, mat.albedo))], sort_keys=True, default=str)
 
 
-def _tile_cell(cells: atlas.Atlas, mat, res: int) -> tuple[int, int]:
-    """The atlas cell of a box's, rectangle's or mesh's base colour: its material's repeating tile, or a
-    1 x 1 cell of its albedo."""
+def _tile_cell(cells: atlas.Atlas, mat, res: int, baked: dict) -> tuple[int, int]:
+    """The atlas cell of a box's, rectangle's or mesh's base colour: its material's repeating tile (from
+    `baked`, id(material) -> tile, when there), or a 1 x 1 cell of its albedo."""
     if not mat.texture:
         c = np.asarray(mat.albedo, np.float64).astype(np.float32)
         return cells.cell(("albedo", c.tobytes()), lambda: c.reshape(1, 1, 3))
-    image = mat.texture.get("kind") == IMAGE_TEXTURE
-    return cells.cell(("tile", _material_key(mat), res), lambda: image_tile(mat, res) if image else bake_tile(mat, res))
+    def make():
+        if mat.texture.get("kind") == IMAGE_TEXTURE:
+            return image_tile(mat, res)
+        return baked[id(mat)] if id(mat) in baked else bake_tile(mat, res)
+
+    return cells.cell(("tile", _material_key(mat), res), make)
 
 
 def _surface(shape: Shape) -> tuple[float, float, float]:
@@ -144,6 +148,10 @@ def _cells(cells: atlas.Atlas, shapes: list[Shape], res: int) -> tuple[np.ndarra
     for mat, extents in surfaces.values():
         e = np.array(list(extents.values()), np.float64)
         baked.update(zip(extents, bake_surfaces(mat, e[:, 0], e[:, 1], res)))
+    # the procedural tiles of the other shapes' materials, all in one `bake_tiles` call
+    tiled = {key: s.material for s, key in zip(shapes, keys) if not isinstance(key, tuple) and s.material.texture
+             and s.material.texture.get("kind") != IMAGE_TEXTURE}
+    baked.update(zip(tiled, bake_tiles(list(tiled.values()), res)) if tiled else ())
     memo: dict = {}
     for i, (s, key) in enumerate(zip(shapes, keys)):
         cell = memo.get(key)
@@ -152,7 +160,7 @@ def _cells(cells: atlas.Atlas, shapes: list[Shape], res: int) -> tuple[np.ndarra
                 r, _, extent_v = key[1:]
                 cell = cells.cell(("surface", _material_key(s.material), r, extent_v, res), lambda key=key: baked[key])
             else:
-                cell = _tile_cell(cells, s.material, res)
+                cell = _tile_cell(cells, s.material, res, baked)
             memo[key] = cell
         offset[i], side[i] = cell
     return offset, side
@@ -223,9 +231,9 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
     index_of["single"] = np.flatnonzero(~np.isin(kinds, _PRIMITIVES))
     prim = [shapes[i] for i in index_of["primitive"]]
     poses, sizes = primitive_arrays(prim) if prim else (np.zeros((0, 4, 4)), np.zeros((0, 3)))
+    mesh, nf = _geometry(shapes, eye, index_of, poses, sizes)  # validates the rectangles and meshes: before baking
     cells = atlas.Atlas()
     offset, side = _cells(cells, shapes, TEXTURE_RES)
-    mesh, nf = _geometry(shapes, eye, index_of, poses, sizes)
 
     mats = [s.material for s in shapes]
     quadric_of = np.full(len(shapes), -1, np.int64)  # per shape: its row in the quadric tables, or -1

@@ -214,11 +214,15 @@ def test_merged_arrays_are_each_shapes_own_mesh_in_scene_order(renderers):
     np.testing.assert_array_equal(loaded.merged_quadrics["radius"], [s.size[0] for s in quad])
 
 
-@pytest.mark.parametrize("kind", ["box", "sphere"])
+@pytest.mark.parametrize("kind", ["box", "sphere", "rectangle"])
 def test_a_bad_shape_is_refused_with_its_name(renderers, kind):
     scene = _scene(4, seed=7)
     bad = next(s for s in scene.shapes if s.kind == kind)
     bad.pose = np.array(bad.pose, np.float64)
     bad.pose[1, 1] = np.nan
     with pytest.raises(ValueError, match=f"shape {bad.name!r}.*finite 4x4"):
+        renderers[True].render(scene, spp=1, denoise=False)
+    bad.pose[1, 1] = 1.0
+    bad.material = Material("odd", (0.5, 0.5, 0.5), 0.5, texture={"kind": "marble", "scale": 0.1, "albedo2": [0, 0, 0]})
+    with pytest.raises(ValueError, match=f"shape {bad.name!r}: unknown texture kind 'marble'"):
         renderers[True].render(scene, spp=1, denoise=False)

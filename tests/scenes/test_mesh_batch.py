@@ -175,3 +175,11 @@ def test_bake_surfaces_bakes_each_surface_as_its_own_bake_surface(tex):
         _same_bits(got[k], materials.bake_surface(mat, eu, ev, 32))
     dense = materials.bake_surfaces(mat, [e[0] for e in extents[:4]], [e[1] for e in extents[:4]], 32)
     _same_bits(dense, got[:4])  # without the (40 m, feature-size 4 mm) surface every grid takes the dense path
+
+
+def test_bake_tiles_bakes_each_material_as_its_own_bake_tile():
+    mats = [Material(f"t{i}", (0.1 + 0.1 * i, 0.3, 0.2), 0.5, texture=t) for i, t in enumerate(TEXTURES * 2)]
+    mats[5] = Material("t5", (0.7, 0.3, 0.2), 0.5, texture={**TEXTURES[2], "seed": 123456789, "scale": 0.31})
+    got = materials.bake_tiles(mats, 24)
+    for k, m in enumerate(mats):
+        _same_bits(got[k], _full_grid_tile(m, 24))
