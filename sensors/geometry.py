@@ -66,23 +66,50 @@ def zbuffer_splat(points_cam: np.ndarray, K: np.ndarray, width: int, height: int
         inv_z = 1.0 / z
         u = (K[0, 0] * x + K[0, 1] * y) * inv_z + K[0, 2]
         v = K[1, 1] * y * inv_z + K[1, 2]
-        ok = (z > z_min) & np.isfinite(u) & np.isfinite(v)
-        col = np.floor(u)
-        row = np.floor(v)
-        ok &= (col >= 0) & (col < width) & (row >= 0) & (row < height)
-    idx = np.nonzero(ok)[0]
-    if len(idx) == 0:
-        return depth, np.zeros(0, np.int64), np.zeros(0, np.int64)
-    pix = row[idx].astype(np.int64) * width + col[idx].astype(np.int64)
-    zf = z[idx].astype(np.float32)
-    # One sort on a composite key (pixel, depth): positive float32 bit patterns order like the
-    # floats, so the first entry of each pixel run is its nearest point.
-    key = (pix << 32) | zf.view(np.uint32).astype(np.int64)
-    order = np.argsort(key, kind="stable")
-    pix_s = pix[order]
-    first = np.ones(len(order), bool)
-    first[1:] = pix_s[1:] != pix_s[:-1]
-    winners = idx[order[first]]
-    wpix = pix_s[first]
-    depth.ravel()[wpix] = zf[order[first]]
-    return depth, winners, wpix
+        # 0 <= floor(u) < W  <=>  0 <= u < W (W an integer); NaN fails every comparison, inf the bound
+        ok = z > z_min
+        ok &= u >= 0
+        ok &= u < width
+        ok &= v >= 0
+        ok &= v < height
+    if ok.all():  # the usual case (a sensor inside camera 0's view): no gathers
+        idx, zs = None, z
+    else:
+        idx = np.flatnonzero(ok)
+        if len(idx) == 0:
+            return depth, np.zeros(0, np.int64), np.zeros(0, np.int64)
+        u, v, zs = u[idx], v[idx], z[idx]
+    # truncation is floor on these non-negative coordinates
+    pix = v.astype(np.int64)
+    pix *= width
+    pix += u.astype(np.int64)
+    zf = zs.astype(np.float32)
+    winners, wpix = _nearest_per_pixel(pix, zf, width * height)
+    depth.ravel()[wpix] = zf[winners]
+    return depth, (winners if idx is None else idx[winners]), wpix
+
+
+def _nearest_per_pixel(pix: np.ndarray, zf: np.ndarray, n_pix: int) -> tuple[np.ndarray, np.ndarray]:
+    """For points at flat pixels `pix` with float32 depths `zf`: (index of each occupied pixel's
+    nearest point, ties to the lowest index; those pixels, ascending).
+
+    Most pixels receive one point (a ToF grid no finer than camera 0's, a small baseline), so only
+    the points sharing a pixel are sorted: one sort on the composite key (pixel, depth) of that subset
+    (positive float32 bit patterns order like the floats; a stable sort keeps the lowest index first
+    among equal keys), the same winners as sorting every point, at a fraction of the cost."""
+    count = np.bincount(pix, minlength=n_pix)
+    shared = count[pix] > 1
+    owner = np.full(n_pix, -1, np.int64)
+    single = np.flatnonzero(~shared)
+    owner[pix[single]] = single
+    multi = np.flatnonzero(shared)
+    if len(multi):
+        pm = pix[multi]
+        key = (pm << 32) | zf[multi].view(np.uint32).astype(np.int64)
+        order = np.argsort(key, kind="stable")
+        pm_s = pm[order]
+        first = np.ones(len(order), bool)
+        first[1:] = pm_s[1:] != pm_s[:-1]
+        owner[pm_s[first]] = multi[order[first]]
+    wpix = np.flatnonzero(owner >= 0)
+    return owner[wpix], wpix

@@ -207,6 +207,36 @@ def rays(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> tuple[n
     return _distorted_rays(np.ascontiguousarray(K, np.float64).tobytes(), w, h, tuple(dist))
 
 
+@dataclass(frozen=True)
+class _RayGrid:
+    """The ToF's rays in its own frame, per pixel (row-major, N = H W); read-only, cached per grid."""
+
+    x: np.ndarray  # (N,) float32 unit-z ray components (the `rays` grid)
+    y: np.ndarray
+    norm: np.ndarray  # (H, W) float32 |(x, y, 1)|
+    unit: np.ndarray  # (N, 3) float64 unit directions (x, y, 1) / |(x, y, 1)|
+
+
+@functools.lru_cache(maxsize=8)
+def _ray_grid_cached(K_bytes: bytes, w: int, h: int, dist: tuple[float, ...]) -> _RayGrid:
+    x, y = rays(np.frombuffer(K_bytes, np.float64).reshape(3, 3), w, h, dist)
+    x = np.ascontiguousarray(np.broadcast_to(x, (h, w))).ravel()
+    y = np.ascontiguousarray(np.broadcast_to(y, (h, w))).ravel()
+    x64, y64 = x.astype(np.float64), y.astype(np.float64)
+    norm = np.sqrt(x64 * x64 + y64 * y64 + 1.0)
+    unit = np.stack([x64 / norm, y64 / norm, 1.0 / norm], axis=1)
+    grid = _RayGrid(x=x, y=y, norm=norm.astype(np.float32).reshape(h, w), unit=unit)
+    for a in (grid.x, grid.y, grid.norm, grid.unit):
+        a.flags.writeable = False
+    return grid
+
+
+def ray_grid(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> _RayGrid:
+    """The ToF grid's rays (`_RayGrid`), computed once per (K, W, H, lens): K changes only with the
+    camera, so every frame of a run reuses them."""
+    return _ray_grid_cached(np.ascontiguousarray(K, np.float64).tobytes(), int(w), int(h), tuple(dist))
+
+
 # --------------------------------------------------------------------------------------------
 # the measurement on the ToF grid
 
@@ -223,6 +253,20 @@ class _Gbuffer:
     normal: np.ndarray | None  # (H, W, 3) in the ToF frame, only when multipath is on
     roughness: np.ndarray | None = None  # None = unknown (diffuse term only)
     metallic: np.ndarray | None = None
+    # cast rays: world normals (N, 3) and R_world_tof, turned into the ToF frame only where needed
+    normal_world: np.ndarray | None = None
+    R_world_tof: np.ndarray | None = None
+
+    def normals(self, sub: int) -> np.ndarray:
+        """(H, W, 3)[::sub, ::sub] float32 normals in the ToF frame (the multipath estimate reads
+        every sub-th pixel only, so cast normals are rotated there only: R^T n, in float64)."""
+        if self.normal is not None:
+            return self.normal[::sub, ::sub]
+        h, w = self.range.shape
+        n = self.normal_world.reshape(h, w, 3)[::sub, ::sub]
+        hs, ws = n.shape[:2]
+        n = np.asarray(n, np.float64).reshape(-1, 3)
+        return geometry.rotate(self.R_world_tof.T, n).astype(np.float32).reshape(hs, ws, 3)
 
 
 def _gbuffer_from_frame(frame, K: np.ndarray, dist, p: ToFParams, need_normal: bool) -> _Gbuffer:
@@ -242,29 +286,28 @@ def _gbuffer_from_rays(frame, K: np.ndarray, w: int, h: int, dist, T_wt: np.ndar
                        need_normal: bool) -> _Gbuffer:
     if frame.raycaster is None:
         raise ValueError("ToF grid differs from camera 0 (or has a baseline) and the frame has no raycaster")
-    x, y = rays(K, w, h, dist)
-    x = np.broadcast_to(x, (h, w)).ravel().astype(np.float64)
-    y = np.broadcast_to(y, (h, w)).ravel().astype(np.float64)
-    norm = np.sqrt(x * x + y * y + 1.0)
-    d_unit = np.stack([x / norm, y / norm, 1.0 / norm], axis=1)
+    grid = ray_grid(K, w, h, dist)
     R_wt = T_wt[:3, :3]
-    dirs_w = geometry.rotate(R_wt, d_unit)
+    dirs_w = geometry.rotate(R_wt, grid.unit)
+    # one origin for every ray, as a stride-0 view: a caster may trace such a bundle as coherent rays
     origins = np.broadcast_to(T_wt[:3, 3], dirs_w.shape)
-    hits = frame.raycaster.cast(np.ascontiguousarray(origins), np.ascontiguousarray(dirs_w))
+    hits = frame.raycaster.cast(origins, dirs_w)
     hit = np.asarray(hits.hit, bool)
-    rng_ = np.where(hit, np.asarray(hits.range, np.float32), 0).astype(np.float32)
-    nrm_w = np.asarray(hits.normal, np.float64)
-    cos_inc = -(nrm_w[:, 0] * dirs_w[:, 0] + nrm_w[:, 1] * dirs_w[:, 1] + nrm_w[:, 2] * dirs_w[:, 2])
-    normal = None
-    if need_normal:
-        normal = geometry.rotate(R_wt.T, nrm_w).astype(np.float32).reshape(h, w, 3)  # world -> ToF frame
+    rng_ = np.where(hit, np.asarray(hits.range, np.float32), np.float32(0))
+    nrm_w = np.asarray(hits.normal)
+    # -n.d in float64 (a float32 normal is widened exactly), rounded once to float32
+    cos64 = nrm_w[:, 0] * dirs_w[:, 0]
+    cos64 += nrm_w[:, 1] * dirs_w[:, 1]
+    cos64 += nrm_w[:, 2] * dirs_w[:, 2]
+    cos_inc = cos64.astype(np.float32)
+    np.negative(cos_inc, out=cos_inc)
     rough, metal = hit_materials(frame, hits) if p.specular else (None, None)
-    return _Gbuffer(range=rng_.reshape(h, w), hit=hit.reshape(h, w),
-                    cos_inc=cos_inc.astype(np.float32).reshape(h, w),
+    return _Gbuffer(range=rng_.reshape(h, w), hit=hit.reshape(h, w), cos_inc=cos_inc.reshape(h, w),
                     rho=np.asarray(hits.nir_reflectance, np.float32).reshape(h, w),
-                    ray_norm=norm.astype(np.float32).reshape(h, w), normal=normal,
+                    ray_norm=grid.norm, normal=None,
                     roughness=None if rough is None else rough.reshape(h, w),
-                    metallic=None if metal is None else metal.reshape(h, w))
+                    metallic=None if metal is None else metal.reshape(h, w),
+                    normal_world=nrm_w if need_normal else None, R_world_tof=R_wt)
 
 
 def amplitude(g: _Gbuffer, K: np.ndarray, p: ToFParams) -> np.ndarray:
@@ -289,7 +332,7 @@ def _multipath_bias(g: _Gbuffer, K: np.ndarray, dist, p: ToFParams) -> np.ndarra
     y = np.broadcast_to(y, (h, w))[::sub, ::sub]
     hit = g.hit[::sub, ::sub]
     z = np.ascontiguousarray(g.range[::sub, ::sub] / np.broadcast_to(g.ray_norm, (h, w))[::sub, ::sub])
-    n = g.normal[::sub, ::sub]
+    n = g.normals(sub)
     xz, yz = x * z, y * z
     win = max(3, p.multipath_window_px // sub | 1)
     k = (win, win)
@@ -354,6 +397,21 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
                        hit=hit)
 
 
+def _to_camera0(T: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """`geometry.transform(T, [x, y, z])` written per component into a (3, N) buffer: the same
+    float64 arithmetic, returned as its (N, 3) transpose so the z-buffer reads contiguous columns
+    (no (N, 3) stacks of 300k rows)."""
+    out = np.empty((3, len(z)), np.float64)
+    tmp = np.empty(len(z), np.float64)
+    for i in range(3):
+        row = out[i]
+        np.multiply(x, T[i, 0], out=row)
+        row += np.multiply(y, T[i, 1], out=tmp)
+        row += np.multiply(z, T[i, 2], out=tmp)
+        row += T[i, 3]
+    return out.T
+
+
 def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
     """Simulate one ToF frame and express it as planar depth in camera 0 (module docstring)."""
     if depth is not None:
@@ -374,13 +432,12 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     # every pixel the ToF hit goes through the z-buffer (an invalid return still occludes what lies
     # behind it in camera 0); the winners carry depth (if valid), amplitude and reasons
     idx = np.flatnonzero(m.hit)
-    x, y = rays(K_t, w_t, h_t, dist)
+    grid = ray_grid(K_t, w_t, h_t, dist)
     r_pos = np.where(m.valid, m.measured, m.range).ravel()[idx]  # invalid returns are placed at their true range
     z_t = (r_pos / g.ray_norm.ravel()[idx]).astype(np.float64)  # planar depth in the ToF frame
-    pts_tof = np.stack([np.broadcast_to(x, (h_t, w_t)).ravel()[idx] * z_t,
-                        np.broadcast_to(y, (h_t, w_t)).ravel()[idx] * z_t, z_t], axis=1)
     T_cam_tof = np.linalg.inv(np.asarray(frame.T_world_cam, np.float64)) @ T_wt
-    zc, win, pix = geometry.zbuffer_camera0(geometry.transform(T_cam_tof, pts_tof), frame)
+    pts_cam = _to_camera0(T_cam_tof, grid.x[idx] * z_t, grid.y[idx] * z_t, z_t)
+    zc, win, pix = geometry.zbuffer_camera0(pts_cam, frame)
     src = idx[win]
     shape = frame.depth.shape
     amp = np.zeros(shape, np.float32)

@@ -85,17 +85,21 @@ def intersect(loaded: LoadedScene, origins: np.ndarray, directions: np.ndarray, 
         return res
     one = _intersect_jit if loaded.jit else _intersect_scalar
     keys = ("instance", "semantic", "nir", "normal") + (("albedo",) if with_albedo else ())
-    # first pass over all rays: whole-array selects (cheaper than scattering 300k rows by index)
     r = one(loaded, o, d, coherent, with_albedo)
     obj = r["cls"] == CLS_OBJECT
     res["hit"] = obj
-    res["range"] = np.where(obj, r["t"], 0.0)
-    for key in keys:
-        res[key] = np.where(obj if r[key].ndim == 1 else obj[:, None], r[key], 0).astype(res[key].dtype)
+    # the per-ray arrays of `one` are fresh: zero the non-hits in place (the same values as a select
+    # into new arrays, without a copy per key of 300k rows)
     todo = np.flatnonzero(r["cls"] == CLS_PASS)
+    step = r["t"][todo] + PASS_EPS
+    miss = np.flatnonzero(~obj)
+    res["range"] = r["t"].astype(np.float64, copy=False)
+    res["range"][miss] = 0.0
+    for key in keys:
+        res[key] = r[key].astype(res[key].dtype, copy=False)
+        res[key][miss] = 0
     if len(todo) == 0:
         return res
-    step = r["t"][todo] + PASS_EPS
     offset = np.zeros(n, np.float64)  # distance already travelled through light panels
     cur_o = np.array(o, np.float64)
     cur_o[todo] += d[todo] * step[:, None]
@@ -203,9 +207,11 @@ def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
     rid_np = np.array(rid, dtype=np.int64)
     rid_np = np.where(valid_np & (rid_np < len(tabs["cls"])), rid_np, 0)
     cls = np.where(valid_np, tabs["cls"][rid_np], 0)
-    nrm = np.stack([np.array(si.n.x), np.array(si.n.y), np.array(si.n.z)], axis=1).astype(np.float32)
+    nrm = np.empty((len(d), 3), np.float32)
+    for k, c in enumerate((si.n.x, si.n.y, si.n.z)):
+        nrm[:, k] = np.asarray(c)
     out = {"cls": cls, "t": np.array(t, np.float64), "instance": tabs["instance"][rid_np],
-           "semantic": tabs["semantic"][rid_np], "nir": tabs["nir"][rid_np], "normal": _facing(nrm, d)}
+           "semantic": tabs["semantic"][rid_np], "nir": tabs["nir"][rid_np], "normal": _facing(nrm, d, inplace=True)}
     on_merged = merged.resolve(loaded, cls, np.array(si.prim_index, np.int64), out)
     if with_albedo:
         out["albedo"] = np.stack([np.array(alb.x), np.array(alb.y), np.array(alb.z)], axis=1).astype(np.float32)
@@ -254,10 +260,14 @@ def _intersect_scalar(loaded, o, d, coherent, with_albedo):
     return out
 
 
-def _facing(n: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Flip normals so that dot(n, d) <= 0 (they face the ray origin); zero normals stay zero."""
-    s = np.where(np.einsum("ij,ij->i", n.astype(np.float64), d) > 0, -1.0, 1.0)
-    return (n * s[:, None]).astype(np.float32)
+def _facing(n: np.ndarray, d: np.ndarray, inplace: bool = False) -> np.ndarray:
+    """Flip normals so that dot(n, d) <= 0 (they face the ray origin); zero normals stay zero.
+    The sign test is in float64 (a float32 normal against the float64 direction); the flip itself is
+    exact, so with `inplace` (n a fresh float32 array) only the flipped rows are touched."""
+    flip = np.flatnonzero(np.einsum("ij,ij->i", n.astype(np.float64), d) > 0)
+    out = n if inplace and n.dtype == np.float32 else n.astype(np.float32)
+    out[flip] *= np.float32(-1)
+    return out
 
 
 class MitsubaRayCaster:
@@ -277,20 +287,30 @@ class MitsubaRayCaster:
         return self._scene
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
+        """`scenes.frame.RayCaster.cast`. Rays that all share one origin (a (3,) origin, or an (N, 3)
+        broadcast of one, stride 0) are a camera-like bundle and are traced with Embree's coherent
+        flag: the same hits, ~1/3 less traversal time for a pinhole grid (docs/mitsuba.md sec. 3)."""
         d = np.asarray(directions, np.float64)
         if d.ndim != 2 or d.shape[1] != 3:
             raise ValueError(f"MitsubaRayCaster.cast: directions must be (N, 3), got {d.shape}")
         o = np.asarray(origins, np.float64)
         if o.shape not in ((3,), d.shape):
             raise ValueError(f"MitsubaRayCaster.cast: origins must be (3,) or {d.shape}, got {o.shape}")
-        if not (np.isfinite(d).all() and np.isfinite(o).all()):
+        one_origin = o.ndim == 1 or (len(o) > 0 and o.strides[0] == 0)
+        if one_origin:
+            o = np.array(o.reshape(-1, 3)[0] if o.ndim == 2 else o)
+        # |d|^2 once: finite and > 0 for every ray iff the directions are usable (a NaN or inf
+        # component makes it NaN or inf); the same sum and sqrt as np.linalg.norm, so the same bits
+        sq = d[:, 0] * d[:, 0]
+        sq += d[:, 1] * d[:, 1]
+        sq += d[:, 2] * d[:, 2]
+        if not (np.isfinite(sq).all() and np.isfinite(o).all()):
             raise ValueError("MitsubaRayCaster.cast: origins/directions contain NaN or inf")
-        norm = np.linalg.norm(d, axis=1)
-        if (norm <= 0).any():
-            raise ValueError(f"MitsubaRayCaster.cast: {int((norm <= 0).sum())} directions have zero length")
+        if not (sq > 0).all():
+            raise ValueError(f"MitsubaRayCaster.cast: {int((~(sq > 0)).sum())} directions have zero length")
         if self._loaded.generation != self._generation or self._loaded.current is not self._scene:
             self._loaded.apply(self._scene)
             self._generation = self._loaded.generation
-        r = intersect(self._loaded, o, d / norm[:, None], coherent=False)
+        r = intersect(self._loaded, o, d / np.sqrt(sq)[:, None], coherent=one_origin)
         return RayHits(range=r["range"].astype(np.float32), hit=r["hit"], instance=r["instance"],
                        semantic=r["semantic"], normal=r["normal"], nir_reflectance=r["nir"])

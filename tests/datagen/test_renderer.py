@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from scenes.frame import pixel_rays
+from scenes.geometry import camera_rays
 from scenes.scene import Camera, Light, Material, Scene, Shape
 
 W, H = 80, 60
@@ -155,6 +156,35 @@ def test_raycaster_survives_pool_reuse_and_looks_through_light_panels(renderer):
         fa.raycaster.cast(origins, dirs[:, :2])
     with pytest.raises(ValueError, match="zero length"):
         fa.raycaster.cast(origins, np.zeros((3, 3)))
+
+
+def test_one_origin_bundle_is_cast_coherently_with_the_same_hits(renderer, monkeypatch):
+    """Rays sharing one origin ((3,) or a stride-0 broadcast, as the ToF passes them) take Embree's coherent
+    path, others the incoherent one; both give identical hits. Non-finite input is still rejected."""
+    from datagen.mitsuba import raycaster
+
+    scene = _analytic_scene()
+    f = renderer.render(scene, spp=1, denoise=False)
+    cam = scene.cameras[0]
+    o, d = camera_rays(cam.K, cam.T_world_cam, cam.width, cam.height)
+    d = d * np.linspace(0.5, 3.0, len(d))[:, None]  # unnormalized: the caster normalizes
+    seen = []
+    real = raycaster.intersect
+    monkeypatch.setattr(raycaster, "intersect", lambda *a, **k: seen.append(k["coherent"]) or real(*a, **k))
+    bundle = f.raycaster.cast(np.broadcast_to(o, d.shape), d)
+    single = f.raycaster.cast(o, d)
+    each = f.raycaster.cast(np.array(np.broadcast_to(o, d.shape)), d)
+    assert seen == [True, True, False]
+    assert bundle.hit.mean() > 0.5
+    for name in ("range", "hit", "instance", "semantic", "normal", "nir_reflectance"):
+        for other in (single, each):
+            np.testing.assert_array_equal(getattr(bundle, name), getattr(other, name), err_msg=name)
+    bad = d.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf"):
+        f.raycaster.cast(o, bad)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        f.raycaster.cast(np.array([0.0, np.inf, 1.0]), d)
 
 
 def test_sphere_cylinder_and_mesh_against_trimesh(renderer):

@@ -36,6 +36,50 @@ def test_zbuffer_keeps_the_nearest_point_in_the_containing_pixel():
     assert not empty.any() and w2.size == 0
 
 
+def _zbuffer_reference(pts, K, w, h):
+    """Per point in order: floor of the projection, keep the strictly nearer float32 z (first wins ties)."""
+    depth = np.zeros((h, w), np.float32)
+    owner = {}
+    for i, (x, y, z) in enumerate(pts):
+        if not z > 1e-6:
+            continue
+        with np.errstate(all="ignore"):
+            inv_z = 1.0 / z  # the z-buffer's own arithmetic, so border cases round alike
+            u, v = (K[0, 0] * x + K[0, 1] * y) * inv_z + K[0, 2], K[1, 1] * y * inv_z + K[1, 2]
+        if not (np.isfinite(u) and np.isfinite(v)) or not (0 <= np.floor(u) < w and 0 <= np.floor(v) < h):
+            continue
+        p = int(np.floor(v)) * w + int(np.floor(u))
+        if p not in owner or np.float32(z) < depth.flat[p]:
+            owner[p] = i
+            depth.flat[p] = np.float32(z)
+    pix = np.array(sorted(owner), np.int64)
+    return depth, np.array([owner[p] for p in pix], np.int64), pix
+
+
+@pytest.mark.parametrize("n", [5, 400, 3000])
+def test_zbuffer_equals_a_per_point_reference(n):
+    """Shared pixels (only those are sorted), exact float32 ties (the first point wins), points behind the
+    camera, outside the image, exactly on pixel borders, NaN and inf: the same depth, winners and pixels
+    (in pixel order) as a point-by-point min z-buffer."""
+    rng = np.random.default_rng(n)
+    K = np.array([[20.0, 0.3, 8.0], [0, 18.0, 6.0], [0, 0, 1]])
+    w, h = 16, 12
+    z = rng.uniform(-0.5, 4.0, n)
+    pts = np.stack([rng.uniform(-0.6, 0.6, n) * z, rng.uniform(-0.5, 0.5, n) * z, z], axis=1)
+    pts[::7] = pts[::7][::-1]  # same pixels and z again, later in the list: exact ties
+    pts[3::11, 2] = np.nextafter(pts[3::11, 2], np.inf)  # the same float32 depth, another float64 one
+    pts[1::13, 0] = (np.floor(rng.uniform(0, w, len(pts[1::13]))) - K[0, 2]) / K[0, 0] * pts[1::13, 2]  # u on a border
+    pts[2::17] = [np.nan, 0.0, 1.0]
+    pts[5::19] = [np.inf, 0.0, 1.0]
+    got = geometry.zbuffer_splat(pts, K, w, h)
+    ref = _zbuffer_reference(pts, K, w, h)
+    for a, b in zip(got, ref):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    inside = geometry.zbuffer_splat(pts[(pts[:, 2] > 0.5) & (np.abs(pts[:, 0]) < 0.3 * pts[:, 2])
+                                        & (np.abs(pts[:, 1]) < 0.3 * pts[:, 2])], K, w, h)
+    assert inside[1].size > 0  # every point inside the view (the no-gather branch)
+
+
 def test_ray_grid_matches_the_frame_contract():
     from scenes.frame import pixel_rays
 
