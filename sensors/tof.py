@@ -214,27 +214,46 @@ class _RayGrid:
     x: np.ndarray  # (N,) float32 unit-z ray components (the `rays` grid)
     y: np.ndarray
     norm: np.ndarray  # (H, W) float32 |(x, y, 1)|
-    unit: np.ndarray  # (N, 3) float64 unit directions (x, y, 1) / |(x, y, 1)|
+    unit: np.ndarray  # (3, N) float64 unit directions (x, y, 1) / |(x, y, 1)|, one row per component
 
 
 @functools.lru_cache(maxsize=8)
 def _ray_grid_cached(K_bytes: bytes, w: int, h: int, dist: tuple[float, ...]) -> _RayGrid:
     x, y = rays(np.frombuffer(K_bytes, np.float64).reshape(3, 3), w, h, dist)
-    x = np.ascontiguousarray(np.broadcast_to(x, (h, w))).ravel()
-    y = np.ascontiguousarray(np.broadcast_to(y, (h, w))).ravel()
+    # squares on the separable (1, W) / (H, 1) grids of a pinhole, then broadcast: the same values per pixel
     x64, y64 = x.astype(np.float64), y.astype(np.float64)
     norm = np.sqrt(x64 * x64 + y64 * y64 + 1.0)
-    unit = np.stack([x64 / norm, y64 / norm, 1.0 / norm], axis=1)
-    grid = _RayGrid(x=x, y=y, norm=norm.astype(np.float32).reshape(h, w), unit=unit)
+    norm = np.broadcast_to(norm, (h, w))
+    unit = np.empty((3, h, w), np.float64)
+    np.divide(x64, norm, out=unit[0])
+    np.divide(y64, norm, out=unit[1])
+    np.divide(1.0, norm, out=unit[2])
+    grid = _RayGrid(x=np.broadcast_to(x, (h, w)).ravel(), y=np.broadcast_to(y, (h, w)).ravel(),
+                    norm=norm.astype(np.float32), unit=unit.reshape(3, h * w))
     for a in (grid.x, grid.y, grid.norm, grid.unit):
         a.flags.writeable = False
     return grid
 
 
 def ray_grid(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> _RayGrid:
-    """The ToF grid's rays (`_RayGrid`), computed once per (K, W, H, lens): K changes only with the
-    camera, so every frame of a run reuses them."""
+    """The ToF grid's rays (`_RayGrid`), cached per (K, W, H, lens): a rig whose K is fixed reuses
+    them on every frame (scene generators that vary K per frame recompute them, ~2 ms at 640x480)."""
     return _ray_grid_cached(np.ascontiguousarray(K, np.float64).tobytes(), int(w), int(h), tuple(dist))
+
+
+def _rotate_rows(R: np.ndarray, v) -> np.ndarray:
+    """`geometry.rotate(R, v.T)` for v given as (3, N) rows (an array or three arrays): the same float64
+    arithmetic, returned as the (N, 3) transpose of a (3, N) buffer, so every later per-component pass
+    reads contiguous memory."""
+    n = len(v[0])
+    out = np.empty((3, n), np.float64)
+    tmp = np.empty(n, np.float64)
+    for i in range(3):
+        row = out[i]
+        np.multiply(v[0], R[i, 0], out=row)
+        row += np.multiply(v[1], R[i, 1], out=tmp)
+        row += np.multiply(v[2], R[i, 2], out=tmp)
+    return out.T
 
 
 # --------------------------------------------------------------------------------------------
@@ -288,7 +307,7 @@ def _gbuffer_from_rays(frame, K: np.ndarray, w: int, h: int, dist, T_wt: np.ndar
         raise ValueError("ToF grid differs from camera 0 (or has a baseline) and the frame has no raycaster")
     grid = ray_grid(K, w, h, dist)
     R_wt = T_wt[:3, :3]
-    dirs_w = geometry.rotate(R_wt, grid.unit)
+    dirs_w = _rotate_rows(R_wt, grid.unit)
     # one origin for every ray, as a stride-0 view: a caster may trace such a bundle as coherent rays
     origins = np.broadcast_to(T_wt[:3, 3], dirs_w.shape)
     hits = frame.raycaster.cast(origins, dirs_w)
@@ -401,15 +420,9 @@ def _to_camera0(T: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> n
     """`geometry.transform(T, [x, y, z])` written per component into a (3, N) buffer: the same
     float64 arithmetic, returned as its (N, 3) transpose so the z-buffer reads contiguous columns
     (no (N, 3) stacks of 300k rows)."""
-    out = np.empty((3, len(z)), np.float64)
-    tmp = np.empty(len(z), np.float64)
-    for i in range(3):
-        row = out[i]
-        np.multiply(x, T[i, 0], out=row)
-        row += np.multiply(y, T[i, 1], out=tmp)
-        row += np.multiply(z, T[i, 2], out=tmp)
-        row += T[i, 3]
-    return out.T
+    out = _rotate_rows(T, (x, y, z))
+    out += T[:3, 3]
+    return out
 
 
 def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:

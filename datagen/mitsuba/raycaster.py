@@ -72,7 +72,7 @@ def intersect(loaded: LoadedScene, origins: np.ndarray, directions: np.ndarray, 
     semantic (N,) int32, nir (N,) float32, normal (N, 3) float32 world, facing the ray, and with
     `with_albedo` albedo (N, 3) float32 linear RGB."""
     mi.set_variant(loaded.variant)
-    d = np.ascontiguousarray(directions, np.float64).reshape(-1, 3)
+    d = np.asarray(directions, np.float64).reshape(-1, 3)  # any layout: only columns and rows are read
     n = len(d)
     o = np.broadcast_to(np.asarray(origins, np.float64), (n, 3))
     res = {
@@ -189,33 +189,66 @@ def _intersect_jit(loaded, o, d, coherent, with_albedo):
     return _intersect_jit_fast(loaded, o, d, coherent, with_albedo)
 
 
+def _jit_tables(loaded: LoadedScene) -> dict:
+    """Dr.Jit copies of the registry-id tables (`_rid_tables`) and of the merged mesh's per-face tables
+    (`merged.resolve` reads the same ones in numpy), cached per scene generation, so the full path
+    gathers ids inside its kernel. Table sizes enter as opaque values, never as kernel literals."""
+    cache = getattr(loaded, "_jit_tab_cache", None)
+    if cache is not None and cache[0] == loaded.generation:
+        return cache[1]
+    tabs = _rid_tables(loaded)
+    ft = loaded.merged_faces
+    nf = len(ft["instance"])
+
+    def faces(key, dtype):  # a parked merged mesh has no faces (and no CLS_MERGED hits): one dummy entry
+        return ft[key].astype(dtype) if nf else np.zeros(1, dtype)
+
+    j = {"n_rid": dr.opaque(mi.UInt32, len(tabs["cls"])), "f_last": dr.opaque(mi.UInt32, max(nf - 1, 0)),
+         "cls": mi.Int32(tabs["cls"].astype(np.int32)), "instance": mi.Int32(tabs["instance"].astype(np.int32)),
+         "semantic": mi.Int32(tabs["semantic"].astype(np.int32)), "nir": mi.Float(tabs["nir"].astype(np.float32)),
+         "f_instance": mi.Int32(faces("instance", np.int32)), "f_semantic": mi.Int32(faces("semantic", np.int32)),
+         "f_nir": mi.Float(faces("nir", np.float32)), "f_quadric": mi.Int32(faces("quadric", np.int32))}
+    loaded._jit_tab_cache = (loaded.generation, j)
+    return j
+
+
 def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
     """Mitsuba's full `SurfaceInteraction` (a vcall over every shape for t, n, uv, frames; then a BSDF
-    vcall for the albedo)."""
-    tabs = _rid_tables(loaded)
+    vcall for the albedo). The id lookups (`_rid_tables`, then the merged mesh's face tables as in
+    `merged.resolve`) are gathers in the same kernel: the same values as the numpy lookups, without
+    300k-row gathers and scatters in numpy."""
+    j = _jit_tables(loaded)
     ray = _rays(o, d)
     si = loaded.mi_scene.ray_intersect(ray, mi.RayFlags.All, bool(coherent))
     valid = si.is_valid()
     rid = dr.reinterpret_array(mi.UInt32, si.shape)
+    rid = dr.select(valid & (rid < j["n_rid"]), rid, 0)
+    cls = dr.select(valid, dr.gather(mi.Int32, j["cls"], rid), 0)
+    on_merged = cls == CLS_MERGED
+    face = dr.minimum(si.prim_index, j["f_last"])  # a stale prim index cannot occur; clipped for safety
+    ids = {key: dr.select(on_merged, dr.gather(tp, j["f_" + key], face, on_merged),
+                          dr.gather(tp, j[key], rid)) for key, tp in (("instance", mi.Int32), ("semantic", mi.Int32),
+                                                                      ("nir", mi.Float))}
+    quadric = dr.select(on_merged, dr.gather(mi.Int32, j["f_quadric"], face, on_merged), -1)
+    cls = dr.select(on_merged, CLS_OBJECT, cls)
     t = dr.select(valid, si.t, 0.0)
-    outs = [t, si.n, rid, valid, si.prim_index]
+    outs = [t, si.n, cls, quadric, *ids.values()]
     if with_albedo:
         alb = si.bsdf(ray).eval_diffuse_reflectance(si, valid)
         outs.append(alb)
     dr.eval(*outs)
-    valid_np = np.array(valid, dtype=bool)
-    rid_np = np.array(rid, dtype=np.int64)
-    rid_np = np.where(valid_np & (rid_np < len(tabs["cls"])), rid_np, 0)
-    cls = np.where(valid_np, tabs["cls"][rid_np], 0)
     nrm = np.empty((len(d), 3), np.float32)
     for k, c in enumerate((si.n.x, si.n.y, si.n.z)):
         nrm[:, k] = np.asarray(c)
-    out = {"cls": cls, "t": np.array(t, np.float64), "instance": tabs["instance"][rid_np],
-           "semantic": tabs["semantic"][rid_np], "nir": tabs["nir"][rid_np], "normal": _facing(nrm, d, inplace=True)}
-    on_merged = merged.resolve(loaded, cls, np.array(si.prim_index, np.int64), out)
+    out = {"cls": np.array(cls, np.int32), "t": np.array(t, np.float64),
+           "instance": np.array(ids["instance"], np.int32), "semantic": np.array(ids["semantic"], np.int32),
+           "nir": np.array(ids["nir"], np.float32),
+           "normal": _facing(nrm, d, inplace=True)}
     if with_albedo:
         out["albedo"] = np.stack([np.array(alb.x), np.array(alb.y), np.array(alb.z)], axis=1).astype(np.float32)
-    merged.refine(loaded, o, d, on_merged, out)
+    proxy = np.flatnonzero(np.array(quadric, np.int32) >= 0)  # merged hits on a sphere / cylinder proxy
+    if len(proxy):
+        merged.refine(loaded, o, d, (proxy, np.array(face, np.int64)[proxy]), out)
     return out
 
 
