@@ -460,3 +460,35 @@ def sensors_material(name, seed):
     from scenes.materials import sample_material
 
     return sample_material(name, np.random.default_rng(seed))
+
+
+@pytest.mark.parametrize("lens", [(), (-0.25, 0.08, 0.001, -0.0005, -0.01)], ids=["pinhole", "distorted"])
+def test_cast_rays_and_reprojection_equal_the_plain_float64_formulas(warehouse, lens):
+    """The ToF's own rays, -n.d, the ToF-frame normals and the reprojection are written per component
+    into reused buffers (sensors.tof); they give bit-identical values to the plain formulas."""
+    from sensors import geometry, tof
+
+    f = warehouse
+    p = ToFParams(grid="native", width=200, height=150, intrinsics=(150.0, 148.0, 101.3, 74.6), distortion=lens,
+                  offset_m=(0.04, 0.01, -0.005), multipath_bias_m=0.01)
+    K, w, h = tof.tof_grid(f, p)
+    T = tof.tof_pose(f, p)
+    g = tof._gbuffer_from_rays(f, K, w, h, lens, T, p, True)
+    x, y = tof.rays(K, w, h, lens)
+    x = np.broadcast_to(x, (h, w)).ravel().astype(np.float64)
+    y = np.broadcast_to(y, (h, w)).ravel().astype(np.float64)
+    norm = np.sqrt(x * x + y * y + 1.0)
+    d = geometry.rotate(T[:3, :3], np.stack([x / norm, y / norm, 1.0 / norm], axis=1))
+    hits = f.raycaster.cast(np.ascontiguousarray(np.broadcast_to(T[:3, 3], d.shape)), d)
+    n = np.asarray(hits.normal, np.float64)
+    cos = (-(n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2])).astype(np.float32)
+    assert g.hit.mean() > 0.5
+    np.testing.assert_array_equal(g.cos_inc.ravel(), cos)
+    np.testing.assert_array_equal(g.range.ravel(), np.where(hits.hit, hits.range, 0).astype(np.float32))
+    np.testing.assert_array_equal(g.ray_norm.ravel(), norm.astype(np.float32))
+    n_tof = geometry.rotate(T[:3, :3].T, n).astype(np.float32).reshape(h, w, 3)
+    for sub in (1, 2):
+        np.testing.assert_array_equal(g.normals(sub), n_tof[::sub, ::sub])
+    z = np.random.default_rng(1).uniform(0.3, 4.0, len(x))
+    np.testing.assert_array_equal(tof._to_camera0(T, x * z, y * z, z),
+                                  geometry.transform(T, np.stack([x * z, y * z, z], axis=1)))
