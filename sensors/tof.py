@@ -329,9 +329,11 @@ def _gbuffer_from_rays(frame, K: np.ndarray, w: int, h: int, dist, T_wt: np.ndar
                     normal_world=nrm_w if need_normal else None, R_world_tof=R_wt)
 
 
-def amplitude(g: _Gbuffer, K: np.ndarray, p: ToFParams) -> np.ndarray:
-    """Noise-free amplitude A (step 1), 0 where nothing was hit."""
-    return return_amplitude(g.rho, g.cos_inc, np.float32(1.0) / g.ray_norm, g.range, g.hit, p,
+def amplitude(g: _Gbuffer, K: np.ndarray, p: ToFParams, cos_off: np.ndarray | None = None) -> np.ndarray:
+    """Noise-free amplitude A (step 1), 0 where nothing was hit; cos_off = 1 / ray_norm if the caller has it."""
+    if cos_off is None:
+        cos_off = np.float32(1.0) / g.ray_norm
+    return return_amplitude(g.rho, g.cos_inc, cos_off, g.range, g.hit, p,
                             g.roughness, g.metallic, ifov=1.0 / float(K[0, 0]))
 
 
@@ -384,7 +386,8 @@ class Measurement:
 def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, dist=()) -> Measurement:
     """Steps 1-6 of the module docstring on the ToF grid."""
     R = g.range
-    A = amplitude(g, K, p)
+    cos_off = np.float32(1.0) / g.ray_norm  # cos of each pixel's off-axis angle
+    A = amplitude(g, K, p, cos_off)
     mixed = np.zeros(R.shape, bool)
     hit = g.hit & (g.cos_inc > 0)
     need_edges = p.mixed_pixels or ("flying" in p.filters and p.edge_filter_m > 0)
@@ -410,7 +413,7 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
     R_meas += R
     if p.multipath_bias_m > 0:
         R_meas = R_meas + _multipath_bias(g, K, dist, p)
-    valid, reasons = apply_chain(p, R_meas, A_meas, hit, cos_off=np.float32(1.0) / g.ray_norm, edges=edges,
+    valid, reasons = apply_chain(p, R_meas, A_meas, hit, cos_off=cos_off, edges=edges,
                                  A_true=A)
     return Measurement(range=R, measured=R_meas, amplitude=A, valid=valid, reasons=reasons, mixed=mixed & valid,
                        hit=hit)
@@ -444,14 +447,15 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     m = measure(g, K_t, p, rng, dist)
     # every pixel the ToF hit goes through the z-buffer (an invalid return still occludes what lies
     # behind it in camera 0); the winners carry depth (if valid), amplitude and reasons
-    idx = np.flatnonzero(m.hit)
     grid = ray_grid(K_t, w_t, h_t, dist)
-    r_pos = np.where(m.valid, m.measured, m.range).ravel()[idx]  # invalid returns are placed at their true range
-    z_t = (r_pos / g.ray_norm.ravel()[idx]).astype(np.float64)  # planar depth in the ToF frame
+    r_pos = np.where(m.valid, m.measured, m.range)  # invalid returns are placed at their true range
+    r_pos /= g.ray_norm
+    # planar depth in the ToF frame; a pixel without a return becomes a NaN point, which the z-buffer skips
+    # (so the winners index the ToF grid itself: no gathers of 300k rows into and out of the hit subset)
+    z_t = np.where(m.hit, r_pos, np.float32(np.nan)).ravel().astype(np.float64)
     T_cam_tof = np.linalg.inv(np.asarray(frame.T_world_cam, np.float64)) @ T_wt
-    pts_cam = _to_camera0(T_cam_tof, grid.x[idx] * z_t, grid.y[idx] * z_t, z_t)
-    zc, win, pix = geometry.zbuffer_camera0(pts_cam, frame)
-    src = idx[win]
+    pts_cam = _to_camera0(T_cam_tof, grid.x * z_t, grid.y * z_t, z_t)
+    zc, src, pix = geometry.zbuffer_camera0(pts_cam, frame)
     shape = frame.depth.shape
     amp = np.zeros(shape, np.float32)
     amp.ravel()[pix] = m.amplitude.ravel()[src]

@@ -117,6 +117,8 @@ def hit_materials(frame, hits) -> tuple[np.ndarray | None, np.ndarray | None]:
 def _pow(x: np.ndarray, n: float) -> np.ndarray:
     """x**n, by repeated multiplication for small integer n (np.power with a float exponent is
     several times slower and this runs on every pixel)."""
+    if n == 1:
+        return x  # 1 * x is x, bit for bit (the DS77C presets' exponent); callers never write into it
     if float(n).is_integer() and 0 <= n <= 8:
         out = np.ones_like(x)
         for _ in range(int(n)):
