@@ -64,7 +64,8 @@ def zbuffer_splat(points_cam: np.ndarray, K: np.ndarray, width: int, height: int
     x, y, z = points_cam[:, 0], points_cam[:, 1], points_cam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_z = 1.0 / z
-        u = (K[0, 0] * x + K[0, 1] * y) * inv_z + K[0, 2]
+        # without skew, K01 y = 0 adds nothing to K00 x (at most the sign of a zero, which * inv_z + cx drops)
+        u = ((K[0, 0] * x + K[0, 1] * y) if K[0, 1] != 0 else K[0, 0] * x) * inv_z + K[0, 2]
         v = K[1, 1] * y * inv_z + K[1, 2]
         # 0 <= floor(u) < W  <=>  0 <= u < W (W an integer); NaN fails every comparison, inf the bound
         ok = z > z_min
@@ -97,12 +98,9 @@ def _nearest_per_pixel(pix: np.ndarray, zf: np.ndarray, n_pix: int) -> tuple[np.
     the points sharing a pixel are sorted: one sort on the composite key (pixel, depth) of that subset
     (positive float32 bit patterns order like the floats; a stable sort keeps the lowest index first
     among equal keys), the same winners as sorting every point, at a fraction of the cost."""
-    count = np.bincount(pix, minlength=n_pix)
-    shared = count[pix] > 1
     owner = np.full(n_pix, -1, np.int64)
-    single = np.flatnonzero(~shared)
-    owner[pix[single]] = single
-    multi = np.flatnonzero(shared)
+    owner[pix] = np.arange(len(pix))  # right wherever one point lands; shared pixels are set below
+    multi = np.flatnonzero(np.bincount(pix, minlength=n_pix)[pix] > 1)
     if len(multi):
         pm = pix[multi]
         key = (pm << 32) | zf[multi].view(np.uint32).astype(np.int64)

@@ -297,7 +297,9 @@ def _facing(n: np.ndarray, d: np.ndarray, inplace: bool = False) -> np.ndarray:
     """Flip normals so that dot(n, d) <= 0 (they face the ray origin); zero normals stay zero.
     The sign test is in float64 (a float32 normal against the float64 direction); the flip itself is
     exact, so with `inplace` (n a fresh float32 array) only the flipped rows are touched."""
-    flip = np.flatnonzero(np.einsum("ij,ij->i", n.astype(np.float64), d) > 0)
+    # einsum sums in a layout-dependent order: row-major operands keep the sign test of every ray
+    # independent of how the caller laid out its directions
+    flip = np.flatnonzero(np.einsum("ij,ij->i", n.astype(np.float64), np.ascontiguousarray(d)) > 0)
     out = n if inplace and n.dtype == np.float32 else n.astype(np.float32)
     out[flip] *= np.float32(-1)
     return out
