@@ -86,8 +86,8 @@ def edge_jumps(R: np.ndarray, hit: np.ndarray, jump_rel: float):
     the neighbour across the largest jump, that jump in metres (inf for a no-hit neighbour))."""
     h, w = R.shape
     big = np.float32(3.0e38)
-    r_far = cv2.dilate(np.where(hit, R, 0).astype(np.float32), _CROSS, borderType=cv2.BORDER_REPLICATE)
-    r_near = cv2.erode(np.where(hit, R, big).astype(np.float32), _CROSS, borderType=cv2.BORDER_REPLICATE)
+    r_far = cv2.dilate(np.where(hit, R, 0).astype(np.float32, copy=False), _CROSS, borderType=cv2.BORDER_REPLICATE)
+    r_near = cv2.erode(np.where(hit, R, big).astype(np.float32, copy=False), _CROSS, borderType=cv2.BORDER_REPLICATE)
     nohit_nb = cv2.dilate((~hit).astype(np.uint8), _CROSS, borderType=cv2.BORDER_REPLICATE) > 0
     cand = hit & ((r_far - R > jump_rel * R) | (R - r_near > jump_rel * r_near) | nohit_nb)
     e = np.flatnonzero(cand)
