@@ -95,10 +95,12 @@ class AnalyticRayCaster:
         self.rays_cast = 0
 
     def _trace(self, origins, directions):
+        # row-major copies: callers may pass column-major directions or a stride-0 origin (the ToF does),
+        # on which the (N, 3) @ (3, 3) products below take numpy's slow non-BLAS path
         o = np.asarray(origins, np.float64).reshape(-1, 3)
-        d = np.asarray(directions, np.float64).reshape(-1, 3)
+        d = np.ascontiguousarray(directions, np.float64).reshape(-1, 3)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
-        o = np.broadcast_to(o, d.shape)
+        o = np.ascontiguousarray(np.broadcast_to(o, d.shape))
         n = len(d)
         best = np.full(n, np.inf)
         which = np.full(n, -1)
