@@ -18,7 +18,8 @@ shape (and the albedo through a second one over every BSDF), whose cost is fixed
 with the number of live shapes (measured on a generated street, ~1,300 Mitsuba shapes, 2 cores:
 150 ms for 1,000 rays, vs 0.6 ms for the preliminary path). For many rays in a scene with few
 shapes (every scene once merged into one mesh, `datagen.mitsuba.merged`) Mitsuba's own vectorized
-evaluation is faster, so it is used there (`RAYS_PER_SHAPE`). Both paths give the same hits, ranges
+evaluation is faster, so it is used there (`RAYS_PER_SHAPE`), with the id-table lookups as gathers in
+the same kernel (docs/mitsuba.md sec. 15). Both paths give the same hits, ranges
 and ids; normals agree to 1e-6 on meshes and ~1e-4 on thin analytic shapes, where Mitsuba's float32
 hit point limits its own normal, albedo to ~1e-4 (tests/datagen/test_raycaster.py). The scalar
 fallback loops in Python (~10-20 us per ray) and gives the same answers.
@@ -324,7 +325,7 @@ class MitsubaRayCaster:
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
         """`scenes.frame.RayCaster.cast`. Rays that all share one origin (a (3,) origin, or an (N, 3)
         broadcast of one, stride 0) are a camera-like bundle and are traced with Embree's coherent
-        flag: the same hits, ~1/3 less traversal time for a pinhole grid (docs/mitsuba.md sec. 3)."""
+        flag: the same hits, ~1/3 less traversal time for a pinhole grid (docs/mitsuba.md sec. 15)."""
         d = np.asarray(directions, np.float64)
         if d.ndim != 2 or d.shape[1] != 3:
             raise ValueError(f"MitsubaRayCaster.cast: directions must be (N, 3), got {d.shape}")
