@@ -64,6 +64,10 @@ class SampleSpec:
 
 
 def _finite_nonneg(name: str, a: np.ndarray, index: int) -> None:
+    # two reductions in the usual case: NaN propagates through min, so min >= 0 and max < inf hold
+    # exactly when every value is finite and non-negative
+    if a.size == 0 or (a.min() >= 0 and a.max() < np.inf):
+        return
     bad = ~np.isfinite(a) | (a < 0)
     if bad.any():
         raise ValueError(f"sample {index}: {name} has {int(bad.sum())} non-finite or negative pixels")

@@ -21,8 +21,9 @@ Conventions (see DESIGN.md):
 
 from __future__ import annotations
 
+import copy
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -70,10 +71,13 @@ class Material:
         return self.roughness if self.nir_roughness is None else self.nir_roughness
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["albedo"] = list(self.albedo)
-        if self.nir_roughness is None:
-            del d["nir_roughness"]
+        # written out rather than `dataclasses.asdict` (its recursive deep copy was ~3 ms of a warehouse
+        # scene's JSON per frame); the same keys and values, and the texture dict is still a copy
+        d = {"name": self.name, "albedo": list(self.albedo), "nir_reflectance": self.nir_reflectance,
+             "roughness": self.roughness, "metallic": self.metallic,
+             "texture": None if self.texture is None else copy.deepcopy(self.texture)}
+        if self.nir_roughness is not None:
+            d["nir_roughness"] = self.nir_roughness
         return d
 
     @staticmethod

@@ -125,3 +125,24 @@ def test_glossy_plate_loses_its_return_at_45_deg_at_training_time_as_at_render_t
     _shard(tmp_path / "old", [_plate_scene(0.0, rig)], drop_material=True)
     old = configure_shards(ShardDataset(tmp_path / "old", split="all"), "test", [ri])[0]
     assert old.roughness is None and (ri(old, np.random.default_rng(0))[centre] == 0).all()
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -0.5])
+def test_build_row_names_a_non_finite_or_negative_depth_or_map(bad):
+    """The row encoder's guard (two reductions in the usual case) still rejects one bad pixel, in the
+    depth and in a sensor's float map, and accepts zeros and -0.0."""
+    sc = _plate_scene(20.0, True)
+    f = TrimeshRayCaster(sc).frame(0)
+    spec = SampleSpec("plate", 0, {}, ("tof_ds77c",))
+    tof = sensors.get("tof_ds77c")
+    raw = tof(f, np.random.default_rng(0))
+    f.depth[3, 4] = -0.0
+    build_row(spec, 5, sc, f, {"tof_ds77c": raw}, "{}", {"tof_ds77c": "tof"})
+    depth = f.depth.copy()
+    f.depth[7, 9] = bad
+    with pytest.raises(ValueError, match="sample 5: depth has 1 non-finite or negative pixels"):
+        build_row(spec, 5, sc, f, {"tof_ds77c": raw}, "{}", {"tof_ds77c": "tof"})
+    f.depth = depth
+    raw.extras["amplitude"][1, 2] = bad
+    with pytest.raises(ValueError, match="sample 5: amplitude of tof_ds77c has 1 non-finite"):
+        build_row(spec, 5, sc, f, {"tof_ds77c": raw}, "{}", {"tof_ds77c": "tof"})

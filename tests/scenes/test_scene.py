@@ -24,6 +24,24 @@ def test_nir_roughness_is_serialized_only_when_set():
     assert Material.from_dict(plain.to_dict()) == plain
 
 
+def test_material_dict_holds_every_field_as_dataclasses_would():
+    """Material.to_dict is written out for speed: every dataclass field (a new one too) must appear, with
+    asdict's values (albedo as a list, nir_roughness only when set), and the texture must be a copy."""
+    import dataclasses
+
+    tex = {"kind": "checker", "scale": 0.05, "albedo2": [0.1, 0.2, 0.3]}
+    for m in (Material("a", (0.2, 0.3, 0.4), 0.5, 0.3, 1.0, tex, 0.9), Material("b", (0.5, 0.5, 0.5), 0.6)):
+        ref = dataclasses.asdict(m)
+        ref["albedo"] = list(m.albedo)
+        if m.nir_roughness is None:
+            del ref["nir_roughness"]
+        d = m.to_dict()
+        assert d == ref and list(d) == list(ref)
+        if m.texture is not None:
+            d["texture"]["albedo2"][0] = 9.0
+            assert m.texture["albedo2"][0] == 0.1
+
+
 def test_nir_roughness_takes_no_random_draw_and_maps_the_visible_quantile():
     import dataclasses
 
