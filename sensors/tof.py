@@ -217,7 +217,7 @@ class _RayGrid:
     unit: np.ndarray  # (3, N) float64 unit directions (x, y, 1) / |(x, y, 1)|, one row per component
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=2)  # a ToF and a Mixed grid; ~11 MB an entry at 640x480 (a jittered K misses)
 def _ray_grid_cached(K_bytes: bytes, w: int, h: int, dist: tuple[float, ...]) -> _RayGrid:
     x, y = rays(np.frombuffer(K_bytes, np.float64).reshape(3, 3), w, h, dist)
     # squares on the separable (1, W) / (H, 1) grids of a pinhole, then broadcast: the same values per pixel
