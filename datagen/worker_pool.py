@@ -2,9 +2,10 @@
 handed back in the order asked for, with the fault handling described in datagen.engine_local.
 
 Each worker has its own task pipe and result pipe (a reader thread per worker in the parent moves
-its messages into one in-process queue); the parent enforces the per-sample deadline from the
-worker's messages ("ready", "start" of a sample, its answer), bounds what is handed out to
-`workers x prefetch` positions, and replaces, retires or kills workers.
+its messages into one in-process queue; a row's arrays follow its message raw, see
+datagen.row_wire); the parent enforces the per-sample deadline from the worker's messages ("ready",
+"start" of a sample, its answer), bounds what is handed out to `workers x prefetch` positions, and
+replaces, retires or kills workers.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import traceback
 from collections import deque
 from collections.abc import Iterable, Iterator
 
-from datagen import seeding
+from datagen import row_wire, seeding
 from datagen.engine import Deadline
 from datagen.sample import SampleError, SampleSpec
 
@@ -79,9 +80,12 @@ def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results,
         t0 = time.perf_counter()
         try:
             row = maker.make(index)
-            results.send(("ok", index, (row, time.perf_counter() - t0)))
         except Exception:
             results.send(("error", index, traceback.format_exc(limit=8)))
+        else:
+            header, blobs = row_wire.split(row)
+            results.send(("ok", index, (header, time.perf_counter() - t0)))
+            row_wire.write_blobs(results.fileno(), blobs)  # raw, right behind its header (row_wire)
         done += 1
         rss_mb = proc.memory_info().rss / 2**20
         if done >= max_samples or rss_mb > max_rss_mb:
@@ -102,6 +106,13 @@ def _reader(wid: int, conn, inbox: queue.Queue) -> None:
             except Exception as e:  # a message cut off mid-pickle by a dying worker  # noqa: BLE001
                 inbox.put((wid, ("eof", None, f"unreadable message ({type(e).__name__})")))
                 return
+            if msg[0] == "ok":
+                header, seconds = msg[2]
+                try:
+                    msg = ("ok", msg[1], (row_wire.read_blobs(conn.fileno(), header), seconds))
+                except (EOFError, OSError):  # died while sending the row's arrays
+                    inbox.put((wid, ("eof", None, "row cut off mid-send")))
+                    return
             inbox.put((wid, msg))
     finally:
         conn.close()
@@ -114,6 +125,7 @@ class _Worker:
         self.wid = wid
         task_r, self.tasks = ctx.Pipe(duplex=False)
         self.results, result_w = ctx.Pipe(duplex=False)
+        row_wire.enlarge_pipe(self.results.fileno())
         self.pending: deque[int] = deque()  # assigned, not yet answered, in assignment order
         self.current: tuple[int, float] | None = None  # (index, monotonic start) of the sample it works on
         self.answered = 0

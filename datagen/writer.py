@@ -118,6 +118,34 @@ def remove_temporaries(shard_path: str | os.PathLike) -> None:
             pass
 
 
+def _binary_array(value, type_):
+    """A one-value Arrow binary array over `value`'s own bytes (bytes, bytearray, memoryview)."""
+    import numpy as np
+    import pyarrow as pa
+
+    data = pa.py_buffer(value)
+    offsets = pa.py_buffer(np.array([0, data.size], np.int32))
+    return pa.Array.from_buffers(type_, 1, [None, offsets, data])
+
+
+def row_batch(row: dict, schema):
+    """One row (a dict following `datagen.schema`) as a one-row Arrow record batch of `schema`.
+
+    `pa.Table.from_pylist` copies every value into builders that grow by doubling, about 36 ms for a
+    12 MB 640x480 row (docs/reliability.md, "Row transport"); top-level binary values are instead
+    wrapped where they lie: the worker's bytes, or the parent's receive buffer (datagen.row_wire)."""
+    import pyarrow as pa
+
+    arrays = []
+    for field in schema:
+        v = row[field.name]
+        if field.type == pa.binary() and v is not None:
+            arrays.append(_binary_array(v, field.type))
+        else:
+            arrays.append(pa.array([v], type=field.type))
+    return pa.RecordBatch.from_arrays(arrays, schema=schema)
+
+
 class ShardWriter:
     """Stream rows (dicts following `datagen.schema`) into one shard; `commit()` publishes it.
 
@@ -178,7 +206,9 @@ class ShardWriter:
 
         if not self._buffer:
             return
-        table = pa.Table.from_pylist(self._buffer, schema=self.schema)
+        # One record batch per row, so the large binary values are wrapped, not copied (row_batch);
+        # Parquet writes the chunks of a column into one column chunk of the row group.
+        table = pa.Table.from_batches([row_batch(r, self.schema) for r in self._buffer], schema=self.schema)
         self._writer.write_table(table, row_group_size=len(self._buffer))
         self._buffer.clear()
 

@@ -291,28 +291,40 @@ def test_worker_killed_while_sending_does_not_block_the_others():
 
 def test_a_message_cut_off_mid_send_ends_as_eof_of_that_worker_only():
     """What a worker killed mid-send leaves: a length header promising 1 MB and only part of the
-    body, then a closed pipe. The worker's reader thread reports EOF for that worker; the other
-    worker's channel is untouched (no lock is shared between channels)."""
+    body, then a closed pipe; or a whole row header whose raw arrays (datagen.row_wire) stop short.
+    The worker's reader thread reports EOF for that worker; the other worker's channel is untouched
+    (no lock is shared between channels) and its row arrives whole."""
     import multiprocessing as mp
     import queue
     import struct
     import threading
 
+    from datagen import row_wire
     from datagen.worker_pool import _reader
 
     inbox: queue.Queue = queue.Queue()
-    (r_dead, w_dead), (r_ok, w_ok) = mp.Pipe(duplex=False), mp.Pipe(duplex=False)
+    (r_dead, w_dead), (r_short, w_short), (r_ok, w_ok) = (mp.Pipe(duplex=False) for _ in range(3))
     threads = [threading.Thread(target=_reader, args=(wid, r, inbox), daemon=True)
-               for wid, r in ((0, r_dead), (1, r_ok))]
+               for wid, r in ((0, r_dead), (1, r_short), (2, r_ok))]
     for t in threads:
         t.start()
     os.write(w_dead.fileno(), struct.pack("!i", 1 << 20) + b"x" * 4096)  # cut off mid-body
     w_dead.close()
-    w_ok.send(("ok", 7, "row"))
-    got = sorted([inbox.get(timeout=10), inbox.get(timeout=10)])
-    assert got == [(0, ("eof", None, None)), (1, ("ok", 7, "row"))]
+    row = {"index": 7, "depth": bytes(range(256)) * 1024, "rgb": {"bytes": b"q" * 70000, "path": None}}
+    header, blobs = row_wire.split(row)
+    w_short.send(("ok", 7, (header, 0.5)))
+    os.write(w_short.fileno(), bytes(blobs[0][:1000]))  # the arrays stop after 1000 bytes
+    w_short.close()
+    sender = threading.Thread(target=lambda: (w_ok.send(("ok", 7, (header, 0.5))),
+                                              row_wire.write_blobs(w_ok.fileno(), blobs)))
+    sender.start()  # a thread: the row is larger than the pipe
+    got = dict(inbox.get(timeout=10) for _ in range(3))
+    assert got[0] == ("eof", None, None)
+    assert got[1] == ("eof", None, "row cut off mid-send")
+    assert got[2][:2] == ("ok", 7) and got[2][2][0] == row and got[2][2][1] == 0.5
+    sender.join(5)
     w_ok.close()
-    assert inbox.get(timeout=10) == (1, ("eof", None, None))
+    assert inbox.get(timeout=10) == (2, ("eof", None, None))
     for t in threads:
         t.join(5)
         assert not t.is_alive()

@@ -1,0 +1,120 @@
+"""Moving one shard row from a render worker to the parent over its result pipe, arrays unpickled.
+
+A row is mostly large binary values: at 640x480 the float32 depth, NIR and raw-depth maps are 1.2 MB
+each and the normal map 3.7 MB, about 12 MB in all. Sent as one pickle through
+`multiprocessing.Connection`, the row is copied into the pickle, read back in pipe-sized slices that
+each allocate a buffer of the whole remaining length, joined, and copied again into new `bytes` while
+unpickling (measured in docs/reliability.md sec. "Row transport": about 100 ms of the parent's CPU a
+frame, on a machine whose cores the workers need).
+
+Here the worker sends a small header through the Connection (the row with every large binary value
+replaced by a `Blob` marker holding its length), then the large values' bytes raw on the same pipe.
+The parent's reader reads them with `readinto` straight into one buffer per row and puts read-only
+`memoryview`s into it back into the row. `memoryview` supports the buffer protocol and compares equal
+to `bytes` of the same content, so every reader of a row (numpy, QOI, Arrow, `==`) takes it as is, and
+`datagen.writer.ShardWriter` wraps it into Arrow arrays without a copy.
+
+The framing relies on only one thing: each worker's result pipe has one writer (the worker's main
+thread) and one reader (its reader thread in the parent), so the raw bytes follow their header with
+nothing in between. A worker that dies mid-row leaves a short read, which `read_blobs` reports as
+EOFError like a cut-off message.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import io
+import os
+from dataclasses import dataclass
+
+MIN_BLOB = 16 * 1024  # smaller values stay in the pickled header (strings, lists, small point lists)
+PIPE_BYTES = 1 << 20  # Linux's default /proc/sys/fs/pipe-max-size: 12 writes a 12 MB row, not 190
+_F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", None)  # Linux only (Python >= 3.10)
+
+
+@dataclass(frozen=True)
+class Blob:
+    """Placeholder in a row header for a binary value sent raw after it: `nbytes` bytes."""
+
+    nbytes: int
+
+
+def _is_blob(v) -> bool:
+    return isinstance(v, bytes | bytearray | memoryview) and memoryview(v).nbytes >= MIN_BLOB
+
+
+def split(row: dict) -> tuple[dict, list[memoryview]]:
+    """(header, blobs): the row with its large binary values (top level, or one level down in a
+    struct column such as `rgb`) replaced by `Blob` markers, and those values in header order."""
+    blobs: list[memoryview] = []
+
+    def take(v):
+        if _is_blob(v):
+            m = memoryview(v).cast("B")
+            blobs.append(m)
+            return Blob(m.nbytes)
+        if isinstance(v, dict):
+            return {k: take(x) for k, x in v.items()}
+        return v
+
+    return {k: take(v) for k, v in row.items()}, blobs
+
+
+def write_blobs(fd: int, blobs: list[memoryview]) -> None:
+    """Write the blobs' bytes to `fd` in order (blocking; partial writes continued)."""
+    for m in blobs:
+        while m.nbytes:
+            n = os.write(fd, m)
+            m = m[n:]
+
+
+def read_blobs(fd: int, header: dict) -> dict:
+    """The row of `header` with each `Blob` replaced by a read-only memoryview of its bytes, read
+    from `fd` into one new buffer. EOFError when the pipe ends before the last byte."""
+    sizes: list[int] = []
+
+    def count(v):
+        if isinstance(v, Blob):
+            sizes.append(v.nbytes)
+        elif isinstance(v, dict):
+            for x in v.values():
+                count(x)
+
+    for v in header.values():
+        count(v)
+    total = sum(sizes)
+    buf = bytearray(total)
+    view = memoryview(buf)
+    got = 0
+    with io.FileIO(fd, "rb", closefd=False) as f:
+        while got < total:
+            n = f.readinto(view[got:])
+            if not n:
+                raise EOFError(f"result pipe ended after {got} of {total} row bytes")
+            got += n
+    ro = view.toreadonly()
+    offset = 0
+
+    def put(v):
+        nonlocal offset
+        if isinstance(v, Blob):
+            m = ro[offset:offset + v.nbytes]
+            offset += v.nbytes
+            return m
+        if isinstance(v, dict):
+            return {k: put(x) for k, x in v.items()}
+        return v
+
+    return {k: put(v) for k, v in header.items()}
+
+
+def enlarge_pipe(fd: int, nbytes: int = PIPE_BYTES) -> None:
+    """Best effort: give the pipe of `fd` an `nbytes` kernel buffer (Linux F_SETPIPE_SZ), so a row
+    crosses in a few large writes instead of many 64 KiB ones. Elsewhere, or above the system's
+    limit, the pipe keeps its size; only the number of wake-ups changes."""
+    if _F_SETPIPE_SZ is None:
+        return
+    try:
+        fcntl.fcntl(fd, _F_SETPIPE_SZ, int(nbytes))
+    except OSError:
+        pass
