@@ -4,8 +4,8 @@ A row is mostly large binary values: at 640x480 the float32 depth, NIR and raw-d
 each and the normal map 3.7 MB, about 12 MB in all. Sent as one pickle through
 `multiprocessing.Connection`, the row is copied into the pickle, read back in pipe-sized slices that
 each allocate a buffer of the whole remaining length, joined, and copied again into new `bytes` while
-unpickling (measured in docs/reliability.md sec. "Row transport": about 100 ms of the parent's CPU a
-frame, on a machine whose cores the workers need).
+unpickling; with the shard writer's own copy, that was about 150 ms of the parent's CPU a street frame,
+on cores the workers need (docs/reliability.md, "Row transport").
 
 Here the worker sends a small header through the Connection (the row with every large binary value
 replaced by a `Blob` marker holding its length), then the large values' bytes raw on the same pipe.
