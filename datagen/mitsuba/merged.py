@@ -264,6 +264,11 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
     return True
 
 
+# The ids a hit on the merged mesh takes from its face tables, and their Dr.Jit types: `resolve` (numpy)
+# and `resolve_jit` (inside a ray-query kernel) are the two readers of these tables.
+FACE_IDS = {"instance": "Int32", "semantic": "Int32", "nir": "Float"}
+
+
 def resolve(loaded: LoadedScene, cls: np.ndarray, prim: np.ndarray, out: dict[str, np.ndarray]) -> tuple:
     """Hits on the merged mesh (cls == CLS_MERGED): take instance / semantic / NIR from its face tables
     at `prim` and mark them CLS_OBJECT, in place. Returns (ray indices, faces) of those hits, for
@@ -276,10 +281,48 @@ def resolve(loaded: LoadedScene, cls: np.ndarray, prim: np.ndarray, out: dict[st
     ft = loaded.merged_faces
     # a stale prim index cannot occur (Mitsuba and the table hold the same faces); clip for safety
     f = np.minimum(np.asarray(prim, np.int64)[m], len(ft["instance"]) - 1)
-    for key in ("instance", "semantic", "nir"):
+    for key in FACE_IDS:
         out[key][m] = ft[key][f]
     cls[m] = CLS_OBJECT
     return m, f
+
+
+def resolve_jit(loaded: LoadedScene, cls, prim, ids: dict) -> tuple:
+    """`resolve` as Dr.Jit expressions, for a kernel that already gathered `cls` and the shapes' `ids`
+    (`FACE_IDS` keys) per hit: on merged-mesh hits the ids come from the face tables at `prim` and cls
+    becomes CLS_OBJECT. Returns (cls, ids, quadric, face): quadric the face's analytic-shape row (-1:
+    none), face the (clipped) face index that `refine` takes."""
+    import drjit as dr
+
+    from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT
+
+    ft = _jit_face_tables(loaded)
+    on = cls == CLS_MERGED
+    face = dr.minimum(prim, ft["last"])  # clipped for safety, as in `resolve`
+    ids = {key: dr.select(on, dr.gather(getattr(mi, tp), ft[key], face, on), ids[key]) for key, tp in FACE_IDS.items()}
+    quadric_row = dr.select(on, dr.gather(mi.Int32, ft["quadric"], face, on), -1)
+    return dr.select(on, CLS_OBJECT, cls), ids, quadric_row, face
+
+
+def _jit_face_tables(loaded: LoadedScene) -> dict:
+    """Dr.Jit copies of the face tables, cached per scene generation; the last face index enters the
+    kernel as an opaque value, never as a literal (a new scene must not recompile)."""
+    import drjit as dr
+
+    cache = getattr(loaded, "_jit_face_cache", None)
+    if cache is not None and cache[0] == loaded.generation:
+        return cache[1]
+    ft = loaded.merged_faces
+    nf = len(ft["instance"])
+
+    def column(key, tp):  # a parked merged mesh has no faces (and no CLS_MERGED hits): one dummy entry
+        a = ft[key] if nf else np.zeros(1, ft[key].dtype)
+        return getattr(mi, tp)(a.astype(np.float32 if tp == "Float" else np.int32))
+
+    tabs = {key: column(key, tp) for key, tp in {**FACE_IDS, "quadric": "Int32"}.items()}
+    tabs["last"] = dr.opaque(mi.UInt32, max(nf - 1, 0))
+    loaded._jit_face_cache = (loaded.generation, tabs)
+    return tabs
 
 
 def refine(loaded: LoadedScene, o: np.ndarray, d: np.ndarray, hits: tuple, out: dict[str, np.ndarray]) -> None:

@@ -190,48 +190,35 @@ def _intersect_jit(loaded, o, d, coherent, with_albedo):
     return _intersect_jit_fast(loaded, o, d, coherent, with_albedo)
 
 
-def _jit_tables(loaded: LoadedScene) -> dict:
-    """Dr.Jit copies of the registry-id tables (`_rid_tables`) and of the merged mesh's per-face tables
-    (`merged.resolve` reads the same ones in numpy), cached per scene generation, so the full path
-    gathers ids inside its kernel. Table sizes enter as opaque values, never as kernel literals."""
-    cache = getattr(loaded, "_jit_tab_cache", None)
+def _jit_rid_tables(loaded: LoadedScene) -> dict:
+    """Dr.Jit copies of the registry-id tables (`_rid_tables`), cached per scene generation, so the full
+    path gathers ids inside its kernel (the merged mesh's face tables: `merged.resolve_jit`). The table
+    size enters as an opaque value, never as a kernel literal."""
+    cache = getattr(loaded, "_jit_rid_cache", None)
     if cache is not None and cache[0] == loaded.generation:
         return cache[1]
     tabs = _rid_tables(loaded)
-    ft = loaded.merged_faces
-    nf = len(ft["instance"])
-
-    def faces(key, dtype):  # a parked merged mesh has no faces (and no CLS_MERGED hits): one dummy entry
-        return ft[key].astype(dtype) if nf else np.zeros(1, dtype)
-
-    j = {"n_rid": dr.opaque(mi.UInt32, len(tabs["cls"])), "f_last": dr.opaque(mi.UInt32, max(nf - 1, 0)),
-         "cls": mi.Int32(tabs["cls"].astype(np.int32)), "instance": mi.Int32(tabs["instance"].astype(np.int32)),
-         "semantic": mi.Int32(tabs["semantic"].astype(np.int32)), "nir": mi.Float(tabs["nir"].astype(np.float32)),
-         "f_instance": mi.Int32(faces("instance", np.int32)), "f_semantic": mi.Int32(faces("semantic", np.int32)),
-         "f_nir": mi.Float(faces("nir", np.float32)), "f_quadric": mi.Int32(faces("quadric", np.int32))}
-    loaded._jit_tab_cache = (loaded.generation, j)
+    j = {"n_rid": dr.opaque(mi.UInt32, len(tabs["cls"])), "cls": mi.Int32(tabs["cls"].astype(np.int32)),
+         **{key: getattr(mi, tp)(tabs[key].astype(np.float32 if tp == "Float" else np.int32))
+            for key, tp in merged.FACE_IDS.items()}}
+    loaded._jit_rid_cache = (loaded.generation, j)
     return j
 
 
 def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
     """Mitsuba's full `SurfaceInteraction` (a vcall over every shape for t, n, uv, frames; then a BSDF
-    vcall for the albedo). The id lookups (`_rid_tables`, then the merged mesh's face tables as in
-    `merged.resolve`) are gathers in the same kernel: the same values as the numpy lookups, without
+    vcall for the albedo). The id lookups (`_rid_tables`, then the merged mesh's face tables,
+    `merged.resolve_jit`) are gathers in the same kernel: the same values as the numpy lookups, without
     300k-row gathers and scatters in numpy."""
-    j = _jit_tables(loaded)
+    j = _jit_rid_tables(loaded)
     ray = _rays(o, d)
     si = loaded.mi_scene.ray_intersect(ray, mi.RayFlags.All, bool(coherent))
     valid = si.is_valid()
     rid = dr.reinterpret_array(mi.UInt32, si.shape)
     rid = dr.select(valid & (rid < j["n_rid"]), rid, 0)
     cls = dr.select(valid, dr.gather(mi.Int32, j["cls"], rid), 0)
-    on_merged = cls == CLS_MERGED
-    face = dr.minimum(si.prim_index, j["f_last"])  # a stale prim index cannot occur; clipped for safety
-    ids = {key: dr.select(on_merged, dr.gather(tp, j["f_" + key], face, on_merged),
-                          dr.gather(tp, j[key], rid)) for key, tp in (("instance", mi.Int32), ("semantic", mi.Int32),
-                                                                      ("nir", mi.Float))}
-    quadric = dr.select(on_merged, dr.gather(mi.Int32, j["f_quadric"], face, on_merged), -1)
-    cls = dr.select(on_merged, CLS_OBJECT, cls)
+    ids = {key: dr.gather(getattr(mi, tp), j[key], rid) for key, tp in merged.FACE_IDS.items()}
+    cls, ids, quadric, face = merged.resolve_jit(loaded, cls, si.prim_index, ids)
     t = dr.select(valid, si.t, 0.0)
     outs = [t, si.n, cls, quadric, *ids.values()]
     if with_albedo:
