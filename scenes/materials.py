@@ -409,21 +409,14 @@ def _weight(kind: str, u: np.ndarray, v: np.ndarray, s, seed) -> np.ndarray:
     raise SceneConfigError(f"unknown texture kind {kind!r}; valid kinds: {', '.join(TEXTURE_KINDS)}")
 
 
-def _blend(material: Material, w: np.ndarray) -> np.ndarray:
-    """albedo (1 - w) + albedo2 w for texture weights w (any shape), float64 linear RGB w.shape + (3,)."""
-    a1 = np.asarray(material.albedo, np.float64)
-    w = np.asarray(w, np.float64)[..., None]
-    a2 = np.asarray(material.texture["albedo2"], np.float64)
-    return a1 * (1.0 - w) + a2 * w
-
-
-def _blend32(albedo, albedo2, w: np.ndarray) -> np.ndarray:
-    """`_blend` cast to float32, one colour channel at a time (a broadcast over a trailing axis of 3 runs
-    numpy's inner loop once per texel); the same float64 operations, so the same float32 values. albedo,
-    albedo2: (3,), or (K, 3) for weights w (K, ...) of K materials."""
+def _blend(albedo, albedo2, w: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """albedo (1 - w) + albedo2 w for texture weights w, linear RGB of shape w.shape + (3,): computed in
+    float64 and stored as `dtype`. albedo, albedo2: (3,), or (K, 3) for weights w (K, ...) of K materials.
+    One colour channel at a time: a broadcast over a trailing axis of 3 runs numpy's inner loop once
+    per texel."""
     a1, a2 = np.asarray(albedo, np.float64), np.asarray(albedo2, np.float64)
     w = np.asarray(w, np.float64)
-    out = np.empty(w.shape + (3,), np.float32)
+    out = np.empty(w.shape + (3,), dtype)
     w1 = 1.0 - w
     lead = a1.shape[:-1] + (1,) * (w.ndim - a1.ndim + 1)
     for c in range(3):
@@ -435,7 +428,7 @@ def evaluate_texture(material: Material, u: np.ndarray, v: np.ndarray) -> np.nda
     """Linear-RGB albedo of `material` at surface coordinates (u, v) in metres, shape u.shape + (3,)."""
     if material.texture is None:
         return np.broadcast_to(np.asarray(material.albedo, np.float64), np.shape(u) + (3,)).copy()
-    return _blend(material, texture_weight(material.texture, u, v))
+    return _blend(material.albedo, material.texture["albedo2"], texture_weight(material.texture, u, v))
 
 
 def texture_tile_metres(material: Material) -> float:
@@ -488,8 +481,8 @@ def bake_tiles(materials: list[Material], res: int) -> np.ndarray:
             n = _weight(kind, np.concatenate([u, u - T], axis=2), np.concatenate([v, v - T], axis=1), s, seed)
             w00, w10, w11, w01 = n[:, :res, :res], n[:, :res, res:], n[:, res:, res:], n[:, res:, :res]
             w = (w00 * (T - u) * (T - v) + w10 * u * (T - v) + w11 * u * v + w01 * (T - u) * v) / (T * T)
-        out[ks] = _blend32([m.albedo for m in mats], [m.texture["albedo2"] for m in mats],
-                           np.broadcast_to(w, (len(ks), res, res)))
+        out[ks] = _blend([m.albedo for m in mats], [m.texture["albedo2"] for m in mats],
+                         np.broadcast_to(w, (len(ks), res, res)), np.float32)
     return out
 
 
@@ -519,7 +512,7 @@ def bake_surfaces(material: Material, extent_u, extent_v, res: int) -> np.ndarra
         return np.broadcast_to(np.asarray(material.albedo, np.float64), (len(eu), res, res, 3)).astype(np.float32)
     # separable texel grids, as in `bake_tile`: u = c extent_u along columns, v = c extent_v along rows
     w = texture_weight(material.texture, (c * eu[:, None])[:, None, :], (c * ev[:, None])[:, :, None])
-    return _blend32(material.albedo, material.texture["albedo2"], np.broadcast_to(w, (len(eu), res, res)))
+    return _blend(material.albedo, material.texture["albedo2"], np.broadcast_to(w, (len(eu), res, res)), np.float32)
 
 
 def bake_texture(material: Material, extent_u: float, extent_v: float, pixels_per_metre: float = 200.0,

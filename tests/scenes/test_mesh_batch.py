@@ -138,7 +138,8 @@ def _full_grid_tile(mat: Material, res: int) -> np.ndarray:
     w = (materials.texture_weight(tex, u, v) * (T - u) * (T - v) + materials.texture_weight(tex, u - T, v) * u * (T - v)
          + materials.texture_weight(tex, u - T, v - T) * u * v + materials.texture_weight(tex, u, v - T) * (T - u) * v
          ) / (T * T)
-    return materials._blend(mat, w).astype(np.float32)
+    a1, a2 = np.asarray(mat.albedo, np.float64), np.asarray(tex["albedo2"], np.float64)
+    return (a1 * (1.0 - w[..., None]) + a2 * w[..., None]).astype(np.float32)
 
 
 TEXTURES = [{"kind": "checker", "scale": 0.05, "albedo2": [0.1, 0.6, 0.2]},
