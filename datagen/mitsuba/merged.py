@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import mitsuba as mi
@@ -129,40 +130,50 @@ def _surface(shape: Shape) -> tuple[float, float, float]:
     return r, 2 * math.pi * r, (math.pi * r if shape.kind == "sphere" else float(shape.size[2]))
 
 
+@dataclass(frozen=True)
+class _Lookup:
+    """What decides a shape's atlas cell: its Material object (shapes that share one share the cell)
+    and, for a textured sphere or cylinder, the size of its whole surface (`_surface`; None: the
+    material's tile, or its albedo)."""
+
+    material: int  # id() of the Material object
+    surface: tuple[float, float, float] | None = None
+
+
 def _cells(cells: atlas.Atlas, shapes: list[Shape], res: int) -> tuple[np.ndarray, np.ndarray]:
     """Per shape (scene order): atlas cell offset and side. Boxes, rectangles and meshes read their
     material's tile (`_tile_cell`); spheres and cylinders an untextured albedo cell too, or, textured, the
     bitmap of their whole surface, baked for all of one material's surfaces in one `bake_surfaces` call.
-    Shapes that share a Material object (and a surface size) share the lookup."""
+    Cells enter the atlas in the order of their first shape, so the texel layout is deterministic."""
+    lookups = [_Lookup(id(s.material), _surface(s) if s.material.texture and s.kind in _QUADRIC else None)
+               for s in shapes]
+    first: dict[_Lookup, Shape] = {}
+    for s, lk in zip(shapes, lookups):
+        first.setdefault(lk, s)
+    surfaces: dict[int, list[_Lookup]] = {}  # material -> its whole-surface lookups
+    for lk in first:
+        if lk.surface is not None:
+            surfaces.setdefault(lk.material, []).append(lk)
+    bitmaps: dict[_Lookup, np.ndarray] = {}
+    for lks in surfaces.values():
+        e = np.array([lk.surface[1:] for lk in lks], np.float64)
+        bitmaps.update(zip(lks, bake_surfaces(first[lks[0]].material, e[:, 0], e[:, 1], res)))
+    # the procedural tiles of the other textured materials, all in one `bake_tiles` call
+    tiled = [lk for lk, s in first.items() if lk.surface is None and s.material.texture
+             and s.material.texture.get("kind") != IMAGE_TEXTURE]
+    tiles = dict(zip((lk.material for lk in tiled), bake_tiles([first[lk].material for lk in tiled], res))) \
+        if tiled else {}
+    cell_of: dict[_Lookup, tuple[int, int]] = {}
+    for lk, s in first.items():
+        if lk.surface is None:
+            cell_of[lk] = _tile_cell(cells, s.material, res, tiles)
+        else:
+            r, _, extent_v = lk.surface
+            cell_of[lk] = cells.cell(("surface", _material_key(s.material), r, extent_v, res),
+                                     lambda lk=lk: bitmaps[lk])
     offset, side = np.empty(len(shapes), np.int64), np.empty(len(shapes), np.int64)
-
-    def key_of(s):
-        return (id(s.material),) + _surface(s) if s.material.texture and s.kind in _QUADRIC else id(s.material)
-
-    keys = [key_of(s) for s in shapes]
-    surfaces: dict = {}  # id(material) -> (material, {key: (u extent, v extent)})
-    for s, key in zip(shapes, keys):
-        if isinstance(key, tuple) and key not in surfaces.get(key[0], (None, {}))[1]:
-            surfaces.setdefault(key[0], (s.material, {}))[1][key] = key[2:]
-    baked: dict = {}  # key -> (res, res, 3) bitmap
-    for mat, extents in surfaces.values():
-        e = np.array(list(extents.values()), np.float64)
-        baked.update(zip(extents, bake_surfaces(mat, e[:, 0], e[:, 1], res)))
-    # the procedural tiles of the other shapes' materials, all in one `bake_tiles` call
-    tiled = {key: s.material for s, key in zip(shapes, keys) if not isinstance(key, tuple) and s.material.texture
-             and s.material.texture.get("kind") != IMAGE_TEXTURE}
-    baked.update(zip(tiled, bake_tiles(list(tiled.values()), res)) if tiled else ())
-    memo: dict = {}
-    for i, (s, key) in enumerate(zip(shapes, keys)):
-        cell = memo.get(key)
-        if cell is None:
-            if isinstance(key, tuple):
-                r, _, extent_v = key[1:]
-                cell = cells.cell(("surface", _material_key(s.material), r, extent_v, res), lambda key=key: baked[key])
-            else:
-                cell = _tile_cell(cells, s.material, res, baked)
-            memo[key] = cell
-        offset[i], side[i] = cell
+    for i, lk in enumerate(lookups):
+        offset[i], side[i] = cell_of[lk]
     return offset, side
 
 
