@@ -130,6 +130,7 @@ def main() -> int:
         cli, steady = {}, {}
         if not args.skip_cli:
             from datagen.engine_local import render_samples
+            from datagen.worker_pool import warm_rate
 
             for workers in (1, 2):
                 # the local engine + shard writer, as `datagen render` runs them (spawned workers)
@@ -143,9 +144,7 @@ def main() -> int:
                 w.commit()
                 cli[workers] = time.perf_counter() - t0
                 # steady state: after every worker delivered its first frame (start-up + kernel compile)
-                done_at = sorted(st["completed_at"])
-                k = min(workers, pn - 1)
-                steady[workers] = (pn - k) / max(done_at[-1] - done_at[k - 1], 1e-9)
+                steady[workers] = warm_rate(st["completed_at"], workers) or 0.0
             out = tmp / "cli"
             t0 = time.perf_counter()
             with open(os.devnull, "w") as devnull:

@@ -37,6 +37,7 @@ from datagen.errors import (
 )
 from datagen.manifest import ManifestError
 from datagen.sample import SampleError, SampleSpec
+from datagen.worker_pool import warm_rate
 from datagen.writer import ShardInfo, ShardLock, shard_name
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -321,6 +322,7 @@ class Summary:
     engine: str = "local"
     workers: int = 1
     threads: int = 1
+    warm_fps: float | None = None  # after every worker's first sample (`worker_pool.warm_rate`); local engine
 
     def text(self) -> str:
         fps = self.samples_rendered / self.seconds if self.seconds > 0 else 0.0
@@ -334,7 +336,8 @@ class Summary:
             + (f" ({self.bytes_written / max(self.samples_rendered, 1) / 2**10:.0f} KiB/sample)"
                if self.samples_rendered else ""),
             f"  time      {self.seconds:.1f} s, {fps:.2f} frames/s ({self.engine}, {self.workers} workers x "
-            f"{self.threads} threads)",
+            f"{self.threads} threads)"
+            + (f"; {self.warm_fps:.2f} frames/s warm (after each worker's first sample)" if self.warm_fps else ""),
             f"  failures  {self.retries} retried samples, {self.crashes} crashed workers, "
             f"{self.timeouts} samples past their deadline, {self.workers_recycled} workers recycled",
             f"  dataset   {'complete' if self.complete else 'incomplete'} "
@@ -512,6 +515,7 @@ def render(req: RenderRequest, out_stream=None, err_stream=None) -> Summary:
         summary.crashes += st.get("crashes", 0)
         summary.timeouts += st.get("timeouts", 0)
         summary.workers_recycled += st.get("workers_recycled", 0)
+        summary.warm_fps = warm_rate(st.get("completed_at", []), p.workers)
         summary.shards_busy = list(events.busy)
         summary.shards_kept += len(events.done_elsewhere)
         try:

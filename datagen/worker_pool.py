@@ -30,6 +30,18 @@ STOP_GRACE_S = 5.0
 POLL_S = 0.25  # how often the parent checks deadlines and worker liveness
 
 
+def warm_rate(arrivals: list[float], workers: int) -> float | None:
+    """Samples per second once every worker has delivered its first sample (spawn, imports, kernel
+    compile and the first frame excluded): (n - w) / (t_n - t_w) over the sorted arrival times
+    (`stats["completed_at"]`) with w = min(workers, n - 1). None with fewer than two arrivals. A worker
+    recycled later still counts its start-up: that is part of a long run's rate."""
+    t = sorted(arrivals)
+    if len(t) < 2:
+        return None
+    k = max(1, min(int(workers), len(t) - 1))
+    return (len(t) - k) / max(t[-1] - t[k - 1], 1e-9)
+
+
 def _die_with_parent(parent_pid: int) -> None:
     """Linux: ask the kernel to SIGKILL this worker when its parent dies (a SIGKILLed `datagen render`
     must not leave orphan renderers behind); elsewhere the task loop polls the parent pid."""

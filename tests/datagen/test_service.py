@@ -350,3 +350,17 @@ def test_default_out_dir_is_data_scene_in_the_working_folder(dataset_a, tiny_con
     a, b = rows_by_index(out), rows_by_index(dataset_a)
     assert sorted(a) == sorted(b) == list(range(6))
     assert all(a[i]["depth"] == b[i]["depth"] and a[i]["rgb"] == b[i]["rgb"] for i in a)
+
+
+def test_the_summary_gives_the_warm_rate_after_each_workers_first_sample():
+    from datagen.service import Summary
+    from datagen.worker_pool import warm_rate
+
+    arrivals = [12.5, 10.0, 11.0, 10.5, 11.5, 12.0]  # 2 workers; their first samples arrive at 10.0 and 10.5
+    assert warm_rate(arrivals, 2) == pytest.approx(4 / 2.0)
+    assert warm_rate(arrivals, 1) == pytest.approx(5 / 2.5)
+    assert warm_rate([10.5, 10.0], 8) == pytest.approx(1 / 0.5)  # more workers than samples: from the first
+    assert warm_rate([3.0], 2) is None and warm_rate([], 1) is None
+    s = Summary(out=Path("/x"), samples_rendered=6, seconds=12.5, workers=2, warm_fps=warm_rate(arrivals, 2))
+    assert "0.48 frames/s" in s.text() and "; 2.00 frames/s warm" in s.text()
+    assert "warm" not in Summary(out=Path("/x"), samples_rendered=1, seconds=1.0).text()  # e.g. the Ray engine
