@@ -43,21 +43,37 @@ def _is_blob(v) -> bool:
     return isinstance(v, bytes | bytearray | memoryview) and memoryview(v).nbytes >= MIN_BLOB
 
 
+# Module-level helpers, not nested recursive functions: a recursive closure is a reference cycle
+# (function -> cell -> function) that would keep a row's 12 MB buffer alive until the cyclic garbage
+# collector happens to run, which rows of few Python objects rarely trigger.
+def _map_values(v, fn):
+    """fn applied to a column value, or to each field of a struct value (a dict, e.g. `rgb`)."""
+    if isinstance(v, dict):
+        return {k: _map_values(x, fn) for k, x in v.items()}
+    return fn(v)
+
+
+def _leaves(v):
+    if isinstance(v, dict):
+        for x in v.values():
+            yield from _leaves(x)
+    else:
+        yield v
+
+
 def split(row: dict) -> tuple[dict, list[memoryview]]:
     """(header, blobs): the row with its large binary values (top level, or one level down in a
     struct column such as `rgb`) replaced by `Blob` markers, and those values in header order."""
     blobs: list[memoryview] = []
 
     def take(v):
-        if _is_blob(v):
-            m = memoryview(v).cast("B")
-            blobs.append(m)
-            return Blob(m.nbytes)
-        if isinstance(v, dict):
-            return {k: take(x) for k, x in v.items()}
-        return v
+        if not _is_blob(v):
+            return v
+        m = memoryview(v).cast("B")
+        blobs.append(m)
+        return Blob(m.nbytes)
 
-    return {k: take(v) for k, v in row.items()}, blobs
+    return {k: _map_values(v, take) for k, v in row.items()}, blobs
 
 
 def write_blobs(fd: int, blobs: list[memoryview]) -> None:
@@ -71,17 +87,7 @@ def write_blobs(fd: int, blobs: list[memoryview]) -> None:
 def read_blobs(fd: int, header: dict) -> dict:
     """The row of `header` with each `Blob` replaced by a read-only memoryview of its bytes, read
     from `fd` into one new buffer. EOFError when the pipe ends before the last byte."""
-    sizes: list[int] = []
-
-    def count(v):
-        if isinstance(v, Blob):
-            sizes.append(v.nbytes)
-        elif isinstance(v, dict):
-            for x in v.values():
-                count(x)
-
-    for v in header.values():
-        count(v)
+    sizes = [v.nbytes for v in _leaves(header) if isinstance(v, Blob)]
     total = sum(sizes)
     buf = bytearray(total)
     view = memoryview(buf)
@@ -93,19 +99,11 @@ def read_blobs(fd: int, header: dict) -> dict:
                 raise EOFError(f"result pipe ended after {got} of {total} row bytes")
             got += n
     ro = view.toreadonly()
-    offset = 0
-
-    def put(v):
-        nonlocal offset
-        if isinstance(v, Blob):
-            m = ro[offset:offset + v.nbytes]
-            offset += v.nbytes
-            return m
-        if isinstance(v, dict):
-            return {k: put(x) for k, x in v.items()}
-        return v
-
-    return {k: put(v) for k, v in header.items()}
+    starts = [0]
+    for n in sizes:
+        starts.append(starts[-1] + n)
+    pieces = iter([ro[a:b] for a, b in zip(starts, starts[1:])])
+    return {k: _map_values(v, lambda x: next(pieces) if isinstance(x, Blob) else x) for k, v in header.items()}
 
 
 def enlarge_pipe(fd: int, nbytes: int = PIPE_BYTES) -> None:

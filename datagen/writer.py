@@ -128,22 +128,30 @@ def _binary_array(value, type_):
     return pa.Array.from_buffers(type_, 1, [None, offsets, data])
 
 
+def _one_value_array(value, type_):
+    """A one-value Arrow array of `type_`; binary values (also inside a struct such as `rgb`) wrapped
+    in place. Never `pa.array` on a memoryview: pyarrow's converter keeps its buffer export (measured
+    with pyarrow 26.0.1: docs/reliability.md, "Row transport"), which pins the row's whole receive
+    buffer, so the parent grew by a row's size per frame."""
+    import pyarrow as pa
+
+    if value is not None and pa.types.is_binary(type_):
+        return _binary_array(value, type_)
+    if isinstance(value, dict) and pa.types.is_struct(type_):
+        fields = list(type_)
+        return pa.StructArray.from_arrays([_one_value_array(value.get(f.name), f.type) for f in fields], fields=fields)
+    return pa.array([value], type=type_)
+
+
 def row_batch(row: dict, schema):
     """One row (a dict following `datagen.schema`) as a one-row Arrow record batch of `schema`.
 
     `pa.Table.from_pylist` copies every value into builders that grow by doubling, about 36 ms for a
-    12 MB 640x480 row (docs/reliability.md, "Row transport"); top-level binary values are instead
-    wrapped where they lie: the worker's bytes, or the parent's receive buffer (datagen.row_wire)."""
+    12 MB 640x480 row (docs/reliability.md, "Row transport"); binary values are instead wrapped where
+    they lie: the worker's bytes, or the parent's receive buffer (datagen.row_wire)."""
     import pyarrow as pa
 
-    arrays = []
-    for field in schema:
-        v = row[field.name]
-        if field.type == pa.binary() and v is not None:
-            arrays.append(_binary_array(v, field.type))
-        else:
-            arrays.append(pa.array([v], type=field.type))
-    return pa.RecordBatch.from_arrays(arrays, schema=schema)
+    return pa.RecordBatch.from_arrays([_one_value_array(row[f.name], f.type) for f in schema], schema=schema)
 
 
 class ShardWriter:

@@ -117,3 +117,30 @@ def test_received_rows_write_the_same_shard_as_the_original_rows(tmp_path):
     assert tables[1].to_pylist() == rows
     assert tables[1].schema.equals(schema.arrow_schema(["tof"]))
     assert schema.sensors_of_schema(tables[1].schema) == ["tof"]
+
+
+def _exported(buf: bytearray) -> bool:
+    """True while some view of `buf` is alive (a bytearray cannot be resized then)."""
+    try:
+        buf.append(0)
+    except BufferError:
+        return True
+    buf.pop()
+    return False
+
+
+def test_a_written_row_lets_go_of_its_receive_buffer(tmp_path):
+    """Once its row group is written, nothing holds a received row's buffer: a parent that kept them
+    (pyarrow's converter keeps a memoryview's export) grew by a whole row, ~12 MB, per frame."""
+    import gc
+
+    rows = [_send(_row(i))[1] for i in range(3)]
+    buffers = [r["depth"].obj for r in rows]
+    assert all(isinstance(b, bytearray) and _exported(b) for b in buffers)
+    wr = ShardWriter(tmp_path / "a.parquet", ["tof"], 0, 3, row_group_size=2)
+    for r in rows:
+        wr.add(r)
+    wr.commit()
+    del rows, r
+    gc.collect()
+    assert not any(_exported(b) for b in buffers)
