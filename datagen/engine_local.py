@@ -43,7 +43,9 @@ def render_samples(spec: SampleSpec, indices: Iterable[int], workers: int, threa
                    max_samples: int = 500, max_rss_mb: float = 4096.0, prefetch: int = 2,
                    stats: dict | None = None, deadline: Deadline | None = None,
                    max_attempts: int = MAX_ATTEMPTS) -> Iterator[dict]:
-    """Yield the rows of `indices` in that order, rendered by `workers` spawned processes.
+    """Yield the rows of `indices` in that order, rendered by `workers` spawned processes. Their large
+    binary values are read-only memoryviews into one buffer per row (datagen.row_wire): equal to the
+    `bytes` a worker made, readable by numpy / Arrow / QOI as they are.
 
     stats (optional dict) receives counters: retries, workers_started, workers_recycled, crashes,
     timeouts, workers_killed, and completed_at (time.perf_counter() of each sample's arrival)."""
