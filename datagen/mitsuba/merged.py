@@ -280,6 +280,11 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
 FACE_IDS = {"instance": "Int32", "semantic": "Int32", "nir": "Float"}
 
 
+def jit_column(values: np.ndarray, tp: str):
+    """A numpy id column as the Dr.Jit array of type `tp` ("Int32" or "Float", as in FACE_IDS)."""
+    return getattr(mi, tp)(np.asarray(values).astype(np.float32 if tp == "Float" else np.int32))
+
+
 def resolve(loaded: LoadedScene, cls: np.ndarray, prim: np.ndarray, out: dict[str, np.ndarray]) -> tuple:
     """Hits on the merged mesh (cls == CLS_MERGED): take instance / semantic / NIR from its face tables
     at `prim` and mark them CLS_OBJECT, in place. Returns (ray indices, faces) of those hits, for
@@ -326,11 +331,9 @@ def _jit_face_tables(loaded: LoadedScene) -> dict:
     ft = loaded.merged_faces
     nf = len(ft["instance"])
 
-    def column(key, tp):  # a parked merged mesh has no faces (and no CLS_MERGED hits): one dummy entry
-        a = ft[key] if nf else np.zeros(1, ft[key].dtype)
-        return getattr(mi, tp)(a.astype(np.float32 if tp == "Float" else np.int32))
-
-    tabs = {key: column(key, tp) for key, tp in {**FACE_IDS, "quadric": "Int32"}.items()}
+    # a parked merged mesh has no faces (and no CLS_MERGED hits): one dummy entry
+    tabs = {key: jit_column(ft[key] if nf else np.zeros(1, ft[key].dtype), tp)
+            for key, tp in {**FACE_IDS, "quadric": "Int32"}.items()}
     tabs["last"] = dr.opaque(mi.UInt32, max(nf - 1, 0))
     loaded._jit_face_cache = (loaded.generation, tabs)
     return tabs

@@ -198,9 +198,8 @@ def _jit_rid_tables(loaded: LoadedScene) -> dict:
     if cache is not None and cache[0] == loaded.generation:
         return cache[1]
     tabs = _rid_tables(loaded)
-    j = {"n_rid": dr.opaque(mi.UInt32, len(tabs["cls"])), "cls": mi.Int32(tabs["cls"].astype(np.int32)),
-         **{key: getattr(mi, tp)(tabs[key].astype(np.float32 if tp == "Float" else np.int32))
-            for key, tp in merged.FACE_IDS.items()}}
+    j = {"n_rid": dr.opaque(mi.UInt32, len(tabs["cls"])), "cls": merged.jit_column(tabs["cls"], "Int32"),
+         **{key: merged.jit_column(tabs[key], tp) for key, tp in merged.FACE_IDS.items()}}
     loaded._jit_rid_cache = (loaded.generation, j)
     return j
 
