@@ -15,8 +15,11 @@ this machine has, reported as "cache"):
 - ms/frame split of the warm frames: scene_build, gbuffer, path_trace, denoise (medians);
 - PSNR: frame 1's 8-bit sRGB output against the same frame path-traced at --ref-spp (no denoiser),
   skipped with --ref-spp 0. A reference carries its own Monte Carlo noise, which bounds this PSNR
-  whatever the image: an indoor room lit through a window is far from converged at 512 spp. So a
-  second, independent reference is rendered too, and the table also prints
+  whatever the image: an indoor room lit through a window is far from converged at 512 spp. So the
+  references are rendered without Russian roulette (`Renderer.render(roulette=False)`: the same
+  expected image, ~1.5x less variance per sample indoors, ~1.1x the time; `--ref-roulette` keeps
+  it, as the 4-spp frame does), and a second, independent reference is rendered too, and the table
+  also prints
   - "ref/ref": PSNR between the two references (their noise: MSE = 2 var_ref);
   - "vs truth": the image's PSNR against the noise-free image, estimated without bias as
     MSE(image, ref_1) - MSE(ref_1, ref_2) / 2 (the reference noise is independent of the image's);
@@ -86,10 +89,10 @@ def one_scene(args) -> dict:
            **{s: 1000 * statistics.median(t[s] for t in warm) for s in STAGES}}
     if args.ref_spp > 0:
         scene, f, seed = keep
-        ref = r.render(scene, spp=args.ref_spp, denoise=False, seed=10_000 + seed)
+        ref = r.render(scene, spp=args.ref_spp, denoise=False, seed=10_000 + seed, roulette=args.ref_roulette)
         out["psnr"] = psnr(f.rgb, ref.rgb)
         if not args.single_ref:
-            ref2 = r.render(scene, spp=args.ref_spp, denoise=False, seed=20_000 + seed)
+            ref2 = r.render(scene, spp=args.ref_spp, denoise=False, seed=20_000 + seed, roulette=args.ref_roulette)
             out["psnr_refs"] = psnr(ref.rgb, ref2.rgb)
             mse = mse_u8(f.rgb, ref.rgb) - mse_u8(ref.rgb, ref2.rgb) / 2.0
             out["psnr_truth"] = float("inf") if mse <= 0 else 10.0 * np.log10(255.0 ** 2 / mse)
@@ -102,6 +105,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=5, help="frames per scene (the first one is the cold start)")
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--ref-spp", type=int, default=512, help="PSNR reference spp (0: skip PSNR)")
+    ap.add_argument("--ref-roulette", action="store_true",
+                    help="references with Russian roulette, like the frame (noisier per sample)")
     ap.add_argument("--single-ref", action="store_true", help="one reference only (no ref/ref, no vs-truth estimate)")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
@@ -117,7 +122,8 @@ def main(argv=None) -> int:
 
     cache = os.environ.get("DRJIT_CACHE_DIR") or str(Path.home() / ".drjit")
     print(f"# render benchmark: {args.width}x{args.height}, spp {args.spp} + OIDN, {args.frames} frames per scene "
-          f"(new seed each), merge {'on' if args.merge else 'off'}, kernel cache {cache}, "
+          f"(new seed each), merge {'on' if args.merge else 'off'}, references {args.ref_spp} spp "
+          f"{'with' if args.ref_roulette else 'without'} Russian roulette, kernel cache {cache}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     head = (f"{'scene':<16}{'cold s':>8}{'warm f/s':>10}{'rebuilt':>8}{'shapes':>8}"
             + "".join(f"{s + ' ms':>15}" for s in STAGES) + f"{'PSNR dB':>9}{'ref/ref':>9}{'vs truth':>9}")
@@ -125,7 +131,7 @@ def main(argv=None) -> int:
     for name in args.scenes.split(","):
         cmd = [sys.executable, __file__, "--one", name, "--frames", str(args.frames), "--spp", str(args.spp),
                "--ref-spp", str(args.ref_spp), "--width", str(args.width), "--height", str(args.height)]
-        cmd += ["--single-ref"] if args.single_ref else []
+        cmd += (["--single-ref"] if args.single_ref else []) + (["--ref-roulette"] if args.ref_roulette else [])
         cmd += (["--threads", str(args.threads)] if args.threads else []) + ([] if args.merge else ["--no-merge"])
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:

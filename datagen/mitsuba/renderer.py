@@ -11,7 +11,8 @@ Per frame (docs/mitsuba.md is the source of every number and pitfall cited here)
    the geometric normal, turned to face the camera, expressed in the OpenCV camera frame. A camera
    with Brown-Conrady `distortion` casts the undistorted ray of each pixel centre instead
    (`scenes.geometry.camera_rays` -> `scenes.distortion`).
-3. RGB: Mitsuba's `path` integrator (max depth 6) driven with our own primary rays: pixel
+3. RGB: Mitsuba's `path` integrator (max depth 6, Russian roulette from depth 2:
+   `datagen.mitsuba.loaded`) driven with our own primary rays: pixel
    (c, r) takes spp samples at (c + xi_1, r + xi_2) from an `independent` sampler seeded with
    `seed`, and each sample lands in its own pixel (a box filter, sec. 3 / 13). Tracing the rays
    ourselves maps every OpenCV camera exactly (fx != fy, off-centre principal point, skew), which
@@ -21,6 +22,9 @@ Per frame (docs/mitsuba.md is the source of every number and pitfall cited here)
    registered and the kernel does not change from frame to frame. The scalar fallback renders
    through a matching `perspective` sensor instead (a Python loop over rays would be too slow); it
    has no lens model and refuses distorted cameras.
+   `roulette=False` renders every path to the full depth instead: the same expected image (roulette
+   is unbiased) with about 1/1.5 the variance per sample in a room lit by interreflection, at ~1.1x
+   the time: what a reference image is for (`bench/render.py`).
 4. Denoise: OIDN "fast" with the G-buffer albedo and normal as noise-free guides (sec. 13).
 5. Tone: linear radiance * exposure -> sRGB (IEC 61966-2-1 transfer curve) -> uint8. The exposure is
    `scene.params["exposure"]` when the generator sets it, else 1 (radiance 1 = white).
@@ -42,6 +46,7 @@ import numpy as np
 
 from datagen.mitsuba import select_variant
 from datagen.mitsuba.denoise import Denoiser
+from datagen.mitsuba.loaded import MAX_DEPTH
 from datagen.mitsuba.pool import ScenePool
 from datagen.mitsuba.raycaster import MitsubaRayCaster, intersect
 from scenes.frame import Frame
@@ -95,13 +100,16 @@ class Renderer:
         self.pool = ScenePool(self.variant, max_structures=max_structures, merge=merge)
         mi.set_variant(self.variant)
         self._sampler = mi.load_dict({"type": "independent"})
+        self._full_depth = None  # the path integrator without Russian roulette, made on first use
         self.last_timings: dict = {}
         self._warned_square = False
 
     # ------------------------------------------------------------------------------------------
-    def render(self, scene: Scene, camera: int = 0, spp: int = 4, denoise: bool = True, seed: int = 0) -> Frame:
+    def render(self, scene: Scene, camera: int = 0, spp: int = 4, denoise: bool = True, seed: int = 0,
+               roulette: bool = True) -> Frame:
         """Render camera `camera` of `scene`: RGB at `spp` samples per pixel (OIDN-denoised when
-        `denoise`), exact G-buffer, and a `MitsubaRayCaster` over the same scene."""
+        `denoise`), exact G-buffer, and a `MitsubaRayCaster` over the same scene. `roulette=False`:
+        no Russian roulette (module docstring, step 3), for reference images."""
         if not isinstance(scene, Scene):
             raise TypeError(f"Renderer.render: scene must be a scenes.Scene, got {type(scene).__name__}")
         if not scene.cameras:
@@ -146,10 +154,11 @@ class Renderer:
         nir = np.where(hit, g["nir"], 0.0).astype(np.float32).reshape(H, W)
         t2 = time.perf_counter()
 
+        integrator = loaded.mi_scene.integrator() if roulette else self._integrator_full_depth()
         if loaded.jit:
-            lin = self._path_trace_jit(loaded, cam, int(spp), int(seed))
+            lin = self._path_trace_jit(loaded, cam, int(spp), int(seed), integrator)
         else:
-            lin = self._path_trace_scalar(loaded, cam, int(spp), int(seed))
+            lin = self._path_trace_scalar(loaded, cam, int(spp), int(seed), integrator)
         t3 = time.perf_counter()
         if denoise:
             if self._denoiser is None:
@@ -165,8 +174,15 @@ class Renderer:
                      rig={k: np.array(v, np.float64) for k, v in scene.rig.items()}, scene_name=scene.name,
                      distortion=tuple(cam.distortion))
 
+    def _integrator_full_depth(self):
+        """The scene's `path` integrator (same max depth) with Russian roulette disabled: Mitsuba
+        applies it only at depths above rr_depth, and no path goes deeper than max_depth."""
+        if self._full_depth is None:
+            self._full_depth = mi.load_dict({"type": "path", "max_depth": MAX_DEPTH, "rr_depth": MAX_DEPTH})
+        return self._full_depth
+
     # ------------------------------------------------------------------------------------------
-    def _path_trace_jit(self, loaded, cam, spp: int, seed: int) -> np.ndarray:
+    def _path_trace_jit(self, loaded, cam, spp: int, seed: int, integrator) -> np.ndarray:
         """Linear RGB (H, W, 3) float32, mean of spp box-filtered samples per pixel."""
         W, H = int(cam.width), int(cam.height)
         per_pass = max(1, min(spp, MAX_SAMPLES_PER_PASS // (W * H)))
@@ -174,12 +190,12 @@ class Renderer:
         done, p = 0, 0
         while done < spp:
             s = min(per_pass, spp - done)
-            acc += self._trace_pass(loaded, cam, s, _pass_seed(seed, p)) * s
+            acc += self._trace_pass(loaded, cam, s, _pass_seed(seed, p), integrator) * s
             done += s
             p += 1
         return (acc / spp).astype(np.float32).reshape(H, W, 3)
 
-    def _trace_pass(self, loaded, cam, s: int, seed: int) -> np.ndarray:
+    def _trace_pass(self, loaded, cam, s: int, seed: int, integrator) -> np.ndarray:
         W, H = int(cam.width), int(cam.height)
         n = W * H * s
         K = np.asarray(cam.K, np.float64)
@@ -218,21 +234,21 @@ class Renderer:
                         Rm[2][0] * x + Rm[2][1] * y + Rm[2][2])
         o = mi.Point3f(op(T[0, 3]), op(T[1, 3]), op(T[2, 3]))
         ray = mi.Ray3f(o, dr.normalize(d))
-        spec, _, _ = loaded.mi_scene.integrator().sample(loaded.mi_scene, sampler, ray)
+        spec, _, _ = integrator.sample(loaded.mi_scene, sampler, ray)
         spec = mi.Vector3f(spec.x, spec.y, spec.z)
         spec = dr.select(dr.isfinite(spec.x) & dr.isfinite(spec.y) & dr.isfinite(spec.z), spec, 0.0)
         dr.eval(spec)  # one megakernel for all three channels (each block_sum would re-run it otherwise)
         out = [np.array(dr.block_sum(c, s), np.float64) / s for c in (spec.x, spec.y, spec.z)]
         return np.stack(out, axis=1)
 
-    def _path_trace_scalar(self, loaded, cam, spp: int, seed: int) -> np.ndarray:
+    def _path_trace_scalar(self, loaded, cam, spp: int, seed: int, integrator) -> np.ndarray:
         K = np.asarray(cam.K, np.float64)
         if (abs(K[0, 0] - K[1, 1]) > 1e-9 * K[0, 0] or K[0, 1] != 0) and not self._warned_square:
             warnings.warn("scalar_rgb fallback: Mitsuba's perspective sensor has square pixels and no skew; the RGB "
                           "image uses fx for both axes (the G-buffer stays exact)", RuntimeWarning, stacklevel=3)
             self._warned_square = True
         sensor = mi.load_dict(perspective_sensor_dict(cam, spp))
-        img = mi.render(loaded.mi_scene, sensor=sensor, spp=spp, seed=seed & 0xFFFFFFFF)
+        img = mi.render(loaded.mi_scene, sensor=sensor, integrator=integrator, spp=spp, seed=seed & 0xFFFFFFFF)
         return np.nan_to_num(np.array(img, np.float32)[..., :3], nan=0.0, posinf=0.0, neginf=0.0)
 
 

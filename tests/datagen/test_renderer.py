@@ -326,6 +326,26 @@ def test_every_scene_renders_small(renderer):
         assert (f.instance[f.depth > 0] > 0).all() and (f.instance[f.depth == 0] == 0).all()
 
 
+def test_no_roulette_renders_the_same_expected_image_with_less_noise(renderer):
+    """roulette=False (references) is unbiased against the frame's integrator: the same mean
+    radiance; and it is the other integrator (no path stops early), so it is less noisy per sample
+    in a room lit by interreflection."""
+    import scenes
+
+    scene = scenes.generate("indoor_room", 3, width=40, height=30)
+    lin = {}
+    for roulette in (True, False):
+        runs = []
+        for seed in (1, 2):
+            f = renderer.render(scene, spp=64, denoise=False, seed=seed, roulette=roulette)
+            runs.append(f.rgb.astype(np.float64))
+        lin[roulette] = runs
+    mean_rr, mean_full = (np.mean(lin[k]) for k in (True, False))
+    assert abs(mean_full - mean_rr) < 0.03 * mean_rr
+    noise = {k: np.mean((lin[k][0] - lin[k][1]) ** 2) for k in lin}
+    assert noise[False] < noise[True]
+
+
 def test_render_frame_is_lazy_export():
     import subprocess
     import sys
