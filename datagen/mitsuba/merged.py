@@ -11,9 +11,9 @@ BSDF; here every face keeps its own material instead:
   (the same float32 vertices and winding as one Mitsuba shape per object, so depth and normals are
   unchanged); spheres and cylinders as circumscribed proxies (`scenes.mesh.proxy_mesh_data`) whose
   hits the ray queries replace by the exact analytic ones (`refine`);
-- one `principled` BSDF: base colour from the texel atlas (`datagen.mitsuba.atlas`: each face reads
-  its material's repeating tile, or a 1 x 1 cell of its albedo), roughness and metallic from
-  per-face `mesh_attribute`s;
+- one BSDF, the principled model's diffuse and specular lobes (`datagen.mitsuba.bsdf`): base colour
+  from the texel atlas (`datagen.mitsuba.atlas`: each face reads its material's repeating tile, or a
+  1 x 1 cell of its albedo), roughness and metallic from per-face `mesh_attribute`s;
 - per-face tables (instance id, semantic class, NIR reflectance, atlas cell, analytic shape)
   indexed by Mitsuba's `prim_index`: face k of the merged mesh is face k of the concatenation of the
   shapes' triangles in scene order, so the G-buffer recovers the same ids as with one Mitsuba shape
@@ -40,6 +40,7 @@ import mitsuba as mi
 import numpy as np
 
 from datagen.mitsuba import atlas
+from datagen.mitsuba import bsdf as merged_bsdf
 from scenes import quadric
 from scenes.materials import IMAGE_TEXTURE, bake_surfaces, bake_tile, bake_tiles, image_tile, texture_tile_metres
 from scenes.mesh import MeshData, box_faces, box_mesh_many, mesh_data, primitive_arrays, proxy_corners_many
@@ -53,13 +54,12 @@ _QUADRIC = {"sphere": quadric.SPHERE, "cylinder": quadric.CYLINDER}
 
 
 def merged_mesh():
-    """An empty merged mesh (one triangle) with its principled BSDF; returns (mesh, atlas texture)."""
+    """An empty merged mesh (one triangle) with its BSDF; returns (mesh, atlas texture)."""
     from datagen.mitsuba.loaded import MERGED
 
     texture = atlas.make_texture()
-    bsdf = mi.load_dict({"type": "principled", "specular": 0.5, "base_color": texture,
-                         "roughness": {"type": "mesh_attribute", "name": "face_roughness"},
-                         "metallic": {"type": "mesh_attribute", "name": "face_metallic"}})
+    bsdf = merged_bsdf.load(texture, {"type": "mesh_attribute", "name": "face_roughness"},
+                            {"type": "mesh_attribute", "name": "face_metallic"})
     props = mi.Properties()
     props["bsdf"] = bsdf
     mesh = mi.Mesh(MERGED, 3, 1, props, True, True)
