@@ -121,9 +121,10 @@ def main(argv=None) -> int:
         return 0
 
     cache = os.environ.get("DRJIT_CACHE_DIR") or str(Path.home() / ".drjit")
+    refs = (f"references {args.ref_spp} spp {'with' if args.ref_roulette else 'without'} Russian roulette"
+            if args.ref_spp > 0 else "no PSNR references")
     print(f"# render benchmark: {args.width}x{args.height}, spp {args.spp} + OIDN, {args.frames} frames per scene "
-          f"(new seed each), merge {'on' if args.merge else 'off'}, references {args.ref_spp} spp "
-          f"{'with' if args.ref_roulette else 'without'} Russian roulette, kernel cache {cache}, "
+          f"(new seed each), merge {'on' if args.merge else 'off'}, {refs}, kernel cache {cache}, "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     head = (f"{'scene':<16}{'cold s':>8}{'warm f/s':>10}{'rebuilt':>8}{'shapes':>8}"
             + "".join(f"{s + ' ms':>15}" for s in STAGES) + f"{'PSNR dB':>9}{'ref/ref':>9}{'vs truth':>9}")
