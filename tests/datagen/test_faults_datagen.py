@@ -87,6 +87,13 @@ def workers_of(pid: int) -> list[psutil.Process]:
         return []
 
 
+def _alive(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def recorded(out: Path) -> int:
     try:
         m = manifest.read(out)
@@ -387,7 +394,9 @@ def test_sigterm_stops_cleanly_and_says_how_to_resume(tmp_path, cfg, ref):
     assert proc.returncode == 128 + signal.SIGTERM
     line = _one_line_error(stderr)
     assert "stopped by SIGTERM" in line and "finished shard(s)" in line and line.endswith("--resume"), line
-    assert not [p for p in pids if psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+    # the parent joined or killed every worker before exiting; a killed one may still be in the kernel's
+    # teardown of its address space for a moment (once, under load, it was), so give that 10 s
+    wait_for(lambda: not [p for p in pids if _alive(p)], timeout=10)
     assert not list((out / "shards").glob("*.tmp-*")) and not list((out / "shards").glob("*.lock"))
     kept = recorded(out)
     res = datagen(*args_for(out, cfg, N, 1, "--resume"))
