@@ -10,15 +10,17 @@ the viewer, wo toward the light, cosines against the shading normal and h = norm
 
 - F_o = (1 - cos_o)^5, F_i = (1 - cos_i)^5, R = 2 r (wo.h)^2: Burley's diffuse, whose retro-reflection
   brightens rough surfaces at grazing angles;
-- D, G: GGX (Trowbridge-Reitz) with alpha = r^2 (at least 1e-4), Smith masking-shadowing;
+- D, G: GGX (Trowbridge-Reitz) with alpha = r^2 (at least 1e-4), separable Smith masking-shadowing
+  G = G1(wi) G1(wo);
 - F = (1 - m) F_dielectric(wi.h, eta 1.5) + m Schlick(c, wi.h): the dielectric coat of `specular` 0.5
   (eta = 2 / (1 - sqrt(0.08 x 0.5)) - 1 = 1.5), tinted by the base colour for metals.
 
 Sampling: the specular lobe (GGX visible normals) with probability p_s, else the cosine-weighted
 hemisphere; the pdf is the one-sample mixture p_s pdf_spec + (1 - p_s) pdf_cos, so `sample` returns
-f cos / pdf exactly. p_s = Fs / (Fs + (1 - m) lum(c)) with Fs = lum(F at normal incidence over wi),
-clamped to [0.05, 1]: the share of reflected light that is specular, so glossy black plastics sample
-their highlight and matte cardboard its diffuse lobe.
+f cos / pdf exactly. p_s = Fs / (Fs + (1 - m) lum(c)), clamped to [0.05, 1], with Fs the luminance
+of Schlick's Fresnel at cos_i (F0 = 0.04 for the coat, c for metals): about the share of reflected
+light that is specular, so glossy black plastics sample their highlight and matte cardboard its
+diffuse lobe (any p_s in (0, 1] is unbiased; this one only sets the noise).
 
 Why not `principled` itself: it evaluates and samples the general model (lobe weights, the tinted
 Fresnel blend, anisotropic roughness) at every path vertex. `eval` here equals `principled`'s to
