@@ -333,16 +333,13 @@ def test_no_roulette_renders_the_same_expected_image_with_less_noise(renderer):
     import scenes
 
     scene = scenes.generate("indoor_room", 3, width=40, height=30)
-    lin = {}
+    rgb = {}  # roulette -> the 8-bit images of two seeds
     for roulette in (True, False):
-        runs = []
-        for seed in (1, 2):
-            f = renderer.render(scene, spp=64, denoise=False, seed=seed, roulette=roulette)
-            runs.append(f.rgb.astype(np.float64))
-        lin[roulette] = runs
-    mean_rr, mean_full = (np.mean(lin[k]) for k in (True, False))
+        rgb[roulette] = [renderer.render(scene, spp=64, denoise=False, seed=seed, roulette=roulette).rgb.astype(float)
+                         for seed in (1, 2)]
+    mean_rr, mean_full = (np.mean(rgb[k]) for k in (True, False))
     assert abs(mean_full - mean_rr) < 0.03 * mean_rr
-    noise = {k: np.mean((lin[k][0] - lin[k][1]) ** 2) for k in lin}
+    noise = {k: np.mean((rgb[k][0] - rgb[k][1]) ** 2) for k in rgb}
     assert noise[False] < noise[True]
 
 
