@@ -4,6 +4,9 @@
     loaded.py     LoadedScene: one loaded Mitsuba scene of fixed structure, edited in place per Scene
     renderer.py   Renderer / render_frame: Scene -> scenes.frame.Frame (path-traced RGB + exact G-buffer)
     emitters.py   the pooled emitters: Mitsuba dicts, writing a scenes.Light, parking
+    merged.py     the merged mesh: every shape as one Mitsuba mesh with per-face ids and materials
+    atlas.py      the merged mesh's base colours: one texel atlas as a Python Mitsuba texture
+    bsdf.py       the merged mesh's BSDF: principled's diffuse + GGX lobes as a Python Mitsuba plugin
     raycaster.py  intersect / MitsubaRayCaster: ray queries against a LoadedScene (scenes.frame.RayCaster)
     surface.py    numpy normals, texture coordinates and albedo of hits, from what LoadedScene wrote
     denoise.py    Denoiser: OIDN on the CPU
