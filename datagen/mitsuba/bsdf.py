@@ -63,7 +63,12 @@ _CLASSES: dict[str, type] = {}
 
 
 def load(base_color, roughness, metallic):
-    """The BSDF of the current Mitsuba variant over these textures (`mi.BSDF` differs per variant)."""
+    """The BSDF of the current Mitsuba variant over these textures (`mi.BSDF` differs per variant).
+    Scalar variants get Mitsuba's `principled` itself: the same reflectance, and there a Python
+    plugin would be called once per ray (measured 1.7x the scalar path-tracing time)."""
+    if not dr.is_jit_v(mi.Float):
+        return mi.load_dict({"type": "principled", "specular": 0.5, "base_color": base_color, "roughness": roughness,
+                             "metallic": metallic})
     variant = mi.variant()
     if variant not in _CLASSES:
         _CLASSES[variant] = _bsdf_class()
