@@ -39,6 +39,7 @@ import drjit as dr
 import mitsuba as mi
 
 ETA = 1.5  # dielectric coat of principled's specular 0.5
+F0_COAT = ((ETA - 1.0) / (ETA + 1.0)) ** 2  # its reflectance at normal incidence, 0.04
 MIN_ALPHA = 1e-4
 MIN_SPECULAR_PROBABILITY = 0.05
 PLUGIN = "merged_principled"
@@ -98,9 +99,9 @@ def _bsdf_class() -> type:
             r = self.roughness.eval_1(si, active)
             m = self.metallic.eval_1(si, active)
             cos_i = mi.Frame3f.cos_theta(si.wi)
-            # a sampling probability only (any value in (0, 1] is unbiased): Schlick's F0 = 0.04 for the coat
+            # a sampling probability only (any value in (0, 1] is unbiased): Schlick's Fresnel from F0_COAT
             weight = _pow5(1.0 - dr.clip(cos_i, 0.0, 1.0))
-            w_s = _luminance(dr.lerp(mi.Color3f(0.04), c, m) * (1.0 - weight) + weight)
+            w_s = _luminance(dr.lerp(mi.Color3f(F0_COAT), c, m) * (1.0 - weight) + weight)
             p_s = dr.clip(w_s / dr.maximum(w_s + (1.0 - m) * _luminance(c), 1e-6), MIN_SPECULAR_PROBABILITY, 1.0)
             return c, r, m, p_s, dr.maximum(r * r, MIN_ALPHA), cos_i
 

@@ -259,8 +259,7 @@ def test_a_sample_that_hangs_every_time_stops_the_run_naming_index_and_seed():
     from datagen import seeding
 
     assert f"global seed {SEED}, scene seed {seeding.derive(SEED, 1).scene}" in msg
-    assert pool.st["timeouts"] == 2 and not [p for p in stopped if psutil.pid_exists(p)
-                                             and psutil.Process(p).status() != psutil.STATUS_ZOMBIE]
+    assert pool.st["timeouts"] == 2 and not [p for p in stopped if _alive(p)]
 
 
 def test_worker_killed_while_sending_does_not_block_the_others():
