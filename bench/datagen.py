@@ -12,11 +12,17 @@ of seed 0, the scene's default sensors):
             encoding + zstd Parquet shard write, frames/s  -> overhead = bare_fps / pipeline_fps - 1
   datagen   `datagen render` end to end (spawned workers, including their start-up and kernel
             compilation) with 1 worker x C threads and with 2 workers x C/2 threads
+  bare x2   the bare render of the same samples in 2 spawned processes x C/2 threads (the default
+            run's layout, each after one warm-up frame), so the default run's overhead is measured
+            against a bare render laid out the same way (1 x C threads is the slower layout: its
+            threads wait on each other; dividing by it would hide the sensors' cost)
 plus bytes per sample on disk and peak RSS (this process, and the largest worker).
 Target (issue 4 / DESIGN.md): pipeline overhead <= 10 %. The stage table shows where the in-process
-overhead goes (the sensor models dominate); the default run (workers = cores) overlaps the sensors
-and the Parquet writes of one frame with the render of another. The machine is shared, so compare the
-lines of one run with each other, not with other runs.
+overhead goes (the sensor models dominate). The default run (workers = cores) overlaps the sensors
+and the Parquet writes of one frame with the render of another, but both cores are busy rendering,
+so there the data path still costs its CPU time: the "x2 overhead" column (steady 2-worker engine vs
+bare x2) is that run's overhead. The machine is shared, so compare the lines of one run with each
+other, not with other runs.
 """
 
 from __future__ import annotations
@@ -33,6 +39,44 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def _bare_worker(spec, threads: int, indices: list[int], barrier, queue) -> None:
+    """One process of the bare parallel run: `render_frame` of `indices` only (their scenes generated
+    before the clock starts), after one warm-up frame that compiles the kernels."""
+    from datagen import seeding
+    from datagen.sample import SampleMaker
+
+    maker = SampleMaker(spec, threads=threads)
+    scenes_ = {i: maker.scene(i) for i in indices}
+
+    def render(i):
+        maker.renderer.render(scenes_[i], camera=0, spp=spec.spp, denoise=spec.denoise,
+                              seed=seeding.derive(spec.seed, i).render)
+
+    render(indices[0])
+    barrier.wait()
+    t0 = time.perf_counter()
+    for i in indices[1:]:
+        render(i)
+    queue.put((len(indices) - 1, time.perf_counter() - t0))
+
+
+def bare_parallel(spec, n: int, workers: int, threads: int) -> float:
+    """Frames/s of the bare render of samples 0..n-1 in `workers` spawned processes x `threads`,
+    started together after each one's warm-up frame (the engine's steady state, without its data path)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    barrier, queue = ctx.Barrier(workers), ctx.Queue()
+    procs = [ctx.Process(target=_bare_worker, args=(spec, threads, list(range(k, n, workers)), barrier, queue))
+             for k in range(workers)]
+    for proc in procs:
+        proc.start()
+    done = [queue.get() for _ in procs]
+    for proc in procs:
+        proc.join()
+    return sum(f for f, _ in done) / max(s for _, s in done)
 
 
 def main() -> int:
@@ -145,6 +189,7 @@ def main() -> int:
                 cli[workers] = time.perf_counter() - t0
                 # steady state: after every worker delivered its first frame (start-up + kernel compile)
                 steady[workers] = warm_rate(st["completed_at"], workers) or 0.0
+            bare2 = bare_parallel(spec, args.pool_n, 2, max(1, cores // 2))
             out = tmp / "cli"
             t0 = time.perf_counter()
             with open(os.devnull, "w") as devnull:
@@ -180,7 +225,9 @@ def main() -> int:
         print(f"{'local engine 2 workers x ' + str(c2) + ' threads, steady state':<56} {steady[2]:>9.3f} f/s")
         print(f"{'2-worker / 1-worker throughput (steady state)':<56} {steady[2] / steady[1]:>12.3f}")
         print(f"{'steady 1-worker pipeline / bare time ratio':<56} {bare_fps / steady[1]:>12.3f}")
-        print(f"{'steady 2-worker pipeline / bare time ratio (default run)':<56} {bare_fps / steady[2]:>12.3f}")
+        print(f"{'bare render_frame, 2 processes x ' + str(c2) + ' threads, warm':<56} {bare2:>9.3f} f/s")
+        print(f"{'steady 2-worker pipeline / bare 2-process time ratio':<56} {bare2 / steady[2]:>12.3f}")
+        print(f"{'  (the default run; target <= 1.10)':<56}")
         print(f"{'datagen render end to end (manifest, locks, 1 worker)':<56} {pn / cli['cli']:>9.3f} f/s")
     print(f"{'RSS this process after pipeline':<56} {rss_self / 2**20:>8.0f} MiB")
     print(f"{'peak RSS this process':<56} {peak_self:>8.0f} MiB")
@@ -190,6 +237,7 @@ def main() -> int:
         print(json.dumps({"scene": args.scene, "bare_fps": bare_fps, "pipe_fps": pipe_fps,
                           "overhead": 100 * (bare_fps / pipe_fps - 1), "kib": info.bytes / n / 1024,
                           "cli_fps": args.pool_n / cli["cli"] if cli else None,
+                          "overhead_x2": 100 * (bare2 / steady[2] - 1) if cli else None,
                           "rss": max(peak_self, peak_child if cli else 0.0)}))
     if args.soak:
         soak = SampleMaker(SampleSpec(scene=args.scene, seed=1, config={"width": 64, "height": 48},
@@ -210,7 +258,7 @@ def summary(args) -> int:
     print(f"datagen benchmark, one row per scene: {args.width}x{args.height}, default sensors, {args.n} frames "
           f"(bare vs pipeline interleaved), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"{'scene':<16}{'bare f/s':>9}{'pipeline f/s':>13}{'overhead %':>11}{'KiB/sample':>11}"
-          f"{'datagen f/s':>12}{'peak RSS MiB':>13}")
+          f"{'datagen f/s':>12}{'x2 overhead %':>14}{'peak RSS MiB':>13}")
     for name in args.scenes.split(","):
         cmd = [sys.executable, __file__, "--scene", name, "--json", "--n", str(args.n), "--pool-n", str(args.pool_n),
                "--width", str(args.width), "--height", str(args.height)] + (["--skip-cli"] if args.skip_cli else [])
@@ -222,7 +270,8 @@ def summary(args) -> int:
             continue
         r = json.loads(lines[-1])
         cli = f"{r['cli_fps']:>12.3f}" if r["cli_fps"] is not None else f"{'-':>12}"
-        print(f"{name:<16}{r['bare_fps']:>9.3f}{r['pipe_fps']:>13.3f}{r['overhead']:>11.1f}{r['kib']:>11.0f}{cli}"
+        x2 = f"{r['overhead_x2']:>14.1f}" if r["overhead_x2"] is not None else f"{'-':>14}"
+        print(f"{name:<16}{r['bare_fps']:>9.3f}{r['pipe_fps']:>13.3f}{r['overhead']:>11.1f}{r['kib']:>11.0f}{cli}{x2}"
               f"{r['rss']:>13.0f}", flush=True)
     return 0
 
