@@ -137,9 +137,14 @@ def _aligned(a: np.ndarray, alignment: int = 64) -> np.ndarray:
 
 
 def _rays(o: np.ndarray, d: np.ndarray):
-    ox, oy, oz, dx, dy, dz = (_aligned(a) for a in (o[:, 0], o[:, 1], o[:, 2], d[:, 0], d[:, 1], d[:, 2]))
-    return mi.Ray3f(mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(oz)),
-                    mi.Vector3f(mi.Float(dx), mi.Float(dy), mi.Float(dz)))
+    dx, dy, dz = (mi.Float(_aligned(a)) for a in (d[:, 0], d[:, 1], d[:, 2]))
+    if len(o) > 1 and o.strides[0] == 0:
+        # one origin for every ray (a camera-like bundle): three opaque scalars that Dr.Jit broadcasts,
+        # not three copies of N floats; opaque, so a new origin is a new value, not a new kernel
+        org = mi.Point3f(*(dr.opaque(mi.Float, float(np.float32(c))) for c in o[0]))
+    else:
+        org = mi.Point3f(*(mi.Float(_aligned(a)) for a in (o[:, 0], o[:, 1], o[:, 2])))
+    return mi.Ray3f(org, mi.Vector3f(dx, dy, dz))
 
 
 def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
@@ -224,13 +229,14 @@ def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
         alb = si.bsdf(ray).eval_diffuse_reflectance(si, valid)
         outs.append(alb)
     dr.eval(*outs)
+    cols = [np.asarray(c) for c in (si.n.x, si.n.y, si.n.z)]
+    sign = _facing_sign(*cols, d)
     nrm = np.empty((len(d), 3), np.float32)
-    for k, c in enumerate((si.n.x, si.n.y, si.n.z)):
-        nrm[:, k] = np.asarray(c)
+    for k, c in enumerate(cols):  # the flip (an exact sign change) fused into the copy out of Dr.Jit
+        np.multiply(c, sign, out=nrm[:, k])
     out = {"cls": np.array(cls, np.int32), "t": np.array(t, np.float64),
            "instance": np.array(ids["instance"], np.int32), "semantic": np.array(ids["semantic"], np.int32),
-           "nir": np.array(ids["nir"], np.float32),
-           "normal": _facing(nrm, d, inplace=True)}
+           "nir": np.array(ids["nir"], np.float32), "normal": nrm}
     if with_albedo:
         out["albedo"] = np.stack([np.array(alb.x), np.array(alb.y), np.array(alb.z)], axis=1).astype(np.float32)
     proxy = np.flatnonzero(np.array(quadric, np.int32) >= 0)  # merged hits on a sphere / cylinder proxy
@@ -280,16 +286,22 @@ def _intersect_scalar(loaded, o, d, coherent, with_albedo):
     return out
 
 
-def _facing(n: np.ndarray, d: np.ndarray, inplace: bool = False) -> np.ndarray:
-    """Flip normals so that dot(n, d) <= 0 (they face the ray origin); zero normals stay zero.
-    The sign test is in float64 (a float32 normal against the float64 direction); the flip itself is
-    exact, so with `inplace` (n a fresh float32 array) only the flipped rows are touched."""
-    # einsum sums in a layout-dependent order: row-major operands keep the sign test of every ray
-    # independent of how the caller laid out its directions
-    flip = np.flatnonzero(np.einsum("ij,ij->i", n.astype(np.float64), np.ascontiguousarray(d)) > 0)
-    out = n if inplace and n.dtype == np.float32 else n.astype(np.float32)
-    out[flip] *= np.float32(-1)
-    return out
+def _facing_sign(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """float32 -1 for every ray whose normal points away from its origin (dot(n, d) > 0), else +1, so
+    that n * sign faces the ray; zero normals stay zero. The test is in float64 (a float32 normal is
+    widened exactly; d is float64), per ray as (n_x d_x + n_y d_y) + n_z d_z: the same sum whatever
+    the layout of the caller's arrays (one pass per component, ~4x faster than a row-wise einsum
+    over (N, 3))."""
+    dot = nx * d[:, 0]
+    dot += ny * d[:, 1]
+    dot += nz * d[:, 2]
+    return np.where(dot > 0, np.float32(-1), np.float32(1))
+
+
+def _facing(n: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 normals flipped so that dot(n, d) <= 0 (they face the ray origin), `_facing_sign`."""
+    sign = _facing_sign(n[:, 0], n[:, 1], n[:, 2], d)
+    return n.astype(np.float32) * sign[:, None]
 
 
 class MitsubaRayCaster:

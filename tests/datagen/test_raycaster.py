@@ -133,3 +133,25 @@ def test_intersect_with_pass_through_and_parked_slots_matches_full_path(pool, na
     np.testing.assert_allclose(fast["normal"], full["normal"], atol=ANALYTIC_NORMAL_TOL)
     np.testing.assert_allclose(fast["albedo"], full["albedo"], atol=ALBEDO_TOL)
     assert fast["hit"].mean() > 0.3
+
+
+def test_facing_flips_exactly_the_normals_that_point_away_in_any_layout():
+    """`_facing`: n flipped where dot(n, d) > 0 in float64 (the float32 normal widened), zero normals kept,
+    and the same bits for C- and F-ordered directions and for float32 or float64 normals."""
+    from datagen.mitsuba.raycaster import _facing, _facing_sign
+
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(5000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = rng.normal(size=(5000, 3)).astype(np.float32)
+    n[:10] = 0.0
+    want = n.copy()
+    away = (n.astype(np.float64) * d).sum(axis=1) > 0
+    want[away] *= np.float32(-1)
+    for dd in (d, np.asfortranarray(d)):
+        got = _facing(n, dd)
+        assert got.dtype == np.float32
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+        assert np.array_equal(_facing_sign(n[:, 0], n[:, 1], n[:, 2], dd) < 0, away)
+    assert ((_facing(n, d).astype(np.float64) * d).sum(axis=1) <= 0).all()
+    assert not _facing(n, d)[:10].any()
