@@ -4,9 +4,10 @@
     python bench/datagen.py --scene street [--n 6]      (one scene, with the per-stage table)
 
 With --scenes (the default: all four) every scene runs in its own process and the summary prints one
-row per scene: bare and pipeline frames/s, overhead, KiB/sample, the 1-worker `datagen render`
-frames/s (unless --skip-cli) and peak RSS. Per scene, in one run, on the same frames (samples 0..n-1
-of seed 0, the scene's default sensors):
+row per scene: bare and pipeline frames/s, overhead (and the median of its per-frame ratios, which
+one frame's hiccup on a shared machine does not move), KiB/sample, the 1-worker `datagen render`
+frames/s and the default run's overhead (unless --skip-cli) and peak RSS. Per scene, in one run, on
+the same frames (samples 0..n-1 of seed 0, the scene's default sensors):
   bare      `datagen.render_frame` only (warm renderer, kernels compiled), frames/s
   pipeline  the in-process data path of one worker: scene generation + render + sensors + row
             encoding + zstd Parquet shard write, frames/s  -> overhead = bare_fps / pipeline_fps - 1
@@ -32,6 +33,7 @@ import json
 import os
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -159,13 +161,17 @@ def main() -> int:
             timed("Parquet write (zstd, fsync, sha256)", lambda: w.add(row))
             return time.perf_counter() - t
 
+        pair_ratios = []  # pipeline / bare time of each frame: its median shrugs off one frame's hiccup
         for i in range(args.n):  # alternate which goes first, so caches and load favour neither
             if i % 2 == 0:
-                bare_s += bare(i)
-                pipe_s += pipeline(i)
+                b = bare(i)
+                p = pipeline(i)
             else:
-                pipe_s += pipeline(i)
-                bare_s += bare(i)
+                p = pipeline(i)
+                b = bare(i)
+            bare_s += b
+            pipe_s += p
+            pair_ratios.append(p / b)
         t0 = time.perf_counter()
         info = timed("Parquet write (zstd, fsync, sha256)", w.commit)
         pipe_s += time.perf_counter() - t0
@@ -211,6 +217,7 @@ def main() -> int:
     print(f"{'pipeline in one process (gen+render+sensors+encode+write)':<56} {pipe_fps:>9.3f} f/s")
     print(f"{'pipeline / bare time ratio (target <= 1.10)':<56} {bare_fps / pipe_fps:>12.3f}")
     print(f"{'overhead over bare render':<56} {100 * (bare_fps / pipe_fps - 1):>11.1f} %")
+    print(f"{'  median of the per-frame pipeline / bare ratios':<56} {statistics.median(pair_ratios):>12.3f}")
     print(f"{'bytes per sample (zstd Parquet)':<56} {info.bytes / n / 1024:>8.0f} KiB")
     render_s = stages["render (Mitsuba + G-buffer + OIDN)"]
     print(f"{'  pipeline stages, s/frame (% of its render)':<56}")
@@ -236,6 +243,7 @@ def main() -> int:
     if args.json:
         print(json.dumps({"scene": args.scene, "bare_fps": bare_fps, "pipe_fps": pipe_fps,
                           "overhead": 100 * (bare_fps / pipe_fps - 1), "kib": info.bytes / n / 1024,
+                          "overhead_median": 100 * (statistics.median(pair_ratios) - 1),
                           "cli_fps": args.pool_n / cli["cli"] if cli else None,
                           "overhead_x2": 100 * (bare2 / steady[2] - 1) if cli else None,
                           "rss": max(peak_self, peak_child if cli else 0.0)}))
@@ -257,7 +265,7 @@ def summary(args) -> int:
     """One row per scene, each measured by this script in its own process (`--scene NAME --json`)."""
     print(f"datagen benchmark, one row per scene: {args.width}x{args.height}, default sensors, {args.n} frames "
           f"(bare vs pipeline interleaved), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"{'scene':<16}{'bare f/s':>9}{'pipeline f/s':>13}{'overhead %':>11}{'KiB/sample':>11}"
+    print(f"{'scene':<16}{'bare f/s':>9}{'pipeline f/s':>13}{'overhead %':>11}{'median %':>9}{'KiB/sample':>11}"
           f"{'datagen f/s':>12}{'x2 overhead %':>14}{'peak RSS MiB':>13}")
     for name in args.scenes.split(","):
         cmd = [sys.executable, __file__, "--scene", name, "--json", "--n", str(args.n), "--pool-n", str(args.pool_n),
@@ -271,7 +279,8 @@ def summary(args) -> int:
         r = json.loads(lines[-1])
         cli = f"{r['cli_fps']:>12.3f}" if r["cli_fps"] is not None else f"{'-':>12}"
         x2 = f"{r['overhead_x2']:>14.1f}" if r["overhead_x2"] is not None else f"{'-':>14}"
-        print(f"{name:<16}{r['bare_fps']:>9.3f}{r['pipe_fps']:>13.3f}{r['overhead']:>11.1f}{r['kib']:>11.0f}{cli}{x2}"
+        print(f"{name:<16}{r['bare_fps']:>9.3f}{r['pipe_fps']:>13.3f}{r['overhead']:>11.1f}{r['overhead_median']:>9.1f}"
+              f"{r['kib']:>11.0f}{cli}{x2}"
               f"{r['rss']:>13.0f}", flush=True)
     return 0
 
