@@ -209,28 +209,23 @@ def rays(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> tuple[n
 
 @dataclass(frozen=True)
 class _RayGrid:
-    """The ToF's rays in its own frame, per pixel (row-major, N = H W); read-only, cached per grid."""
+    """The ToF's rays (x, y, 1) in its own frame, one per pixel; read-only, cached per grid. On a pinhole
+    grid x and y are separable, a (1, W) row and an (H, 1) column; a distorted lens gives (H, W) each."""
 
-    x: np.ndarray  # (N,) float32 unit-z ray components (the `rays` grid)
+    x: np.ndarray  # float64 (the float32 values of the `rays` grid), broadcastable to (H, W)
     y: np.ndarray
+    norm64: np.ndarray  # (H, W) float64 |(x, y, 1)|
     norm: np.ndarray  # (H, W) float32 |(x, y, 1)|
-    unit: np.ndarray  # (3, N) float64 unit directions (x, y, 1) / |(x, y, 1)|, one row per component
 
 
-@functools.lru_cache(maxsize=2)  # a ToF and a Mixed grid; ~11 MB an entry at 640x480 (a jittered K misses)
+@functools.lru_cache(maxsize=2)  # a ToF and a Mixed grid; ~4 MB an entry at 640x480 (a jittered K misses)
 def _ray_grid_cached(K_bytes: bytes, w: int, h: int, dist: tuple[float, ...]) -> _RayGrid:
     x, y = rays(np.frombuffer(K_bytes, np.float64).reshape(3, 3), w, h, dist)
     # squares on the separable (1, W) / (H, 1) grids of a pinhole, then broadcast: the same values per pixel
     x64, y64 = x.astype(np.float64), y.astype(np.float64)
-    norm = np.sqrt(x64 * x64 + y64 * y64 + 1.0)
-    norm = np.broadcast_to(norm, (h, w))
-    unit = np.empty((3, h, w), np.float64)
-    np.divide(x64, norm, out=unit[0])
-    np.divide(y64, norm, out=unit[1])
-    np.divide(1.0, norm, out=unit[2])
-    grid = _RayGrid(x=np.broadcast_to(x, (h, w)).ravel(), y=np.broadcast_to(y, (h, w)).ravel(),
-                    norm=norm.astype(np.float32), unit=unit.reshape(3, h * w))
-    for a in (grid.x, grid.y, grid.norm, grid.unit):
+    norm = np.broadcast_to(np.sqrt(x64 * x64 + y64 * y64 + 1.0), (h, w))
+    grid = _RayGrid(x=x64, y=y64, norm64=norm, norm=norm.astype(np.float32))
+    for a in (grid.x, grid.y, grid.norm, grid.norm64):
         a.flags.writeable = False
     return grid
 
@@ -241,19 +236,17 @@ def ray_grid(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> _Ra
     return _ray_grid_cached(np.ascontiguousarray(K, np.float64).tobytes(), int(w), int(h), tuple(dist))
 
 
-def _rotate_rows(R: np.ndarray, v) -> np.ndarray:
-    """`geometry.rotate(R, v.T)` for v given as (3, N) rows (an array or three arrays): the same float64
-    arithmetic, returned as the (N, 3) transpose of a (3, N) buffer, so every later per-component pass
-    reads contiguous memory."""
-    n = len(v[0])
-    out = np.empty((3, n), np.float64)
-    tmp = np.empty(n, np.float64)
-    for i in range(3):
-        row = out[i]
-        np.multiply(v[0], R[i, 0], out=row)
-        row += np.multiply(v[1], R[i, 1], out=tmp)
-        row += np.multiply(v[2], R[i, 2], out=tmp)
-    return out.T
+def _rotated_rays(R: np.ndarray, grid: _RayGrid) -> np.ndarray:
+    """R (x, y, 1) for every pixel of `grid`: (3, H, W) float64, per component (R[k,0] x + R[k,1] y) + R[k,2],
+    `geometry.rotate`'s arithmetic bit for bit. On a pinhole grid the two products are a (1, W) row and an
+    (H, 1) column, so each (H, W) plane costs one broadcast add and one add (18 passes over 300k pixels
+    fewer than rotating precomputed unit vectors)."""
+    h, w = grid.norm.shape
+    out = np.empty((3, h, w), np.float64)
+    for k in range(3):
+        np.add(R[k, 0] * grid.x, R[k, 1] * grid.y, out=out[k])
+        out[k] += R[k, 2]
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -307,7 +300,10 @@ def _gbuffer_from_rays(frame, K: np.ndarray, w: int, h: int, dist, T_wt: np.ndar
         raise ValueError("ToF grid differs from camera 0 (or has a baseline) and the frame has no raycaster")
     grid = ray_grid(K, w, h, dist)
     R_wt = T_wt[:3, :3]
-    dirs_w = _rotate_rows(R_wt, grid.unit)
+    # world directions R (x, y, 1) / |(x, y, 1)|, as a (N, 3) view of (3, N) rows: contiguous per component
+    dirs_w = _rotated_rays(R_wt, grid)
+    dirs_w /= grid.norm64
+    dirs_w = dirs_w.reshape(3, h * w).T
     # one origin for every ray, as a stride-0 view: a caster may trace such a bundle as coherent rays
     origins = np.broadcast_to(T_wt[:3, 3], dirs_w.shape)
     hits = frame.raycaster.cast(origins, dirs_w)
@@ -419,13 +415,14 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
                        hit=hit)
 
 
-def _to_camera0(T: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """`geometry.transform(T, [x, y, z])` written per component into a (3, N) buffer: the same
-    float64 arithmetic, returned as its (N, 3) transpose so the z-buffer reads contiguous columns
-    (no (N, 3) stacks of 300k rows)."""
-    out = _rotate_rows(T, (x, y, z))
-    out += T[:3, 3]
-    return out
+def _to_camera0(T: np.ndarray, grid: _RayGrid, z: np.ndarray) -> np.ndarray:
+    """Points z (x, y, 1) of the ToF grid (z: (H, W) planar depth in the ToF frame, float64) in the
+    frame T maps them to: z R (x, y, 1) + t, per component (`_rotated_rays`), as the (N, 3) transpose of
+    a (3, N) buffer so the z-buffer reads contiguous columns (no (N, 3) stacks of 300k rows)."""
+    out = _rotated_rays(T, grid)
+    out *= z
+    out += T[:3, 3, None, None]
+    return out.reshape(3, -1).T
 
 
 def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
@@ -452,9 +449,9 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     r_pos /= g.ray_norm
     # planar depth in the ToF frame; a pixel without a return becomes a NaN point, which the z-buffer skips
     # (so the winners index the ToF grid itself: no gathers of 300k rows into and out of the hit subset)
-    z_t = np.where(m.hit, r_pos, np.float32(np.nan)).ravel().astype(np.float64)
+    z_t = np.where(m.hit, r_pos, np.float32(np.nan)).astype(np.float64)
     T_cam_tof = np.linalg.inv(np.asarray(frame.T_world_cam, np.float64)) @ T_wt
-    pts_cam = _to_camera0(T_cam_tof, grid.x * z_t, grid.y * z_t, z_t)
+    pts_cam = _to_camera0(T_cam_tof, grid, z_t)
     zc, src, pix = geometry.zbuffer_camera0(pts_cam, frame)
     shape = frame.depth.shape
     amp = np.zeros(shape, np.float32)

@@ -465,7 +465,8 @@ def sensors_material(name, seed):
 @pytest.mark.parametrize("lens", [(), (-0.25, 0.08, 0.001, -0.0005, -0.01)], ids=["pinhole", "distorted"])
 def test_cast_rays_and_reprojection_equal_the_plain_float64_formulas(warehouse, lens):
     """The ToF's own rays, -n.d, the ToF-frame normals and the reprojection are written per component
-    into reused buffers (sensors.tof); they give bit-identical values to the plain formulas."""
+    into reused buffers, on the separable (1, W) / (H, 1) grid of a pinhole (sensors.tof); they give
+    bit-identical values to the plain formulas: d = R (x, y, 1) / |(x, y, 1)|, P = z R (x, y, 1) + t."""
     from sensors import geometry, tof
 
     f = warehouse
@@ -478,7 +479,8 @@ def test_cast_rays_and_reprojection_equal_the_plain_float64_formulas(warehouse, 
     x = np.broadcast_to(x, (h, w)).ravel().astype(np.float64)
     y = np.broadcast_to(y, (h, w)).ravel().astype(np.float64)
     norm = np.sqrt(x * x + y * y + 1.0)
-    d = geometry.rotate(T[:3, :3], np.stack([x / norm, y / norm, 1.0 / norm], axis=1))
+    ray = np.stack([x, y, np.ones_like(x)], axis=1)
+    d = geometry.rotate(T[:3, :3], ray) / norm[:, None]
     hits = f.raycaster.cast(np.ascontiguousarray(np.broadcast_to(T[:3, 3], d.shape)), d)
     n = np.asarray(hits.normal, np.float64)
     cos = (-(n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2])).astype(np.float32)
@@ -490,5 +492,9 @@ def test_cast_rays_and_reprojection_equal_the_plain_float64_formulas(warehouse, 
     for sub in (1, 2):
         np.testing.assert_array_equal(g.normals(sub), n_tof[::sub, ::sub])
     z = np.random.default_rng(1).uniform(0.3, 4.0, len(x))
-    np.testing.assert_array_equal(tof._to_camera0(T, x * z, y * z, z),
-                                  geometry.transform(T, np.stack([x * z, y * z, z], axis=1)))
+    grid = tof.ray_grid(K, w, h, lens)
+    np.testing.assert_array_equal(tof._to_camera0(T, grid, z.reshape(h, w)),
+                                  geometry.rotate(T, ray) * z[:, None] + T[:3, 3])
+    # the same points as transforming z (x, y, 1), to float64 rounding
+    np.testing.assert_allclose(tof._to_camera0(T, grid, z.reshape(h, w)),
+                               geometry.transform(T, ray * z[:, None]), rtol=0, atol=1e-12)
