@@ -344,6 +344,7 @@ def refine(loaded: LoadedScene, o: np.ndarray, d: np.ndarray, hits: tuple, out: 
     (`scenes.quadric`) replaces range and normal (turned toward the ray); a ray that meets the proxy
     but misses the shape inside it is reported as CLS_PASS (looked through, like a light panel)."""
     from datagen.mitsuba.loaded import CLS_PASS
+    from datagen.mitsuba.surface import facing
 
     m, f = hits
     if len(m) == 0:
@@ -359,10 +360,7 @@ def refine(loaded: LoadedScene, o: np.ndarray, d: np.ndarray, hits: tuple, out: 
     ok = np.isfinite(t)
     hit, miss = rays[ok], rays[~ok]
     out["t"][hit] = t[ok]
-    nh = n[ok]
-    flip = np.einsum("ij,ij->i", nh, d[hit]) > 0
-    nh[flip] *= -1.0
-    out["normal"][hit] = nh.astype(out["normal"].dtype)
+    out["normal"][hit] = facing(n[ok], d[hit])
     out["cls"][miss] = CLS_PASS
     out["normal"][miss] = 0.0
     if "albedo" in out:

@@ -33,7 +33,7 @@ import numpy as np
 
 from datagen.mitsuba import merged
 from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT, CLS_PASS, LoadedScene
-from datagen.mitsuba.surface import albedo, surface
+from datagen.mitsuba.surface import albedo, facing, facing_sign, surface
 from scenes.frame import RayHits
 from scenes.scene import Scene
 
@@ -180,7 +180,7 @@ def _intersect_jit_fast(loaded, o, d, coherent, with_albedo=False):
             puv = np.stack([np.array(pi.prim_uv.x), np.array(pi.prim_uv.y)], axis=1)[obj].astype(np.float64)
         p_obj = prim_np[obj]
         n_obj, uv = surface(loaded, r_obj, p_obj, p, puv)
-        nrm[obj] = _facing(n_obj, d_obj)
+        nrm[obj] = facing(n_obj, d_obj)
         if with_albedo:
             out["albedo"][obj] = albedo(loaded, r_obj, uv, p_obj)
     merged.refine(loaded, o, d, on_merged, out)
@@ -230,7 +230,7 @@ def _intersect_jit_full(loaded, o, d, coherent, with_albedo):
         outs.append(alb)
     dr.eval(*outs)
     cols = [np.asarray(c) for c in (si.n.x, si.n.y, si.n.z)]
-    sign = _facing_sign(*cols, d)
+    sign = facing_sign(*cols, d)
     nrm = np.empty((len(d), 3), np.float32)
     for k, c in enumerate(cols):  # the flip (an exact sign change) fused into the copy out of Dr.Jit
         np.multiply(c, sign, out=nrm[:, k])
@@ -278,30 +278,12 @@ def _intersect_scalar(loaded, o, d, coherent, with_albedo):
             alb[k] = (a[0], a[1], a[2])
     out = {"cls": cls, "t": t, "instance": np.where(cls == CLS_OBJECT, tabs["instance"][flat], 0),
            "semantic": np.where(cls == CLS_OBJECT, tabs["semantic"][flat], 0),
-           "nir": np.where(cls == CLS_OBJECT, tabs["nir"][flat], 0).astype(np.float32), "normal": _facing(nrm, d)}
+           "nir": np.where(cls == CLS_OBJECT, tabs["nir"][flat], 0).astype(np.float32), "normal": facing(nrm, d)}
     on_merged = merged.resolve(loaded, cls, prim, out)
     if with_albedo:
         out["albedo"] = alb
     merged.refine(loaded, o, d, on_merged, out)
     return out
-
-
-def _facing_sign(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """float32 -1 for every ray whose normal points away from its origin (dot(n, d) > 0), else +1, so
-    that n * sign faces the ray; zero normals stay zero. The test is in float64 (a float32 normal is
-    widened exactly; d is float64), per ray as (n_x d_x + n_y d_y) + n_z d_z: the same sum whatever
-    the layout of the caller's arrays (one pass per component, ~4x faster than a row-wise einsum
-    over (N, 3))."""
-    dot = nx * d[:, 0]
-    dot += ny * d[:, 1]
-    dot += nz * d[:, 2]
-    return np.where(dot > 0, np.float32(-1), np.float32(1))
-
-
-def _facing(n: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """(N, 3) float32 normals flipped so that dot(n, d) <= 0 (they face the ray origin), `_facing_sign`."""
-    sign = _facing_sign(n[:, 0], n[:, 1], n[:, 2], d)
-    return n.astype(np.float32) * sign[:, None]
 
 
 class MitsubaRayCaster:

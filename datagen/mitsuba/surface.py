@@ -7,6 +7,8 @@ shapes; see `datagen.mitsuba.raycaster`).
   cylinder / disk normals and uv from the object-space hit point.
 - `albedo`: the principled BSDF's base-colour bitmap looked up bilinearly at uv, as Mitsuba's
   `bitmap` texture does.
+- `facing` / `facing_sign`: normals turned toward the ray origin (every hit's normal in the G-buffer
+  and the ray casts, Mitsuba's own and the analytic proxies' alike).
 """
 
 from __future__ import annotations
@@ -192,3 +194,21 @@ def albedo(loaded: LoadedScene, rid: np.ndarray, uv: np.ndarray, prim: np.ndarra
         if m.any():
             out[m] = loaded.atlas_texture.lookup(prim[m], uv[m])
     return out
+
+
+def facing_sign(nx: np.ndarray, ny: np.ndarray, nz: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """float32 -1 for every ray whose normal points away from its origin (dot(n, d) > 0), else +1, so
+    that n * sign faces the ray; zero normals stay zero. The test is in float64 (a float32 normal is
+    widened exactly; d is float64), per ray as (n_x d_x + n_y d_y) + n_z d_z: the same sum whatever
+    the layout of the caller's arrays (one pass per component, ~4x faster than a row-wise einsum
+    over (N, 3))."""
+    dot = nx * d[:, 0]
+    dot += ny * d[:, 1]
+    dot += nz * d[:, 2]
+    return np.where(dot > 0, np.float32(-1), np.float32(1))
+
+
+def facing(n: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 normals flipped so that dot(n, d) <= 0 (they face the ray origin), `facing_sign`."""
+    sign = facing_sign(n[:, 0], n[:, 1], n[:, 2], d)
+    return n.astype(np.float32) * sign[:, None]

@@ -136,9 +136,9 @@ def test_intersect_with_pass_through_and_parked_slots_matches_full_path(pool, na
 
 
 def test_facing_flips_exactly_the_normals_that_point_away_in_any_layout():
-    """`_facing`: n flipped where dot(n, d) > 0 in float64 (the float32 normal widened), zero normals kept,
+    """`facing`: n flipped where dot(n, d) > 0 in float64 (the float32 normal widened), zero normals kept,
     and the same bits for C- and F-ordered directions and for float32 or float64 normals."""
-    from datagen.mitsuba.raycaster import _facing, _facing_sign
+    from datagen.mitsuba.surface import facing, facing_sign
 
     rng = np.random.default_rng(3)
     d = rng.normal(size=(5000, 3))
@@ -149,9 +149,9 @@ def test_facing_flips_exactly_the_normals_that_point_away_in_any_layout():
     away = (n.astype(np.float64) * d).sum(axis=1) > 0
     want[away] *= np.float32(-1)
     for dd in (d, np.asfortranarray(d)):
-        got = _facing(n, dd)
+        got = facing(n, dd)
         assert got.dtype == np.float32
         assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
-        assert np.array_equal(_facing_sign(n[:, 0], n[:, 1], n[:, 2], dd) < 0, away)
-    assert ((_facing(n, d).astype(np.float64) * d).sum(axis=1) <= 0).all()
-    assert not _facing(n, d)[:10].any()
+        assert np.array_equal(facing_sign(n[:, 0], n[:, 1], n[:, 2], dd) < 0, away)
+    assert ((facing(n, d).astype(np.float64) * d).sum(axis=1) <= 0).all()
+    assert not facing(n, d)[:10].any()
