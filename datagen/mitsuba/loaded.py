@@ -80,6 +80,12 @@ CLS_NONE, CLS_OBJECT, CLS_PASS, CLS_MERGED = 0, 1, 2, 3
 MERGED = "merged"  # name of the merged mesh (untextured boxes, rectangles and meshes of the scene)
 
 
+def path_integrator(rr_depth: int = RR_DEPTH) -> dict:
+    """Our `path` integrator's Mitsuba dict: MAX_DEPTH bounces, Russian roulette at depths above rr_depth
+    (rr_depth = MAX_DEPTH: none, as no path goes deeper)."""
+    return {"type": "path", "max_depth": MAX_DEPTH, "rr_depth": rr_depth}
+
+
 def slot_kind(shape_kind: str) -> str:
     if shape_kind in MESH_KINDS:
         return "mesh"
@@ -109,7 +115,7 @@ class LoadedScene:
         self.generation = 0  # bumps on every apply; MitsubaRayCaster uses it to notice reuse
         mi.set_variant(variant)
         park_tile = np.full((TEXTURE_RES, TEXTURE_RES, 3), 0.5, np.float32)
-        d: dict = {"type": "scene", "integrator": {"type": "path", "max_depth": MAX_DEPTH, "rr_depth": RR_DEPTH}}
+        d: dict = {"type": "scene", "integrator": path_integrator()}
         self.slot_names: dict[str, list[str]] = {k: [] for k in SLOT_KINDS}
         self.cap_names: list[tuple[str, str]] = []  # cylinder caps (bottom, top), parallel to slots
 

@@ -46,7 +46,7 @@ import numpy as np
 
 from datagen.mitsuba import select_variant
 from datagen.mitsuba.denoise import Denoiser
-from datagen.mitsuba.loaded import MAX_DEPTH
+from datagen.mitsuba.loaded import MAX_DEPTH, path_integrator
 from datagen.mitsuba.pool import ScenePool
 from datagen.mitsuba.raycaster import MitsubaRayCaster, intersect
 from scenes.frame import Frame
@@ -178,7 +178,7 @@ class Renderer:
         """The scene's `path` integrator (same max depth) with Russian roulette disabled: Mitsuba
         applies it only at depths above rr_depth, and no path goes deeper than max_depth."""
         if self._full_depth is None:
-            self._full_depth = mi.load_dict({"type": "path", "max_depth": MAX_DEPTH, "rr_depth": MAX_DEPTH})
+            self._full_depth = mi.load_dict(path_integrator(rr_depth=MAX_DEPTH))
         return self._full_depth
 
     # ------------------------------------------------------------------------------------------
