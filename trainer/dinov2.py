@@ -6,7 +6,8 @@ patch 14, `pos_embed` for a 518-pixel (37x37) grid plus CLS, LayerScale, no regi
 `blocks.i`, final `norm`; bicubic position-embedding interpolation with DINOv2's 0.1 offset.
 
 Any2Full adds, inside this module (prefix `pretrained.`):
-- `prompt_depth_embedding` (`trainer.sape.SparseDepthEmbed`),
+- `prompt_depth_embedding` (`trainer.sape.SparseDepthEmbed`; both resize position embeddings with
+  `trainer.pos_embed`),
 - in the blocks at `tap_layers[1:]`: `attn.prompt_depth_{norm,bias,proj,qk}` and
   `prompt_depth_{mlp,norm2,ls2}` (`PromptAttention` / the prompt half of `Block`),
 - `prompt_detph_norm` (sic; the release's spelling, kept so released checkpoints load strictly).
@@ -16,12 +17,11 @@ Written for this project from the published description; not a copy of the upstr
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from trainer.pos_embed import interpolate_pos_embed
 from trainer.sape import SparseDepthEmbed
 
 # Encoder configurations (DA-v2 sec. 1.1). "vitt" is ours: a tiny encoder with the same module
@@ -42,31 +42,6 @@ IMG_SIZE = 518  # DINOv2 training resolution: pos_embed covers a 37x37 grid
 # DINOv2 LayerNorm epsilon. The prompt LayerNorms use it too: an assumption (the reference notes do not
 # give their epsilon); with unit-scale tokens 1e-6 vs PyTorch's default 1e-5 changes outputs by ~1e-6.
 LN_EPS = 1e-6
-
-
-def interpolate_pos_embed(pos_embed: torch.Tensor, grid_h: int, grid_w: int, offset: float = 0.1) -> torch.Tensor:
-    """Resize a (1, 1 + M*M, C) CLS + square-grid position embedding to (1, 1 + gh*gw, C).
-
-    DINOv2's rule: bicubic (no antialias) with scale_factor ((gh + 0.1)/M, (gw + 0.1)/M); the 0.1 offset
-    makes the floor of the output size land on (gh, gw) despite float rounding. Returned unchanged if the
-    grid already matches (DINOv2 skips only for square inputs of the native size; identical result)."""
-    n = pos_embed.shape[1] - 1
-    m = int(math.isqrt(n))
-    if m * m != n:
-        raise ValueError(f"position embedding with {n} patch entries is not a square grid")
-    if grid_h == m and grid_w == m:
-        return pos_embed
-    dtype = pos_embed.dtype
-    pe = pos_embed.float()
-    cls_pe, grid_pe = pe[:, :1], pe[:, 1:]
-    dim = pe.shape[-1]
-    grid_pe = grid_pe.reshape(1, m, m, dim).permute(0, 3, 1, 2)
-    grid_pe = F.interpolate(grid_pe, scale_factor=((grid_h + offset) / m, (grid_w + offset) / m),
-                            mode="bicubic", antialias=False)
-    if tuple(grid_pe.shape[-2:]) != (grid_h, grid_w):
-        raise RuntimeError(f"position embedding resized to {tuple(grid_pe.shape[-2:])}, wanted {(grid_h, grid_w)}")
-    grid_pe = grid_pe.permute(0, 2, 3, 1).reshape(1, grid_h * grid_w, dim)
-    return torch.cat([cls_pe, grid_pe], dim=1).to(dtype)
 
 
 class PatchEmbed(nn.Module):

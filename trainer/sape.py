@@ -13,6 +13,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from trainer.pos_embed import interpolate_pos_embed
+
 PATCH = 14
 GRIDS = (14, 7, 3)  # multi-grid pooled sizes inside each 14x14 patch (3 = 14 // 4), as released
 POOL_EPS = 1e-5  # masked average pooling denominator guard (release constant)
@@ -161,8 +163,6 @@ class SparseDepthEmbed(nn.Module):
 
     def embed(self, x: torch.Tensor, valid: torch.Tensor | None, grid_h: int, grid_w: int):
         """Returns depth tokens (B, 1 + N, C) and key validity (B, 1 + N, 1) bool (CLS always valid)."""
-        from trainer.dinov2 import interpolate_pos_embed  # local: dinov2 imports this module
-
         if valid is None:
             valid = reference_validity(x)
         tokens, patch_valid = self.patch_embed(x, valid)
