@@ -15,7 +15,8 @@ API: `names()`, `get(name, **overrides) -> Sensor`, `Sensor(frame, rng) -> RawDe
 Nothing in this package imports a renderer (Mitsuba / Dr.Jit).
 """
 
-from sensors.base import RawDepth, Sensor, SensorConfigError
+from sensors.base import RawDepth, Sensor
+from sensors.errors import SensorConfigError
 from sensors.grammar import Pattern, parse_pattern
 from sensors.registry import MODELS, from_dict, get, make, names
 

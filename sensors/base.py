@@ -1,4 +1,4 @@
-"""Core sensor types: `RawDepth` (what every model returns), `SensorConfigError` and `Sensor`.
+"""Core sensor types: `RawDepth` (what every model returns) and `Sensor`.
 
 A sensor model is a pure function `model(frame, params, rng, depth=None) -> RawDepth`:
 - `frame` is a `scenes.frame.Frame` (camera 0 is the RGB camera whose depth is ground truth);
@@ -20,10 +20,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-
-class SensorConfigError(ValueError):
-    """A sensor preset, parameter or pattern is invalid; the message names it and the problem."""
 
 
 @dataclass

@@ -51,8 +51,7 @@ def main(argv=None) -> int:
     c.add_argument("--seed", type=int, default=0)
     sub.add_parser("list", help="list the sensor presets")
     args = ap.parse_args(argv)
-    from sensors.base import SensorConfigError
-    from sensors.tof_calibrate import CalibrationError
+    from sensors.errors import CalibrationError, SensorConfigError
 
     try:
         if args.cmd == "calibrate-tof":

@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from sensors.base import RawDepth, Sensor, SensorConfigError
+from sensors.base import RawDepth, Sensor
+from sensors.errors import SensorConfigError
 from sensors.holes import KINDS
 
 _TOKEN = re.compile(

@@ -16,7 +16,7 @@ import typing
 from typing import Any
 
 from scenes.config_check import check_type
-from sensors.base import SensorConfigError
+from sensors.errors import SensorConfigError
 
 
 def require(cond: bool, key: str, problem: str) -> None:

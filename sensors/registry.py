@@ -18,7 +18,8 @@ from typing import Any
 
 import yaml
 
-from sensors.base import ModelFn, Sensor, SensorConfigError
+from sensors.base import ModelFn, Sensor
+from sensors.errors import SensorConfigError
 from sensors.holes import HoleParams, label_maps_read, simulate_holes
 from sensors.lidar import LidarParams, simulate_lidar
 from sensors.mixed import MixedParams, simulate_mixed

@@ -50,7 +50,8 @@ import numpy as np
 
 from scenes import distortion as lens
 from sensors import geometry
-from sensors.base import RawDepth, SensorConfigError, finalize_depth
+from sensors.base import RawDepth, finalize_depth
+from sensors.errors import SensorConfigError
 from sensors.params import require
 from sensors.tof_filters import DEFAULT_STEPS, INVALID, STEPS, apply_chain, edge_jumps, noise_sigma, noisy_amplitude
 from sensors.tof_radiometry import frame_materials, hit_materials, return_amplitude

@@ -37,12 +37,9 @@ import yaml
 from scenes import distortion as lens
 from scenes.atomic import atomic_write_text
 from sensors import tof_filters as tf
+from sensors.errors import CalibrationError
 from sensors.params import params_to_dict
 from sensors.tof import ToFParams
-
-
-class CalibrationError(ValueError):
-    """Captures that cannot be fitted; the message names the capture and the problem."""
 
 
 @dataclass

@@ -214,7 +214,7 @@ def test_tof_rejects_chaining_and_missing_raycaster(warehouse):
 # issue 12: the processing chain, reason bits, specular term, lens model
 
 from sensors import tof_filters as tf  # noqa: E402
-from sensors.base import SensorConfigError  # noqa: E402
+from sensors.errors import SensorConfigError  # noqa: E402
 
 
 def _tilted_plane_frame(dist: float, rho: float, tilt_deg: float, roughness: float | None, w=160, h=120, fx=140.0):
