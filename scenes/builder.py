@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.errors import SceneConfigError
-from scenes.materials import SEMANTIC_IDS
 from scenes.scene import SHAPE_KINDS, Camera, Light, Material, Scene, Shape
+from scenes.semantic_classes import SEMANTIC_IDS
 from scenes.transforms import pose
 
 

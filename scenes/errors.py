@@ -1,4 +1,5 @@
-"""The one error type for bad scene names, configs, overrides and material names."""
+"""The error types for bad scene names, configs, overrides, material names and assets (a leaf: imports
+nothing of the project)."""
 
 from __future__ import annotations
 
@@ -8,3 +9,7 @@ class SceneConfigError(ValueError):
 
     The message names the offending scene / key / file and says what was expected.
     """
+
+
+class AssetError(SceneConfigError):
+    """A bad asset folder, asset file or user material (the message names the file)."""

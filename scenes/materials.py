@@ -71,43 +71,8 @@ import numpy as np
 
 from scenes.errors import SceneConfigError
 from scenes.scene import Material
-
-TEXTURE_KINDS = ("checker", "stripes", "noise")
-TEXTURE_KEYS = ("kind", "scale", "albedo2", "seed", "path")
-IMAGE_TEXTURE = "image"  # an imported mesh's own texture (see the module docstring)
-
-# Semantic class ids (0 = background / no hit). Stable: shards store these integers.
-SEMANTIC_CLASSES: dict[int, str] = {
-    0: "background",
-    1: "floor",
-    2: "wall",
-    3: "ceiling",
-    4: "window",
-    5: "door",
-    6: "conveyor",
-    7: "tote",
-    8: "pallet",
-    9: "box_package",
-    10: "poly_bag",
-    11: "label",
-    12: "tape",
-    13: "structure",
-    14: "table",
-    15: "chair",
-    16: "shelf",
-    17: "sofa",
-    18: "lamp",
-    19: "small_object",
-    20: "decor",
-    21: "road",
-    22: "sidewalk",
-    23: "road_marking",
-    24: "building",
-    25: "car",
-    26: "pole",
-    27: "vegetation",
-}
-SEMANTIC_IDS: dict[str, int] = {v: k for k, v in SEMANTIC_CLASSES.items()}
+from scenes.semantic_classes import SEMANTIC_CLASSES, SEMANTIC_IDS  # noqa: F401 - re-exported: their home
+from scenes.texture_kinds import IMAGE_TEXTURE, TEXTURE_KEYS, TEXTURE_KINDS  # noqa: F401 - re-exported: their home
 
 
 @dataclass(frozen=True)
@@ -491,7 +456,7 @@ def image_tile(material: Material, res: int) -> np.ndarray:
     fixed bitmap size (so a renderer's kernel never changes)."""
     import cv2
 
-    from scenes.assets import texture_image
+    from scenes.mesh_files import texture_image
 
     img = texture_image(material.texture["path"])
     return cv2.resize(img, (res, res), interpolation=cv2.INTER_AREA).astype(np.float32)

@@ -35,6 +35,7 @@ import numpy as np
 
 from scenes.geometry import rotate, rotate_many, transform, transform_many
 from scenes.scene import Scene, Shape
+from scenes.texture_kinds import TEXTURE_KINDS
 
 if TYPE_CHECKING:
     import trimesh
@@ -323,8 +324,6 @@ def primitive_arrays(shapes: list[Shape]) -> tuple[np.ndarray, np.ndarray]:
     """Poses (N, 4, 4) and sizes (N, 3) float64 of box / cylinder / sphere shapes, checked in one vectorised
     pass for what `Shape.validate` refuses (non-finite or singular pose, non-positive size, instance id < 1,
     unknown texture kind); the first bad shape's own `validate` raises its error."""
-    from scenes.materials import TEXTURE_KINDS
-
     n = len(shapes)
     try:
         poses = np.asarray([s.pose for s in shapes], np.float64).reshape(n, 4, 4)

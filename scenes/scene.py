@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from scenes.texture_kinds import IMAGE_TEXTURE, TEXTURE_KINDS
+
 SHAPE_KINDS = ("box", "cylinder", "sphere", "rectangle", "mesh")
 LIGHT_KINDS = ("area", "point", "directional", "constant")
 
@@ -154,8 +156,6 @@ class Shape:
         non-finite or singular pose, a non-positive size (rectangles: x, y; meshes: none), an
         instance id < 1, or mesh vertices / faces that are missing, mis-shaped, out of range or
         non-finite."""
-        from scenes.materials import IMAGE_TEXTURE, TEXTURE_KINDS
-
         tex = self.material.texture
         kinds = TEXTURE_KINDS + ((IMAGE_TEXTURE,) if self.kind == "mesh" else ())
         if tex and tex.get("kind") not in kinds:
