@@ -17,6 +17,12 @@ disparity to the same raw input, `trainer.metrics.align_least_squares`). Metrics
 (metres) on all valid ground-truth pixels, averaged over samples, as in the paper's Table 1; the
 table is printed as Markdown and written with every metric as JSON.
 
+On shards whose rows describe their scene (warehouse packages), a second table scores each package
+(`trainer.package_metrics`): coverage, median error, deltas, the top face's tilt and offset, and the
+share that is grasp-ready, per class (black / other) and per material, for the model, the MDE + LS
+baseline and the raw input filled by OpenCV's inpainting. Captures without ground truth are scored
+with `--holdout FRACTION` (`trainer.holdout`): part of the sensor's own depth is hidden and scored.
+
 Patterns (comma-separated; parentheses may hold commas): sensors presets applied on the fly
 ("holes", "range_20_80", "random_500", "sfm_orb", ...), baked shard columns ("raw_lidar_hdl64",
 "column:raw_mixed_ds77c") or sensors grammar strings. Default: Hole, Range, Sparse-Random (500),
@@ -81,6 +87,14 @@ def add_parser(sub) -> None:
     p.add_argument("--input-size", type=int, default=None,
                    help="model input size for weights files (default: the file's metadata, else 518)")
     p.add_argument("--no-baseline", action="store_true")
+    p.add_argument("--holdout", type=float, default=None, metavar="FRACTION",
+                   help="captures without gt/: hide this fraction of each frame's raw returns in blocks, complete "
+                        "from the rest and score on the hidden pixels (native input only)")
+    p.add_argument("--no-packages", action="store_true", help="skip the per-package report on warehouse shards")
+    p.add_argument("--grasp-normal-deg", type=float, default=5.0,
+                   help="grasp-ready: largest top-face normal error in degrees (default 5)")
+    p.add_argument("--grasp-offset-mm", type=float, default=5.0,
+                   help="grasp-ready: largest top-face centroid error in mm (default 5)")
 
 
 def split_patterns(text: str) -> list[str]:
@@ -111,23 +125,42 @@ def label(pattern: str, labels: dict[str, str] | None = None) -> str:
     return f"Sparse-Random ({m.group(1).replace(' ', '')})" if m else pattern
 
 
-def open_eval_data(path: str | Path, split: str | None, val_fraction: float, patterns: list[str] | None):
+def open_eval_data(path: str | Path, split: str | None, val_fraction: float, patterns: list[str] | None,
+                   holdout: float | None = None, seed: int = 0, packages: bool = True):
     """(dataset, patterns): a ShardDataset, HypersimDataset or dataset reader, and the pattern list
-    (defaults resolved). split None: the benchmark's evaluation set, or "all"."""
+    (defaults resolved). split None: the benchmark's evaluation set, or "all". holdout: score a reader
+    without ground truth on a hidden fraction of its own raw depth (`trainer.holdout`). packages: also
+    read what the per-package report needs from shards (labels, normals, scene_json)."""
     from trainer.data.build import check_reader_columns, configure_shards
     from trainer.data.hypersim import HypersimDataset
     from trainer.data.readers import READERS, open_reader, split_source
-    from trainer.data.shards import ShardDataset
+    from trainer.data.shards import OPTIONAL_COLUMNS, ShardDataset
 
     kind, path = split_source(str(path))
     if kind in READERS:
         ds = open_reader(kind, path, split, val_fraction)
-        if kind == "folder" and not ds.has_gt:
-            raise DataError(f"{path}: no gt/ folder, so there is nothing to score (trainer predict --input "
-                            f"folder:{path} completes the frames)")
+        if holdout is not None:
+            from trainer.holdout import HoldoutDataset
+
+            if "raw_native" not in ds.available_raw:
+                raise DataError(f"{path}: --holdout scores the sensor's own depth, and this {kind} data has none")
+            if patterns and patterns != ["native"]:
+                raise DataError(f"{path}: --holdout takes only the native input (the other patterns are drawn "
+                                f"from ground truth), got --patterns {','.join(patterns)}")
+            try:
+                return HoldoutDataset(ds, holdout, seed), ["native"]
+            except ValueError as e:
+                raise DataError(f"{path}: {e}") from None
+        if not getattr(ds, "has_gt", True):  # the reader knows whether its frames carry ground truth
+            raise DataError(f"{path}: no ground truth (no gt/ folder), so there is nothing to score: use "
+                            f"--holdout 0.2 to score on hidden raw pixels, or trainer predict --input "
+                            f"{kind}:{path} to complete the frames")
         pats = patterns or ds.default_patterns()
         check_reader_columns(ds, path, kind, [RawInput(x) for x in pats])
         return ds, pats
+    if holdout is not None:
+        raise DataError(f"{path}: --holdout is for captures without ground truth (KIND:PATH readers such as "
+                        "folder:); shards and Hypersim trees have dense ground truth")
     split = split or "all"
     p = Path(path)
     is_hypersim = kind == "hypersim" or (kind is None and p.is_dir()
@@ -140,16 +173,23 @@ def open_eval_data(path: str | Path, split: str | None, val_fraction: float, pat
         raise DataError(f"{path}: shards have no test partition; use --split all (a dedicated test render) or val")
     ds = ShardDataset(p, split=split, val_fraction=val_fraction)
     pats = patterns or (list(IMAGE_SPACE_PATTERNS) + sorted(ds.available_raw or []))
-    return configure_shards(ds, str(path), [RawInput(x) for x in pats]), pats
+    ds = configure_shards(ds, str(path), [RawInput(x) for x in pats])
+    if packages and "scene_json" in ds.optional_columns:
+        ds.keep_labels({c for c in ds.columns if c in OPTIONAL_COLUMNS} | {"instance", "normal", "scene_json"})
+    return ds, pats
 
 
 @torch.no_grad()
 def evaluate(model, datasets: list, patterns: list[str], device: torch.device, seed: int = 0,
              max_samples: int | None = None, baseline: bool = True, use_amp: bool = False,
-             progress: bool = False, labels: dict[str, str] | None = None) -> dict:
+             progress: bool = False, labels: dict[str, str] | None = None, packages=None) -> dict:
     """Score `model` (and the MDE + LS baseline) on every sample x pattern. Samples whose raw input has
-    fewer than 2 valid points are skipped (no least-squares fit exists) and counted."""
+    fewer than 2 valid points are skipped (no least-squares fit exists) and counted. packages: a
+    `trainer.package_metrics.PackageReport` to fill for samples that describe their packages (its
+    summary lands under "packages"), or None."""
+    from scenes.geometry import pixel_rays
     from trainer.metrics import METRIC_KEYS, align_least_squares, depth_metrics
+    from trainer.package_metrics import inpaint_raw, packages_of
 
     was_training = model.training
     model.eval()
@@ -198,12 +238,26 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
             for i, p in enumerate(names):
                 for k in METRIC_KEYS:
                     per[p]["model"][k].append(m[k][i])
+            base = None
             if baseline:
                 base = align_least_squares(rel.float().expand(b, -1, -1, -1), raw_t, model.min_depth, model.max_depth)
                 mb = depth_metrics(base, gt, reduction="none")
                 for i, p in enumerate(names):
                     for k in METRIC_KEYS:
                         per[p]["baseline"][k].append(mb[k][i])
+            pkgs = packages_of(s.scene) if packages is not None and s.scene is not None else None
+            if packages is not None and s.scene is not None and pkgs is None:
+                packages.unlabelled += 1
+            if pkgs and s.instance is not None and s.normal is not None:
+                packages.samples += 1
+                rays = pixel_rays(s.K, s.width, s.height)
+                pred_np = out["pred"].float()[:, 0].cpu().numpy()
+                base_np = base[:, 0].cpu().numpy() if base is not None else None
+                for i, p in enumerate(names):
+                    preds = {"model": pred_np[i], "inpaint": inpaint_raw(raws[i])}
+                    if base_np is not None:
+                        preds["baseline"] = base_np[i]
+                    packages.add(p, s, raws[i], preds, rays, pkgs)
     if bar is not None:
         bar.close()
     if was_training:
@@ -219,7 +273,11 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
         results[p] = r
     scored = [p for p in patterns if results[p]["n"] > 0]
     average = {meth: {k: _nanmean([results[p][meth][k] for p in scored]) for k in METRIC_KEYS} for meth in methods}
-    return {"patterns": patterns, "results": results, "average": average, "n_samples": n_samples, "seed": seed}
+    res = {"patterns": patterns, "results": results, "average": average, "n_samples": n_samples, "seed": seed}
+    if packages is not None:
+        res["packages"] = packages.summary(patterns, ["model"] + (["baseline"] if baseline else []) + ["inpaint"],
+                                           {p: results[p]["label"] for p in patterns})
+    return res
 
 
 def _nanmean(v) -> float:
@@ -277,7 +335,8 @@ def run(args) -> int:
         pats = split_patterns(args.patterns) if args.patterns else None
         sets = []
         for d in datas:
-            ds, pats = open_eval_data(d, split, val_fraction, pats)
+            ds, pats = open_eval_data(d, split, val_fraction, pats, holdout=args.holdout, seed=args.seed,
+                                      packages=not args.no_packages)
             if len(ds) == 0:
                 raise DataError(f"{d}: no samples in split {getattr(ds, 'split', None) or split or 'all'!r}")
             sets.append(ds)
@@ -285,13 +344,27 @@ def run(args) -> int:
         split = getattr(sets[0], "split", None) or split or "all"
         builtin = {"ShardDataset": "shards", "HypersimDataset": "hypersim"}
         kind = getattr(sets[0], "kind", "") or builtin.get(type(sets[0]).__name__, "")
+        report = None
+        if not args.no_packages and any(type(s).__name__ == "ShardDataset" for s in sets):
+            from trainer.package_metrics import PackageReport, Thresholds
+
+            report = PackageReport(Thresholds(args.grasp_normal_deg, args.grasp_offset_mm))
         res = evaluate(model, sets, pats, device, seed=args.seed, max_samples=args.max_samples,
-                       baseline=not args.no_baseline, progress=True, labels=getattr(sets[0], "pattern_labels", None))
+                       baseline=not args.no_baseline, progress=True, labels=getattr(sets[0], "pattern_labels", None),
+                       packages=report)
+        protocol = sets[0].protocol(sets[0][0].width) if hasattr(sets[0], "protocol") else None
     except (ConfigError, DataError, ResumeError, CheckpointNotFound) as e:
         raise CLIError(str(e)) from None
     data_desc = ", ".join(str(d) for d in datas)
     res.update({"checkpoint": desc, "data": data_desc, "split": split, "kind": kind})
     table = markdown_table(res)
+    if protocol:
+        res["protocol"] = protocol
+        table = f"Protocol: {protocol}.\n\n{table}"
+    if "packages" in res:
+        from trainer.package_metrics import markdown_table as package_table
+
+        table += "\n\n" + package_table(res["packages"])
     print(f"\n{desc} on {data_desc} ({split}, {res['n_samples']} samples)\n")
     print(table)
     out = Path(args.out) if args.out else (run_dir / "eval" if args.checkpoint is None and run_dir else None)

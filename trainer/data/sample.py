@@ -20,6 +20,8 @@ class Sample:
     rig: sensor name -> (4, 4) float64 T_cam_sensor (pose in this camera's frame), or None (not read).
     roughness, metallic: (H, W) float32 in [0, 1] of each pixel's material (roughness: the NIR-band
         value the ToF's specular term uses), or None (not read / not stored).
+    scene: the parsed `scene_json` of a rendered row (its shapes with instance ids, parents and
+        materials: `trainer.package_metrics`), or None (not read / not a shard).
     """
 
     key: str
@@ -35,6 +37,7 @@ class Sample:
     rig: dict[str, np.ndarray] | None = None
     roughness: np.ndarray | None = None
     metallic: np.ndarray | None = None
+    scene: dict | None = None
 
     @property
     def height(self) -> int:

@@ -28,9 +28,10 @@ from trainer.data.sample import Sample
 # columns every training/eval sample needs
 CORE_COLUMNS = ("sample_id", "height", "width", "rgb", "depth", "K")
 # read only when a sensor model run on the fly needs them: label maps (hole masks) and, for
-# geometry-aware models (a ToF with its own pose or grid), NIR reflectance, normals and the rig
+# geometry-aware models (a ToF with its own pose or grid), NIR reflectance, normals and the rig;
+# and, for the per-package report of `trainer eval`, the scene description
 LABEL_COLUMNS = ("instance", "semantic")
-OPTIONAL_COLUMNS = LABEL_COLUMNS + ("nir", "normal", "rig_json") + tuple(schema.MATERIAL_COLUMNS)
+OPTIONAL_COLUMNS = LABEL_COLUMNS + ("nir", "normal", "rig_json") + tuple(schema.MATERIAL_COLUMNS) + ("scene_json",)
 
 
 def is_validation(sample_id: str, fraction: float) -> bool:
@@ -259,8 +260,14 @@ class ShardDataset:
                 rig = schema.decode_rig(col("rig_json")[row].as_py())
             except (ValueError, TypeError) as e:
                 raise DataError(f"{where}: column rig_json: {e}") from None
+        scene = None
+        if "scene_json" in names:
+            try:
+                scene = json.loads(col("scene_json")[row].as_py() or "null")
+            except (ValueError, TypeError) as e:
+                raise DataError(f"{where}: column scene_json: {e}") from None
         return Sample(
-            key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3),
+            key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3), scene=scene,
             instance=array("instance") if "instance" in names else None,
             semantic=array("semantic") if "semantic" in names else None,
             raw=raw, source=self.name, normal=normal, nir=array("nir") if "nir" in names else None, rig=rig,

@@ -52,6 +52,8 @@ class ReaderDataset:
         eval_patterns: the paper's Table 1 patterns this benchmark supports, in table order.
         pattern_labels: table labels for this benchmark's patterns (e.g. "native" -> "Sparse-LiDAR 64L").
         depth_range: (min, max) metres of valid ground truth; pixels outside become 0.
+    has_gt: whether the frames carry dense ground truth to score against (a capture reader sets it per
+        tree; `trainer eval` asks it, and scores a tree without by `--holdout`).
     """
 
     kind = ""
@@ -62,6 +64,7 @@ class ReaderDataset:
     pattern_labels: dict[str, str] = {}
     depth_range: tuple[float, float] = (0.0, float("inf"))
     ships_native = False
+    has_gt = True
 
     def __init__(self, root: str | Path, split: str = "all", val_fraction: float = 0.0, name: str = ""):
         self.root = Path(root)
