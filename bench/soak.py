@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shard-size", type=int, default=50)
     args = ap.parse_args(argv)
 
-    from datagen import engine
+    from datagen import engines as engine
     from datagen.service import RenderRequest, _prepare_dir, plan
 
     tmp = Path(tempfile.mkdtemp(prefix="soak-"))

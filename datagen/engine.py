@@ -1,8 +1,9 @@
 """The run contract that both engines (local pool, Ray) implement.
 
-`datagen.service` plans a run and hands an engine a `RunJob` (everything that decides the bytes of
-the shards, plus the worker settings) and the shard ids to do; the engine renders them and reports
-through `RunEvents`. Both engines use the same three steps per shard, defined here once:
+`datagen.service` plans a run and hands an engine (picked by name in `datagen.engines`) a `RunJob`
+(everything that decides the bytes of the shards, plus the worker settings) and the shard ids to do;
+the engine renders them and reports through `RunEvents`. Both engines use the same three steps per
+shard, defined here once:
 
 1. `claim_shard`: take the shard's lock (non-blocking; a busy shard belongs to another run and is
    skipped), re-read the manifest (a shard that another run finished meanwhile is kept), remove
@@ -19,48 +20,16 @@ through `RunEvents`. Both engines use the same three steps per shard, defined he
 from __future__ import annotations
 
 import errno
-import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from datagen import manifest
+from datagen.deadline import Deadline
 from datagen.errors import StaleRunError
 from datagen.sample import SampleSpec
 from datagen.writer import ShardInfo, ShardLock, ShardWriter, remove_temporaries, sha256_file, shard_name
 
 SHARDS_DIR = "shards"
-
-
-@dataclass(frozen=True)
-class Deadline:
-    """Wall-clock seconds a sample may take from its start (on a worker) to its finished row.
-
-    fixed: the deadline when given (`--sample-timeout`), else it follows the measured sample times:
-    `first` until `warmup` samples have finished (the first ones include Mitsuba's kernel compile and
-    the scene pool's build), then max(floor, factor x median of the last `window` sample times). At
-    640x480 a sample takes ~1-4 s on 2 cores, so the floor dominates: only a sample that is stuck (a
-    deadlock, a livelock in a driver, a swapped-out machine) reaches it. A worker's start-up and its
-    first sample (imports, renderer set-up, kernel compile on a cold cache) get at least `startup`.
-    """
-
-    fixed: float | None = None
-    first: float = 900.0
-    startup: float = 300.0
-    floor: float = 300.0
-    factor: float = 20.0
-    warmup: int = 3
-    window: int = 64
-
-    def __post_init__(self):
-        if self.fixed is not None and not self.fixed > 0:
-            raise ValueError(f"sample deadline must be > 0 seconds, got {self.fixed}")
-
-    def seconds(self, observed: list[float]) -> float:
-        if self.fixed is not None:
-            return float(self.fixed)
-        if len(observed) < self.warmup:
-            return self.first
-        return max(self.floor, self.factor * statistics.median(observed[-self.window:]))
 
 
 @dataclass(frozen=True)
@@ -181,13 +150,3 @@ def publish_shard(job: RunJob, writer: ShardWriter) -> ShardInfo:
         raise
     return info
 
-
-def run(engine: str, job: RunJob, todo: list[int], events: RunEvents) -> None:
-    """Render shards `todo` of `job` with engine "local" or "ray"."""
-    if engine == "local":
-        from datagen.engine_local import run_shards
-    elif engine == "ray":
-        from datagen.engine_ray import run_shards
-    else:
-        raise ValueError(f"unknown engine {engine!r}")
-    run_shards(job, todo, events)

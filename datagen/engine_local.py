@@ -10,7 +10,7 @@ Faults, and why none of them can stall the run:
   reader thread per worker. A worker killed while it sends (the OOM killer) breaks only its own
   pipe; nothing is shared, so no lock is left held for the others.
 - Deadline: a worker announces each sample when it starts it; a sample still unanswered after the
-  `Deadline` (engine.Deadline) gets its worker SIGKILLed and replaced, and the sample retried.
+  `Deadline` (datagen.deadline) gets its worker SIGKILLed and replaced, and the sample retried.
 - Retries: a sample that raises, whose worker dies, or that passes its deadline costs one attempt;
   after `max_attempts` the run stops with `SampleError` naming the index and the seeds.
 - Memory: samples are handed out only inside a window of `workers x prefetch` positions after the
@@ -30,7 +30,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 
-from datagen.engine import Deadline, RunEvents, RunJob, claim_shard, publish_shard
+from datagen.deadline import Deadline
+from datagen.engine import RunEvents, RunJob, claim_shard, publish_shard
 from datagen.errors import WriteFailed
 from datagen.sample import SampleSpec
 from datagen.worker_pool import MAX_ATTEMPTS, STOP_GRACE_S, WorkerPool

@@ -24,8 +24,9 @@ from pathlib import Path
 
 import yaml
 
-from datagen import engine, manifest, schema, seeding
-from datagen.engine import SHARDS_DIR, Deadline, RunEvents, RunJob, shard_is_valid
+from datagen import engines, manifest, schema, seeding
+from datagen.deadline import Deadline
+from datagen.engine import SHARDS_DIR, RunEvents, RunJob, shard_is_valid
 from datagen.errors import (
     DatagenError,
     FaultError,
@@ -496,7 +497,7 @@ def render(req: RenderRequest, out_stream=None, err_stream=None) -> Summary:
         n_todo = sum(p.shard_range(j)[1] - p.shard_range(j)[0] for j in todo)
         bar = _progress(p, n_todo)
         if todo:
-            engine.run(req.engine, p.job(), todo, events)
+            engines.run(req.engine, p.job(), todo, events)
     except WriteFailed as e:
         raise fault_from_os_error(e.error, e.path, _finished_shards(p.out), argv) from None
     except InterruptedRun as e:

@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 
 from datagen import row_wire, seeding
-from datagen.engine import Deadline
+from datagen.deadline import Deadline
 from datagen.sample import SampleError, SampleSpec
 
 MAX_ATTEMPTS = 2  # first try + one retry
