@@ -15,10 +15,12 @@ API: `names()`, `get(name, **overrides) -> Sensor`, `Sensor(frame, rng) -> RawDe
 Nothing in this package imports a renderer (Mitsuba / Dr.Jit).
 """
 
-from sensors.base import RawDepth, Sensor
+from sensors.base import RawDepth
 from sensors.errors import SensorConfigError
 from sensors.grammar import Pattern, parse_pattern
-from sensors.registry import MODELS, from_dict, get, make, names
+from sensors.presets import get, names
+from sensors.registry import MODELS
+from sensors.sensor import Sensor, from_dict, make
 
 __all__ = ["MODELS", "Pattern", "RawDepth", "Sensor", "SensorConfigError", "from_dict", "get", "make", "names",
            "parse_pattern"]

@@ -1,4 +1,4 @@
-"""Core sensor types: `RawDepth` (what every model returns) and `Sensor`.
+"""Core sensor types: `RawDepth` (what every model returns) and `ModelSpec` (what a model declares).
 
 A sensor model is a pure function `model(frame, params, rng, depth=None) -> RawDepth`:
 - `frame` is a `scenes.frame.Frame` (camera 0 is the RGB camera whose depth is ground truth);
@@ -8,6 +8,9 @@ A sensor model is a pure function `model(frame, params, rng, depth=None) -> RawD
 - `depth`, when given, is the depth map the model acts on instead of `frame.depth` (this is how
   image-space models chain: "range then random then outliers"). Source models (ToF, LiDAR) ignore it
   and reject being chained after another model.
+Each model module declares `MODEL = ModelSpec(params class, function, source?, reads)`, `reads`
+naming the `Frame` fields (of `FRAME_READS`) it reads with given parameters; `sensors.registry`
+collects them by name. This module imports nothing of `sensors`.
 
 Output depth is float32 (H, W), planar metres in camera 0's image grid, 0 = no return; never NaN,
 inf or negative (the project's depth convention, DESIGN.md).
@@ -73,46 +76,22 @@ def input_depth(frame: Any, depth: np.ndarray | None) -> np.ndarray:
 
 ModelFn = Callable[..., RawDepth]
 
+# What a model reads of a `Frame` beyond rgb, depth and K (which every model may read): label
+# maps, geometry (normal, nir_reflectance), the sensor rig, a ray caster for its own rays, and the
+# material maps a ToF's specular term reads (roughness, metallic).
+FRAME_READS = ("instance", "semantic", "normal", "nir_reflectance", "rig", "raycaster", "roughness", "metallic")
+GEOMETRY_READS = ("normal", "nir_reflectance", "rig", "raycaster")
+
+
+def _reads_nothing(_params: Any) -> tuple[str, ...]:
+    return ()
+
 
 @dataclass(frozen=True)
-class Sensor:
-    """A named, parameterised sensor model (a preset from `configs/sensors/` or built by hand).
+class ModelSpec:
+    """What a model module declares of itself (its `MODEL`); `sensors.registry` names them."""
 
-    name: preset name (becomes the shard column `raw_<name>`).
-    model: model name in the registry ("tof", "lidar", "range", ...).
-    params: the model's frozen parameter dataclass.
-    """
-
-    name: str
-    model: str
-    params: Any
-
-    def __call__(self, frame: Any, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
-        from sensors.registry import model_function
-
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"sensor {self.name!r}: rng must be a numpy.random.Generator, got {type(rng).__name__}")
-        return model_function(self.model)(frame, self.params, rng, depth=depth)
-
-    @property
-    def is_source(self) -> bool:
-        """True for models that measure the scene themselves (ToF, LiDAR, Mixed) and need the
-        frame's geometry; False for image-space models that act on a depth map."""
-        from sensors.registry import is_source_model
-
-        return is_source_model(self.model)
-
-    @property
-    def reads(self) -> tuple[str, ...]:
-        """The `Frame` fields this sensor reads beyond rgb, depth and K (`sensors.registry.FRAME_READS`),
-        so a loader decodes only what it needs and can name what a sample lacks."""
-        from sensors.registry import frame_reads
-
-        return frame_reads(self.model, self.params)
-
-    def to_dict(self) -> dict:
-        """{"model": str, "params": {...}}: JSON-able and exact (floats keep their repr), so
-        `sensors.from_dict(s.to_dict())` rebuilds an equal sensor."""
-        from sensors.params import params_to_dict
-
-        return {"model": self.model, "params": params_to_dict(self.params)}
+    params: type
+    fn: ModelFn
+    source: bool  # measures the scene itself (needs geometry), cannot follow another model
+    reads: Callable[[Any], tuple[str, ...]] = _reads_nothing  # params -> Frame fields read (FRAME_READS)

@@ -33,9 +33,11 @@ from typing import Any
 
 import numpy as np
 
-from sensors.base import RawDepth, Sensor
+from sensors.base import RawDepth
 from sensors.errors import SensorConfigError
 from sensors.holes import KINDS
+from sensors.presets import get, names
+from sensors.sensor import Sensor, make
 
 _TOKEN = re.compile(
     r"\s*(?:(?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)(?P<unit>%|m(?![A-Za-z0-9_]))?"
@@ -257,8 +259,6 @@ def _one(name: str, args: list[_Arg], p: _Parser, max_n: int = 1) -> list[_Arg]:
 
 
 def _build(name: str, args: list[_Arg], p: _Parser) -> Sensor:
-    from sensors import registry
-
     kw = _kw(args, p)
     if name == "random":
         pos = _one(name, args, p)
@@ -275,7 +275,7 @@ def _build(name: str, args: list[_Arg], p: _Parser) -> Sensor:
                 base["n_points"] = a.lo
                 if a.hi is not None:
                     base["n_max"] = a.hi
-        return registry.make("random", name="random", **{**base, **kw})
+        return make("random", name="random", **{**base, **kw})
     if name in ("sfm", "orb", "sift", "fast"):
         base = {} if name == "sfm" else {"detector": name}
         for a in _one(name, args, p, 2):
@@ -285,7 +285,7 @@ def _build(name: str, args: list[_Arg], p: _Parser) -> Sensor:
                 base["n_points"] = a.lo
             else:
                 raise _err(p.spec, a.pos, f"{name} takes a detector name and a point count")
-        return registry.make("sfm", name=name, **{**base, **kw})
+        return make("sfm", name=name, **{**base, **kw})
     if name in ("hole", "holes"):
         pos = _positional(args)
         base = {}
@@ -296,7 +296,7 @@ def _build(name: str, args: list[_Arg], p: _Parser) -> Sensor:
                 if a.lo not in KINDS:
                     raise _err(p.spec, a.pos, f"unknown hole mask {a.lo!r}; valid: {', '.join(KINDS)}")
                 base[f"p_{a.lo}"] = 1.0
-        return registry.make("holes", name=name, **{**base, **kw})
+        return make("holes", name=name, **{**base, **kw})
     if name == "range":
         pos = _one(name, args, p)
         base = {}
@@ -305,29 +305,29 @@ def _build(name: str, args: list[_Arg], p: _Parser) -> Sensor:
             if a.hi is None:
                 raise _err(p.spec, a.pos, "range takes a band low~high")
             base = {"mode": "metric" if a.unit == "m" else "percentile", "low": a.lo, "high": a.hi}
-        return registry.make("range", name=name, **{**base, **kw})
+        return make("range", name=name, **{**base, **kw})
     if name == "noise":
         base = {}
         for a in _one(name, args, p):
             if a.hi is not None or isinstance(a.lo, str):
                 raise _err(p.spec, a.pos, "noise takes one sigma (metres, or % of depth)")
             base = {"sigma_rel": float(a.lo) / 100.0} if a.unit == "%" else {"sigma_m": a.lo}
-        return registry.make("noise", name=name, **{**base, **kw})
+        return make("noise", name=name, **{**base, **kw})
     if name == "outliers":
         base = {}
         for a in _one(name, args, p):
             if isinstance(a.lo, str) or a.unit:
                 raise _err(p.spec, a.pos, "outliers takes a probability p or a range a~b")
             base = {"outlier_p": a.lo} if a.hi is None else {"outlier_p": a.lo, "outlier_p_max": a.hi}
-        return registry.make("noise", name=name, **{**base, **kw})
+        return make("noise", name=name, **{**base, **kw})
     if name in ("tof", "mixed", "lidar"):
         _no_positional(name, args, p)
-        return registry.make(name, name=name, **kw)
-    if name in registry.names():
+        return make(name, name=name, **kw)
+    if name in names():
         _no_positional(name, args, p)
-        return registry.get(name, **kw)
+        return get(name, **kw)
     valid = ["random", "sfm", "orb", "sift", "fast", "hole", "range", "noise", "outliers", "tof", "mixed", "lidar"]
-    presets = ", ".join(registry.names())
+    presets = ", ".join(names())
     raise SensorConfigError(f"unknown pattern {name!r}; valid: {', '.join(valid)} or a preset ({presets})")
 
 

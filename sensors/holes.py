@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sensors.base import RawDepth, finalize_depth, input_depth
+from sensors.base import ModelSpec, RawDepth, finalize_depth, input_depth
 from sensors.params import require
 
 KINDS = ("highlight", "black", "spatter", "blocks", "semantic")
@@ -236,3 +236,6 @@ def simulate_holes(frame, p: HoleParams, rng: np.random.Generator, depth: np.nda
             mask |= label_mask(labels, chosen)
     out = np.where(mask, 0, d)
     return RawDepth(finalize_depth(out), {"mask": mask, "kinds": apply})
+
+
+MODEL = ModelSpec(HoleParams, simulate_holes, False, label_maps_read)

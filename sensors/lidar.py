@@ -56,7 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sensors import geometry
-from sensors.base import RawDepth, finalize_depth
+from sensors.base import GEOMETRY_READS, ModelSpec, RawDepth, finalize_depth
 from sensors.params import require
 
 
@@ -241,3 +241,10 @@ def simulate_lidar(frame, p: LidarParams, rng: np.random.Generator, depth: np.nd
         "T_cam_sensor": T_cl,
     }
     return RawDepth(finalize_depth(depth_img), extras)
+
+
+def lidar_reads(_params: LidarParams) -> tuple[str, ...]:
+    return GEOMETRY_READS
+
+
+MODEL = ModelSpec(LidarParams, simulate_lidar, True, lidar_reads)

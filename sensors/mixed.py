@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sensors.base import RawDepth
+from sensors.base import ModelSpec, RawDepth
 from sensors.params import require
-from sensors.tof import ToFParams, simulate_tof, tof_grid
+from sensors.tof import ToFParams, simulate_tof, tof_grid, tof_reads
 
 
 @dataclass(frozen=True)
@@ -43,3 +43,6 @@ def simulate_mixed(frame, p: MixedParams, rng: np.random.Generator, depth: np.nd
     _, w_t, h_t = tof_grid(frame, p)
     raw.extras["tof_pixel_ratio"] = np.array(w_t * h_t / (frame.width * frame.height), np.float32)
     return raw
+
+
+MODEL = ModelSpec(MixedParams, simulate_mixed, True, tof_reads)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sensors.base import RawDepth, finalize_depth, input_depth
+from sensors.base import ModelSpec, RawDepth, finalize_depth, input_depth
 from sensors.params import require
 
 MIN_DEPTH_M = 1e-3
@@ -54,3 +54,6 @@ def simulate_noise(frame, p: NoiseParams, rng: np.random.Generator, depth: np.nd
         outl.ravel()[idx[replace]] = True
     out.ravel()[idx] = vals
     return RawDepth(finalize_depth(out), {"outliers": outl})
+
+
+MODEL = ModelSpec(NoiseParams, simulate_noise, False)

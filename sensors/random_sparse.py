@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sensors.base import RawDepth, finalize_depth, input_depth
+from sensors.base import ModelSpec, RawDepth, finalize_depth, input_depth
 from sensors.params import require
 
 
@@ -63,3 +63,6 @@ def simulate_random(frame, p: RandomParams, rng: np.random.Generator, depth: np.
     out.ravel()[idx] = d.ravel()[idx]
     out = finalize_depth(out)
     return RawDepth(out, {"mask": out > 0})
+
+
+MODEL = ModelSpec(RandomParams, simulate_random, False)

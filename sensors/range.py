@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sensors.base import RawDepth, finalize_depth, input_depth
+from sensors.base import ModelSpec, RawDepth, finalize_depth, input_depth
 from sensors.params import require
 
 MODES = ("percentile", "metric")
@@ -55,3 +55,6 @@ def simulate_range(frame, p: RangeParams, rng: np.random.Generator, depth: np.nd
     lo, hi = band(d, p)
     keep = (d > 0) & (d >= lo) & (d <= hi)
     return RawDepth(finalize_depth(np.where(keep, d, 0)), {"band": np.array([lo, hi], np.float32)})
+
+
+MODEL = ModelSpec(RangeParams, simulate_range, False)

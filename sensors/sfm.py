@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sensors.base import RawDepth, finalize_depth, input_depth
+from sensors.base import ModelSpec, RawDepth, finalize_depth, input_depth
 from sensors.params import require
 from sensors.random_sparse import sample_valid
 
@@ -94,3 +94,6 @@ def simulate_sfm(frame, p: SfmParams, rng: np.random.Generator, depth: np.ndarra
     out.ravel()[pix] = vals
     kp = np.stack([pix % w + 0.5, pix // w + 0.5], axis=1).astype(np.float32)
     return RawDepth(finalize_depth(out), {"keypoints": kp, "fallback": np.array(fallback)})
+
+
+MODEL = ModelSpec(SfmParams, simulate_sfm, False)

@@ -50,7 +50,7 @@ import numpy as np
 
 from scenes import distortion as lens
 from sensors import geometry
-from sensors.base import RawDepth, finalize_depth
+from sensors.base import GEOMETRY_READS, ModelSpec, RawDepth, finalize_depth
 from sensors.errors import SensorConfigError
 from sensors.params import require
 from sensors.tof_filters import DEFAULT_STEPS, INVALID, STEPS, apply_chain, edge_jumps, noise_sigma, noisy_amplitude
@@ -467,3 +467,11 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     z = finalize_depth(z)
     return RawDepth(z, {"amplitude": amp, "invalid_reasons": reasons, "valid": z > 0, "mixed": mix})
 
+
+
+def tof_reads(params: ToFParams) -> tuple[str, ...]:
+    """The geometry, and the material maps when the specular term is on (ToF and Mixed)."""
+    return GEOMETRY_READS + (("roughness", "metallic") if getattr(params, "specular", False) else ())
+
+
+MODEL = ModelSpec(ToFParams, simulate_tof, True, tof_reads)

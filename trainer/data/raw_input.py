@@ -54,7 +54,7 @@ _EYE4 = np.eye(4)
 _WEIGHT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*\*(.*)$", re.S)
 _COLUMN_CALL = re.compile(r"^column\s*\(\s*([A-Za-z0-9_.\-]+)\s*\)$")
 
-# Frame field a sensor reads (sensors.registry.FRAME_READS) -> the shard column that carries it
+# Frame field a sensor reads (sensors.base.FRAME_READS) -> the shard column that carries it
 FIELD_COLUMNS = {"instance": "instance", "semantic": "semantic", "normal": "normal",
                  "nir_reflectance": "nir", "rig": "rig_json", "raycaster": "normal",
                  "roughness": "roughness", "metallic": "metallic"}
@@ -216,7 +216,7 @@ class RawInput:
         return list(dict.fromkeys(col for c in self.components if (col := self._uses_column(c, available))))
 
     def frame_fields(self, available: set[str] | None) -> set[str]:
-        """Frame fields the on-the-fly components read (`sensors.registry.FRAME_READS`)."""
+        """Frame fields the on-the-fly components read (`sensors.base.FRAME_READS`)."""
         return set().union(*(c.fields for c in self.components if self._uses_column(c, available) is None))
 
     def needs_frame(self, available: set[str] | None) -> bool:
