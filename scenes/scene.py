@@ -50,7 +50,7 @@ class Material:
     nir_reflectance: diffuse (Lambertian-equivalent) reflectance at the active sensor's
         wavelength (ToF ~850-940 nm, LiDAR ~905 nm), in [0, 1]. This is what a ToF/LiDAR sees and
         is deliberately independent of `albedo`: black dyes may be black in RGB and still bright in
-        NIR (carbon-free dyes) or black in both (carbon black). See scenes/materials.py.
+        NIR (carbon-free dyes) or black in both (carbon black). See scenes/builtin_materials.py.
     texture: optional procedural texture, a dict with "kind" in {"checker", "noise", "stripes"}
         plus its parameters (e.g. {"kind": "checker", "scale": 0.05, "albedo2": [r, g, b]}).
     name: material-table entry this was drawn from (for provenance).
@@ -100,7 +100,7 @@ class Shape:
     """One object instance.
 
     instance_id: >= 1, unique within the scene (0 is reserved for background / no hit).
-    semantic: integer class id, see scenes/materials.py SEMANTIC_CLASSES.
+    semantic: integer class id, see scenes/semantic_classes.py SEMANTIC_CLASSES.
     """
 
     kind: str

@@ -12,7 +12,7 @@ or, for imported meshes with their own texture coordinates (`Shape.uv`),
 
     {"kind": "image", "path": str}   # a textured GLB; `scenes.mesh_files.texture_image(path)` is its linear RGB
 
-`scenes.materials` evaluates and bakes the patterns.
+`scenes.textures` evaluates and bakes the patterns.
 """
 
 from __future__ import annotations
