@@ -29,6 +29,8 @@ model and its vendor or literature source. Per ToF pixel (ranges R in metres fro
    `distortion` coefficients, is applied in that projection.
 
 Constants of the presets and their sources are in configs/sensors/tof_*.yaml and docs/tof.md.
+The parameters are `sensors.tof_params.ToFParams`; the ToF grid, lens, pose, rays and the
+reprojection into camera 0 (step 7) are `sensors.tof_geometry`.
 
 Extras (camera 0's grid):
     "amplitude"        float32 (H, W): noise-free amplitude of every pixel the ToF saw, also those
@@ -42,213 +44,26 @@ Re-filtering a stored sample with another chain: `sensors.tof_filters.refilter`.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from scenes import distortion as lens
 from sensors import geometry
 from sensors.base import GEOMETRY_READS, ModelSpec, RawDepth, finalize_depth
-from sensors.errors import SensorConfigError
-from sensors.params import require
-from sensors.tof_filters import DEFAULT_STEPS, INVALID, STEPS, apply_chain, edge_jumps, noise_sigma, noisy_amplitude
+from sensors.tof_filters import INVALID, apply_chain, edge_jumps, noise_sigma, noisy_amplitude
+from sensors.tof_geometry import (
+    _rotated_rays,
+    _to_camera0,
+    is_fast_path,
+    ray_grid,
+    rays,
+    tof_distortion,
+    tof_grid,
+    tof_pose,
+)
+from sensors.tof_params import ToFParams
 from sensors.tof_radiometry import frame_materials, hit_materials, return_amplitude
-
-GRIDS = ("camera", "native", "scaled")
-
-
-@dataclass(frozen=True)
-class ToFParams:
-    """ToF sensor parameters (units in the names; amplitudes in the normalised unit above).
-
-    grid: "camera" = camera 0's K, resolution and distortion; "native" = width x height with
-        `intrinsics` (fx, fy, cx, cy in pixels, this project's pixel-centre convention) or, when
-        empty, fields of view hfov_deg x vfov_deg with a centred principal point; "scaled" =
-        camera 0's field of view on a grid `grid_scale` times as fine (e.g. 0.447 -> 20 % of camera
-        0's pixel count).
-    distortion: the ToF lens's Brown-Conrady coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]]),
-        OpenCV's order, for the native / scaled grids (scenes.distortion); () = none.
-    offset_m: ToF optical centre in camera 0's frame when `frame.rig` has no "tof" pose (or
-        `use_rig` is false); axes parallel to camera 0. `frame.rig["tof"]` is T_world_tof with
-        OpenCV axes (x right, y down, z along the optical axis), as scenes.warehouse writes it.
-    specular / specular_f0: the GGX specular term and the dielectric Fresnel reflectance at normal
-        incidence (sensors.tof_radiometry).
-    filters: the invalidation steps, run in this order (sensors.tof_filters.STEPS); a step whose
-        threshold is 0 (max_noise_m, reflectivity_min, edge_filter_m, isolated_min_neighbours,
-        halo_fraction) does nothing.
-    """
-
-    grid: str = "camera"
-    width: int = 640
-    height: int = 480
-    hfov_deg: float = 70.0
-    vfov_deg: float = 50.0
-    intrinsics: tuple[float, ...] = ()
-    distortion: tuple[float, ...] = ()
-    grid_scale: float = 1.0
-    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    use_rig: bool = True
-    exposure: float = 1.0
-    falloff_exponent: float = 1.0
-    specular: bool = True
-    specular_f0: float = 0.04
-    amplitude_min: float = 0.02
-    amplitude_max: float = 8.0
-    amplitude_noise_rel: float = 0.05
-    sigma0_m: float = 0.002
-    amplitude_ref: float = 0.3
-    noise_exponent: float = 1.0
-    range_min_m: float = 0.15
-    range_max_m: float = 5.0
-    mixed_pixels: bool = True
-    edge_jump_rel: float = 0.05
-    multipath_bias_m: float = 0.0
-    multipath_window_px: int = 7
-    filters: tuple[str, ...] = DEFAULT_STEPS
-    max_noise_m: float = 0.0
-    reflectivity_min: float = 0.0
-    edge_filter_m: float = 0.0
-    isolated_min_neighbours: int = 0
-    halo_fraction: float = 0.0
-    halo_sigma_px: float = 6.0
-    halo_ratio: float = 1.0
-
-    def __post_init__(self):
-        require(self.grid in GRIDS, "grid", f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")
-        require(self.width >= 1 and self.height >= 1, "width/height", "must be >= 1")
-        require(0 < self.hfov_deg < 180, "hfov_deg", f"must be in (0, 180), got {self.hfov_deg}")
-        require(0 < self.vfov_deg < 180, "vfov_deg", f"must be in (0, 180), got {self.vfov_deg}")
-        require(len(self.intrinsics) in (0, 4), "intrinsics",
-                f"must be empty or [fx, fy, cx, cy] (pixels), got {len(self.intrinsics)} entries")
-        require(not self.intrinsics or (self.intrinsics[0] > 0 and self.intrinsics[1] > 0), "intrinsics",
-                f"focal lengths fx, fy must be > 0, got {self.intrinsics[:2]}")
-        try:
-            lens.check_distortion(self.distortion, "parameter 'distortion'")
-        except ValueError as e:
-            raise SensorConfigError(str(e)) from None
-        require(self.grid != "camera" or not any(self.distortion), "distortion",
-                "belongs to a native or scaled ToF grid (grid 'camera' uses camera 0's lens)")
-        require(0 < self.grid_scale <= 4, "grid_scale", f"must be in (0, 4], got {self.grid_scale}")
-        require(self.exposure > 0, "exposure", f"must be > 0, got {self.exposure}")
-        require(self.falloff_exponent >= 0, "falloff_exponent", "must be >= 0")
-        require(0 <= self.specular_f0 <= 1, "specular_f0", f"must be in [0, 1], got {self.specular_f0}")
-        require(self.amplitude_min >= 0, "amplitude_min", f"must be >= 0, got {self.amplitude_min}")
-        require(self.amplitude_max > self.amplitude_min, "amplitude_max",
-                f"must be > amplitude_min ({self.amplitude_min}), got {self.amplitude_max}")
-        require(self.amplitude_noise_rel >= 0, "amplitude_noise_rel", "must be >= 0")
-        require(self.sigma0_m >= 0, "sigma0_m", f"must be >= 0, got {self.sigma0_m}")
-        require(self.amplitude_ref > 0, "amplitude_ref", "must be > 0")
-        require(self.noise_exponent >= 0, "noise_exponent", "must be >= 0")
-        require(self.range_min_m >= 0, "range_min_m", f"must be >= 0, got {self.range_min_m}")
-        require(self.range_max_m > self.range_min_m, "range_max_m",
-                f"must be > range_min_m ({self.range_min_m}), got {self.range_max_m}")
-        require(self.edge_jump_rel > 0, "edge_jump_rel", "must be > 0")
-        require(self.multipath_bias_m >= 0, "multipath_bias_m", "must be >= 0")
-        require(self.multipath_window_px >= 3 and self.multipath_window_px % 2 == 1, "multipath_window_px",
-                "must be an odd integer >= 3")
-        unknown = [s for s in self.filters if s not in STEPS]
-        require(not unknown, "filters", f"unknown step {unknown[0]!r} (valid: {', '.join(STEPS)})" if unknown else "")
-        require(len(set(self.filters)) == len(self.filters), "filters", f"lists a step twice: {list(self.filters)}")
-        require(self.max_noise_m >= 0, "max_noise_m", "must be >= 0 (0 = step off)")
-        require(self.reflectivity_min >= 0, "reflectivity_min", "must be >= 0 (0 = step off)")
-        require(self.edge_filter_m >= 0, "edge_filter_m", "must be >= 0 (0 = filter off)")
-        require(0 <= self.isolated_min_neighbours <= 8, "isolated_min_neighbours",
-                f"must be in [0, 8] (of 8 neighbours; 0 = off), got {self.isolated_min_neighbours}")
-        require(self.halo_fraction >= 0, "halo_fraction", "must be >= 0 (0 = off)")
-        require(self.halo_sigma_px > 0, "halo_sigma_px", f"must be > 0, got {self.halo_sigma_px}")
-        require(self.halo_ratio > 0, "halo_ratio", f"must be > 0, got {self.halo_ratio}")
-
-
-# --------------------------------------------------------------------------------------------
-# ToF grid, lens and pose
-
-
-def tof_grid(frame, p: ToFParams) -> tuple[np.ndarray, int, int]:
-    """(K_tof, W_tof, H_tof) of the ToF pixel grid."""
-    if p.grid == "camera":
-        return np.asarray(frame.K, np.float64), frame.width, frame.height
-    if p.grid == "scaled":
-        return geometry.scaled_intrinsics(frame.K, frame.width, frame.height, p.grid_scale)
-    if p.intrinsics:
-        fx, fy, cx, cy = p.intrinsics
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), p.width, p.height
-    return geometry.intrinsics_from_fov(p.width, p.height, p.hfov_deg, p.vfov_deg), p.width, p.height
-
-
-def tof_distortion(frame, p: ToFParams) -> tuple[float, ...]:
-    return geometry.camera_distortion(frame) if p.grid == "camera" else lens.check_distortion(p.distortion)
-
-
-def tof_pose(frame, p: ToFParams) -> np.ndarray:
-    """T_world_tof: `frame.rig["tof"]` if present (and `use_rig`), else camera 0 shifted by offset_m."""
-    if p.use_rig and "tof" in (frame.rig or {}):
-        return np.asarray(frame.rig["tof"], np.float64)
-    return np.asarray(frame.T_world_cam, np.float64) @ geometry.translation(p.offset_m)
-
-
-def is_fast_path(frame, p: ToFParams, K_t: np.ndarray, w: int, h: int, T_wt: np.ndarray) -> bool:
-    """True when the ToF samples exactly camera 0's pixels (same K and lens) from camera 0's centre."""
-    return (w == frame.width and h == frame.height and np.allclose(K_t, frame.K, rtol=0, atol=1e-9)
-            and np.allclose(T_wt, frame.T_world_cam, rtol=0, atol=1e-9)
-            and tof_distortion(frame, p) == geometry.camera_distortion(frame))
-
-
-@functools.lru_cache(maxsize=16)
-def _distorted_rays(K_bytes: bytes, w: int, h: int, dist: tuple[float, ...]):
-    x, y = lens.pixel_ray_grid(np.frombuffer(K_bytes, np.float64).reshape(3, 3), w, h, dist)
-    return x.astype(np.float32), y.astype(np.float32)
-
-
-def rays(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
-    """Unit-z ray components (x, y) through every pixel centre, broadcastable to (H, W) float32."""
-    if not dist:
-        return geometry.ray_grid(K, w, h)
-    return _distorted_rays(np.ascontiguousarray(K, np.float64).tobytes(), w, h, tuple(dist))
-
-
-@dataclass(frozen=True)
-class _RayGrid:
-    """The ToF's rays (x, y, 1) in its own frame, one per pixel; read-only, cached per grid. On a pinhole
-    grid x and y are separable, a (1, W) row and an (H, 1) column; a distorted lens gives (H, W) each."""
-
-    x: np.ndarray  # float64 (the float32 values of the `rays` grid), broadcastable to (H, W)
-    y: np.ndarray
-    norm64: np.ndarray  # (H, W) float64 |(x, y, 1)|
-    norm: np.ndarray  # (H, W) float32 |(x, y, 1)|
-
-
-@functools.lru_cache(maxsize=2)  # a ToF and a Mixed grid; ~4 MB an entry at 640x480 (a jittered K misses)
-def _ray_grid_cached(K_bytes: bytes, w: int, h: int, dist: tuple[float, ...]) -> _RayGrid:
-    x, y = rays(np.frombuffer(K_bytes, np.float64).reshape(3, 3), w, h, dist)
-    # squares on the separable (1, W) / (H, 1) grids of a pinhole, then broadcast: the same values per pixel
-    x64, y64 = x.astype(np.float64), y.astype(np.float64)
-    norm = np.broadcast_to(np.sqrt(x64 * x64 + y64 * y64 + 1.0), (h, w))
-    grid = _RayGrid(x=x64, y=y64, norm64=norm, norm=norm.astype(np.float32))
-    for a in (grid.x, grid.y, grid.norm, grid.norm64):
-        a.flags.writeable = False
-    return grid
-
-
-def ray_grid(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> _RayGrid:
-    """The ToF grid's rays (`_RayGrid`), cached per (K, W, H, lens): a rig whose K is fixed reuses
-    them on every frame (scene generators that vary K per frame recompute them, ~2 ms at 640x480)."""
-    return _ray_grid_cached(np.ascontiguousarray(K, np.float64).tobytes(), int(w), int(h), tuple(dist))
-
-
-def _rotated_rays(R: np.ndarray, grid: _RayGrid) -> np.ndarray:
-    """R (x, y, 1) for every pixel of `grid`: (3, H, W) float64, per component (R[k,0] x + R[k,1] y) + R[k,2],
-    `geometry.rotate`'s arithmetic bit for bit. On a pinhole grid the two products are a (1, W) row and an
-    (H, 1) column, so each (H, W) plane costs one broadcast add and one add (18 passes over 300k pixels
-    fewer than rotating precomputed unit vectors)."""
-    h, w = grid.norm.shape
-    out = np.empty((3, h, w), np.float64)
-    for k in range(3):
-        np.add(R[k, 0] * grid.x, R[k, 1] * grid.y, out=out[k])
-        out[k] += R[k, 2]
-    return out
-
 
 # --------------------------------------------------------------------------------------------
 # the measurement on the ToF grid
@@ -414,16 +229,6 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
                                  A_true=A)
     return Measurement(range=R, measured=R_meas, amplitude=A, valid=valid, reasons=reasons, mixed=mixed & valid,
                        hit=hit)
-
-
-def _to_camera0(T: np.ndarray, grid: _RayGrid, z: np.ndarray) -> np.ndarray:
-    """Points z (x, y, 1) of the ToF grid (z: (H, W) planar depth in the ToF frame, float64) in the
-    frame T maps them to: z R (x, y, 1) + t, per component (`_rotated_rays`), as the (N, 3) transpose of
-    a (3, N) buffer so the z-buffer reads contiguous columns (no (N, 3) stacks of 300k rows)."""
-    out = _rotated_rays(T, grid)
-    out *= z
-    out += T[:3, 3, None, None]
-    return out.reshape(3, -1).T
 
 
 def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarray | None = None) -> RawDepth:
