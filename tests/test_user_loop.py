@@ -49,6 +49,8 @@ def test_bare_fit_then_eval_on_default_paths(rendered):
     # it says which config it chose, which datasets it found, and how to override both
     assert "no --config given: CPU default" in r.stdout and "tiny_cpu.yaml" in r.stdout
     assert re.search(r"warehouse_black\s+shards\s+weight 1", r.stdout)
+    # it trains on the sensors that were rendered, mixed with the paper recipe, and says so
+    assert "raw input 0.25*column(raw_mixed_ds77c) + 0.25*column(raw_tof_ds77c) + 0.5*paper" in r.stdout
     assert "override with --config" in r.stdout
     run = rendered / "runs" / "tiny_cpu"
     assert (run / "model.safetensors").is_file()

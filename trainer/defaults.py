@@ -4,6 +4,12 @@
 - CUDA: `configs/train/paper_vits.yaml`, the paper's ViT-S recipe.
 Either way `data.discover: data` replaces the recipe's sources by the datasets found under data/
 (`trainer.data.discover`), each at the weight the recipe gives a source of that name (else 1).
+
+Unless a `--set` names a raw input, each discovered datagen dataset trains on the sensors that were
+rendered into it (`sensor_recipe`): its baked simulated columns, sharing half the weight equally,
+mixed with the paper recipe for the other half. A dataset with no simulated column keeps `paper`.
+A column recorded from a real sensor (`raw_native`, what `trainer import` writes) is never mixed in:
+its rows take their ground truth from that same raw depth, so it would train on input equal to target.
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ from pathlib import Path
 DATA_DIR = "data"
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "train"
 DEVICE_CONFIGS = {"cpu": "tiny_cpu.yaml", "cuda": "paper_vits.yaml"}
+SENSOR_SHARE = 0.5  # of the raw input drawn from the rendered sensors; the rest is the paper recipe
+REAL_COLUMNS = frozenset({"raw_native"})
 
 
 def default_config() -> tuple[Path, str]:
@@ -23,6 +31,28 @@ def default_config() -> tuple[Path, str]:
     return CONFIG_DIR / DEVICE_CONFIGS[device], device
 
 
+def sensor_recipe(columns) -> str | None:
+    """The raw-input mixture for a dataset with these baked columns (module docstring), or None."""
+    sim = sorted(c for c in columns if c not in REAL_COLUMNS)
+    if not sim:
+        return None
+    w = SENSOR_SHARE / len(sim)
+    return " + ".join([f"{w:g}*column({c})" for c in sim] + [f"{1 - SENSOR_SHARE:g}*paper"])
+
+
+def use_rendered_sensors(cfg, overrides: dict) -> None:
+    """Give each discovered shard source without a raw input of its own the `sensor_recipe` of its
+    columns; nothing when `overrides` (the --set keys) name data.raw_input or data.sources."""
+    from trainer.data.discover import baked_columns
+
+    data = overrides.get("data") if isinstance(overrides.get("data"), dict) else {}
+    if "raw_input" in data or "sources" in data:
+        return
+    for s in cfg.data.sources:
+        if s.kind == "shards" and s.raw_input is None:
+            s.raw_input = sensor_recipe(baked_columns(s.path))
+
+
 def describe_choice(path: Path, device: str, cfg) -> str:
     """What bare `trainer fit` chose, and how to override it (printed before training)."""
     lines = [f"trainer fit: no --config given: {device.upper()} default {path} "
@@ -30,6 +60,8 @@ def describe_choice(path: Path, device: str, cfg) -> str:
              f"trainer fit: datasets found under {DATA_DIR}/:"]
     for s in cfg.data.sources:
         lines.append(f"    {s.name:<20} {s.kind:<9} weight {s.weight:g}  {s.path}")
+        lines.append(f"    {'':<20} raw input {s.raw_input or cfg.data.raw_input}"
+                     + ("  (its rendered sensors with the paper recipe)" if s.raw_input else ""))
     lines.append("trainer fit: override with --config configs/train/NAME.yaml, --set KEY=VALUE "
                  "(e.g. --set optim.steps=100), or render more data with `datagen render --scene NAME`")
     return "\n".join(lines)

@@ -85,6 +85,7 @@ def run(args) -> int:
             path, device = defaults.default_config()
             over = merge({"data": {"discover": defaults.DATA_DIR}}, over)
             cfg = load_config(path, over)
+            defaults.use_rendered_sensors(cfg, over)
             print(defaults.describe_choice(path, device, cfg), flush=True)
         else:
             cfg = load_config(args.config, over)

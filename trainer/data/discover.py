@@ -54,3 +54,17 @@ def find_datasets(root: str | Path) -> tuple[list[tuple[str, str, Path]], list[s
         elif is_hypersim_tree(p):
             out.append((p.name, "hypersim", p))
     return out, skipped
+
+
+def baked_columns(shards: str | Path) -> set[str]:
+    """The baked sensor columns (raw_*) every Parquet file under `shards` has, read from the footers."""
+    import pyarrow.parquet as pq
+
+    from datagen import schema
+    from trainer.data.shards import find_shards
+
+    cols = None
+    for f in find_shards(shards):
+        names = {n for n in pq.read_schema(f).names if n.startswith(schema.RAW_PREFIX)}
+        cols = names if cols is None else cols & names
+    return cols or set()
