@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import mitsuba as mi
 import numpy as np
 
+from datagen.mitsuba.constants import PARK_POINT, PARK_SIZE
 from scenes.scene import Light
 
 if TYPE_CHECKING:
@@ -71,8 +72,6 @@ def write_light(loaded: LoadedScene, name: str, light: Light) -> None:
 
 def park_light(loaded: LoadedScene, name: str, kind: str) -> None:
     """An unused emitter: black, never sampled (sampling weight 0), panel moved out of the way."""
-    from datagen.mitsuba.loaded import PARK_POINT, PARK_SIZE
-
     P = loaded.params
     black = mi.Color3f(0.0, 0.0, 0.0)
     if kind == "area":

@@ -48,36 +48,26 @@ import mitsuba as mi
 import numpy as np
 
 from datagen.mitsuba import emitters, merged
+from datagen.mitsuba.constants import (
+    CLS_MERGED,
+    CLS_OBJECT,
+    MAX_DEPTH,
+    MERGED,
+    MESH_KINDS,
+    MIN_ROUGHNESS,
+    PARK_POINT,
+    PARK_SIZE,
+    RR_DEPTH,
+    SLOT_KINDS,
+    TEXTURE_RES,
+    UPDATE_CHUNK,
+)
 from scenes.materials import IMAGE_TEXTURE, bake_surface, bake_tile, image_tile, texture_tile_metres
 from scenes.mesh import MeshData, mesh_data
 from scenes.scene import LIGHT_KINDS, Material, Scene, Shape
 
 if TYPE_CHECKING:
     from datagen.mitsuba.pool import StructureKey
-
-TEXTURE_RES = 64  # texels per side of every slot's base-colour bitmap
-PARK_POINT = np.array([0.0, 0.0, -1.0e4])  # where unused slots wait (metres, world)
-PARK_SIZE = 1.0e-3  # metres
-MIN_ROUGHNESS = 0.02  # principled GGX with alpha ~ 0 is a near-delta lobe: noisy and slow to converge
-MAX_DEPTH = 6  # path length (bounces) of the path tracer
-# Russian roulette from this path depth on (Mitsuba's default: 5). Unbiased: after the first bounce a path
-# survives with probability ~ its throughput, so dark interreflections end early. Measured at 640x480, spp 4,
-# 2 idle cores, min of 6 frames, total ms per frame at rr_depth 5 / 3 / 2: street 1098 / 937 / 792, indoor_room
-# 999 / 942 / 808, warehouse_black 487 / 452 / 424; PSNR of the denoised frame against a 256-spp reference drops
-# by ~1-1.7 dB from 5 to 2 (street 33.0 -> 31.3 dB). docs/mitsuba.md sec. 12.
-RR_DEPTH = 2
-# Analytic shapes are committed (`_commit_children`) in groups of this many: one update traces every changed
-# shape's derived quantities (inverse transform, bounds) into ONE kernel, whose LLVM compile time grows
-# faster than linearly with its size (measured: 6,372 operations, 2.3 s, for 30 cylinders; ~37 s for a new
-# street structure with ~130 cylinders and ~40 spheres, cold kernel cache). Equal-sized groups of one
-# kind trace identical kernels, so one compile serves every group.
-UPDATE_CHUNK = 8
-
-MESH_KINDS = ("box", "rectangle", "mesh")
-SLOT_KINDS = ("mesh", "sphere", "cylinder")
-# per-shape query class: miss, scene object, look through, the merged mesh (ids per face)
-CLS_NONE, CLS_OBJECT, CLS_PASS, CLS_MERGED = 0, 1, 2, 3
-MERGED = "merged"  # name of the merged mesh (untextured boxes, rectangles and meshes of the scene)
 
 
 def path_integrator(rr_depth: int = RR_DEPTH) -> dict:

@@ -41,6 +41,8 @@ import numpy as np
 
 from datagen.mitsuba import atlas
 from datagen.mitsuba import bsdf as merged_bsdf
+from datagen.mitsuba.constants import CLS_MERGED, CLS_OBJECT, CLS_PASS, MERGED, MIN_ROUGHNESS, TEXTURE_RES
+from datagen.mitsuba.surface import facing
 from scenes import quadric
 from scenes.materials import IMAGE_TEXTURE, bake_surfaces, bake_tile, bake_tiles, image_tile, texture_tile_metres
 from scenes.mesh import MeshData, box_faces, box_mesh_many, mesh_data, primitive_arrays, proxy_corners_many
@@ -55,8 +57,6 @@ _QUADRIC = {"sphere": quadric.SPHERE, "cylinder": quadric.CYLINDER}
 
 def merged_mesh():
     """An empty merged mesh (one triangle) with its BSDF; returns (mesh, atlas texture)."""
-    from datagen.mitsuba.loaded import MERGED
-
     texture = atlas.make_texture()
     bsdf = merged_bsdf.load(texture, {"type": "mesh_attribute", "name": "face_roughness"},
                             {"type": "mesh_attribute", "name": "face_metallic"})
@@ -80,16 +80,12 @@ def _empty_quadrics() -> dict[str, np.ndarray]:
 
 
 def _set_attributes(loaded: LoadedScene, values: dict[str, np.ndarray]) -> None:
-    from datagen.mitsuba.loaded import MERGED
-
     for name, _ in ATTRIBUTES:
         loaded._set_buffer(f"{MERGED}.{name}", loaded._float(np.ascontiguousarray(values[name], np.float32).ravel()))
 
 
 def park(loaded: LoadedScene) -> None:
     """No merged faces: one 1 mm triangle far below the scene, reported as a miss."""
-    from datagen.mitsuba.loaded import MERGED
-
     loaded._park_mesh(MERGED)
     _set_attributes(loaded, {"face_roughness": np.full(1, 0.5), "face_metallic": np.zeros(1)})
     loaded.atlas_texture.set(np.full((1, 3), 0.5, np.float32), np.zeros(1), np.ones(1))
@@ -231,8 +227,6 @@ def write(loaded: LoadedScene, shapes: list[Shape], eye: np.ndarray) -> bool:
 
     Per-shape Python is kept to gathering attributes: the triangles of each primitive kind, the per-face
     tables and the quadric tables are built by whole-array numpy operations (a street has ~500 shapes)."""
-    from datagen.mitsuba.loaded import MERGED, MIN_ROUGHNESS, TEXTURE_RES
-
     if not shapes:
         park(loaded)
         return False
@@ -289,8 +283,6 @@ def resolve(loaded: LoadedScene, cls: np.ndarray, prim: np.ndarray, out: dict[st
     """Hits on the merged mesh (cls == CLS_MERGED): take instance / semantic / NIR from its face tables
     at `prim` and mark them CLS_OBJECT, in place. Returns (ray indices, faces) of those hits, for
     `refine`."""
-    from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT
-
     m = np.flatnonzero(cls == CLS_MERGED)
     if len(m) == 0:
         return m, m
@@ -309,8 +301,6 @@ def resolve_jit(loaded: LoadedScene, cls, prim, ids: dict) -> tuple:
     becomes CLS_OBJECT. Returns (cls, ids, quadric, face): quadric the face's analytic-shape row (-1:
     none), face the (clipped) face index that `refine` takes."""
     import drjit as dr
-
-    from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT
 
     ft = _jit_face_tables(loaded)
     on = cls == CLS_MERGED
@@ -343,9 +333,6 @@ def refine(loaded: LoadedScene, o: np.ndarray, d: np.ndarray, hits: tuple, out: 
     """Hits on a sphere / cylinder proxy (`hits` from `resolve`): the exact analytic hit of the same ray
     (`scenes.quadric`) replaces range and normal (turned toward the ray); a ray that meets the proxy
     but misses the shape inside it is reported as CLS_PASS (looked through, like a light panel)."""
-    from datagen.mitsuba.loaded import CLS_PASS
-    from datagen.mitsuba.surface import facing
-
     m, f = hits
     if len(m) == 0:
         return

@@ -26,7 +26,8 @@ import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
-from datagen.mitsuba.loaded import SLOT_KINDS, LoadedScene, slot_kind
+from datagen.mitsuba.constants import SLOT_KINDS
+from datagen.mitsuba.loaded import LoadedScene, slot_kind
 from scenes.scene import LIGHT_KINDS, Scene
 
 # Emitter capacities a merged structure starts with. Its structure is nothing but its emitters, so without

@@ -32,7 +32,8 @@ import mitsuba as mi
 import numpy as np
 
 from datagen.mitsuba import merged
-from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT, CLS_PASS, LoadedScene
+from datagen.mitsuba.constants import CLS_MERGED, CLS_OBJECT, CLS_PASS
+from datagen.mitsuba.loaded import LoadedScene
 from datagen.mitsuba.surface import albedo, facing, facing_sign, surface
 from scenes.frame import RayHits
 from scenes.scene import Scene

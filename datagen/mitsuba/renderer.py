@@ -45,8 +45,9 @@ import mitsuba as mi
 import numpy as np
 
 from datagen.mitsuba import select_variant
+from datagen.mitsuba.constants import MAX_DEPTH
 from datagen.mitsuba.denoise import Denoiser
-from datagen.mitsuba.loaded import MAX_DEPTH, path_integrator
+from datagen.mitsuba.loaded import path_integrator
 from datagen.mitsuba.pool import ScenePool
 from datagen.mitsuba.raycaster import MitsubaRayCaster, intersect
 from scenes.frame import Frame

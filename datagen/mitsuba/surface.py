@@ -13,9 +13,14 @@ shapes; see `datagen.mitsuba.raycaster`).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from datagen.mitsuba.loaded import CLS_MERGED, CLS_OBJECT, MERGED, SLOT_KINDS, LoadedScene
+from datagen.mitsuba.constants import CLS_MERGED, CLS_OBJECT, MERGED, SLOT_KINDS
+
+if TYPE_CHECKING:
+    from datagen.mitsuba.loaded import LoadedScene
 
 PART_MESH, PART_SPHERE, PART_CYLINDER, PART_DISK = 0, 1, 2, 3  # how a registry id's surface is evaluated
 

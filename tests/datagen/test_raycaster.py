@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import scenes
-from datagen.mitsuba.loaded import CLS_OBJECT, CLS_PASS
+from datagen.mitsuba.constants import CLS_OBJECT, CLS_PASS
 from datagen.mitsuba.pool import ScenePool
 from scenes.geometry import camera_rays
 

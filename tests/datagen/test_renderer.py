@@ -281,7 +281,7 @@ def test_bad_input_is_rejected(renderer):
 
 
 def test_texture_tiles_are_periodic():
-    from datagen.mitsuba.loaded import TEXTURE_RES
+    from datagen.mitsuba.constants import TEXTURE_RES
     from scenes.materials import bake_tile
 
     for tex in ({"kind": "checker", "scale": 0.03, "albedo2": [1.0, 1.0, 1.0]},
