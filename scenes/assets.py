@@ -1,16 +1,16 @@
-"""Your own meshes and materials in generated scenes: asset folders and user material files.
+"""Your own meshes and materials in generated scenes: asset folders (user material files: `scenes.material_files`).
 
 An asset folder holds OBJ / PLY / STL / GLB / glTF files and one `assets.yaml` beside them:
 
     units: mm              # default for every asset: m, cm, mm, in or ft (or `scale:` metres per file unit)
     up: z                  # default up axis of the files: z or y (glTF is y-up by its spec: default y there)
-    materials:             # optional user materials, same schema as a material file (below)
+    materials:             # optional user materials, same schema as a material file (scenes/material_files.py)
       sku_black_tote: {albedo: [0.02, 0.02, 0.025], nir: [0.02, 0.05], roughness: 0.6,
                        note: "carbon-loaded PP, our measurement at 940 nm"}
     assets:
       - file: tote.obj
-        semantic: tote                 # a class of scenes.materials.SEMANTIC_CLASSES
-        material: sku_black_tote       # a built-in (scenes/materials.py) or user material name
+        semantic: tote                 # a class of scenes.semantic_classes.SEMANTIC_CLASSES
+        material: sku_black_tote       # a built-in (scenes/builtin_materials.py) or user material name
         units: mm                      # or scale: 0.001 (overrides the folder default)
         size_limits: [0.05, 1.2]       # metres, allowed longest edge after scaling (default: by use)
         weight: 2.0                    # relative draw weight within the folder (default 1)
@@ -24,32 +24,22 @@ indoor furniture may be open surfaces inside [0.05, 4.0] m. The NIR reflectance,
 from the named material; RGB from the material's albedo / texture, or from a GLB's embedded base-colour
 texture (texture x baseColorFactor, sRGB decoded to linear) mapped by the file's texture coordinates.
 
-A material file (scene config key `assets.materials`, or the `materials:` section above) maps names to
-
-    albedo: [r, g, b] linear RGB in [0, 1], or a list of such colours (a palette, one drawn per use)
-    brightness: [lo, hi]     uniform multiplier on the colour (default [1, 1])
-    nir: [lo, hi] or value   NIR (ToF / LiDAR band) reflectance in [0, 1]  (required)
-    roughness, metallic      value or [lo, hi] in [0, 1] (defaults 0.8, 0)
-    texture: {kind: checker | stripes | noise, scale: [lo, hi] metres, contrast: [lo, hi]}  (optional)
-    note: the source of the numbers (required)
-
-and is merged over the built-in table while the scene is generated (`user_materials`): a user entry with a
-built-in name replaces it. Every bad asset or material raises `AssetError` (a `SceneConfigError`) naming the
-file and the problem.
+A material file (scene config key `assets.materials`, or the `materials:` section above) has the schema of
+`scenes.material_files`; its entries are merged over the built-in table while the scene is generated. Every
+bad asset or material raises `AssetError` (a `SceneConfigError`) naming the file and the problem.
 """
 
 from __future__ import annotations
 
-import copy
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import yaml
 
 from scenes.errors import AssetError, SceneConfigError
+from scenes.material_files import _check, _range, _read_yaml, load_material_file, parse_materials, user_materials
 from scenes.mesh_files import _embedded_uv, _load_trimesh, _solid_problem, texture_image
 from scenes.scene import Material
 
@@ -60,123 +50,8 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
 ROLES = {"package": {"solid": True, "size": (0.02, 1.5)}, "furniture": {"solid": False, "size": (0.05, 4.0)}}
 ASSET_KEYS = {"file", "semantic", "material", "units", "scale", "up", "size_limits", "weight", "stackable", "texture"}
 FOLDER_KEYS = {"units", "scale", "up", "materials", "assets"}
-MATERIAL_KEYS = {"albedo", "brightness", "nir", "roughness", "metallic", "texture", "note"}
 
 
-# ---- user materials ------------------------------------------------------------------------------------
-RGB = tuple[float, float, float]
-
-
-def _check(value, tp, key: str, where: str):
-    """`scenes.config_check.check_type` with this module's error type."""
-    from scenes.config_check import check_type
-
-    return check_type(value, tp, key, where, AssetError)
-
-
-def _range(v, where: str, key: str, lo: float = 0.0, hi: float = 1.0) -> tuple[float, float]:
-    """A value or [lo, hi] (the form of the built-in table's ranges) inside [lo, hi]."""
-    if isinstance(v, list | tuple):
-        a, b = _check(v, tuple[float, float], key, where)
-    else:
-        a = b = _check(v, float, key, where)
-    if not (lo <= a <= b <= hi):
-        raise AssetError(f"{where}: {key}: expected {lo} <= lo <= hi <= {hi}, got {[a, b]}")
-    return a, b
-
-
-def parse_material(name: str, d, where: str):
-    """One user material entry -> `scenes.materials.MaterialSpec`."""
-    from scenes.materials import MaterialSpec
-    from scenes.texture_kinds import TEXTURE_KINDS
-
-    where = f"{where}: material {name!r}"
-    if not isinstance(d, dict):
-        raise AssetError(f"{where}: must be a mapping of {sorted(MATERIAL_KEYS)}, got {type(d).__name__}")
-    unknown = sorted(set(d) - MATERIAL_KEYS)
-    if unknown:
-        raise AssetError(f"{where}: unknown key(s) {unknown}; valid: {sorted(MATERIAL_KEYS)}")
-    for req in ("albedo", "nir", "note"):
-        if req not in d:
-            raise AssetError(f"{where}: missing '{req}'" + (" (say where the numbers come from)" if req == "note"
-                                                            else ""))
-    alb = d["albedo"]
-    nested = isinstance(alb, list) and bool(alb) and isinstance(alb[0], list | tuple)
-    palette = _check(alb, tuple[RGB, ...], "albedo", where) if nested else (_check(alb, RGB, "albedo", where),)
-    if not palette or not all(0 <= x <= 1 for c in palette for x in c):
-        raise AssetError(f"{where}: albedo: expected [r, g, b] linear RGB in [0, 1] or a list of them, got {alb!r}")
-    if not _check(d["note"], str, "note", where).strip():
-        raise AssetError(f"{where}: note: expected the source of the numbers, got an empty string")
-    tex, tex_scale, tex_contrast = None, (0.01, 0.01), (0.1, 0.1)
-    if d.get("texture") is not None:
-        t = d["texture"]
-        if not isinstance(t, dict) or t.get("kind") not in TEXTURE_KINDS or set(t) - {"kind", "scale", "contrast"}:
-            raise AssetError(f"{where}: 'texture' must be {{kind: {'|'.join(TEXTURE_KINDS)}, scale: [lo, hi] m, "
-                             f"contrast: [lo, hi]}}, got {t!r}")
-        tex = t["kind"]
-        tex_scale = _range(t.get("scale", 0.05), where, "texture.scale", 1e-4, 100.0)
-        if tex_scale[0] <= 0:
-            raise AssetError(f"{where}: 'texture.scale' must be > 0")
-        tex_contrast = _range(t.get("contrast", 0.2), where, "texture.contrast")
-    return MaterialSpec(
-        palette=tuple(palette),
-        brightness=_range(d.get("brightness", 1.0), where, "brightness", 0.0, 10.0),
-        nir=_range(d["nir"], where, "nir"),
-        roughness=_range(d.get("roughness", 0.8), where, "roughness"),
-        metallic=_range(d.get("metallic", 0.0), where, "metallic"),
-        texture=tex, texture_scale=tex_scale, texture_contrast=tex_contrast, note=d["note"].strip())
-
-
-def parse_materials(table, where: str) -> dict:
-    if table is None:
-        return {}
-    if not isinstance(table, dict):
-        raise AssetError(f"{where}: materials must be a mapping name -> material, got {type(table).__name__}")
-    return {str(k): parse_material(str(k), v, where) for k, v in table.items()}
-
-
-_YAML: dict[str, tuple[tuple[int, int], object]] = {}
-
-
-def _read_yaml(path: Path):
-    """Parsed YAML, cached per file modification time and size (configs are resolved for every sample)."""
-    try:
-        st = path.stat()
-        hit = _YAML.get(str(path))
-        if hit is None or hit[0] != (st.st_mtime_ns, st.st_size):
-            hit = ((st.st_mtime_ns, st.st_size), yaml.safe_load(path.read_text()))
-            _YAML[str(path)] = hit
-        return copy.deepcopy(hit[1])
-    except FileNotFoundError:
-        raise AssetError(f"{path}: file not found") from None
-    except (OSError, yaml.YAMLError) as e:
-        raise AssetError(f"{path}: not readable YAML ({str(e).splitlines()[0]})") from None
-
-
-def load_material_file(path) -> dict:
-    """A user material YAML file (top level: name -> material, or {materials: {...}})."""
-    path = Path(path)
-    data = _read_yaml(path)
-    if isinstance(data, dict) and set(data) == {"materials"}:
-        data = data["materials"]
-    if not isinstance(data, dict) or not data:
-        raise AssetError(f"{path}: a material file maps names to materials; found {type(data).__name__}")
-    return parse_materials(data, str(path))
-
-
-@contextmanager
-def user_materials(specs: dict):
-    """Within the block, `scenes.materials.sample_material` sees `specs` merged over the built-in table."""
-    from scenes import materials
-
-    token = materials.OVERLAY.set({**(materials.OVERLAY.get() or {}), **specs})
-    try:
-        yield
-    finally:
-        materials.OVERLAY.reset(token)
-
-
-# ---- meshes --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Asset:
     """One loaded asset: object-frame geometry in metres (+z up, bbox centred in x, y, bottom at z = 0)."""
@@ -314,7 +189,7 @@ def _folder_key(folder: Path) -> tuple:
 
 def load_folder(folder, role: str, extra_materials: dict | None = None) -> tuple[tuple[Asset, ...], dict]:
     """(assets, user materials) of one asset folder; cached per folder contents and use."""
-    from scenes.materials import MATERIALS
+    from scenes.builtin_materials import MATERIALS
 
     folder = Path(folder).resolve()
     if not folder.is_dir():

@@ -33,7 +33,7 @@ from scenes.textures import (  # noqa: F401 - re-exported: their home is scenes.
     texture_weight,
 )
 
-# User materials (scenes.assets.user_materials) merged over MATERIALS while a scene is generated. A context
+# User materials (scenes.material_files.user_materials) merged over MATERIALS while a scene is generated. A context
 # variable, not a module global: it is scoped to one `generate` call and never leaks into another scene.
 OVERLAY: ContextVar[dict[str, MaterialSpec] | None] = ContextVar("scenes_user_materials", default=None)
 
