@@ -12,8 +12,6 @@ import pytest
 from scenes import materials
 from scenes.geometry import rotate, transform
 from scenes.mesh import (
-    _box_template,
-    _unit_proxy,
     box_faces,
     box_mesh_many,
     mesh_data,
@@ -22,7 +20,9 @@ from scenes.mesh import (
     proxy_mesh_data,
     proxy_mesh_many,
 )
+from scenes.proxy_mesh import _unit_proxy
 from scenes.scene import Material, Shape
+from scenes.tessellation import _box_template
 from scenes.transforms import pose, rot_x, rot_y, rot_z
 
 MAT = Material("m", (0.4, 0.3, 0.2), 0.5)
