@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.frame import RayHits
-from scenes.geometry import pixel_rays, rotate, transform
+from scenes.geometry import pixel_xy, rotate, transform
 
 _MIN_AXIS_COS = 0.1  # rays beyond ~84 deg off the bundle axis leave the tangent plane: misses
 _MAX_CELLS = 16  # the virtual image has at most this many times camera 0's pixel count
@@ -54,10 +54,13 @@ class GBufferRayCaster:
                              f"{np.shape(normal)} and {np.shape(nir_reflectance)}")
         T = np.asarray(T_world_cam, np.float64)
         valid = np.flatnonzero(depth.reshape(-1) > 0)
-        rays = pixel_rays(np.asarray(K, np.float64), w, h).reshape(-1, 3)[valid]
-        pts_cam = rays * depth.reshape(-1)[valid, None].astype(np.float64)
-        self._pts = transform(T, pts_cam)
-        self._nrm = rotate(T, np.asarray(normal, np.float64).reshape(-1, 3)[valid])
+        x, y = (np.broadcast_to(c, (h, w)).reshape(-1)[valid] for c in pixel_xy(np.asarray(K, np.float64), w, h))
+        z = depth.reshape(-1)[valid].astype(np.float64)
+        pts_cam = np.stack([x * z, y * z, z], axis=1)
+        nrm = np.asarray(normal, np.float64).reshape(-1, 3)[valid]
+        identity = np.array_equal(T, np.eye(4))  # the trainer's samples: camera 0 is the world
+        self._pts = pts_cam if identity else transform(T, pts_cam)
+        self._nrm = nrm if identity else rotate(T, nrm)
         self._nir = np.asarray(nir_reflectance, np.float32).reshape(-1)[valid]
         zeros = np.zeros(len(valid), np.int32)
         self._inst = np.asarray(instance, np.int32).reshape(-1)[valid] if instance is not None else zeros
@@ -77,11 +80,13 @@ class GBufferRayCaster:
         d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         win = np.full(n, -1, np.int64)  # winning surface sample per ray
         rng = np.zeros(n, np.float32)
-        keys, inverse = np.unique(o, axis=0, return_inverse=True)
-        for g, origin in enumerate(keys):
-            sel = np.flatnonzero(inverse.reshape(-1) == g)
-            w_g, r_g = self._cast_bundle(origin, d[sel])
-            win[sel], rng[sel] = w_g, r_g
+        if n and (o == o[0]).all():  # one sensor pose: one bundle (np.unique would sort every ray)
+            win[:], rng[:] = self._cast_bundle(o[0], d)
+        else:
+            keys, inverse = np.unique(o, axis=0, return_inverse=True)
+            for g, origin in enumerate(keys):
+                sel = np.flatnonzero(inverse.reshape(-1) == g)
+                win[sel], rng[sel] = self._cast_bundle(origin, d[sel])
         hit = win >= 0
         k = np.where(hit, win, 0)
         normal = np.where(hit[:, None], self._nrm[k] if len(self._nrm) else 0.0, 0.0)
@@ -118,16 +123,19 @@ class GBufferRayCaster:
         v = self._pts - origin
         along = v @ a
         front = along > 1e-6
+        # tangent-plane coordinates per component: 1-D reductions are several times faster than
+        # axis-0 reductions over (N, 2) stacks
         with np.errstate(divide="ignore", invalid="ignore"):
-            qp = np.stack([(v @ e1) / along, (v @ e2) / along], axis=1)
+            qpx, qpy = (v @ e1) / along, (v @ e2) / along
         ray_along = d @ a
         ray_ok = ray_along > _MIN_AXIS_COS
-        qr = np.stack([(d @ e1) / np.where(ray_ok, ray_along, 1.0), (d @ e2) / np.where(ray_ok, ray_along, 1.0)],
-                      axis=1)
+        ra = np.where(ray_ok, ray_along, 1.0)
+        qrx, qry = (d @ e1) / ra, (d @ e2) / ra
         if not ray_ok.any() or not front.any():
             return miss
-        lo = np.maximum(qr[ray_ok].min(axis=0), qp[front].min(axis=0)) - 2 * self._cell
-        hi = np.minimum(qr[ray_ok].max(axis=0), qp[front].max(axis=0)) + 2 * self._cell
+        fx, fy, rx, ry = qpx[front], qpy[front], qrx[ray_ok], qry[ray_ok]
+        lo = np.array([max(rx.min(), fx.min()), max(ry.min(), fy.min())]) - 2 * self._cell
+        hi = np.array([min(rx.max(), fx.max()), min(ry.max(), fy.max())]) + 2 * self._cell
         if np.any(hi <= lo):
             return miss
         cell = self._cell
@@ -136,13 +144,17 @@ class GBufferRayCaster:
             cell *= float(np.sqrt(gw * gh / self._max_cells))
             gw, gh = (int(np.ceil(x)) for x in (hi - lo) / cell)
         gw, gh = max(gw, 1), max(gh, 1)
-        cp = np.floor((qp - lo) / cell)
-        inside = front & (cp[:, 0] >= 0) & (cp[:, 0] < gw) & (cp[:, 1] >= 0) & (cp[:, 1] < gh)
+        cpx, cpy = np.floor((qpx - lo[0]) / cell), np.floor((qpy - lo[1]) / cell)
+        inside = front & (cpx >= 0) & (cpx < gw) & (cpy >= 0) & (cpy < gh)
         idx = np.flatnonzero(inside)
-        dist = np.linalg.norm(v[idx], axis=1)
-        flat = cp[idx, 1].astype(np.int64) * gw + cp[idx, 0].astype(np.int64)
-        # nearest sample per cell: sort by (cell, range), keep each cell's first entry
-        order = np.lexsort((dist, flat))
+        vi = v[idx]
+        dist = np.sqrt(vi[:, 0] * vi[:, 0] + vi[:, 1] * vi[:, 1] + vi[:, 2] * vi[:, 2])
+        flat = cpy[idx].astype(np.int64) * gw + cpx[idx].astype(np.int64)
+        # nearest sample per cell: one sort of (cell, range) packed into a uint64, the range as its
+        # float32 bit pattern (monotonic for non-negative floats; a tie within float32 resolution,
+        # < 1e-7 relative, goes to the earlier pixel), then each cell's first entry
+        key = (flat.astype(np.uint64) << np.uint64(32)) | dist.astype(np.float32).view(np.uint32).astype(np.uint64)
+        order = np.argsort(key, kind="stable")
         flat_s = flat[order]
         first = np.ones(len(order), bool)
         first[1:] = flat_s[1:] != flat_s[:-1]
@@ -151,11 +163,11 @@ class GBufferRayCaster:
         best[flat_s[first]] = dist[order[first]]
         owner[flat_s[first]] = idx[order[first]]
         best, owner = _fill_empty(best.reshape(gh, gw), owner.reshape(gh, gw))
-        cr = np.floor((qr - lo) / cell)
-        r_in = ray_ok & (cr[:, 0] >= 0) & (cr[:, 0] < gw) & (cr[:, 1] >= 0) & (cr[:, 1] < gh)
+        crx, cry = np.floor((qrx - lo[0]) / cell), np.floor((qry - lo[1]) / cell)
+        r_in = ray_ok & (crx >= 0) & (crx < gw) & (cry >= 0) & (cry < gh)
         win, rng = miss
         j = np.flatnonzero(r_in)
-        cy, cx = cr[j, 1].astype(np.int64), cr[j, 0].astype(np.int64)
+        cy, cx = cry[j].astype(np.int64), crx[j].astype(np.int64)
         win[j] = owner[cy, cx]
         rng[j] = np.where(owner[cy, cx] >= 0, best[cy, cx], 0).astype(np.float32)
         return win, rng

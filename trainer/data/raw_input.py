@@ -78,7 +78,7 @@ def sample_frame(s: Sample, fields: tuple[str, ...] | set[str] = ()) -> Frame:
         raise DataError(f"{s.source}: sample {s.key} has no column {', '.join(missing)}, which the sensor model "
                         "needs (render shards with this version of datagen: schema 2 stores them; "
                         "Hypersim trees have none), or use the baked column")
-    if required_columns(fields) and not np.any(s.normal[s.depth > 0]):
+    if required_columns(fields) and not s.normal.any():  # all zero everywhere: no geometry was stored
         raise DataError(f"{s.source}: sample {s.key} has all-zero normals (a capture imported with `trainer import` "
                         "carries no geometry): the sensor model cannot run on it; use a baked or native column")
     zeros_i = np.zeros((h, w), np.int32)
