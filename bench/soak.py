@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from datagen import engines as engine
-    from datagen.service import RenderRequest, _prepare_dir, plan
+    from datagen.out_dir import prepare_dir as _prepare_dir
+    from datagen.service import RenderRequest, plan
 
     tmp = Path(tempfile.mkdtemp(prefix="soak-"))
     try:
