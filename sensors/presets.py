@@ -3,7 +3,8 @@
 Presets are YAML files `configs/sensors/<name>.yaml` of the form
     model: tof            # a registered model name (MODELS)
     description: ...      # optional, free text
-    params: {...}         # the model's parameters (sensors.params rules; missing keys = defaults)
+    params: {...}         # the model's parameters (sensors.params rules; missing keys = defaults);
+                          # a value may be a range or a choice, drawn per sample (sensors.randomize)
 The preset directory is `<repo>/configs/sensors`, or `$ANY2FULL_SENSOR_CONFIGS` when set.
 """
 
@@ -18,6 +19,7 @@ import yaml
 
 from sensors.errors import SensorConfigError
 from sensors.params import build_params
+from sensors.randomize import ParamSpace, split_params
 from sensors.registry import MODELS
 from sensors.sensor import Sensor
 
@@ -34,7 +36,7 @@ def names() -> list[str]:
 
 
 @functools.lru_cache(maxsize=256)
-def _load_preset(path: str, mtime_ns: int) -> tuple[str, Any]:
+def _load_preset(path: str, mtime_ns: int) -> tuple[str, Any, ParamSpace | None]:
     where = path
     try:
         with open(path) as f:
@@ -52,17 +54,22 @@ def _load_preset(path: str, mtime_ns: int) -> tuple[str, Any]:
     if model not in MODELS:
         valid = ", ".join(sorted(MODELS))
         raise SensorConfigError(f"{where}: key 'model': unknown sensor model {model!r}; valid: {valid}")
-    return model, build_params(MODELS[model].params, doc.get("params") or {}, where)
+    base, space = split_params(MODELS[model].params, doc.get("params") or {}, where)
+    return model, build_params(MODELS[model].params, base, where), space
 
 
 def get(name: str, **overrides: Any) -> Sensor:
-    """The preset `name`, with parameter `overrides` (same validation as the YAML)."""
+    """The preset `name`, with parameter `overrides` (same validation as the YAML). A preset with
+    ranges (`sensors.randomize`) comes back randomized; an override fixes a drawn key."""
     if not isinstance(name, str):
         raise SensorConfigError(f"sensor preset name must be a string, got {type(name).__name__}")
     path = config_dir() / f"{name}.yaml"
     if not path.is_file():
         raise SensorConfigError(f"unknown sensor preset {name!r}; valid: {', '.join(names())}")
-    model, params = _load_preset(str(path), path.stat().st_mtime_ns)
+    model, params, space = _load_preset(str(path), path.stat().st_mtime_ns)
     if overrides:
         params = build_params(MODELS[model].params, overrides, f"sensor {name!r}", base=params)
-    return Sensor(name=name, model=model, params=params)
+        if space is not None:
+            kept = tuple(d for d in space.draws if not set(d.keys) & set(overrides))
+            space = ParamSpace(space.cls, kept) if kept else None
+    return Sensor(name=name, model=model, params=params, space=space)

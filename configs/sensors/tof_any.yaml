@@ -1,0 +1,47 @@
+description: >
+  A ToF family, not one camera: every sample draws its own camera from ranges that contain the
+  shipped presets (tof_ds77c, tof_kinect_nfov, tof_femto, tof_o3r, mixed_ds77c's grid) and the
+  vendor figures in docs/tof.md ("Randomized presets" gives each range and its source). Train on it
+  for a camera that was never simulated exactly. Grid: camera 0's, a native grid of one of the
+  vendors' resolutions and fields of view, or camera 0's field of view scaled 0.35-1x. Pose: where
+  the scene mounts a ToF (scenes.warehouse's rig["tof"], camera.tof_baseline 2-5 cm) the rig wins
+  (use_rig); elsewhere the drawn offset_m (0-6 cm along x) is the baseline. The full O3R chain runs,
+  each step's threshold drawn, 0 = that step off (reflectivity gate, flying-pixel and isolated-pixel
+  filters, stray-light halo).
+model: tof
+params:
+  grid: {choice: [camera, native, scaled]}
+  width,height,hfov_deg,vfov_deg:
+    choice:
+      - [640, 480, 70.0, 50.0]      # Vzense DS77C Pro (tof_ds77c's lens on a native grid)
+      - [640, 576, 75.0, 65.0]      # Azure Kinect / Femto Bolt NFOV unbinned (tof_kinect_nfov, tof_femto)
+      - [320, 288, 75.0, 65.0]      # Azure Kinect NFOV 2x2 binned
+      - [512, 512, 120.0, 120.0]    # Azure Kinect WFOV 2x2 binned
+      - [224, 172, 105.0, 78.0]     # ifm O3R225 (tof_o3r)
+      - [320, 240, 90.0, 70.0]      # PMD / Basler blaze class (docs/tof.md)
+  grid_scale: {uniform: [0.35, 1.0]}
+  offset_m: {uniform: [[0.0, 0.0, 0.0], [0.06, 0.0, 0.0]]}
+  use_rig: true
+  exposure: {uniform: [0.8, 1.5]}
+  falloff_exponent: {uniform: [1.0, 3.0]}
+  specular: {choice: [true, false]}
+  specular_f0: 0.04
+  amplitude_min: {log_uniform: [0.01, 0.05]}
+  amplitude_max: {uniform: [3.0, 8.0]}
+  amplitude_noise_rel: {uniform: [0.03, 0.08]}
+  sigma0_m: {log_uniform: [0.001, 0.005]}
+  amplitude_ref: 0.3
+  noise_exponent: {uniform: [0.5, 1.5]}
+  range_min_m: {uniform: [0.1, 0.5]}
+  range_max_m: {uniform: [3.5, 6.0]}
+  mixed_pixels: true
+  edge_jump_rel: 0.05
+  multipath_bias_m: {uniform: [0.0, 0.015]}
+  multipath_window_px: {choice: [5, 7]}
+  filters: [low_amplitude, saturation, range, reflectivity, flying, isolated, halo]
+  reflectivity_min: {choice: [0.0, 0.04, 0.06, 0.08]}
+  edge_filter_m: {choice: [0.0, 0.1, 0.3, 0.8]}
+  isolated_min_neighbours: {uniform: [0, 3]}
+  halo_fraction: {choice: [0.0, 0.0, 0.05]}   # off in two draws of three (only the O3R has it)
+  halo_sigma_px: {uniform: [3.0, 6.0]}
+  halo_ratio: {uniform: [0.5, 1.0]}
