@@ -143,6 +143,12 @@ def build_row(spec: SampleSpec, index: int, scene, frame, raws: dict, sensors_js
     return row
 
 
+def sensors_json(sensors: dict) -> str:
+    """The row's `sensors_json`: {raw column: the sensor's to_dict()} as compact, key-sorted JSON."""
+    return json.dumps({schema.raw_column(n): s.to_dict() for n, s in sensors.items()},
+                      sort_keys=True, separators=(",", ":"))
+
+
 class SampleMaker:
     """Makes rows of one SampleSpec; holds one Renderer (kernels compiled once per process)."""
 
@@ -154,8 +160,8 @@ class SampleMaker:
         self._generate = scenes.generate
         self.sensors = {name: sensors.get(name) for name in spec.sensors}
         self.models = {name: s.model for name, s in self.sensors.items()}
-        self.sensors_json = json.dumps({schema.raw_column(n): s.to_dict() for n, s in self.sensors.items()},
-                                       sort_keys=True, separators=(",", ":"))
+        # fixed presets: one sensors_json for every row; a randomized one records each row's draw
+        self.sensors_json = sensors_json(self.sensors)
         if renderer is None:
             from datagen.mitsuba.renderer import Renderer
 
@@ -173,14 +179,22 @@ class SampleMaker:
         frame = self.renderer.render(scene, camera=0, spp=self.spec.spp, denoise=self.spec.denoise, seed=seeds.render)
         return scene, frame
 
-    def apply_sensors(self, index: int, frame) -> dict:
+    def drawn_sensors(self, index: int) -> dict:
+        """Sample `index`'s sensors: each randomized preset with its own parameter draw
+        (`sensors.Sensor.drawn`, seeded by (seed, index, preset name)), the fixed ones as they are."""
+        return {name: s.drawn(self.spec.seed, index) for name, s in self.sensors.items()}
+
+    def apply_sensors(self, index: int, frame, drawn: dict | None = None) -> dict:
         seeds = seeding.derive(self.spec.seed, index)
-        return {name: sensor(frame, seeds.sensor_rng(name)) for name, sensor in self.sensors.items()}
+        drawn = self.drawn_sensors(index) if drawn is None else drawn
+        return {name: sensor(frame, seeds.sensor_rng(name)) for name, sensor in drawn.items()}
 
     def make(self, index: int) -> dict:
         scene, frame = self.render(index)
-        raws = self.apply_sensors(index, frame)
-        return build_row(self.spec, index, scene, frame, raws, self.sensors_json, self.models)
+        drawn = self.drawn_sensors(index)
+        raws = self.apply_sensors(index, frame, drawn)
+        row_json = self.sensors_json if drawn == self.sensors else sensors_json(drawn)
+        return build_row(self.spec, index, scene, frame, raws, row_json, self.models)
 
     def make_with_retry(self, index: int) -> dict:
         """`make`, retried once; a second failure raises SampleError (no silent holes)."""

@@ -16,7 +16,9 @@ generator (so sample i gets the same draw in every run, worker and rank):
   sampling of valid pixels (100 to 2000 points, the OMNI-DC range), otherwise hole sampling
   (RDF-GAN highlight / black / spatter / semantic masks): `PAPER_RECIPE` in the sensors grammar.
 - a preset name (`sensors.names()`, e.g. "holes", "tof_ds77c"): applied on the fly to a `Frame`
-  built from the sample; a shard that carries the baked column raw_<name> gives that instead.
+  built from the sample; a shard that carries the baked column raw_<name> gives that instead. A
+  randomized preset ("tof_any") draws the sample's camera from (S, i) of its id `<scene>/<S>/<i>`,
+  the render's own draw (`sample_seed_index`).
 - anything else: a `sensors.parse_pattern` chain, e.g. "random(100~2000)" or "range(20~80)|random(500)".
 
 Example: `0.5*column(raw_tof_ds77c) + 0.25*random(100~2000) + 0.25*hole`.
@@ -101,6 +103,16 @@ def sample_frame(s: Sample, fields: tuple[str, ...] | set[str] = ()) -> Frame:
         nir_reflectance=nir, K=s.K, T_world_cam=_EYE4, raycaster=raycaster,
         rig=dict(s.rig or {}), scene_name=s.source, roughness=rough, metallic=metal,
     )
+
+
+def sample_seed_index(key: str) -> tuple[int, int]:
+    """(dataset seed S, sample index i) of a datagen sample id `<scene>/<S>/<i>`: what a randomized
+    preset's per-sample draw is seeded from at render time (`sensors.Sensor.drawn`), so the draw on
+    the fly is the render's. Other keys (Hypersim, readers) give (CRC-32 of the key, 0)."""
+    parts = key.rsplit("/", 2)
+    if len(parts) == 3 and parts[1].isdigit() and parts[2].isdigit():
+        return int(parts[1]), int(parts[2])
+    return key_hash(key), 0
 
 
 def eval_rng(seed: int, key: str, pattern: str) -> np.random.Generator:
@@ -247,6 +259,8 @@ class RawInput:
         return k, self._run(c.fn, sample, rng, c.fields)
 
     def _run(self, fn, sample: Sample, rng: np.random.Generator, fields: frozenset) -> np.ndarray:
+        if getattr(fn, "randomized", False):  # a randomized preset: this sample's camera, as rendered
+            fn = fn.drawn(*sample_seed_index(sample.key))
         frame = sample_frame(sample, fields)
         try:
             out = fn(frame, rng)

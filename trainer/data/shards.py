@@ -303,10 +303,13 @@ class ShardDataset:
         self.columns[len(CORE_COLUMNS):len(CORE_COLUMNS)] = [c for c in OPTIONAL_COLUMNS if c in names & present]
         self._cache.clear()
 
-    def sensor_params(self) -> dict:
-        """The sensors_json of the first row (what produced the baked raw_ columns)."""
-        pf = self._open(0)
-        if "sensors_json" not in pf.schema_arrow.names or pf.metadata.num_rows == 0:
+    def sensor_params(self, g: int) -> dict:
+        """The sensors_json of sample `g`: what produced its baked raw_ columns. Per row: a
+        randomized preset (`sensors.randomize`) records each row's own draw, so no row speaks for
+        the dataset (the Parquet dictionary encoding only deduplicates equal strings)."""
+        fi, rg, row = self.locate(g)
+        pf = self._open(fi)
+        if "sensors_json" not in pf.schema_arrow.names:
             return {}
-        t = pf.read_row_group(0, columns=["sensors_json"])
-        return json.loads(t.column("sensors_json")[0].as_py() or "{}")
+        t = pf.read_row_group(rg, columns=["sensors_json"])
+        return json.loads(t.column("sensors_json")[row].as_py() or "{}")
