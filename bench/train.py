@@ -3,7 +3,9 @@
 1. Loader (one core, no DataLoader workers): samples/s decoding 640x480 datagen shards (schema version 3:
    QOI RGB, float32 depth, uint16 labels) into training examples, stage by stage: decode only, + augmentation
    (scale/crop/flip/jitter), + raw-depth sampling with the paper recipe through `sensors`, and with
-   a baked raw column instead. Target: >= 100 samples/s (DESIGN.md "loader never starves training").
+   a baked raw column instead, and with ToF presets run on the fly from the stored G-buffer
+   (`--on-the-fly`; target <= 100 ms a frame at 640x480, the issue "Your sensor, your packages").
+   Target: >= 100 samples/s (DESIGN.md "loader never starves training").
 2. Training step (this machine's device): data wait, frozen DA-v2 forward (bare `forward_relative`,
    no grad), Any2Full forward (frozen backbone + SAPE), loss + backward + Adam step.
 
@@ -42,7 +44,8 @@ def _rate(fn, n: int, _ds=None) -> tuple[float, float]:
     return n / (time.perf_counter() - t), n / max(time.process_time() - c, 1e-9)
 
 
-def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, tuple[float, float]]]:
+def loader_rows(shards: Path, n: int, crop: tuple[int, int],
+                on_the_fly: tuple[str, ...] = ()) -> list[tuple[str, tuple[float, float]]]:
     from trainer.config import AugmentConfig
     from trainer.data.augment import color_jitter, random_geometry
     from trainer.data.malloc import keep_freed_memory
@@ -125,6 +128,22 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int]) -> list[tuple[str, 
 
 
         rows.append((f"+ augment + baked {baked.column} (no label maps read)", _rate(with_baked, n, fresh(ds_b))))
+    for preset in on_the_fly:  # a ToF run on the fly from the stored G-buffer (target <= 100 ms a frame)
+        ri = RawInput(preset)
+        ds_t = ShardDataset(shards, split="all")
+        ds_t.keep_labels(ri.optional_columns(set()))  # no baked column: the model runs on the decoded sample
+        datasets = datasets + (ds_t,)
+        for g in range(len(ds_t)):
+            ds_t[g]
+
+        def with_tof(i, ri=ri, ds_t=ds_t):
+            rng = np.random.default_rng(i)
+            s = random_geometry(ds_t[int(order[i])], crop, aug, rng)
+            ri(s, rng)
+            color_jitter(s.rgb, aug.color_jitter, aug.hue_jitter, rng)
+
+        rig = "rig pose from rig_json" if "rig_json" in ds_t.columns else "no rig: preset offset"
+        rows.append((f"+ augment + on-the-fly {preset} ({rig})", _rate(with_tof, n, fresh(ds_t))))
     return rows
 
 
@@ -188,6 +207,8 @@ def main() -> int:
     ap.add_argument("--loader-crop", type=int, nargs=2, default=[476, 630])
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--steps", type=int, default=5, help="training steps timed (0: loader table only)")
+    ap.add_argument("--on-the-fly", default="tof_ds77c,mixed_ds77c",
+                    help="ToF presets timed on the fly from the stored G-buffer ('' = none); target <= 100 ms a frame")
     ap.add_argument("--compare-v2", action="store_true",
                     help="also time the same synthetic frames stored as version-2 shards (PNG rgb, int32 labels)")
     args = ap.parse_args()
@@ -213,7 +234,8 @@ def main() -> int:
             src_v2 = (f"the same frames as version-2 shards (PNG, int32 labels; written in "
                       f"{time.perf_counter() - t:.1f} s)")
             tables[src_v2] = loader_rows(v2, args.n, tuple(args.loader_crop))
-        rows = loader_rows(shards, args.n, tuple(args.loader_crop))
+        otf = tuple(x for x in args.on_the_fly.split(",") if x)
+        rows = loader_rows(shards, args.n, tuple(args.loader_crop), otf)
         tables = {src: rows, **tables}
         torch.set_num_threads(threads)  # the model step uses the machine; the loader above used one core
         srows, device = (step_rows(shards, args.encoder, tuple(args.crop), args.batch, args.steps)
@@ -221,11 +243,12 @@ def main() -> int:
     target = 100.0
     for source, rows in tables.items():
         print(f"\n## Loader throughput, one core ({source}); target >= {target:.0f} samples/s per CPU-s\n")
-        print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU rate vs target 100/s | vs read + decode |")
-        print("|---|---:|---:|---:|---:|")
+        print("| stage | samples/s (wall) | samples/s (per CPU-s) | CPU ms / sample | CPU rate vs target 100/s "
+              "| vs read + decode |")
+        print("|---|---:|---:|---:|---:|---:|")
         base = rows[0][1][1]  # read + decode
         for name, (wall, cpu) in rows:
-            print(f"| {name} | {wall:.1f} | {cpu:.1f} | {cpu / target:.2f}x | {cpu / base:.2f} |")
+            print(f"| {name} | {wall:.1f} | {cpu:.1f} | {1000 / cpu:.0f} | {cpu / target:.2f}x | {cpu / base:.2f} |")
     if not srows:
         return 0
     print(f"\n## Training step split: {args.encoder}, batch {args.batch}, crop {args.crop[0]}x{args.crop[1]}, "

@@ -56,20 +56,32 @@ class GBufferRayCaster:
         valid = np.flatnonzero(depth.reshape(-1) > 0)
         x, y = (np.broadcast_to(c, (h, w)).reshape(-1)[valid] for c in pixel_xy(np.asarray(K, np.float64), w, h))
         z = depth.reshape(-1)[valid].astype(np.float64)
-        pts_cam = np.stack([x * z, y * z, z], axis=1)
-        nrm = np.asarray(normal, np.float64).reshape(-1, 3)[valid]
-        identity = np.array_equal(T, np.eye(4))  # the trainer's samples: camera 0 is the world
-        self._pts = pts_cam if identity else transform(T, pts_cam)
-        self._nrm = nrm if identity else rotate(T, nrm)
-        self._nir = np.asarray(nir_reflectance, np.float32).reshape(-1)[valid]
-        zeros = np.zeros(len(valid), np.int32)
-        self._inst = np.asarray(instance, np.int32).reshape(-1)[valid] if instance is not None else zeros
-        self._sem = np.asarray(semantic, np.int32).reshape(-1)[valid] if semantic is not None else zeros
+        nflat = np.asarray(normal).reshape(-1, 3)
+        # per-component rows: float64 points for the origin subtraction, float32 after it, so every
+        # pass of a cast reads contiguous float32 memory (a position error below 1e-7 of the range)
+        self._pts = [x * z, y * z, z]
+        self._nrm = [nflat[:, i][valid].astype(np.float32) for i in range(3)]
+        if not np.array_equal(T, np.eye(4)):  # the trainer's samples have camera 0 as the world
+            pts = transform(T, np.stack(self._pts, axis=1))
+            nrm = rotate(T, np.stack(self._nrm, axis=1).astype(np.float64))
+            self._pts = [np.ascontiguousarray(pts[:, i]) for i in range(3)]
+            self._nrm = [np.ascontiguousarray(nrm[:, i], dtype=np.float32) for i in range(3)]
         for name, a in (("roughness", roughness), ("metallic", metallic)):
             if a is not None and np.shape(a) != (h, w):
                 raise ValueError(f"{name} must be ({h}, {w}), got {np.shape(a)}")
-        self._rough = None if roughness is None else np.asarray(roughness, np.float32).reshape(-1)[valid]
-        self._metal = None if metallic is None else np.asarray(metallic, np.float32).reshape(-1)[valid]
+
+        def per_sample(a, dtype):
+            # the samples' values and one 0 behind them: a miss (winner -1) reads that 0, no mask pass
+            return None if a is None else np.append(np.asarray(a, dtype).reshape(-1)[valid], dtype(0))
+
+        self._n = len(valid)
+        self._nrm = [np.append(c, np.float32(0)) for c in self._nrm]
+        self._nir = per_sample(nir_reflectance, np.float32)
+        zeros = np.zeros(len(valid) + 1, np.int32)
+        self._inst = zeros if instance is None else per_sample(instance, np.int32)
+        self._sem = zeros if semantic is None else per_sample(semantic, np.int32)
+        self._rough = per_sample(roughness, np.float32)
+        self._metal = per_sample(metallic, np.float32)
         self._cell = 1.0 / float(np.asarray(K)[0, 0])  # camera 0's angular pixel size (tangent units)
         self._max_cells = _MAX_CELLS * h * w
 
@@ -77,65 +89,66 @@ class GBufferRayCaster:
         o = np.asarray(origins, np.float64).reshape(-1, 3)
         d = np.asarray(directions, np.float64).reshape(-1, 3)
         n = len(d)
-        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+        d = np.ascontiguousarray((d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)).T,
+                                 dtype=np.float32)  # (3, n) unit directions
         win = np.full(n, -1, np.int64)  # winning surface sample per ray
         rng = np.zeros(n, np.float32)
-        if n and (o == o[0]).all():  # one sensor pose: one bundle (np.unique would sort every ray)
+        one = n and (o == o[0]).all()  # one sensor pose: one bundle (np.unique would sort every ray)
+        if one:
             win[:], rng[:] = self._cast_bundle(o[0], d)
         else:
             keys, inverse = np.unique(o, axis=0, return_inverse=True)
             for g, origin in enumerate(keys):
                 sel = np.flatnonzero(inverse.reshape(-1) == g)
-                win[sel], rng[sel] = self._cast_bundle(origin, d[sel])
+                win[sel], rng[sel] = self._cast_bundle(origin, d[:, sel])
         hit = win >= 0
-        k = np.where(hit, win, 0)
-        normal = np.where(hit[:, None], self._nrm[k] if len(self._nrm) else 0.0, 0.0)
-        if len(self._pts):
+        normal = np.stack([c[win] for c in self._nrm])  # (3, n), 0 on misses (the sentinel)
+        if self._n:
             # intersect the ray with the winning sample's tangent plane: exact on planar surfaces;
             # kept only where it stays within a pixel footprint of the sample (not grazing, no edge)
-            nd = (normal * d).sum(axis=1)
+            nd = normal[0] * d[0] + normal[1] * d[1] + normal[2] * d[2]
+            oo = o[:1].T if one else o.T
+            rel = [(c[win] - oo[i]).astype(np.float32) for i, c in enumerate(self._pts)]
             with np.errstate(divide="ignore", invalid="ignore"):
-                t_plane = ((self._pts[k] - o) * normal).sum(axis=1) / nd
+                t_plane = (rel[0] * normal[0] + rel[1] * normal[1] + rel[2] * normal[2]) / nd
             near = hit & (np.abs(nd) > 0.05) & (np.abs(t_plane - rng) < 2.0 * self._cell * rng)
-            rng = np.where(near, t_plane, rng).astype(np.float32)
-        flip = (normal * d).sum(axis=1) > 0  # face the ray origin, as RayHits promises
-        normal[flip] *= -1.0
-        take = (lambda a: np.where(hit, a[k], 0)) if len(self._pts) else (lambda a: np.zeros(n, a.dtype))
-        opt = (lambda a: None if a is None else take(a).astype(np.float32))
+            rng = np.where(near, t_plane, rng)
+            normal *= np.where(nd > 0, np.float32(-1), np.float32(1))  # face the ray origin, as RayHits promises
+        # normal as a (n, 3) view of its (3, n) rows, the layout the ToF's own ray buffers use
         return RayHits(range=np.where(hit, rng, 0).astype(np.float32), hit=hit,
-                       instance=take(self._inst).astype(np.int32), semantic=take(self._sem).astype(np.int32),
-                       normal=normal.astype(np.float32), nir_reflectance=take(self._nir).astype(np.float32),
-                       roughness=opt(self._rough), metallic=opt(self._metal))
+                       instance=self._inst[win], semantic=self._sem[win], normal=normal.T,
+                       nir_reflectance=self._nir[win],
+                       roughness=None if self._rough is None else self._rough[win],
+                       metallic=None if self._metal is None else self._metal[win])
 
     def _cast_bundle(self, origin: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Winning sample index (-1 = miss) and range for rays `d` (unit) from one origin."""
-        n = len(d)
+        """Winning sample index (-1 = miss) and range for rays `d` ((3, n) float32 unit) from one origin."""
+        n = d.shape[1]
         miss = (np.full(n, -1, np.int64), np.zeros(n, np.float32))
-        if len(self._pts) == 0 or n == 0:
+        if self._n == 0 or n == 0:
             return miss
-        a = d.mean(axis=0)
+        a = d.astype(np.float64).mean(axis=1)
         if np.linalg.norm(a) < 1e-9:
-            a = d[0]
+            a = d[:, 0].astype(np.float64)
         a = a / np.linalg.norm(a)
         e1 = np.cross(a, [0.0, 1.0, 0.0] if abs(a[1]) < 0.9 else [1.0, 0.0, 0.0])
         e1 /= np.linalg.norm(e1)
-        e2 = np.cross(a, e1)
-        v = self._pts - origin
-        along = v @ a
-        front = along > 1e-6
-        # tangent-plane coordinates per component: 1-D reductions are several times faster than
-        # axis-0 reductions over (N, 2) stacks
+        E = np.stack([e1, np.cross(a, e1), a]).astype(np.float32)  # rows: tangent axes and the bundle axis
+        v = [(c - origin[i]).astype(np.float32) for i, c in enumerate(self._pts)]
+        # (3, N): tangent-plane numerators and the distance along the axis, written per component
+        qp = [E[r, 0] * v[0] + E[r, 1] * v[1] + E[r, 2] * v[2] for r in range(3)]
+        front = qp[2] > 1e-6
         with np.errstate(divide="ignore", invalid="ignore"):
-            qpx, qpy = (v @ e1) / along, (v @ e2) / along
-        ray_along = d @ a
-        ray_ok = ray_along > _MIN_AXIS_COS
-        ra = np.where(ray_ok, ray_along, 1.0)
-        qrx, qry = (d @ e1) / ra, (d @ e2) / ra
+            qpx, qpy = qp[0] / qp[2], qp[1] / qp[2]
+        qr = [E[r, 0] * d[0] + E[r, 1] * d[1] + E[r, 2] * d[2] for r in range(3)]
+        ray_ok = qr[2] > _MIN_AXIS_COS
         if not ray_ok.any() or not front.any():
             return miss
+        ra = np.where(ray_ok, qr[2], np.float32(1))
+        qrx, qry = qr[0] / ra, qr[1] / ra
         fx, fy, rx, ry = qpx[front], qpy[front], qrx[ray_ok], qry[ray_ok]
-        lo = np.array([max(rx.min(), fx.min()), max(ry.min(), fy.min())]) - 2 * self._cell
-        hi = np.array([min(rx.max(), fx.max()), min(ry.max(), fy.max())]) + 2 * self._cell
+        lo = np.array([max(rx.min(), fx.min()), max(ry.min(), fy.min())], np.float64) - 2 * self._cell
+        hi = np.array([min(rx.max(), fx.max()), min(ry.max(), fy.max())], np.float64) + 2 * self._cell
         if np.any(hi <= lo):
             return miss
         cell = self._cell
@@ -144,32 +157,35 @@ class GBufferRayCaster:
             cell *= float(np.sqrt(gw * gh / self._max_cells))
             gw, gh = (int(np.ceil(x)) for x in (hi - lo) / cell)
         gw, gh = max(gw, 1), max(gh, 1)
-        cpx, cpy = np.floor((qpx - lo[0]) / cell), np.floor((qpy - lo[1]) / cell)
+        inv = np.float32(1.0 / cell)
+        cpx, cpy = np.floor((qpx - np.float32(lo[0])) * inv), np.floor((qpy - np.float32(lo[1])) * inv)
         inside = front & (cpx >= 0) & (cpx < gw) & (cpy >= 0) & (cpy < gh)
         idx = np.flatnonzero(inside)
-        vi = v[idx]
-        dist = np.sqrt(vi[:, 0] * vi[:, 0] + vi[:, 1] * vi[:, 1] + vi[:, 2] * vi[:, 2])
-        flat = cpy[idx].astype(np.int64) * gw + cpx[idx].astype(np.int64)
+        vi = [c[idx] for c in qp]
+        dist = np.sqrt(vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2])  # |v|: E is orthonormal
+        flat = (cpy[idx].astype(np.float64) * gw + cpx[idx]).astype(np.int64)  # exact: float64 integers
         # nearest sample per cell: one sort of (cell, range) packed into a uint64, the range as its
-        # float32 bit pattern (monotonic for non-negative floats; a tie within float32 resolution,
-        # < 1e-7 relative, goes to the earlier pixel), then each cell's first entry
-        key = (flat.astype(np.uint64) << np.uint64(32)) | dist.astype(np.float32).view(np.uint32).astype(np.uint64)
+        # float32 bit pattern (monotonic for non-negative floats; equal ranges go to the earlier pixel),
+        # then each cell's first entry
+        key = (flat.astype(np.uint64) << np.uint64(32)) | dist.view(np.uint32).astype(np.uint64)
         order = np.argsort(key, kind="stable")
         flat_s = flat[order]
         first = np.ones(len(order), bool)
         first[1:] = flat_s[1:] != flat_s[:-1]
-        best = np.full(gw * gh, np.inf)
+        best = np.full(gw * gh, np.inf, np.float32)
         owner = np.full(gw * gh, -1, np.int64)
         best[flat_s[first]] = dist[order[first]]
         owner[flat_s[first]] = idx[order[first]]
         best, owner = _fill_empty(best.reshape(gh, gw), owner.reshape(gh, gw))
-        crx, cry = np.floor((qrx - lo[0]) / cell), np.floor((qry - lo[1]) / cell)
+        crx = np.floor((qrx - np.float32(lo[0])) * inv)
+        cry = np.floor((qry - np.float32(lo[1])) * inv)
         r_in = ray_ok & (crx >= 0) & (crx < gw) & (cry >= 0) & (cry < gh)
         win, rng = miss
         j = np.flatnonzero(r_in)
-        cy, cx = cry[j].astype(np.int64), crx[j].astype(np.int64)
-        win[j] = owner[cy, cx]
-        rng[j] = np.where(owner[cy, cx] >= 0, best[cy, cx], 0).astype(np.float32)
+        cell_of = (cry[j].astype(np.float64) * gw + crx[j]).astype(np.int64)
+        w_j = owner.reshape(-1)[cell_of]
+        win[j] = w_j
+        rng[j] = np.where(w_j >= 0, best.reshape(-1)[cell_of], 0)
         return win, rng
 
 
