@@ -49,7 +49,7 @@ class SourceConfig:
     # "shards", "hypersim" or a dataset reader of trainer.data.readers (README "Bring your own data",
     # docs/benchmarks.md); a source may also be written "KIND:PATH" (a string or the path of a mapping)
     kind: Literal["shards", "hypersim", "kitti_dc", "nyu", "ibims", "void", "diode", "eth3d", "vkitti2", "tartanair",
-                  "folder"] = "shards"
+                  "folder", "rosbag"] = "shards"
     name: str = ""  # label in logs; defaults to the folder name
     weight: float = 1.0  # relative sampling weight in the mixed stream
     raw_input: str | None = None  # overrides data.raw_input for this source
@@ -249,7 +249,9 @@ def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None =
             s.name = _source_name(s)
     if cfg.data.discover:
         _discover_sources(cfg, res(cfg.data.discover), where)
-    kept = [s for s in cfg.data.sources if not (s.optional and not Path(s.path).exists())]
+    from trainer.data.readers import address_path
+
+    kept = [s for s in cfg.data.sources if not (s.optional and not Path(address_path(s.path)).exists())]
     cfg.skipped_sources += [f"optional source {s.name!r} not found ({s.path}): training without it"
                             for s in cfg.data.sources if s not in kept]
     cfg.data.sources = kept
@@ -260,7 +262,9 @@ def config_from_dict(raw: dict, where: str = "<config>", base_dir: Path | None =
 
 def _source_name(s: SourceConfig) -> str:
     """A dataset's name: its folder, or the folder above a shards/ folder (datagen's data/<scene>/shards)."""
-    p = Path(s.path)
+    from trainer.data.readers import address_path
+
+    p = Path(address_path(s.path))  # a rosbag: address carries its topics after '?'
     return (p.parent.name if p.name == "shards" and p.parent.name else p.name) or s.path
 
 

@@ -257,7 +257,8 @@ def test_capture_folder_and_reprojection(tmp_path):
 
 
 def test_every_registered_reader_is_tested():
-    assert set(READERS) == {"kitti_dc", "nyu", "ibims", "void", "diode", "eth3d", "vkitti2", "tartanair", "folder"}
+    assert set(READERS) == {"kitti_dc", "nyu", "ibims", "void", "diode", "eth3d", "vkitti2", "tartanair", "folder",
+                            "rosbag"}  # rosbag: tests/trainer/test_rosbag.py
 
 
 def test_paper_original_config_mixes_the_papers_training_sets():

@@ -9,6 +9,8 @@
     vkitti2    Virtual KITTI 2 (training): rgb JPEG, depth PNG in cm, textgt intrinsic.txt
     tartanair  TartanAir (training): image_left PNG, depth_left .npy
     folder     a user's own captures (trainer/data/readers/folder.py)
+    rosbag     a robot's recording: rosbag2 (SQLite3 / MCAP) or ROS 1 .bag, options in the address
+               (`rosbag:PATH?rgb=TOPIC&depth=TOPIC&gt=TOPIC&tol_ms=20&raw_to_rgb=FILE`; docs/rosbag.md)
     hypersim   a Hypersim-layout tree (trainer/data/hypersim.py)
     shards     datagen Parquet shards (trainer/data/shards.py)
 
@@ -34,6 +36,7 @@ READERS: dict[str, str] = {
     "vkitti2": "trainer.data.readers.vkitti2:VKITTI2",
     "tartanair": "trainer.data.readers.tartanair:TartanAir",
     "folder": "trainer.data.readers.folder:CaptureFolder",
+    "rosbag": "trainer.data.readers.rosbag:RosBag",
 }
 BUILTIN = ("shards", "hypersim")  # the two sources that predate the registry (opened by trainer.data.build)
 KINDS = tuple(READERS) + BUILTIN
@@ -48,6 +51,11 @@ def split_source(spec: str) -> tuple[str | None, str]:
             raise DataError(f"{spec!r}: no path after '{kind}:'")
         return kind, path
     return None, str(spec)
+
+
+def address_path(path: str) -> str:
+    """The file-system path of a reader address: the part before a `?options` query (rosbag:)."""
+    return str(path).partition("?")[0]
 
 
 def reader_class(kind: str):
