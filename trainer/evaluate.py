@@ -4,7 +4,7 @@
     trainer eval        # the newest run under runs/ on its own held-out split; writes <run>/eval/eval.{json,md}
 
 `--data` is a shard folder or Hypersim tree (detected), or `KIND:PATH` with a reader of
-`trainer.data.readers` (kitti_dc, nyu, ibims, void, diode, eth3d, vkitti2, tartanair, folder; see
+`trainer.data.readers` (kitti_dc, nyu, ibims, void, diode, eth3d, vkitti2, tartanair, folder, rosbag; see
 docs/benchmarks.md). On a benchmark the default patterns are its columns of the paper's Table 1
 (Hole, Range and its sparse protocol: Random N, LiDAR 64/16/4 L, SfM, or "native", the benchmark's own
 sparse input), and the default split is the benchmark's evaluation set.
@@ -78,7 +78,7 @@ def add_parser(sub) -> None:
                         "(default: the newest run under runs/)")
     p.add_argument("--data", default=None,
                    help="a shard folder/file, a Hypersim-layout tree, or KIND:PATH (kitti_dc, nyu, ibims, void, "
-                        "diode, eth3d, vkitti2, tartanair, folder) (default: the run's held-out split)")
+                        "diode, eth3d, vkitti2, tartanair, folder, rosbag) (default: the run's held-out split)")
     p.add_argument("--patterns", default=None, help="comma-separated patterns (default: the paper's set)")
     p.add_argument("--out", default=None, help="folder for eval.json and eval.md")
     p.add_argument("--split", default=None, choices=["all", "train", "val", "test"],
@@ -156,7 +156,8 @@ def open_eval_data(path: str | Path, split: str | None, val_fraction: float, pat
             except ValueError as e:
                 raise DataError(f"{path}: {e}") from None
         if not getattr(ds, "has_gt", True):  # the reader knows whether its frames carry ground truth
-            raise DataError(f"{path}: no ground truth (no gt/ folder), so there is nothing to score: use "
+            raise DataError(f"{path}: no ground truth ({getattr(ds, 'missing_gt', 'no gt/ folder')}), so there is "
+                            "nothing to score: use "
                             f"--holdout 0.2 to score on hidden raw pixels, or trainer predict --input "
                             f"{kind}:{path} to complete the frames")
         pats = patterns or ds.default_patterns()

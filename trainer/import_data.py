@@ -11,7 +11,8 @@ checks the result with `datagen validate`'s checker, so `trainer fit` reads it l
               raw column the reader ships (e.g. KITTI's raw_lidar_hdl64_16 / _4);
   K; T_world_cam = identity; instance / semantic / nir / normal = 0 (not measured, so geometry-aware
               on-the-fly sensors such as the ToF do not apply: train on `native` or image-space patterns);
-  scene_json  {"source": KIND, "path": PATH, "key": the reader's frame key}.
+  scene_json  {"source": KIND, "path": PATH, "key": the reader's frame key}, plus what the reader records
+              of a frame's origin (a rosbag: the bag name, its topics and each message's header stamp).
 Rows are numbered in the reader's (sorted) frame order. A killed import resumes: shards whose file
 matches its manifest entry (size and SHA-256) are kept, the rest are rewritten; a DIR holding a different
 dataset is refused unless --overwrite.
@@ -26,7 +27,8 @@ from pathlib import Path
 
 def add_parser(sub) -> None:
     p = sub.add_parser("import", help="write a capture folder (or another dataset reader) as validated shards")
-    p.add_argument("source", help="KIND:PATH, e.g. folder:captures/ (README 'Bring your own data')")
+    p.add_argument("source", help="KIND:PATH, e.g. folder:captures/ (README 'Bring your own data') or "
+                                  "rosbag:BAG?gt=TOPIC (README 'From a robot's recordings')")
     p.add_argument("--out", required=True, type=Path, help="dataset folder to write (manifest.json + shards/)")
     p.add_argument("--shard-size", type=int, default=64, help="rows per shard file")
     p.add_argument("--row-group", type=int, default=16, help="rows per Parquet row group")
@@ -38,8 +40,8 @@ def add_parser(sub) -> None:
 class _Source:
     """The `scene` datagen's row builder records: where a row came from (JSON)."""
 
-    def __init__(self, kind: str, path: str, key: str):
-        self.d = {"source": kind, "path": path, "key": key}
+    def __init__(self, kind: str, path: str, key: str, extra: dict | None = None):
+        self.d = {"source": kind, "path": path, "key": key, **(extra or {})}
 
     def to_json(self) -> str:
         return json.dumps(self.d, sort_keys=True)
@@ -66,8 +68,9 @@ def import_dataset(kind: str, path: str, out: Path, shard_size: int = 64, row_gr
     if shard_size < 1 or row_group < 1:
         raise DataError("--shard-size and --row-group must be >= 1")
     ds = open_reader(kind, path, "all")
-    if depth_from == "gt" and kind == "folder" and not ds.has_gt:
-        raise DataError(f"{path}: no gt/ folder; pass --depth-from raw to train on the raw depth itself")
+    if depth_from == "gt" and not getattr(ds, "has_gt", True):  # the reader knows (a gt/ folder, a gt= topic)
+        raise DataError(f"{path}: {getattr(ds, 'missing_gt', 'no gt/ folder')}; pass --depth-from raw to train on the "
+                        "raw depth itself")
     if depth_from == "raw" and NATIVE not in ds.available_raw:
         raise DataError(f"{path}: {kind} data has no raw depth for --depth-from raw")
     sensors = sorted(c[len(schema.RAW_PREFIX):] for c in ds.available_raw)
@@ -77,7 +80,8 @@ def import_dataset(kind: str, path: str, out: Path, shard_size: int = 64, row_gr
     total = math.ceil(n / shard_size)
     dataset = {"scene": scene, "seed": 0, "n": n, "shard_size": shard_size,
                "sensors": [{"name": s, "model": "recorded", "params": {"source": kind}} for s in sensors],
-               "source": {"kind": kind, "path": str(Path(path).resolve()), "depth_from": depth_from},
+               "source": {"kind": kind, "path": str(Path(ds.root).resolve()) + getattr(ds, "address_query", ""),
+                          "depth_from": depth_from},
                "schema_version": schema.SCHEMA_VERSION}
     sensors_json = json.dumps({schema.raw_column(s): {"model": "recorded", "params": {"source": kind}}
                                for s in sensors})
@@ -115,8 +119,8 @@ def import_dataset(kind: str, path: str, out: Path, shard_size: int = 64, row_gr
                     if not (s.depth > 0).any():
                         raise DataError(f"{path}: frame {s.key} has no valid depth to train on")
                     raws = {c[len(schema.RAW_PREFIX):]: RawDepth(np.asarray(v, np.float32)) for c, v in s.raw.items()}
-                    writer.add(build_row(spec, i, _Source(kind, str(path), s.key), sample_frame(s), raws,
-                                         sensors_json))
+                    src = _Source(kind, str(path), s.key, ds.provenance(i) if hasattr(ds, "provenance") else None)
+                    writer.add(build_row(spec, i, src, sample_frame(s), raws, sensors_json))
                 info = writer.commit()
             except BaseException:
                 writer.abort()

@@ -3,13 +3,16 @@
   trainer predict --rgb rgb.png --depth raw_depth.npy --checkpoint Any2Full_vitl.pth.tar --out out/
   trainer predict --rgb-dir rgb/ --depth-dir depth/ --checkpoint ours.safetensors --depth-scale 1000 --out out/
   trainer predict --input folder:captures/ --checkpoint ours.safetensors --out out/
+  trainer predict --input rosbag:cell_bag/ --checkpoint ours.safetensors --out out/ --out-bag cell_completed
 
 Per input pair it writes `<name>.npy` (float32 (H, W) metric depth, metres), `<name>.png` (colourised depth
 with a metric scale bar, `datagen.viz`) and, with `--intrinsics fx,fy,cx,cy`, `<name>.ply` (camera-frame point
 cloud coloured by the RGB). Directory mode pairs files by stem (RGB .png/.jpg/.jpeg; depth .npy/.png/.exr).
 `--input KIND:PATH` completes every frame of a dataset reader that ships a sparse input (a capture folder,
 README "Bring your own data"; kitti_dc, void, eth3d): its raw depth, reprojected into the RGB camera where the
-folder says so, and its K (so a PLY is written for every frame); outputs are named by frame.
+folder says so, and its K (so a PLY is written for every frame); outputs are named by frame (a bag's frames
+by their RGB header stamp, SEC.NANOSEC). `--out-bag OUT` with a `rosbag:` input also writes the completed
+depth as a new bag of the input's storage (`trainer.bag_out`, docs/rosbag.md).
 Checkpoints: official Any2Full `.pth`/`.pth.tar` (plain or under "state_dict", optional `module.` prefix) or
 ours (`.safetensors`); the encoder is inferred from the weights unless `--encoder` is given. A `.onnx` file from
 `trainer export --format onnx` runs through onnxruntime on CPU (`trainer.onnx_graph.OnnxModel`): its depth
@@ -18,6 +21,7 @@ range, input size and mode are fixed in the graph, so the model options below do
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -53,7 +57,21 @@ def add_parser(subparsers) -> None:
     src.add_argument("--rgb-dir", type=Path, help="directory of RGB images, paired with --depth-dir by file stem")
     src.add_argument("--depth-dir", type=Path, help="directory of raw depth files")
     src.add_argument("--input", default=None,
-                     help="KIND:PATH of a dataset with its own raw depth, e.g. folder:captures/ (a capture folder)")
+                     help="KIND:PATH of a dataset with its own raw depth, e.g. folder:captures/ (a capture folder) or "
+                          "rosbag:BAG (a rosbag2 folder or ROS 1 .bag; options after '?', docs/rosbag.md)")
+    bag = p.add_argument_group("a rosbag: input (shortcuts for the address options, and the output bag)")
+    bag.add_argument("--rgb-topic", default=None, help="colour image topic (the address's rgb=)")
+    bag.add_argument("--depth-topic", default=None, help="depth image topic (depth=)")
+    bag.add_argument("--tol-ms", type=float, default=None, help="RGB / depth stamp tolerance, ms (tol_ms=, default 20)")
+    bag.add_argument("--raw-to-rgb", default=None, help="file holding the 4x4 T_rgb_raw, over /tf_static (raw_to_rgb=)")
+    bag.add_argument("--out-bag", type=Path, default=None,
+                     help="also write the completed depth as a bag: <depth topic>/completed (32FC1, m) and its "
+                          "camera_info, same storage as the input, written atomically")
+    bag.add_argument("--copy-inputs", action="store_true",
+                     help="copy every input topic into --out-bag too, so it replays in one piece")
+    bag.add_argument("--out-bag-version", type=int, choices=(8, 9), default=8,
+                     help="rosbag2 metadata version: 8 replays on Humble, Iron, Jazzy and later (default), 9 on "
+                          "Jazzy and later")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="Any2Full .pth / .pth.tar, our .safetensors, a run or checkpoint folder, or a .onnx export "
                         "(run by onnxruntime) (default: the newest run under runs/)")
@@ -122,8 +140,28 @@ def _pairs(args) -> list[tuple[str, Path, Path]]:
     return pairs
 
 
+def _bag_address(args) -> str:
+    """`--input rosbag:...` with the topic flags folded into its address query."""
+    from trainer.errors import CLIError
+
+    opts = {"rgb": args.rgb_topic, "depth": args.depth_topic, "tol_ms": args.tol_ms, "raw_to_rgb": args.raw_to_rgb}
+    given = {k: v for k, v in opts.items() if v is not None}
+    spec = args.input
+    if not given and args.out_bag is None and not args.copy_inputs:
+        return spec
+    if spec is None or not spec.startswith("rosbag:"):
+        flags = [f"--{k.replace('_', '-')}" for k in ("rgb_topic", "depth_topic", "tol_ms", "raw_to_rgb", "out_bag")
+                 if getattr(args, k) is not None] + ["--copy-inputs"] * args.copy_inputs
+        raise CLIError(f"{', '.join(flags)}: for --input rosbag:PATH only")
+    if args.copy_inputs and args.out_bag is None:
+        raise CLIError("--copy-inputs copies the input topics into --out-bag: give --out-bag OUT")
+    sep = "&" if "?" in spec else "?"
+    return spec + (sep + "&".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in given.items())
+                   if given else "")
+
+
 def _dataset_frames(spec: str):
-    """(frames, count) of `--input KIND:PATH`: frames yields (name, rgb float (H, W, 3), raw, K, where)."""
+    """(frames, reader) of `--input KIND:PATH`: frames yields (name, rgb float (H, W, 3), raw, K, where, index)."""
     from trainer.data.errors import DataError
     from trainer.data.readers import READERS, open_reader, split_source
     from trainer.data.readers.base import NATIVE
@@ -145,10 +183,11 @@ def _dataset_frames(spec: str):
                 s = ds[i]
             except DataError as e:
                 raise CLIError(str(e)) from None
-            name = s.key.split("/")[-1] if kind == "folder" else s.key.replace("/", "_")
-            yield name, s.rgb.astype(np.float32) / 255.0, s.raw[NATIVE], s.K, ds.items[i].files.get("raw", path)
+            name = s.key.split("/")[-1] if kind in ("folder", "rosbag") else s.key.replace("/", "_")
+            where = ds.items[i].files.get("raw", f"{ds.bag} frame {name}" if kind == "rosbag" else path)
+            yield name, s.rgb.astype(np.float32) / 255.0, s.raw[NATIVE], s.K, where, i
 
-    return frames(), len(ds)
+    return frames(), ds
 
 
 def _file_frames(pairs, args):
@@ -162,23 +201,26 @@ def _file_frames(pairs, args):
         if raw.shape != rgb.shape[:2]:
             raise ValueError(f"{depth_path}: depth is {raw.shape[0]}x{raw.shape[1]} but {rgb_path} is "
                              f"{rgb.shape[0]}x{rgb.shape[1]}")
-        yield name, rgb, raw, None, depth_path
+        yield name, rgb, raw, None, depth_path, None
 
 
 def run(args) -> int:
     import torch
 
-    from datagen import viz
-    from trainer.depth_io import backproject, parse_intrinsics, write_npy, write_ply
+    from trainer.depth_io import parse_intrinsics
     from trainer.errors import CLIError
-    from trainer.preprocess import normalize_rgb
     from trainer.resolve import CheckpointNotFound, load_model
 
     pairs = _pairs(args)
-    frames = _dataset_frames(args.input)[0] if args.input is not None else _file_frames(pairs, args)
+    spec = _bag_address(args)
+    if args.out_bag is not None:
+        from trainer.bag_out import check_out_bag
+
+        check_out_bag(args.out_bag)  # before the bag is scanned or a model loaded
+    frames, ds = _dataset_frames(spec) if spec is not None else (_file_frames(pairs, args), None)
     overrides = {k: v for k, v in (("min_depth", args.min_depth), ("max_depth", args.max_depth),
                                    ("input_size", args.input_size)) if v is not None}
-    onnx_model = None
+    model = onnx_model = None
     try:
         intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
         device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
@@ -198,12 +240,33 @@ def run(args) -> int:
         print(f"trainer predict: no --checkpoint given: the newest run, {desc}", flush=True)
     if args.out.exists() and not args.out.is_dir():
         raise CLIError(f"--out {args.out}: exists and is not a directory")
+    if args.out_bag is not None:
+        from trainer.bag_out import CompletedBag
+
+        out_bag = CompletedBag(args.out_bag, ds, args.copy_inputs, args.out_bag_version)
+    else:
+        out_bag = contextlib.nullcontext()
+    with out_bag:  # a failure on any frame leaves no bag (the per-frame files written so far stay)
+        _complete(frames, args, model, onnx_model, device, intr, out_bag)
+    if args.out_bag is not None:
+        print(out_bag.describe())
+    return 0
+
+
+def _complete(frames, args, model, onnx_model, device, intr, out_bag) -> None:
+    import torch
+
+    from datagen import viz
+    from trainer.depth_io import backproject, write_npy, write_ply
+    from trainer.errors import CLIError
+    from trainer.preprocess import normalize_rgb
+
     while True:  # the output folder is made by the first write, so a bad first input leaves nothing behind
         try:
             item = next(frames, None)
             if item is None:
                 break
-            name, rgb, raw, K, depth_path = item
+            name, rgb, raw, K, depth_path, index = item
             if not (raw > 0).any():
                 raise ValueError(f"{depth_path}: no valid depth point (all zero)")
             t0 = time.perf_counter()
@@ -219,6 +282,8 @@ def run(args) -> int:
         except ValueError as e:
             raise CLIError(str(e)) from e
         write_npy(args.out / f"{name}.npy", pred.astype(np.float32))
+        if index is not None and args.out_bag is not None:
+            out_bag.add(index, pred.astype(np.float32))
         lo, hi = viz.depth_range(pred, raw)
         viz.write_png(args.out / f"{name}.png", viz.with_scale_bar(viz.colorize_depth(pred, lo, hi), lo, hi))
         msg = f"{name}: {pred.shape[0]}x{pred.shape[1]}, {int((raw > 0).sum())} input points, " \
@@ -230,4 +295,3 @@ def run(args) -> int:
             write_ply(args.out / f"{name}.ply", pts, cols)
             msg += f", {len(pts)} points"
         print(msg)
-    return 0

@@ -66,6 +66,9 @@ def open_bag(path: Path):
     if not path.exists():
         raise DataError(f"{path}: no such bag (a rosbag2 folder with metadata.yaml, its .db3 / .mcap file, or a "
                         "ROS 1 .bag)")
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        raise DataError(f"{path}: no metadata.yaml, so not a rosbag2 folder (it holds metadata.yaml and its .db3 / "
+                        ".mcap files; a lone .db3 or .mcap file can be given as the path itself)")
     try:
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()

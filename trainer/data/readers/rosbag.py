@@ -183,7 +183,8 @@ class RosBag(ReaderDataset):
         self._check_first(self.depth_topic, firsts, decode_depth, self.depth_cam)
         if gt is not None:
             self._check_first(gt, firsts, decode_depth, self.rgb_cam, what="the RGB camera's")
-        self.rgb_frame = firsts[self.rgb_topic][1].header.frame_id.lstrip("/")
+        self.rgb_frame_id = firsts[self.rgb_topic][1].header.frame_id  # as recorded (the output bag's frame_id)
+        self.rgb_frame = self.rgb_frame_id.lstrip("/")
         self.depth_frame = firsts[self.depth_topic][1].header.frame_id.lstrip("/")
         self.T_rgb_raw, t_source = self._extrinsic(where)
         c_r, c_d = self.rgb_cam, self.depth_cam
