@@ -57,6 +57,11 @@ def bag_errors() -> tuple[type[BaseException], ...]:
             UnicodeDecodeError, KeyError, IndexError, ValueError, RuntimeError)
 
 
+def one_line(e: BaseException) -> str:
+    """An exception's text on one line (YAML and storage errors span several)."""
+    return " ".join(str(e).split())
+
+
 def open_bag(path: Path):
     """An open `rosbags` AnyReader; a bag without message definitions (rosbag2 of Humble or earlier)
     is read with Humble's types (sensor_msgs and tf2_msgs are unchanged since)."""
@@ -73,7 +78,7 @@ def open_bag(path: Path):
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except bag_errors() as e:
-        raise DataError(f"{path}: not a readable bag: {e}") from None
+        raise DataError(f"{path}: not a readable bag: {one_line(e)}") from None
     return reader
 
 

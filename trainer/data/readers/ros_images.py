@@ -24,10 +24,10 @@ Errors are `MessageError` with the problem alone; the reader adds the bag and th
 
 from __future__ import annotations
 
+import io
 import struct
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 COLOUR_CHANNELS = {"rgb8": (3, False), "bgr8": (3, True), "rgba8": (4, False), "bgra8": (4, True)}
@@ -137,12 +137,26 @@ def _metres(a: np.ndarray, enc: str) -> np.ndarray:
     return np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32)
 
 
+def _decode(data: bytes, what: str) -> np.ndarray:
+    """A JPEG / PNG as stored (Pillow: a damaged file raises instead of printing libpng's warnings)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if im.mode not in ("L", "RGB", "RGBA", "P", "I;16", "I;16B", "I"):
+                im = im.convert("RGB")
+            elif im.mode == "P":
+                im = im.convert("RGBA")
+            return np.asarray(im)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as e:
+        raise MessageError(f"{what} is not a readable JPEG / PNG: {e}") from None
+
+
 def _png16(data: bytes) -> np.ndarray:
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None or img.ndim != 2 or img.dtype != np.uint16:
-        got = "an unreadable PNG" if img is None else f"{img.dtype} {img.shape}"
-        raise MessageError(f"depth PNG must be single-channel 16-bit, got {got}")
-    return img
+    img = _decode(data, "depth PNG")
+    if img.ndim != 2 or img.dtype.itemsize != 2:
+        raise MessageError(f"depth PNG must be single-channel 16-bit, got {img.dtype} {img.shape}")
+    return img.astype(np.uint16)
 
 
 def _compressed_depth(enc: str, data: bytes) -> np.ndarray:
@@ -169,10 +183,12 @@ def decode_colour(msgtype: str, msg) -> np.ndarray:
         raise MessageError(f"holds depth ({msg.encoding if msgtype == IMAGE else msg.format}), not colour")
     if msgtype == IMAGE:
         return _colour_from_image(msg)
-    img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR_RGB)
-    if img is None:
-        raise MessageError(f"compressed data ({msg.format!r}) is not a readable JPEG / PNG")
-    return img
+    img = _decode(bytes(msg.data), f"compressed data ({msg.format!r})")
+    if img.dtype != np.uint8:
+        raise MessageError(f"compressed colour must be 8-bit, got {img.dtype}")
+    if img.ndim == 2:
+        return np.repeat(img[:, :, None], 3, axis=2)
+    return np.ascontiguousarray(img[:, :, :3])
 
 
 def decode_depth(msgtype: str, msg) -> np.ndarray:

@@ -38,6 +38,7 @@ from trainer.data.readers.ros_bagfile import (
     DEFAULT_TOL_MS,
     bag_errors,
     load_transform,
+    one_line,
     open_bag,
     split_address,
     storage_of,
@@ -132,7 +133,7 @@ class RosBag(ReaderDataset):
         except bag_errors() as e:
             if isinstance(e, DataError):
                 raise
-            raise DataError(f"{self.bag}: not a readable bag: {e}") from None
+            raise DataError(f"{self.bag}: not a readable bag: {one_line(e)}") from None
 
     def _scan(self) -> list[Item]:
         where = str(self.bag)
@@ -305,7 +306,7 @@ class RosBag(ReaderDataset):
         except bag_errors() as e:
             if isinstance(e, DataError):
                 raise
-            raise DataError(f"{self.bag}: {topic} at stamp {at[0]}: not readable: {e}") from None
+            raise DataError(f"{self.bag}: {topic} at stamp {at[0]}: not readable: {one_line(e)}") from None
         if a.shape[:2] != (cam.height, cam.width):
             raise DataError(f"{self.bag}: {topic} at stamp {at[0]}: image is {a.shape[1]}x{a.shape[0]} but "
                             f"{cam.info_topic} says {cam.width}x{cam.height}")
