@@ -184,6 +184,16 @@ class SampleMaker:
         (`sensors.Sensor.drawn`, seeded by (seed, index, preset name)), the fixed ones as they are."""
         return {name: s.drawn(self.spec.seed, index) for name, s in self.sensors.items()}
 
+    def render_passes(self, index: int, frame, drawn: dict) -> None:
+        """Render the light-transport passes the sample's sensors ask for (`sensors.Sensor.passes`: a ToF's
+        ambient light, ...) into `frame.passes`, seeded by the sample's render seed. A renderer without
+        `render_passes` (a test double) leaves them out; the models then run without them."""
+        requests = [req for s in drawn.values() for req in s.passes(frame)]
+        render = getattr(self.renderer, "render_passes", None)
+        if not requests or render is None:
+            return
+        frame.passes.update(render(frame, requests, seed=seeding.derive(self.spec.seed, index).render))
+
     def apply_sensors(self, index: int, frame, drawn: dict | None = None) -> dict:
         seeds = seeding.derive(self.spec.seed, index)
         drawn = self.drawn_sensors(index) if drawn is None else drawn
@@ -192,6 +202,7 @@ class SampleMaker:
     def make(self, index: int) -> dict:
         scene, frame = self.render(index)
         drawn = self.drawn_sensors(index)
+        self.render_passes(index, frame, drawn)
         raws = self.apply_sensors(index, frame, drawn)
         row_json = self.sensors_json if drawn == self.sensors else sensors_json(drawn)
         return build_row(self.spec, index, scene, frame, raws, row_json, self.models)

@@ -54,9 +54,10 @@ class SceneBuilder:
         ext = v.max(axis=0) - v.min(axis=0)
         return self.add("mesh", T, tuple(ext), material, semantic, vertices=v, faces=f, **kw)
 
-    def light(self, kind: str, T, radiance, size=(1.0, 1.0), weight: float = 1.0) -> None:
+    def light(self, kind: str, T, radiance, size=(1.0, 1.0), weight: float = 1.0, nir=()) -> None:
         self.lights.append(Light(kind=kind, pose=np.asarray(T, np.float64), radiance=tuple(float(x) for x in radiance),
-                                 size=tuple(float(s) for s in size), weight=float(weight)))
+                                 size=tuple(float(s) for s in size), weight=float(weight),
+                                 nir=tuple(float(x) for x in nir)))
 
     def camera(self, name: str, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int,
                near: float, far: float) -> None:

@@ -42,6 +42,61 @@ class RayHits:
     metallic: np.ndarray | None = None
 
 
+PASS_KINDS = ("ambient",)
+
+
+@dataclass(frozen=True)
+class SensorPass:
+    """A light-transport image a sensor model asks the renderer for (declared by the model's
+    `sensors.base.ModelSpec.passes`, rendered with the frame, carried in `Frame.passes`).
+
+    kind: "ambient" = the scene's own emitters seen in the sensor's band, without the sensor's
+        illuminator: per pixel, the in-band spectral radiance (W m^-2 sr^-1 nm^-1) that the surface
+        seen through the pixel centre sends back toward the sensor (datagen.mitsuba.passes gives
+        the estimator); 0 where the pixel sees no surface.
+    K: the sensor grid's 3x3 intrinsics, row-major (9 floats, this project's pixel-centre convention);
+    width, height: the grid; distortion: its Brown-Conrady lens (OpenCV order), () = pinhole;
+    T_world_sensor: the sensor's pose, row-major 4x4 (16 floats, OpenCV axes);
+    wavelength_nm: the band's centre (the emitters' `scenes.scene.Light.nir` entry it reads);
+    spp: samples per pixel of each emitter (a directional light is exact with one).
+    The request is its own key in `Frame.passes`: a model recomputes it from its parameters and the
+    frame and looks the image up; two sensors asking the same get one render.
+    """
+
+    kind: str
+    K: tuple[float, ...]
+    width: int
+    height: int
+    T_world_sensor: tuple[float, ...]
+    distortion: tuple[float, ...] = ()
+    wavelength_nm: float = 940.0
+    spp: int = 4
+
+    def __post_init__(self):
+        if self.kind not in PASS_KINDS:
+            raise ValueError(f"sensor pass kind must be one of {PASS_KINDS}, got {self.kind!r}")
+        if len(self.K) != 9 or len(self.T_world_sensor) != 16:
+            raise ValueError("sensor pass: K must have 9 values and T_world_sensor 16 (row-major)")
+        if self.width < 1 or self.height < 1 or self.spp < 1:
+            raise ValueError(f"sensor pass: width, height and spp must be >= 1, got {self.width}, {self.height}, "
+                             f"{self.spp}")
+
+    @staticmethod
+    def make(kind: str, K, width: int, height: int, T_world_sensor, distortion=(), **settings) -> SensorPass:
+        """A request from arrays (K (3, 3), T (4, 4)); floats are kept exactly, so equal poses give equal keys."""
+        return SensorPass(kind, tuple(float(x) for x in np.asarray(K, np.float64).ravel()), int(width), int(height),
+                          tuple(float(x) for x in np.asarray(T_world_sensor, np.float64).ravel()),
+                          tuple(float(x) for x in distortion), **settings)
+
+    @property
+    def K_matrix(self) -> np.ndarray:
+        return np.array(self.K, np.float64).reshape(3, 3)
+
+    @property
+    def pose(self) -> np.ndarray:
+        return np.array(self.T_world_sensor, np.float64).reshape(4, 4)
+
+
 class RayCaster(Protocol):
     """Casts rays into the scene a `Frame` was rendered from."""
 
@@ -71,6 +126,10 @@ class Frame:
     roughness, metallic: (H, W) float32 of each pixel's material (roughness is the NIR-band
         `Material.sensor_roughness`), or None: then sensors look them up in the scene behind
         `raycaster` (a frame rebuilt from a shard carries them when the shard stores them).
+    passes: `SensorPass` -> float32 (height, width) image of that pass, what the renderer made for the
+        sensors that asked (`datagen.sample.SampleMaker`); empty when none was asked for or the
+        frame was not rendered (a frame rebuilt from a shard, a test's analytic frame): a model then
+        runs without it and its docstring says what it omits.
     """
 
     rgb: np.ndarray
@@ -87,6 +146,7 @@ class Frame:
     roughness: np.ndarray | None = None
     metallic: np.ndarray | None = None
     distortion: tuple[float, ...] = ()
+    passes: dict[SensorPass, np.ndarray] = field(default_factory=dict)
 
     @property
     def height(self) -> int:

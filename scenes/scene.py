@@ -32,6 +32,7 @@ from scenes.texture_kinds import IMAGE_TEXTURE, TEXTURE_KINDS
 
 SHAPE_KINDS = ("box", "cylinder", "sphere", "rectangle", "mesh")
 LIGHT_KINDS = ("area", "point", "directional", "constant")
+NIR_BANDS_NM = (850.0, 940.0)  # the ToF bands a Light's `nir` gives (the two LED / VCSEL lines ToFs use)
 
 
 def _tolist(a: Any) -> Any:
@@ -206,6 +207,12 @@ class Light:
         (Mitsuba's emitter `sampling_weight`; > 0). It changes only the Monte Carlo noise, never the
         image's expectation: generators give bright lights more samples (e.g. weights proportional to
         the emitted power, radiance x area for panels).
+    nir: the light in the ToF bands, at NIR_BANDS_NM (850 and 940 nm), in physical spectral units
+        whatever the scene's visible scale: W/(m^2 sr nm) for area and constant lights, W/(m^2 nm)
+        (irradiance) for directional, W/(sr nm) for point; () = no emission there known (scenes made
+        before it; the renderer's ambient pass then sees no light from it). The generators set it from
+        their config's `lights.nir` (docs/tof.md, "Ambient light", gives the values and sources). Only
+        the RGB path tracer ignores it; written to JSON only when set.
     """
 
     kind: str
@@ -213,15 +220,30 @@ class Light:
     radiance: tuple[float, float, float]
     size: tuple[float, float] = (1.0, 1.0)
     weight: float = 1.0
+    nir: tuple[float, ...] = ()
+
+    def __post_init__(self):
+        if self.nir and (len(self.nir) != len(NIR_BANDS_NM) or not all(np.isfinite(x) and x >= 0 for x in self.nir)):
+            raise ValueError(f"light nir must be () or {len(NIR_BANDS_NM)} finite values >= 0 (at "
+                             f"{', '.join(f'{b:g}' for b in NIR_BANDS_NM)} nm), got {self.nir}")
+
+    def nir_at(self, wavelength_nm: float) -> float:
+        """This light's `nir` value at one of NIR_BANDS_NM (0 when it has none)."""
+        if not self.nir:
+            return 0.0
+        return float(self.nir[NIR_BANDS_NM.index(float(wavelength_nm))])
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "kind": self.kind,
             "pose": _tolist(np.asarray(self.pose, np.float64)),
             "radiance": [float(x) for x in self.radiance],
             "size": [float(x) for x in self.size],
             "weight": float(self.weight),
         }
+        if self.nir:
+            d["nir"] = [float(x) for x in self.nir]
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> Light:
@@ -231,6 +253,7 @@ class Light:
             radiance=tuple(float(x) for x in d["radiance"]),
             size=tuple(float(x) for x in d["size"]),
             weight=float(d.get("weight", 1.0)),  # scenes stored before lights had weights sampled uniformly
+            nir=tuple(float(x) for x in d.get("nir", ())),  # scenes stored before it: none
         )
 
 

@@ -9,8 +9,11 @@ A sensor model is a pure function `model(frame, params, rng, depth=None) -> RawD
   image-space models chain: "range then random then outliers"). Source models (ToF, LiDAR) ignore it
   and reject being chained after another model.
 Each model module declares `MODEL = ModelSpec(params class, function, source?, reads)`, `reads`
-naming the `Frame` fields (of `FRAME_READS`) it reads with given parameters; `sensors.registry`
-collects them by name. This module imports nothing of `sensors`.
+naming the `Frame` fields (of `FRAME_READS`) it reads with given parameters, and `passes`, the
+light-transport images (`scenes.frame.SensorPass`: pose, grid and settings) it asks the renderer for
+on a given frame; the renderer makes them with the frame and `Frame.passes` carries them as plain
+arrays, so no model imports a renderer. Passes are model inputs, not shard columns. `sensors.registry`
+collects the specs by name. This module imports nothing of `sensors`.
 
 Output depth is float32 (H, W), planar metres in camera 0's image grid, 0 = no return; never NaN,
 inf or negative (the project's depth convention, DESIGN.md).
@@ -87,6 +90,10 @@ def _reads_nothing(_params: Any) -> tuple[str, ...]:
     return ()
 
 
+def _no_passes(_params: Any, _frame: Any) -> tuple:
+    return ()
+
+
 @dataclass(frozen=True)
 class ModelSpec:
     """What a model module declares of itself (its `MODEL`); `sensors.registry` names them."""
@@ -95,3 +102,5 @@ class ModelSpec:
     fn: ModelFn
     source: bool  # measures the scene itself (needs geometry), cannot follow another model
     reads: Callable[[Any], tuple[str, ...]] = _reads_nothing  # params -> Frame fields read (FRAME_READS)
+    # (params, frame) -> the scenes.frame.SensorPass requests the model reads from frame.passes
+    passes: Callable[[Any, Any], tuple] = _no_passes

@@ -19,7 +19,7 @@ import numpy as np
 
 from sensors.base import ModelSpec, RawDepth
 from sensors.params import require
-from sensors.tof import ToFParams, simulate_tof, tof_grid, tof_reads
+from sensors.tof import ToFParams, simulate_tof, tof_grid, tof_passes, tof_reads
 
 
 @dataclass(frozen=True)
@@ -45,4 +45,4 @@ def simulate_mixed(frame, p: MixedParams, rng: np.random.Generator, depth: np.nd
     return raw
 
 
-MODEL = ModelSpec(MixedParams, simulate_mixed, True, tof_reads)
+MODEL = ModelSpec(MixedParams, simulate_mixed, True, tof_reads, tof_passes)

@@ -7,6 +7,11 @@ checker (`scenes.config_check`: an int is accepted for a float; a bool is never 
 list becomes a tuple) and then runs the class's own range checks (`__post_init__`), re-raising
 every problem as one `SensorConfigError` that names `where` (the preset file or pattern term),
 the key and the problem.
+
+A field added to a parameter class after datasets were rendered is declared with `added_field(default)`,
+its default being the behaviour those datasets had (e.g. no phase wrapping, no ambient light):
+`params_to_dict` leaves it out while it holds that default, so the `sensors_json` of every row and the
+dataset identity of the manifest stay byte for byte what they were, and such datasets still resume.
 """
 
 from __future__ import annotations
@@ -17,6 +22,13 @@ from typing import Any
 
 from scenes.config_check import check_type
 from sensors.errors import SensorConfigError
+
+ADDED = "added_after_datasets"  # field metadata key of `added_field`
+
+
+def added_field(default: Any):
+    """A dataclass field added after datasets were made, whose `default` is their behaviour (module docstring)."""
+    return dataclasses.field(default=default, metadata={ADDED: True})
 
 
 def require(cond: bool, key: str, problem: str) -> None:
@@ -53,9 +65,12 @@ def build_params(cls: type, mapping: dict | None, where: str = "", base: Any = N
 
 
 def params_to_dict(params: Any) -> dict:
-    """JSON-able dict of a parameter dataclass (tuples become lists; floats stay exact)."""
+    """JSON-able dict of a parameter dataclass (tuples become lists; floats stay exact); an `added_field`
+    holding its default is left out (module docstring)."""
     out = {}
     for f in dataclasses.fields(params):
         v = getattr(params, f.name)
+        if f.metadata.get(ADDED) and v == f.default:
+            continue
         out[f.name] = list(v) if isinstance(v, tuple) else v
     return out

@@ -46,6 +46,11 @@ def is_source_model(model: str) -> bool:
     return model_spec(model).source
 
 
+def frame_passes(model: str, params: Any, frame: Any) -> tuple:
+    """The `scenes.frame.SensorPass` requests model `model` with `params` reads on `frame` (often none)."""
+    return tuple(model_spec(model).passes(params, frame))
+
+
 def frame_reads(model: str, params: Any) -> tuple[str, ...]:
     """The `Frame` fields (of `sensors.base.FRAME_READS`) model `model` reads with `params`, beyond rgb, depth, K."""
     return tuple(model_spec(model).reads(params))

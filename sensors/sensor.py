@@ -17,7 +17,7 @@ from sensors.base import RawDepth
 from sensors.errors import SensorConfigError
 from sensors.params import build_params, params_to_dict
 from sensors.randomize import ParamSpace, param_rng, split_params
-from sensors.registry import frame_reads, is_source_model, model_function, model_spec
+from sensors.registry import frame_passes, frame_reads, is_source_model, model_function, model_spec
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,14 @@ class Sensor:
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"sensor {self.name!r}: rng must be a numpy.random.Generator, got {type(rng).__name__}")
         return model_function(self.model)(frame, self.params, rng, depth=depth)
+
+    def passes(self, frame: Any) -> tuple:
+        """The light-transport passes (`scenes.frame.SensorPass`) this sensor reads on `frame`, which the
+        renderer makes with the frame (`datagen.sample.SampleMaker`); a randomized preset is asked
+        through its draw (`drawn`)."""
+        if self.space is not None:
+            raise SensorConfigError(f"sensor {self.name!r} is randomized: ask .drawn(seed, index) for its passes")
+        return frame_passes(self.model, self.params, frame)
 
     @property
     def is_source(self) -> bool:

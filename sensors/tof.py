@@ -15,10 +15,14 @@ model and its vendor or literature source. Per ToF pixel (ranges R in metres fro
    no-hit neighbour has A_n = 0) and c ~ U(0.5, 1) the coverage of the pixel's own surface. An
    edge is a jump larger than `edge_jump_rel` x the nearer range.
 3. Measured amplitude: A (1 + amplitude_noise_rel N(0, 1)) (drawn near the thresholds only).
-4. Range noise, AMCW phase noise: sigma_R = sigma0_m (amplitude_ref / A)^noise_exponent.
-5. Optional multipath bias in concave corners (image-space estimate, `multipath_bias_m`).
-6. The invalidation chain `filters` (sensors.tof_filters): low amplitude, saturation, range,
-   noise (confidence), reflectivity, flying pixels, isolated pixels, stray-light halo, in the
+4. Range noise, AMCW phase noise: sigma_R = sigma0_m (amplitude_ref / A)^noise_exponent, or with
+   noise_law "shot" sigma0_m (amplitude_ref / A) sqrt(1 + (A + B) / N0), B the ambient level from the
+   renderer's ambient pass (sensors.tof_ambient; 0 without the pass) and N0 the sensor's floor.
+5. Optional multipath bias in concave corners (image-space estimate, `multipath_bias_m`); then, with
+   `modulation_mhz`, the phase: wrapped at c / (2 f) for one frequency, unwrapped for several, a wrong
+   wrap count at low amplitude (sensors.tof_phase).
+6. The invalidation chain `filters` (sensors.tof_filters): low amplitude, saturation (A + B), range,
+   noise (confidence), unwrap, reflectivity, flying pixels, isolated pixels, stray-light halo, in the
    preset's order; each removed pixel gets its step's O3R-like reason bit.
 7. The measured point (along the ToF ray; the ToF lens is a full K plus Brown-Conrady distortion,
    scenes.distortion) is expressed as planar depth in camera 0. When the ToF grid equals camera 0's
@@ -51,6 +55,7 @@ import numpy as np
 
 from sensors import geometry
 from sensors.base import GEOMETRY_READS, ModelSpec, RawDepth, finalize_depth
+from sensors.tof_ambient import ambient_level, tof_passes
 from sensors.tof_filters import INVALID, apply_chain, edge_jumps, noise_sigma, noisy_amplitude
 from sensors.tof_geometry import (
     _rotated_rays,
@@ -63,6 +68,7 @@ from sensors.tof_geometry import (
     tof_pose,
 )
 from sensors.tof_params import ToFParams
+from sensors.tof_phase import measure_phase
 from sensors.tof_radiometry import frame_materials, hit_materials, return_amplitude
 
 # --------------------------------------------------------------------------------------------
@@ -84,6 +90,7 @@ class _Gbuffer:
     # cast rays: world normals (N, 3) and R_world_tof, turned into the ToF frame only where needed
     normal_world: np.ndarray | None = None
     R_world_tof: np.ndarray | None = None
+    ambient: np.ndarray | None = None  # B, the ambient level (amplitude unit); None = not modelled
 
     def normals(self, sub: int) -> np.ndarray:
         """(H, W, 3)[::sub, ::sub] float32 normals in the ToF frame (the multipath estimate reads
@@ -220,13 +227,20 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
         mixed.ravel()[e] = True
     A_meas = noisy_amplitude(A, p, rng)
     # noise on every pixel (no-hit ones are invalid from the start, whatever their value)
-    R_meas = noise_sigma(A, p)
-    R_meas *= rng.standard_normal(R.shape, dtype=np.float32)
-    R_meas += R
-    if p.multipath_bias_m > 0:
-        R_meas = R_meas + _multipath_bias(g, K, dist, p)
+    sigma = noise_sigma(A, p, g.ambient)
+    chi = None
+    if p.modulation_mhz:
+        draw = rng.standard_normal(R.shape, dtype=np.float32)
+        R_true = R + _multipath_bias(g, K, dist, p) if p.multipath_bias_m > 0 else R
+        R_meas, chi = measure_phase(R_true, sigma, draw, p.modulation_mhz, rng)
+    else:
+        R_meas = sigma
+        R_meas *= rng.standard_normal(R.shape, dtype=np.float32)
+        R_meas += R
+        if p.multipath_bias_m > 0:
+            R_meas = R_meas + _multipath_bias(g, K, dist, p)
     valid, reasons = apply_chain(p, R_meas, A_meas, hit, cos_off=cos_off, edges=edges,
-                                 A_true=A)
+                                 A_true=A, ambient=g.ambient, chi=chi)
     return Measurement(range=R, measured=R_meas, amplitude=A, valid=valid, reasons=reasons, mixed=mixed & valid,
                        hit=hit)
 
@@ -241,12 +255,14 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     need_normal = p.multipath_bias_m > 0
     if is_fast_path(frame, p, K_t, w_t, h_t, T_wt):
         g = _gbuffer_from_frame(frame, K_t, dist, p, need_normal)
+        g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit)
         m = measure(g, K_t, p, rng, dist)
         z = m.measured * m.valid
         z /= g.ray_norm
         return RawDepth(finalize_depth(z), {"amplitude": m.amplitude, "invalid_reasons": m.reasons,
                                             "valid": z > 0, "mixed": m.mixed})
     g = _gbuffer_from_rays(frame, K_t, w_t, h_t, dist, T_wt, p, need_normal)
+    g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit)
     m = measure(g, K_t, p, rng, dist)
     # every pixel the ToF hit goes through the z-buffer (an invalid return still occludes what lies
     # behind it in camera 0); the winners carry depth (if valid), amplitude and reasons
@@ -279,4 +295,4 @@ def tof_reads(params: ToFParams) -> tuple[str, ...]:
     return GEOMETRY_READS + (("roughness", "metallic") if getattr(params, "specular", False) else ())
 
 
-MODEL = ModelSpec(ToFParams, simulate_tof, True, tof_reads)
+MODEL = ModelSpec(ToFParams, simulate_tof, True, tof_reads, tof_passes)

@@ -8,9 +8,11 @@ after the steps before it and sets its own bit on the pixels it removes, so a pi
 step that removed it. Steps and their bits (values of the O3R confidence image, docs/tof.md):
 
     low_amplitude  A_meas < amplitude_min (also: no surface hit, back-facing)   LOWAMP        8
-    saturation     A_meas > amplitude_max                                      SATURATED     2
+    saturation     A_meas + B > amplitude_max (B: ambient level, 0 without it)  SATURATED     2
     range          measured range outside [range_min_m, range_max_m]           INVALID_RANGE 64
-    noise          predicted range sigma > max_noise_m (0 = off)               LOWAMP        8
+    noise          predicted range sigma (with B) > max_noise_m (0 = off)      LOWAMP        8
+    unwrap         frequencies disagree after unwrapping: chi > unwrap_max_chi UNWRAP        1024
+                   (0 = off; sensors.tof_phase)
     reflectivity   estimated reflectance A R^2 / (exposure cos^n alpha)        REFLECTIVITY  2048
                    < reflectivity_min (0 = off)
     flying         edge pixel whose range jump to a 4-neighbour > edge_filter_m MIXEDPIXEL   16384
@@ -41,15 +43,17 @@ SATURATED = 2
 LOWAMP = 8
 INVALID_RANGE = 64
 ISOLATED = 512
+UNWRAP = 1024  # the O3R's CONF_UNPLAUSIBLE bit: the frequencies' distances do not agree (docs/tof.md)
 REFLECTIVITY = 2048
 DYNAMIC_AMPLITUDE = 4096
 MIXEDPIXEL = 16384
 
-STEPS = ("low_amplitude", "saturation", "range", "noise", "reflectivity", "flying", "isolated", "halo")
+STEPS = ("low_amplitude", "saturation", "range", "noise", "unwrap", "reflectivity", "flying", "isolated", "halo")
 STEP_BIT = {"low_amplitude": LOWAMP, "saturation": SATURATED, "range": INVALID_RANGE, "noise": LOWAMP,
-            "reflectivity": REFLECTIVITY, "flying": MIXEDPIXEL, "isolated": ISOLATED, "halo": DYNAMIC_AMPLITUDE}
+            "unwrap": UNWRAP, "reflectivity": REFLECTIVITY, "flying": MIXEDPIXEL, "isolated": ISOLATED,
+            "halo": DYNAMIC_AMPLITUDE}
 BIT_NAMES = {INVALID: "invalid", SATURATED: "saturated", LOWAMP: "low amplitude / noise",
-             INVALID_RANGE: "outside range", ISOLATED: "isolated", REFLECTIVITY: "reflectivity",
+             INVALID_RANGE: "outside range", ISOLATED: "isolated", UNWRAP: "unwrap", REFLECTIVITY: "reflectivity",
              DYNAMIC_AMPLITUDE: "stray-light halo", MIXEDPIXEL: "mixed / flying pixel"}
 DEFAULT_STEPS = ("low_amplitude", "saturation", "range", "flying", "isolated", "halo")
 
@@ -57,10 +61,21 @@ _CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
 _RING8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], np.float32)
 
 
-def noise_sigma(A: np.ndarray, p) -> np.ndarray:
-    """Predicted range noise (metres) of a return of amplitude A, the AMCW phase-noise law
-    sigma_R = sigma0_m (amplitude_ref / A)^noise_exponent (docs/tof.md, "Noise")."""
+def noise_sigma(A: np.ndarray, p, B: np.ndarray | None = None) -> np.ndarray:
+    """Predicted range noise (metres) of a return of amplitude A over an ambient level B (both in the
+    amplitude unit; docs/tof.md, "Noise"). noise_law "power": sigma0_m (amplitude_ref / A)^noise_exponent
+    (B not used); "shot": sigma_R = k sqrt(A + B + N0) / A, the AMCW shot-noise law with the sensor's own
+    floor N0 = noise_floor, with k = sigma0_m amplitude_ref / sqrt(N0) so that it is the "power" law of
+    exponent 1 where the floor dominates (A + B << N0): sigma0_m (amplitude_ref / A) sqrt(1 + (A + B) / N0)."""
     ratio = np.float32(p.amplitude_ref) / np.maximum(A, np.float32(1e-12))
+    if getattr(p, "noise_law", "power") == "shot":
+        load = np.maximum(A, np.float32(0)) if B is None else np.maximum(A, np.float32(0)) + B
+        load = load * np.float32(1.0 / p.noise_floor)
+        load += np.float32(1)
+        np.sqrt(load, out=load)
+        load *= ratio
+        load *= np.float32(p.sigma0_m)
+        return load
     if p.noise_exponent == 1:
         return np.float32(p.sigma0_m) * ratio
     return np.float32(p.sigma0_m) * np.power(ratio, np.float32(p.noise_exponent))
@@ -110,14 +125,17 @@ def _remove(reasons: np.ndarray, valid: np.ndarray, bad: np.ndarray, bit: int) -
 
 
 def apply_chain(p, R: np.ndarray, A_meas: np.ndarray, hit: np.ndarray, *, cos_off: np.ndarray | None = None,
-                edges=None, A_true: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                edges=None, A_true: np.ndarray | None = None, ambient: np.ndarray | None = None,
+                chi: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the preset's `filters` in order on one ToF grid.
 
     R: measured range (metres, (H, W) float32; anything where `hit` is False); A_meas: measured
     amplitude (0 where nothing returned); hit: a surface was hit (a back-facing or no-hit pixel has
     A = 0 and falls to low_amplitude); cos_off: cos of each pixel's off-axis angle (reflectivity
     step; 1 when None); edges: `edge_jumps(...)` result if the caller has it (flying step);
-    A_true: amplitude before saturation / noise, for the halo's stray light (A_meas when None).
+    A_true: amplitude before saturation / noise, for the halo's stray light (A_meas when None);
+    ambient: the ambient level B (amplitude unit; saturation and noise steps), None = 0; chi: the
+    unwrapping disagreement (sensors.tof_phase; unwrap step), None = frequencies not modelled.
     Returns (valid bool, reasons uint16)."""
     valid = hit.copy()
     reasons = (~hit).astype(np.uint16)
@@ -126,11 +144,13 @@ def apply_chain(p, R: np.ndarray, A_meas: np.ndarray, hit: np.ndarray, *, cos_of
         if step == "low_amplitude":
             _remove(reasons, valid, ~(A_meas >= p.amplitude_min), LOWAMP)
         elif step == "saturation":
-            _remove(reasons, valid, A_meas > p.amplitude_max, SATURATED)
+            _remove(reasons, valid, (A_meas if ambient is None else A_meas + ambient) > p.amplitude_max, SATURATED)
         elif step == "range":
             _remove(reasons, valid, ~((R >= p.range_min_m) & (R <= p.range_max_m)), INVALID_RANGE)
         elif step == "noise" and p.max_noise_m > 0:
-            _remove(reasons, valid, noise_sigma(A_meas, p) > p.max_noise_m, LOWAMP)
+            _remove(reasons, valid, noise_sigma(A_meas, p, ambient) > p.max_noise_m, LOWAMP)
+        elif step == "unwrap" and getattr(p, "unwrap_max_chi", 0) > 0 and chi is not None:
+            _remove(reasons, valid, ~(chi <= p.unwrap_max_chi), UNWRAP)
         elif step == "reflectivity" and p.reflectivity_min > 0:
             # rho_est < min  <=>  A R^2 < min exposure cos^n (no division on every pixel)
             lim = np.float32(p.reflectivity_min * p.exposure)

@@ -11,10 +11,12 @@ from dataclasses import dataclass
 
 from scenes import distortion as lens
 from sensors.errors import SensorConfigError
-from sensors.params import require
+from sensors.params import added_field, require
 from sensors.tof_filters import DEFAULT_STEPS, STEPS
 
 GRIDS = ("camera", "native", "scaled")
+NOISE_LAWS = ("power", "shot")
+WAVELENGTHS_NM = (850.0, 940.0)  # the bands scenes.scene.Light.nir gives emitters' radiance in
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,19 @@ class ToFParams:
         incidence (sensors.tof_radiometry).
     filters: the invalidation steps, run in this order (sensors.tof_filters.STEPS); a step whose
         threshold is 0 (max_noise_m, reflectivity_min, edge_filter_m, isolated_min_neighbours,
-        halo_fraction) does nothing.
+        halo_fraction, unwrap_max_chi) does nothing.
+    modulation_mhz: the AMCW modulation frequencies (sensors.tof_phase): () = the phase is not
+        modelled (no wrapping; datasets made before it); one frequency wraps the range at c / (2 f);
+        two or more are unwrapped together (the wrap counts that agree best), up to c / (2 gcd(f)).
+    unwrap_max_chi: the `unwrap` step's test: the frequencies' disagreement after unwrapping, in units
+        of its expected noise (0 = off).
+    noise_law: "power" = sigma0_m (amplitude_ref / A)^noise_exponent (datasets made before the ambient
+        model); "shot" = sigma0_m (amplitude_ref / A) sqrt(1 + (A + B) / noise_floor), B the ambient
+        level, noise_floor N0 the sensor's own floor in amplitude units (docs/tof.md, "Noise").
+    ambient: ask the renderer for the ambient pass (scenes.frame.SensorPass "ambient") at
+        wavelength_nm (850 or 940) and turn its radiance into B = exposure cos^n(alpha) pi L
+        filter_fwhm_nm / illuminator_w_m2, illuminator_w_m2 being the ToF illuminator's in-band
+        irradiance on axis at 1 m (so B is in the amplitude unit); ambient_spp samples per emitter.
     """
 
     grid: str = "camera"
@@ -72,6 +86,16 @@ class ToFParams:
     halo_fraction: float = 0.0
     halo_sigma_px: float = 6.0
     halo_ratio: float = 1.0
+    # added after datasets were made (sensors.params.added_field): the defaults are their behaviour
+    modulation_mhz: tuple[float, ...] = added_field(())
+    unwrap_max_chi: float = added_field(0.0)
+    noise_law: str = added_field("power")
+    noise_floor: float = added_field(1.0)
+    ambient: bool = added_field(False)
+    wavelength_nm: float = added_field(940.0)
+    filter_fwhm_nm: float = added_field(40.0)
+    illuminator_w_m2: float = added_field(2.0)
+    ambient_spp: int = added_field(2)
 
     def __post_init__(self):
         require(self.grid in GRIDS, "grid", f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")
@@ -117,3 +141,17 @@ class ToFParams:
         require(self.halo_fraction >= 0, "halo_fraction", "must be >= 0 (0 = off)")
         require(self.halo_sigma_px > 0, "halo_sigma_px", f"must be > 0, got {self.halo_sigma_px}")
         require(self.halo_ratio > 0, "halo_ratio", f"must be > 0, got {self.halo_ratio}")
+        require(all(1.0 <= f <= 1000.0 for f in self.modulation_mhz), "modulation_mhz",
+                f"must be frequencies in [1, 1000] MHz, got {list(self.modulation_mhz)}")
+        require(len(set(self.modulation_mhz)) == len(self.modulation_mhz) and len(self.modulation_mhz) <= 4,
+                "modulation_mhz", f"must list at most 4 distinct frequencies, got {list(self.modulation_mhz)}")
+        require(self.unwrap_max_chi >= 0, "unwrap_max_chi", "must be >= 0 (0 = step off)")
+        require(self.noise_law in NOISE_LAWS, "noise_law", f"must be one of {', '.join(NOISE_LAWS)}, "
+                f"got {self.noise_law!r}")
+        require(self.noise_floor > 0, "noise_floor", f"must be > 0 (amplitude units), got {self.noise_floor}")
+        require(self.wavelength_nm in WAVELENGTHS_NM, "wavelength_nm",
+                f"must be one of {', '.join(f'{w:g}' for w in WAVELENGTHS_NM)} (the bands emitters are given in), "
+                f"got {self.wavelength_nm}")
+        require(self.filter_fwhm_nm > 0, "filter_fwhm_nm", f"must be > 0, got {self.filter_fwhm_nm}")
+        require(self.illuminator_w_m2 > 0, "illuminator_w_m2", f"must be > 0, got {self.illuminator_w_m2}")
+        require(1 <= self.ambient_spp <= 64, "ambient_spp", f"must be in [1, 64], got {self.ambient_spp}")

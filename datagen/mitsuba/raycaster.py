@@ -303,6 +303,13 @@ class MitsubaRayCaster:
     def scene(self) -> Scene:
         return self._scene
 
+    def loaded(self) -> LoadedScene:
+        """The loaded Mitsuba scene holding this caster's `Scene` (written back first if it was reused)."""
+        if self._loaded.generation != self._generation or self._loaded.current is not self._scene:
+            self._loaded.apply(self._scene)
+            self._generation = self._loaded.generation
+        return self._loaded
+
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> RayHits:
         """`scenes.frame.RayCaster.cast`. Rays that all share one origin (a (3,) origin, or an (N, 3)
         broadcast of one, stride 0) are a camera-like bundle and are traced with Embree's coherent
@@ -325,9 +332,6 @@ class MitsubaRayCaster:
             raise ValueError("MitsubaRayCaster.cast: origins/directions contain NaN or inf")
         if not (sq > 0).all():
             raise ValueError(f"MitsubaRayCaster.cast: {int((~(sq > 0)).sum())} directions have zero length")
-        if self._loaded.generation != self._generation or self._loaded.current is not self._scene:
-            self._loaded.apply(self._scene)
-            self._generation = self._loaded.generation
-        r = intersect(self._loaded, o, d / np.sqrt(sq)[:, None], coherent=one_origin)
+        r = intersect(self.loaded(), o, d / np.sqrt(sq)[:, None], coherent=one_origin)
         return RayHits(range=r["range"].astype(np.float32), hit=r["hit"], instance=r["instance"],
                        semantic=r["semantic"], normal=r["normal"], nir_reflectance=r["nir"])

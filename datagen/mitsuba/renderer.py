@@ -25,8 +25,11 @@ Per frame (docs/mitsuba.md is the source of every number and pitfall cited here)
    `roulette=False` renders every path to the full depth instead: the same expected image (roulette
    is unbiased) with about 1/1.5 the variance per sample in a room lit by interreflection, at ~1.1x
    the time: what a reference image is for (`bench/render.py`).
-4. Denoise: OIDN "fast" with the G-buffer albedo and normal as noise-free guides (sec. 13).
-5. Tone: linear radiance * exposure -> sRGB (IEC 61966-2-1 transfer curve) -> uint8. The exposure is
+4. Sensor passes (`render_passes`, after `render`): the light-transport images sensors ask for
+   (`scenes.frame.SensorPass`, e.g. a ToF's ambient light in its band, `datagen.mitsuba.passes`),
+   from the sensor's own pose and grid against the same loaded scene.
+5. Denoise: OIDN "fast" with the G-buffer albedo and normal as noise-free guides (sec. 13).
+6. Tone: linear radiance * exposure -> sRGB (IEC 61966-2-1 transfer curve) -> uint8. The exposure is
    `scene.params["exposure"]` when the generator sets it, else 1 (radiance 1 = white).
 
 Determinism: the box filter makes the same seed give bit-identical RGB with any thread count
@@ -48,9 +51,10 @@ from datagen.mitsuba import select_variant
 from datagen.mitsuba.constants import MAX_DEPTH
 from datagen.mitsuba.denoise import Denoiser
 from datagen.mitsuba.loaded import path_integrator
+from datagen.mitsuba.passes import PASSES
 from datagen.mitsuba.pool import ScenePool
 from datagen.mitsuba.raycaster import MitsubaRayCaster, intersect
-from scenes.frame import Frame
+from scenes.frame import Frame, SensorPass
 from scenes.geometry import camera_rays, rotate
 from scenes.scene import Camera, Scene
 
@@ -174,6 +178,25 @@ class Renderer:
                      K=np.array(cam.K, np.float64), T_world_cam=T.copy(), raycaster=MitsubaRayCaster(loaded, scene),
                      rig={k: np.array(v, np.float64) for k, v in scene.rig.items()}, scene_name=scene.name,
                      distortion=tuple(cam.distortion))
+
+    def render_passes(self, frame: Frame, requests, seed: int = 0) -> dict[SensorPass, np.ndarray]:
+        """The sensor passes `requests` (`scenes.frame.SensorPass`) of a frame this renderer made, each a
+        float32 (height, width) image (`datagen.mitsuba.passes`); `seed` drives their sampling (the
+        frame's render seed: a pass is as reproducible as the RGB). Seconds per pass kind are added to
+        `last_timings` as "pass_<kind>"."""
+        caster = frame.raycaster
+        if not isinstance(caster, MitsubaRayCaster):
+            raise ValueError("render_passes: the frame was not rendered by this backend (no Mitsuba ray caster)")
+        out = {}
+        for req in dict.fromkeys(requests):
+            if not isinstance(req, SensorPass):
+                raise TypeError(f"render_passes: requests must be scenes.frame.SensorPass, got {type(req).__name__}")
+            t0 = time.perf_counter()
+            mi.set_variant(self.variant)
+            out[req] = PASSES[req.kind](caster.loaded(), caster.scene, req, int(seed))
+            key = f"pass_{req.kind}"
+            self.last_timings[key] = self.last_timings.get(key, 0.0) + time.perf_counter() - t0
+        return out
 
     def _integrator_full_depth(self):
         """The scene's `path` integrator (same max depth) with Russian roulette disabled: Mitsuba

@@ -1,0 +1,60 @@
+"""Ambient light at the ToF's wavelength: the pass a ToF asks the renderer for, and its level B.
+
+The renderer's "ambient" pass (`scenes.frame.SensorPass`, made by datagen.mitsuba.passes) is, per ToF
+pixel, the in-band spectral radiance L (W m^-2 sr^-1 nm^-1) at `wavelength_nm` that the surface seen
+through the pixel sends toward the ToF under the scene's own emitters (sun, sky, lamps), without the
+ToF's illuminator. The pixel collects it through the band-pass filter (FWHM `filter_fwhm_nm`) with the
+same lens as the return, so in the amplitude unit (A = exposure for a rho = 1 Lambertian target on axis
+at 1 m, whose radiance under the illuminator's in-band irradiance E_ill at 1 m is E_ill / pi):
+
+    B = exposure cos(alpha)^n pi L filter_fwhm_nm / illuminator_w_m2
+
+B enters the noise law (sigma_R ~ sqrt(A + B + N0) / A, sensors.tof_filters.noise_sigma) and the
+saturation test (A + B). The pass comes from the ToF's own pose and grid (`frame.rig["tof"]` or the
+preset's offset, sensors.tof_geometry); where those are camera 0's, it is camera 0's pass. Without the
+pass in `frame.passes` (a frame rebuilt from a shard on the fly, an analytic test frame) B = 0: the model
+then omits ambient light (docs/tof.md says by how much its dropout differs).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenes.frame import SensorPass
+from sensors.tof_geometry import tof_distortion, tof_grid, tof_pose
+from sensors.tof_params import ToFParams
+from sensors.tof_radiometry import _pow
+
+
+def ambient_request(frame, p: ToFParams) -> SensorPass | None:
+    """The ambient pass this ToF reads on `frame`, or None when `p.ambient` is off."""
+    if not p.ambient:
+        return None
+    K, w, h = tof_grid(frame, p)
+    return SensorPass.make("ambient", K, w, h, tof_pose(frame, p), tof_distortion(frame, p),
+                           wavelength_nm=float(p.wavelength_nm), spp=int(p.ambient_spp))
+
+
+def tof_passes(p: ToFParams, frame) -> tuple[SensorPass, ...]:
+    """`sensors.base.ModelSpec.passes` of the ToF and Mixed models."""
+    req = ambient_request(frame, p)
+    return () if req is None else (req,)
+
+
+def ambient_level(frame, p: ToFParams, cos_off: np.ndarray, hit: np.ndarray) -> np.ndarray | None:
+    """B (float32 (H, W) on the ToF grid, amplitude unit; module docstring), or None when the ToF does
+    not model ambient light or the frame carries no ambient pass."""
+    req = ambient_request(frame, p)
+    if req is None:
+        return None
+    L = (getattr(frame, "passes", None) or {}).get(req)
+    if L is None:
+        return None
+    L = np.asarray(L, np.float32)
+    if L.shape != hit.shape:
+        raise ValueError(f"ambient pass has shape {L.shape}, the ToF grid is {hit.shape}")
+    scale = np.float32(p.exposure * np.pi * p.filter_fwhm_nm / p.illuminator_w_m2)
+    B = np.maximum(L, np.float32(0)) * scale
+    B *= _pow(cos_off, p.falloff_exponent)
+    B *= hit
+    return B.astype(np.float32, copy=False)

@@ -1,0 +1,80 @@
+"""AMCW phase: wrapping at c / (2 f) and multi-frequency unwrapping (docs/tof.md, "Modulation").
+
+A continuous-wave ToF measures, per modulation frequency f_k, the phase of the returned light modulo
+2 pi, i.e. the range modulo R_k = c / (2 f_k) (the unambiguous range). This module turns a pixel's
+true range R (metres, mixed-pixel blend and multipath bias included) and its range noise sigma into
+what the camera reports:
+
+- one frequency: rho = (R + sigma n) mod R_1. A surface beyond R_1 reads as R - m R_1, nearer, and
+  no range filter can tell (the amplitude stays that of the far surface);
+- K >= 2 frequencies: rho_k = (R + sigma_k n_k) mod R_k with sigma_k = sigma f_max / f_k (every
+  frequency's phase is measured with the same phase noise, sigma_R = c sigma_phi / (4 pi f): the lower
+  frequencies range less precisely). Unwrapping tries every wrap count m of the highest frequency
+  within the combined unambiguous range R_c = c / (2 gcd(f_k)), the Chinese-remainder range of the
+  set (Jongenelen et al. 2010; the lookup of Kinect v2 / Microsoft's multi-frequency patents, see
+  docs/tof.md): the candidate r_m = rho_max + m R_max, each other frequency's nearest wrap of rho_k
+  to it, and the cost sum_k (f_k / f_max)^2 d_k^2 (the disagreements d_k weighted by 1 / sigma_k^2).
+  The least-cost candidate is reported. At low amplitude the noise of the low frequencies exceeds half
+  the spacing of the candidates and the wrong m wins: the range jumps by a whole multiple of R_max.
+  chi = sqrt(cost_min / (K - 1)) / sigma is the disagreement in units of its expected noise; the
+  `unwrap` step of sensors.tof_filters removes pixels where it exceeds `unwrap_max_chi` (vendors
+  invalidate pixels whose frequencies disagree, docs/tof.md).
+The range noise of the reported value is sigma (that of the highest frequency): the calibrated noise
+law (sigma0_m at amplitude_ref) is what the camera outputs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+C_M_S = 299_792_458.0  # speed of light in vacuum (m/s); air's n ~ 1.0003 is below the model's accuracy
+
+
+def unambiguous_range(f_mhz: float) -> float:
+    """c / (2 f), metres, for a modulation frequency in MHz."""
+    return C_M_S / (2.0e6 * float(f_mhz))
+
+
+def combined_range(freqs_mhz) -> float:
+    """The unambiguous range of a frequency set, c / (2 gcd(f)), metres (frequencies taken to 1 kHz)."""
+    khz = [int(round(float(f) * 1000)) for f in freqs_mhz]
+    g = 0
+    for k in khz:
+        g = math.gcd(g, k)
+    return C_M_S / (2.0e3 * g)
+
+
+def measure_phase(R: np.ndarray, sigma: np.ndarray, noise: np.ndarray, freqs_mhz, rng: np.random.Generator):
+    """(reported range, chi) float32 (H, W) of true ranges R with noise sigma (both metres), the
+    highest frequency's standard-normal draw `noise` (the model's range-noise draw) and, for K >= 2,
+    one more draw per other frequency from `rng` (module docstring); chi is 0 for one frequency."""
+    freqs = sorted((float(f) for f in freqs_mhz), reverse=True)
+    R = np.asarray(R, np.float32)
+    r_hi = np.float32(unambiguous_range(freqs[0]))
+    rho_hi = np.mod(R + sigma * noise, r_hi).astype(np.float32, copy=False)
+    if len(freqs) == 1:
+        return rho_hi, np.zeros(R.shape, np.float32)
+    others = []
+    for f in freqs[1:]:
+        r_k = np.float32(unambiguous_range(f))
+        s_k = sigma * np.float32(freqs[0] / f)
+        rho = np.mod(R + s_k * rng.standard_normal(R.shape, dtype=np.float32), r_k)
+        others.append((r_k, np.float32((f / freqs[0]) ** 2), rho))
+    n_cand = max(1, int(math.ceil(combined_range(freqs) / float(r_hi) - 1e-9)))
+    best = np.full(R.shape, np.inf, np.float32)
+    out = rho_hi.copy()
+    for m in range(n_cand):
+        r = rho_hi + np.float32(m) * r_hi
+        cost = np.zeros(R.shape, np.float32)
+        for r_k, w_k, rho in others:
+            d = rho - r
+            d -= r_k * np.rint(d / r_k)
+            cost += w_k * d * d
+        better = cost < best
+        best = np.where(better, cost, best)
+        out = np.where(better, r, out)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = np.sqrt(best / np.float32(len(others))) / np.maximum(sigma, np.float32(1e-12))
+    return out.astype(np.float32, copy=False), chi.astype(np.float32, copy=False)
