@@ -120,7 +120,7 @@ def _colour_from_image(msg) -> np.ndarray:
         return np.repeat(g[:, :, None], 3, axis=2)
     ch, bgr = COLOUR_CHANNELS[enc]
     a = _image_rows(msg, ch).reshape(int(msg.height), int(msg.width), ch)[:, :, :3]
-    return np.ascontiguousarray(a[:, :, ::-1] if bgr else a)
+    return np.array(a[:, :, ::-1] if bgr else a, np.uint8, order="C")  # a writable copy of the message buffer
 
 
 def _depth_from_image(msg) -> np.ndarray:
@@ -188,7 +188,7 @@ def decode_colour(msgtype: str, msg) -> np.ndarray:
         raise MessageError(f"compressed colour must be 8-bit, got {img.dtype}")
     if img.ndim == 2:
         return np.repeat(img[:, :, None], 3, axis=2)
-    return np.ascontiguousarray(img[:, :, :3])
+    return np.array(img[:, :, :3], np.uint8, order="C")
 
 
 def decode_depth(msgtype: str, msg) -> np.ndarray:

@@ -95,7 +95,7 @@ class RosBag(ReaderDataset):
 
     def __getstate__(self):  # a pickled copy (spawned worker) opens its own handle
         d = dict(self.__dict__)
-        d["_handle"], d["_stale"] = None, []
+        d["_handle"], d["_stale"], d["_conns"] = None, [], {}
         return d
 
     # -- the bag handle, one per process ------------------------------------------------------------
@@ -158,7 +158,7 @@ class RosBag(ReaderDataset):
                 kinds[topic] = image_kind(*first)
             except MessageError as e:
                 unknown[topic] = str(e)
-                kinds[topic] = ("unknown", "unknown encoding")
+                kinds[topic] = ("unknown", str(e).split(" (known")[0])
         for role in ("rgb", "depth", "gt"):
             given = self.options.get(role)
             if given is not None and given in unknown:
@@ -311,6 +311,10 @@ class RosBag(ReaderDataset):
             raise DataError(f"{self.bag}: {topic} at stamp {at[0]}: image is {a.shape[1]}x{a.shape[0]} but "
                             f"{cam.info_topic} says {cam.width}x{cam.height}")
         return a
+
+    def depth_image(self, i: int) -> np.ndarray:
+        """Frame i's depth as recorded: metres in the depth camera, before undistortion and reprojection."""
+        return self._decoded(self.depth_topic, self.items[i].meta["depth"], decode_depth, self.depth_cam)
 
     def to_rgb_camera(self, raw: np.ndarray) -> np.ndarray:
         """Raw depth of the depth camera -> planar depth in the RGB camera (module docstring)."""
