@@ -16,7 +16,8 @@ what the camera reports:
   to it, and the cost sum_k (f_k / f_max)^2 d_k^2 (the disagreements d_k weighted by 1 / sigma_k^2).
   The least-cost candidate is reported. At low amplitude the noise of the low frequencies exceeds half
   the spacing of the candidates and the wrong m wins: the range jumps by a whole multiple of R_max.
-  chi = sqrt(cost_min / (K - 1)) / sigma is the disagreement in units of its expected noise; the
+  chi = sqrt(sum_k d_k^2 / (sigma^2 + sigma_k^2) / (K - 1)) at the chosen candidate is the disagreement in
+  units of its expected noise (about |N(0, 1)| for K = 2 when the unwrapping is right); the
   `unwrap` step of sensors.tof_filters removes pixels where it exceeds `unwrap_max_chi` (vendors
   invalidate pixels whose frequencies disagree, docs/tof.md).
 The range noise of the reported value is sigma (that of the highest frequency): the calibrated noise
@@ -61,20 +62,26 @@ def measure_phase(R: np.ndarray, sigma: np.ndarray, noise: np.ndarray, freqs_mhz
         r_k = np.float32(unambiguous_range(f))
         s_k = sigma * np.float32(freqs[0] / f)
         rho = np.mod(R + s_k * rng.standard_normal(R.shape, dtype=np.float32), r_k)
-        others.append((r_k, np.float32((f / freqs[0]) ** 2), rho))
-    n_cand = max(1, int(math.ceil(combined_range(freqs) / float(r_hi) - 1e-9)))
+        # (unambiguous range, weight 1 / sigma_k^2 relative to the highest's, 1 / (1 + (sigma_k / sigma)^2) for chi)
+        others.append((r_k, np.float32((f / freqs[0]) ** 2), np.float32(1.0 / (1.0 + (freqs[0] / f) ** 2)), rho))
+    n_cand = max(1, int(math.ceil(combined_range(freqs) / float(r_hi) - 1e-6)))  # R_c is a whole multiple of R_max
     best = np.full(R.shape, np.inf, np.float32)
+    best_chi2 = np.zeros(R.shape, np.float32)
     out = rho_hi.copy()
     for m in range(n_cand):
         r = rho_hi + np.float32(m) * r_hi
         cost = np.zeros(R.shape, np.float32)
-        for r_k, w_k, rho in others:
+        chi2 = np.zeros(R.shape, np.float32)
+        for r_k, w_k, c_k, rho in others:
             d = rho - r
             d -= r_k * np.rint(d / r_k)
-            cost += w_k * d * d
+            d *= d
+            cost += w_k * d
+            chi2 += c_k * d
         better = cost < best
         best = np.where(better, cost, best)
+        best_chi2 = np.where(better, chi2, best_chi2)
         out = np.where(better, r, out)
     with np.errstate(divide="ignore", invalid="ignore"):
-        chi = np.sqrt(best / np.float32(len(others))) / np.maximum(sigma, np.float32(1e-12))
+        chi = np.sqrt(best_chi2 / np.float32(len(others))) / np.maximum(sigma, np.float32(1e-12))
     return out.astype(np.float32, copy=False), chi.astype(np.float32, copy=False)

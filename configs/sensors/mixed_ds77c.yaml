@@ -4,6 +4,7 @@ description: >
   640x480 ToF depth in the 1448x1048 RGB crop) with a 5 cm baseline, reprojected with a z-buffer:
   absorption holes on black packages + resolution sparsity + parallax shadows. The filter chain
   (reflectivity gate, isolated pixels on the ToF's own grid) is tof_ds77c's.
+  Phase, noise law, ambient light and the confidence step as tof_ds77c.
 model: mixed
 params:
   grid: scaled
@@ -24,7 +25,16 @@ params:
   edge_jump_rel: 0.05
   multipath_bias_m: 0.01
   multipath_window_px: 7
-  filters: [low_amplitude, saturation, range, reflectivity, flying, isolated]
+  filters: [low_amplitude, saturation, range, noise, reflectivity, flying, isolated]
   reflectivity_min: 0.06
   edge_filter_m: 0.0
   isolated_min_neighbours: 2
+  modulation_mhz: [100.0, 80.0]
+  noise_law: shot
+  noise_floor: 1.0
+  max_noise_m: 0.05
+  ambient: true
+  wavelength_nm: 940.0
+  filter_fwhm_nm: 40.0
+  illuminator_w_m2: 2.0
+  ambient_spp: 2

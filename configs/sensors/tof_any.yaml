@@ -38,7 +38,19 @@ params:
   edge_jump_rel: 0.05
   multipath_bias_m: {uniform: [0.0, 0.015]}
   multipath_window_px: {choice: [5, 7]}
-  filters: [low_amplitude, saturation, range, reflectivity, flying, isolated, halo]
+  filters: [low_amplitude, saturation, unwrap, range, noise, reflectivity, flying, isolated, halo]
+  max_noise_m: {choice: [0.0, 0.05, 0.06, 0.1]}   # the confidence (noise) step: DS77C 5 cm, O3R 6 cm, Kinect off
+  # phase (docs/tof.md "Modulation"): the presets' pairs, the Kinect v2's triple, two single frequencies
+  modulation_mhz: {choice: [[100.0, 80.0], [200.0, 140.0], [80.0, 60.0], [16.0, 80.0, 120.0], [30.0], [20.0]]}
+  unwrap_max_chi: {choice: [0.0, 3.0]}
+  noise_law: {choice: [power, shot]}
+  noise_floor: {log_uniform: [0.3, 3.0]}
+  # ambient light (docs/tof.md "Ambient light"): the scene's emitters in the band, through the filter
+  ambient: true
+  wavelength_nm: {choice: [850.0, 940.0]}
+  filter_fwhm_nm: {uniform: [20.0, 60.0]}
+  illuminator_w_m2: {log_uniform: [0.5, 4.0]}
+  ambient_spp: 2
   reflectivity_min: {choice: [0.0, 0.04, 0.06, 0.08]}
   edge_filter_m: {choice: [0.0, 0.1, 0.3, 0.8]}
   isolated_min_neighbours: {uniform: [0, 3]}

@@ -17,6 +17,12 @@ description: >
   threshold (Azure Kinect: sigma <= 17 mm, Toelgyessy et al. 2021). Saturation at A=8 (rho 0.9
   closer than ~0.34 m). No flying-pixel filter (mixed pixels kept); 1 cm multipath bias in
   enclosed concave corners.
+  Phase (docs/tof.md, "Modulation"): two modulation frequencies, 100 and 80 MHz (unambiguous 1.50 and
+  1.87 m, 7.49 m together; the DS77C's set is not published, an assumption), unwrapped by the closest
+  wrap counts; no unwrap filter (Vzense documents none). Noise: the shot-noise law with its floor N0 = 1
+  (sigma at B = 0 as calibrated where the floor dominates, +14 % at A = 0.3) and the ambient pass at
+  940 nm (40 nm filter, illuminator 2 W/m^2 at 1 m, engineering estimates); the confidence ("noise")
+  step at 5 cm removes what sunlight's shot noise spoils (Vzense SDK confidence filter, from memory).
 model: tof
 params:
   grid: camera
@@ -40,7 +46,16 @@ params:
   edge_jump_rel: 0.05
   multipath_bias_m: 0.01
   multipath_window_px: 7
-  filters: [low_amplitude, saturation, range, reflectivity, flying, isolated]
+  filters: [low_amplitude, saturation, range, noise, reflectivity, flying, isolated]
   reflectivity_min: 0.06
   edge_filter_m: 0.0
   isolated_min_neighbours: 2
+  modulation_mhz: [100.0, 80.0]
+  noise_law: shot
+  noise_floor: 1.0
+  max_noise_m: 0.05
+  ambient: true
+  wavelength_nm: 940.0
+  filter_fwhm_nm: 40.0
+  illuminator_w_m2: 2.0
+  ambient_spp: 2

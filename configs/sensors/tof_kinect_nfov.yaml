@@ -11,6 +11,12 @@ description: >
   the lattice leaves 1-pixel gaps (the Azure SDK's depth-to-colour transform would interpolate).
   Amplitude with the GGX specular term (docs/tof.md): glossy surfaces return only near the mirror
   direction. Default chain (low amplitude, saturation, range, flying pixels).
+  Phase (docs/tof.md, "Modulation"): AMCW at two frequencies, 200 and 140 MHz (unambiguous 0.75 and
+  1.07 m, 7.49 m together; the Azure Kinect's sensor modulates at up to 320 MHz, Bamji et al. ISSCC
+  2018, but its set is not published: an assumption), and the depth engine's invalidation of pixels
+  whose frequencies disagree (the unwrap step, chi > 3). Noise: the shot-noise law, floor N0 = 1, and
+  the ambient pass at 850 nm (40 nm filter, illuminator 2 W/m^2 at 1 m, engineering estimates); no
+  confidence threshold is documented, so sunlight acts through the noise and saturation (A + B).
 model: tof
 params:
   grid: native
@@ -34,3 +40,13 @@ params:
   edge_filter_m: 0.8
   multipath_bias_m: 0.01
   multipath_window_px: 7
+  modulation_mhz: [200.0, 140.0]
+  unwrap_max_chi: 3.0
+  noise_law: shot
+  noise_floor: 1.0
+  ambient: true
+  wavelength_nm: 850.0
+  filter_fwhm_nm: 40.0
+  illuminator_w_m2: 2.0
+  ambient_spp: 2
+  filters: [low_amplitude, saturation, unwrap, range, flying]

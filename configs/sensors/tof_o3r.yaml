@@ -11,6 +11,12 @@ description: >
   bright objects (CONF_DYNAMIC_AMPLITUDE; diParam.enableStrayLight, ifm3d docs "Stray Light
   Filter"), here enabled. Thresholds are engineering choices in the model's amplitude unit (see
   docs/tof.md): the O3R's own defaults are in device units and not published as reflectances.
+  Phase (docs/tof.md, "Modulation"): two frequencies, 80 and 60 MHz (unambiguous 1.87 and 2.50 m,
+  7.49 m together; an assumption: ifm publishes ranges per mode, not frequencies), with the O3R's
+  plausibility bit for pixels whose frequencies disagree (unwrap step, chi > 3, CONF_UNPLAUSIBLE).
+  Noise: the shot-noise law, N0 = 1; the ambient pass at 940 nm (40 nm filter, a wide-field
+  illuminator of 1 W/m^2 at 1 m, engineering estimates) and the O3R's "distance noise threshold
+  exceeded" confidence test (noise step, 6 cm).
 model: tof
 params:
   grid: native
@@ -35,10 +41,20 @@ params:
   edge_jump_rel: 0.05
   multipath_bias_m: 0.01
   multipath_window_px: 5
-  filters: [low_amplitude, saturation, range, reflectivity, flying, isolated, halo]
+  filters: [low_amplitude, saturation, unwrap, range, noise, reflectivity, flying, isolated, halo]
   reflectivity_min: 0.06
   edge_filter_m: 0.1
   isolated_min_neighbours: 2
   halo_fraction: 0.05
   halo_sigma_px: 4.0
   halo_ratio: 0.5
+  modulation_mhz: [80.0, 60.0]
+  unwrap_max_chi: 3.0
+  noise_law: shot
+  noise_floor: 1.0
+  max_noise_m: 0.06
+  ambient: true
+  wavelength_nm: 940.0
+  filter_fwhm_nm: 40.0
+  illuminator_w_m2: 1.0
+  ambient_spp: 2

@@ -4,6 +4,7 @@ is meant to cover, and a bad range is one error naming the preset file and the k
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -20,6 +21,12 @@ def _ranges(name: str) -> dict:
     return yaml.safe_load((config_dir() / f"{name}.yaml").read_text())["params"]
 
 
+def _all_params(params) -> dict:
+    """Every field as to_dict writes it (which leaves an added field out at its default, sensors.params)."""
+    return {f.name: (list(v) if isinstance(v := getattr(params, f.name), tuple) else v)
+            for f in dataclasses.fields(params)}
+
+
 @pytest.mark.parametrize("name", ["tof_any", "lidar_any"])
 def test_draws_stay_inside_their_ranges_and_are_deterministic(name):
     s = sensors.get(name)
@@ -29,7 +36,7 @@ def test_draws_stay_inside_their_ranges_and_are_deterministic(name):
     for i in range(200):
         d = s.drawn(7, i)
         assert not d.randomized and d == s.drawn(7, i)  # the same (seed, index) draws the same camera
-        p = d.to_dict()["params"]
+        p = _all_params(d.params)
         for key, v in spec.items():
             keys = key.split(",")
             got = [p[k] for k in keys]
@@ -69,7 +76,7 @@ def test_tof_any_contains_the_vendor_presets():
     """Every parameter tof_any draws holds each shipped ToF preset's value inside its range or choices."""
     spec = _ranges("tof_any")
     for name in ("tof_ds77c", "tof_kinect_nfov", "tof_femto", "tof_o3r", "mixed_ds77c"):
-        p = sensors.get(name).to_dict()["params"]
+        p = _all_params(sensors.get(name).params)
         for key, v in spec.items():
             if not is_distribution(v):
                 continue

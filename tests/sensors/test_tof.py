@@ -250,8 +250,11 @@ def test_black_plate_vanishes_with_the_removing_steps_bit():
     rs = raw.extras["invalid_reasons"]
     # rho 0.03 at 1.5 m: A = 0.013 < amplitude_min 0.02 on axis -> low amplitude, first in the chain
     assert (rs[50:70, 70:90] == tf.INVALID | tf.LOWAMP).all()
-    # without the amplitude step the reflectivity gate (rho_est 0.03 < 0.06) removes it instead
-    raw2 = sensors.get("tof_ds77c", filters=["saturation", "range", "reflectivity"])(f, np.random.default_rng(0))
+    # without the amplitude step the reflectivity gate (rho_est 0.03 < 0.06) removes it instead (the phase left
+    # out: at A = 0.013 the two frequencies' noise is ~5 cm and some wrap counts come out wrong, which moves
+    # the range the gate compensates with, test_tof_phase)
+    raw2 = sensors.get("tof_ds77c", filters=["saturation", "range", "reflectivity"], modulation_mhz=())(
+        f, np.random.default_rng(0))
     assert (raw2.depth == 0).all()
     assert (raw2.extras["invalid_reasons"] == tf.INVALID | tf.REFLECTIVITY).all()
     # a cardboard plate at the same place returns everywhere
