@@ -134,6 +134,7 @@ def _add_validate(sub) -> None:
 
 
 def _run_validate(args) -> int:
+    from datagen import schema
     from datagen.validate import validate_dataset
 
     problems = validate_dataset(args.dir)
@@ -149,7 +150,10 @@ def _run_validate(args) -> int:
 
     m = manifest.read(args.dir)
     rows = sum(e["rows"] for e in m["shards"].values())
-    print(f"datagen validate: {args.dir} OK ({len(m['shards'])} shards, {rows} samples)")
+    version = m.get("schema_version")
+    older = "" if version == schema.SCHEMA_VERSION else f" (this datagen writes schema {schema.SCHEMA_VERSION})"
+    print(f"datagen validate: {args.dir} OK ({len(m['shards'])} shards, {rows} samples, schema version "
+          f"{version}{older})")
     return 0
 
 
@@ -220,7 +224,8 @@ def _run_export(args) -> int:
     except OSError as e:
         raise CLIError(f"{describe_os_error(e)}; files exported so far are complete") from None
     note = f", {res['clipped_pixels']} depth pixels beyond 65.535 m written as 0" if res["clipped_pixels"] else ""
-    print(f"datagen export: {res['samples']} samples to {res['folder']}{note}")
+    print(f"datagen export: {res['samples']} samples (schema version {res['schema_version']}) to "
+          f"{res['folder']}{note}")
     return 0
 
 

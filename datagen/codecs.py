@@ -67,15 +67,37 @@ def decode_points(buf: bytes) -> np.ndarray:
     return a.reshape(-1, len(POINT_FIELDS))
 
 
+def round_significand(a: np.ndarray, bits: int) -> np.ndarray:
+    """float32 `a` rounded to `bits` significant bits (implicit bit included; round half to even), as
+    float32: relative error <= 2^-bits, range and zeros unchanged. The dropped low mantissa bits become
+    zeros, which BYTE_STREAM_SPLIT puts in byte planes that zstd stores in almost nothing. For finite values
+    (inf and NaN are not shard values); `bits` in [1, 24]."""
+    if not 1 <= bits <= 24:
+        raise ValueError(f"bits must be in [1, 24], got {bits}")
+    u = np.ascontiguousarray(a, np.float32).view(np.uint32)
+    drop = 24 - bits
+    if drop == 0:
+        return u.view(np.float32).copy()
+    half = np.uint32((1 << (drop - 1)) - 1)
+    odd = (u >> np.uint32(drop)) & np.uint32(1)
+    out = (u + half + odd) & np.uint32((0xFFFFFFFF << drop) & 0xFFFFFFFF)
+    return out.view(np.float32)
+
+
 def encode_unit(a: np.ndarray) -> bytes:
     """A [0, 1] map (a `MATERIAL_COLUMNS` value) as uint8 bytes, q = round(255 a)."""
     q = np.rint(np.clip(np.asarray(a, np.float32), 0.0, 1.0) * np.float32(MATERIAL_SCALE))
     return q.astype(np.uint8).tobytes()
 
 
+def unit_from_q(q: np.ndarray) -> np.ndarray:
+    """Stored uint8 q of a `MATERIAL_COLUMNS` map -> float32 q / 255 in [0, 1]."""
+    return np.asarray(q).astype(np.float32) * np.float32(1.0 / MATERIAL_SCALE)
+
+
 def decode_unit(buf: bytes, height: int, width: int) -> np.ndarray:
-    """A `MATERIAL_COLUMNS` value -> (height, width) float32 in [0, 1]."""
-    return decode_array(buf, "|u1", height, width).astype(np.float32) * np.float32(1.0 / MATERIAL_SCALE)
+    """A `MATERIAL_COLUMNS` value (bytes) -> (height, width) float32 in [0, 1]."""
+    return unit_from_q(decode_array(buf, "|u1", height, width))
 
 
 def encode_png(rgb: np.ndarray) -> bytes:

@@ -79,8 +79,9 @@ def write_exr(path: Path, depth: np.ndarray, K: np.ndarray) -> None:
 
 
 def export_dataset(out_dir: str | Path, fmt: str, folder: str | Path, limit: int | None = None) -> dict:
-    """Export the dataset in `out_dir`; returns {"samples": n, "clipped_pixels": c, "folder": path}."""
-    from datagen.validate import check_row_sizes
+    """Export the dataset in `out_dir`; returns {"samples": n, "clipped_pixels": c, "folder": path,
+    "schema_version": the version its manifest (else its first shard) records}."""
+    from datagen.validate import check_row_sizes, dataset_version
 
     if fmt not in FORMATS:
         raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
@@ -129,4 +130,9 @@ def export_dataset(out_dir: str | Path, fmt: str, folder: str | Path, limit: int
         n += 1
     if n == 0:
         raise ValueError(f"{out_dir}: no samples to export")
-    return {"samples": n, "clipped_pixels": clipped, "folder": str(folder)}
+    version = dataset_version(out_dir)
+    if version is None:
+        import pyarrow.parquet as pq
+
+        version = schema.schema_version_of(pq.read_schema(sorted((Path(out_dir) / "shards").glob("part-*.parquet"))[0]))
+    return {"samples": n, "clipped_pixels": clipped, "folder": str(folder), "schema_version": version}

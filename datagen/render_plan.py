@@ -240,6 +240,12 @@ def plan(req: RenderRequest) -> Plan:
         raise DatagenError(f"--out {out}: directory holds files that are not a datagen dataset; "
                            "choose an empty or new directory")
     if existing is not None and not req.overwrite:
+        old_version = existing["dataset"].get("schema_version")
+        if old_version != schema.SCHEMA_VERSION:
+            raise DatagenError(f"--out {out}: holds a schema-{old_version} dataset; this datagen writes schema "
+                               f"{schema.SCHEMA_VERSION} (the version is part of the dataset's identity), so it "
+                               "cannot add to it: re-render the dataset into a new --out (the trainer, datagen "
+                               "validate and datagen export still read the old one), or --overwrite to replace it")
         if existing["dataset"] != dataset:
             diff = manifest.describe_dataset_difference(existing["dataset"], dataset)
             raise DatagenError(f"--out {out}: holds another dataset (differs in {diff}); "

@@ -1,14 +1,15 @@
 """`datagen validate DIR`: prove that a dataset directory is complete and every array is sound.
 
 Checks, each problem reported with its file (and row where there is one):
-- the manifest parses, is a datagen manifest, and its schema version is the one this code reads;
+- the manifest parses, is a datagen manifest, and its schema version is one this code checks (3 or 4:
+  a consistent schema-3 dataset passes; `dataset_version` says which one was found);
 - every shard the manifest expects (0 .. num_shards-1) is present on disk and recorded;
 - files under shards/ that the manifest does not know (strays, leftovers of killed writers);
 - size and SHA-256 of each file match the manifest, and so do row count and sample range;
-- the Parquet schema has exactly the expected columns and types, its metadata names the same
-  sensors and schema version;
-- row by row: index sequence, sample_id, seed, scene; every array decodes to height x width with
-  its dtype; RGB decodes as an 8-bit 3-channel QOI (PNG before schema version 3) of that size;
+- the Parquet schema has exactly the expected columns and types of its version (maps as nested lists
+  from version 4, bytes before), its metadata names the same sensors and the manifest's schema version;
+- row by row: index sequence, sample_id, seed, scene; every map is height x width (x channels) of
+  its dtype (not ragged); RGB decodes as an 8-bit 3-channel QOI (PNG before schema version 3) of that size;
   depth and raw depths are finite and >= 0; K and T_world_cam are finite.
 A shard whose checksum does not match is still opened and checked, so its actual defect (a NaN,
 a truncated file) is named too.
@@ -28,15 +29,11 @@ from datagen.writer import sha256_file
 
 SHARDS_DIR = "shards"
 MAX_PIXELS = 1 << 26  # 67 Mpx (8192 x 8192): far above any frame this service renders
-def _column_kind(c: str) -> tuple[str, str] | None:
-    """(kind, dtype) of a binary array column ("map", "points" or "pose"); None for other columns."""
-    if c in schema.ARRAY_COLUMNS or c in schema.MATERIAL_COLUMNS or c.startswith(schema.RAW_PREFIX):
-        return ("map", schema.dtype_of(c))
-    for specs in schema.AUX_COLUMNS.values():
-        for prefix, spec in specs.items():
-            if c.startswith(prefix):
-                return spec
-    return None
+_column_kind = schema.column_kind
+
+
+def _versions_text() -> str:
+    return "-".join(str(v) for v in (min(schema.VALIDATED_VERSIONS), max(schema.VALIDATED_VERSIONS)))
 
 
 def check_row_sizes(row: dict) -> str | None:
@@ -44,7 +41,8 @@ def check_row_sizes(row: dict) -> str | None:
     height x width cannot make a reader allocate gigabytes); None when they agree.
 
     height and width must be positive ints with height x width <= MAX_PIXELS; every array column
-    must hold exactly height x width elements of its dtype; the RGB QOI / PNG header must say width x height."""
+    must hold exactly height x width elements of its dtype (version 4: be an array of that shape); the RGB
+    QOI / PNG header must say width x height."""
     h, w = row.get("height"), row.get("width")
     if not (isinstance(h, int) and isinstance(w, int) and not isinstance(h, bool) and h > 0 and w > 0):
         return f"bad image size {h!r}x{w!r}"
@@ -53,6 +51,12 @@ def check_row_sizes(row: dict) -> str | None:
     for c, v in row.items():
         kind = _column_kind(c)
         if kind is None or kind[0] == "pose":
+            continue
+        if isinstance(v, np.ndarray) and kind[0] == "map":
+            try:
+                schema.map_value(c, v, h, w)
+            except ValueError as e:
+                return f"{c}: {e}"
             continue
         if not isinstance(v, bytes | bytearray):
             return f"{c} is not bytes"
@@ -87,9 +91,26 @@ class Problem:
         return f"{where}: {self.message}"
 
 
+def _column_values(col) -> list:
+    """A column's values: maps (nested lists, version 4) as numpy views, a ValueError in place of a ragged
+    one; the other columns as Python values."""
+    from datagen import arrays
+
+    if not arrays.is_map_type(col.type):
+        return col.to_pylist()
+    out = []
+    for chunk in col.chunks:
+        for i in range(len(chunk)):
+            try:
+                out.append(arrays.view(chunk, i))
+            except ValueError as e:
+                out.append(e)
+    return out
+
+
 def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], dataset: dict) -> list[Problem]:
     out: list[Problem] = []
-    cols = {c: table.column(c).to_pylist() for c in table.column_names}
+    cols = {c: _column_values(table.column(c)) for c in table.column_names}
     n = table.num_rows
     seed = dataset.get("seed")
     scene = dataset.get("scene")
@@ -136,6 +157,8 @@ def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], da
                 continue
             kind = aux.get(c, ("map", ""))[0]
             try:
+                if isinstance(buf, ValueError):
+                    raise buf
                 if kind == "points":
                     a = schema.decode_points(buf)
                 elif kind == "pose":
@@ -143,7 +166,7 @@ def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], da
                     if a.shape != (16,):
                         raise ValueError(f"must be 16 numbers, got {a.shape}")
                 else:
-                    a = schema.decode_map(c, buf, h, w)
+                    a = schema.map_value(c, buf, h, w)
             except ValueError as e:
                 bad(f"{c}: {e}")
                 continue
@@ -169,8 +192,10 @@ def _check_rows(table, name: str, start: int, sensors: dict[str, str | None], da
     return out
 
 
-def check_shard(path: Path, entry: dict | None, sensors: dict[str, str | None], dataset: dict) -> list[Problem]:
-    """Problems of one shard file; `sensors` is {name: model} as the manifest records them (or names)."""
+def check_shard(path: Path, entry: dict | None, sensors: dict[str, str | None], dataset: dict,
+                version: int | None = None) -> list[Problem]:
+    """Problems of one shard file; `sensors` is {name: model} as the manifest records them (or names);
+    `version`: the schema version the manifest records (None: the shard's own, if this code checks it)."""
     sensors = schema.sensor_models(sensors)
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -190,9 +215,12 @@ def check_shard(path: Path, entry: dict | None, sensors: dict[str, str | None], 
     except (pa.ArrowException, OSError) as e:
         out.append(Problem(name, f"not a readable Parquet file ({str(e).splitlines()[0]})"))
         return out
-    version = schema.schema_version_of(file_schema)
-    if version != schema.SCHEMA_VERSION:
-        out.append(Problem(name, f"schema version {version}, this reader expects {schema.SCHEMA_VERSION}"))
+    found = schema.schema_version_of(file_schema)
+    if version is not None and found != version:
+        out.append(Problem(name, f"schema version {found}, the manifest says {version}"))
+    if found not in schema.VALIDATED_VERSIONS:
+        out.append(Problem(name, f"schema version {found}: datagen validate checks versions {_versions_text()}"))
+        return out
     try:
         file_sensors = schema.sensors_of_schema(file_schema)
     except (ValueError, KeyError) as e:
@@ -200,7 +228,7 @@ def check_shard(path: Path, entry: dict | None, sensors: dict[str, str | None], 
         return out
     if file_sensors != list(sensors):
         out.append(Problem(name, f"sensors {file_sensors}, manifest says {list(sensors)}"))
-    expected = schema.arrow_schema(sensors)
+    expected = schema.arrow_schema(sensors, found)
     for f in expected:
         if f.name not in file_schema.names:
             if f.name not in schema.MATERIAL_COLUMNS:  # optional: version-2 shards written before them
@@ -251,9 +279,11 @@ def validate_dataset(out_dir: str | Path) -> list[Problem]:
             return [Problem(str(out_dir), "no such directory")]
         return [Problem(str(mpath), "missing (not a datagen dataset directory)")]
     problems: list[Problem] = []
-    if m.get("schema_version") != schema.SCHEMA_VERSION:
-        problems.append(Problem(manifest.MANIFEST_NAME, f"schema version {m.get('schema_version')}, "
-                                f"this reader expects {schema.SCHEMA_VERSION}"))
+    version = m.get("schema_version")
+    if version not in schema.VALIDATED_VERSIONS:
+        problems.append(Problem(manifest.MANIFEST_NAME, f"schema version {version}: datagen validate checks "
+                                f"versions {_versions_text()} (this datagen writes {schema.SCHEMA_VERSION})"))
+        return problems
     dataset = m["dataset"]
     sensors = {s["name"]: s.get("model") for s in dataset.get("sensors", [])}
     shards_dir = out_dir / SHARDS_DIR
@@ -273,9 +303,19 @@ def validate_dataset(out_dir: str | Path) -> list[Problem]:
         elif (entry.get("start"), entry.get("stop"), entry.get("rows")) != (start, stop, stop - start):
             problems.append(Problem(name, f"manifest range [{entry.get('start')}, {entry.get('stop')}) x "
                                     f"{entry.get('rows')} rows, expected [{start}, {stop})"))
-        problems.extend(check_shard(shards_dir / name, entry, sensors, dataset))
+        problems.extend(check_shard(shards_dir / name, entry, sensors, dataset, version))
     for name in sorted(on_disk - set(expected)):
         problems.append(Problem(name, "shard not part of this dataset (stray file)"))
     for p in sorted(shards_dir.glob("part-*.parquet.tmp-*")) if shards_dir.is_dir() else []:
         problems.append(Problem(p.name, "leftover temporary file of an interrupted writer"))
     return problems
+
+
+def dataset_version(out_dir: str | Path) -> int | None:
+    """The schema version the manifest of `out_dir` records (None when it has none)."""
+    try:
+        m = manifest.read(out_dir)
+    except ManifestError:
+        return None
+    v = (m or {}).get("schema_version")
+    return v if isinstance(v, int) else None

@@ -1,8 +1,9 @@
 """Atomic, streaming Parquet shard writer and the per-shard lock.
 
 A shard `part-NNNNN.parquet` is written row group by row group to `part-NNNNN.parquet.tmp-<pid>`
-(zstd, no dictionary for the large binary columns, statistics only on the small scalar columns so
-readers can prune row groups by `index`), fsynced, hashed (SHA-256 of the final bytes) and then
+(the options of `datagen.arrow_layout.parquet_options`: zstd, BYTE_STREAM_SPLIT on the smooth float
+maps, no dictionary for the large arrays, statistics only on the small scalar columns so readers can
+prune row groups by `index`), fsynced, hashed (SHA-256 of the final bytes) and then
 moved into place with `os.replace`, so a reader never sees a half-written shard under its final
 name. `ShardLock` guarantees that two runs (local processes, Slurm array tasks, Ray tasks) never
 write the same shard at the same time: an exclusive `flock` on `part-NNNNN.parquet.lock`, which the
@@ -22,7 +23,6 @@ from datagen import schema
 from scenes.atomic import fsync_dir
 
 SHARD_GLOB = "part-*.parquet"
-_SCALAR_STATS = ["index", "seed", "height", "width"]
 
 
 def shard_name(j: int) -> str:
@@ -128,6 +128,27 @@ def _binary_array(value, type_):
     return pa.Array.from_buffers(type_, 1, [None, offsets, data])
 
 
+def _map_array(column: str, value, type_, row: dict, version: int):
+    """A one-value Arrow map array (`datagen.arrays`) over the row's bytes of `column`, after the column's
+    lossy storage codec if it has one (`datagen.arrow_layout.STORE_CODECS`). `value` may also be the
+    (H, W[, C]) array itself (a row read back with `datagen.schema.table_rows`)."""
+    import numpy as np
+
+    from datagen import arrays
+
+    h, w = int(row["height"]), int(row["width"])
+    ch = schema.channels_of(column)
+    dt = arrays.map_leaf_dtype(type_).str
+    codec = schema.store_codec(column, version)
+    if codec is not None:
+        value = codec(value if isinstance(value, np.ndarray) else
+                      np.asarray(value, dt) if isinstance(value, list) else schema.decode_array(value, dt, h, w, ch))
+    try:
+        return arrays.wrap(value, dt, h, w, ch)
+    except ValueError as e:
+        raise ValueError(f"column {column}: {e}") from None
+
+
 def _one_value_array(value, type_):
     """A one-value Arrow array of `type_`; binary values (also inside a struct such as `rgb`) wrapped
     in place. Never `pa.array` on a memoryview: pyarrow's converter keeps its buffer export (measured
@@ -143,26 +164,34 @@ def _one_value_array(value, type_):
     return pa.array([value], type=type_)
 
 
-def row_batch(row: dict, schema):
-    """One row (a dict following `datagen.schema`) as a one-row Arrow record batch of `schema`.
+def row_batch(row: dict, arrow_schema, version: int = schema.SCHEMA_VERSION):
+    """One row (a dict following `datagen.schema`, maps as raw bytes) as a one-row Arrow record batch of
+    `arrow_schema` (of schema `version`).
 
     `pa.Table.from_pylist` copies every value into builders that grow by doubling, about 36 ms for a
-    12 MB 640x480 row (docs/reliability.md, "Row transport"); binary values are instead wrapped where
-    they lie: the worker's bytes, or the parent's receive buffer (datagen.row_wire)."""
+    12 MB 640x480 row (docs/reliability.md, "Row transport"); binary values and the values of map
+    columns are instead wrapped where they lie: the worker's bytes, or the parent's receive buffer
+    (datagen.row_wire)."""
     import pyarrow as pa
 
-    return pa.RecordBatch.from_arrays([_one_value_array(row[f.name], f.type) for f in schema], schema=schema)
+    from datagen import arrays
+
+    return pa.RecordBatch.from_arrays(
+        [_map_array(f.name, row[f.name], f.type, row, version) if arrays.is_map_type(f.type)
+         else _one_value_array(row[f.name], f.type) for f in arrow_schema], schema=arrow_schema)
 
 
 class ShardWriter:
     """Stream rows (dicts following `datagen.schema`) into one shard; `commit()` publishes it.
 
     Rows must arrive in sample-index order `start, start+1, ..., stop-1`; a row group is written
-    every `row_group_size` rows so memory stays bounded by one row group.
+    every `row_group_size` rows so memory stays bounded by one row group. `version` (default: the
+    current schema) older than 4 writes the version-3 layout (maps as bytes); `bench/datagen.py` uses it
+    to compare bytes and write time with the layout it replaced.
     """
 
     def __init__(self, final_path: str | os.PathLike, sensors: list[str] | dict[str, str], start: int, stop: int,
-                 row_group_size: int = 32):
+                 row_group_size: int = 32, version: int = schema.SCHEMA_VERSION):
         import pyarrow.parquet as pq
 
         if row_group_size < 1:
@@ -172,19 +201,15 @@ class ShardWriter:
         self.sensors = schema.sensor_models(sensors)  # {name: model}: the model selects the aux columns
         self.start, self.stop = int(start), int(stop)
         self.row_group_size = int(row_group_size)
-        self.schema = schema.arrow_schema(self.sensors)
+        self.version = int(version)
+        self.schema = schema.arrow_schema(self.sensors, self.version)
         self._columns = schema.column_names(self.sensors)
         self._buffer: list[dict] = []
         self._next = self.start
         self._sealed: ShardInfo | None = None
         try:
-            self._writer = pq.ParquetWriter(
-                self.tmp_path,
-                self.schema,
-                compression="zstd",
-                use_dictionary=["scene", "sensors_json"],  # repeated per row; the big arrays are not
-                write_statistics=_SCALAR_STATS,
-            )
+            self._writer = pq.ParquetWriter(self.tmp_path, self.schema,
+                                            **schema.parquet_options(self.schema, self.version))
         except BaseException:
             try:
                 os.unlink(self.tmp_path)
@@ -216,7 +241,8 @@ class ShardWriter:
             return
         # One record batch per row, so the large binary values are wrapped, not copied (row_batch);
         # Parquet writes the chunks of a column into one column chunk of the row group.
-        table = pa.Table.from_batches([row_batch(r, self.schema) for r in self._buffer], schema=self.schema)
+        table = pa.Table.from_batches([row_batch(r, self.schema, self.version) for r in self._buffer],
+                                      schema=self.schema)
         self._writer.write_table(table, row_group_size=len(self._buffer))
         self._buffer.clear()
 

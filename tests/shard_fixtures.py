@@ -73,11 +73,27 @@ def fake_raw(frame: dict, sensor: str) -> np.ndarray:
     return out
 
 
+def same_row(a: dict, b: dict) -> bool:
+    """Two rows of `datagen.schema.table_rows` / `iter_dataset_rows` hold the same values (maps are arrays:
+    compared bit for bit, dtype included)."""
+    return a.keys() == b.keys() and all(
+        np.array_equal(a[k], b[k]) and a[k].dtype == b[k].dtype if isinstance(a[k], np.ndarray) else a[k] == b[k]
+        for k in a)
+
+
+def same_rows(a: dict, b: dict) -> bool:
+    """{index: row} mappings of the same samples with the same values (`same_row`)."""
+    return a.keys() == b.keys() and all(same_row(a[i], b[i]) for i in a)
+
+
 def sensor_models(sensors) -> dict[str, str | None]:
     return {s: MODELS.get(s) for s in sensors}
 
 
 def shard_arrow_schema(sensors, version: int = schema.SCHEMA_VERSION) -> pa.Schema:
+    """The datagen schema of `version` (from version 4 on, datagen's own; before it, maps as binary)."""
+    if version >= schema.FIRST_ARROW_MAP_VERSION:
+        return schema.arrow_schema(sensor_models(sensors), version)
     types = {
         "sample_id": pa.string(), "index": pa.int64(), "seed": pa.int64(), "scene": pa.string(),
         "scene_json": pa.string(), "rig_json": pa.string(), "sensors_json": pa.string(),
@@ -121,43 +137,55 @@ def fake_aux(frame: dict, sensor: str, raw: np.ndarray) -> dict:
     return out
 
 
-def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shard: int = 6, row_group: int = 3,
-                 seed: int = 0, scene: str = "synthetic", sensors=SENSORS, drop_columns=(),
-                 version: int = schema.SCHEMA_VERSION) -> Path:
-    """Write n samples into part-NNNNN.parquet files under out_dir/shards; returns that folder.
-    version < 3 writes what versions 1-2 stored: PNG rgb and int32 label maps."""
-    out = Path(out_dir) / "shards"
-    out.mkdir(parents=True, exist_ok=True)
-    sch = shard_arrow_schema(sensors, version)
+def fixture_row(i: int, h: int = 48, w: int = 64, seed: int = 0, scene: str = "synthetic", sensors=SENSORS,
+                version: int = schema.SCHEMA_VERSION) -> dict:
+    """Sample i of the synthetic frames as a shard row (maps as raw bytes, the writer's input); version < 3
+    uses what versions 1-2 stored: PNG rgb and int32 label maps."""
     legacy = version < 3
     encode_rgb = schema.encode_png if legacy else schema.encode_rgb
     label_dt = schema.LEGACY_DTYPES["instance"] if legacy else schema.dtype_of("instance")
-    rows = []
-    for i in range(n):
-        rng = np.random.default_rng([seed, i])
-        fr = synthetic_frame(h, w, rng)
-        row = {
-            "sample_id": schema.sample_id(scene, seed, i), "index": i, "seed": seed, "scene": scene,
-            "scene_json": json.dumps({"name": scene}), "rig_json": "{}",
-            "sensors_json": json.dumps({schema.raw_column(s): {"model": s, "params": {}} for s in sensors}),
-            "height": h, "width": w,
-            "rgb": {"bytes": encode_rgb(fr["rgb"]), "path": None},
-            "depth": schema.encode_array(fr["depth"], "<f4"),
-            "instance": schema.encode_array(fr["instance"], label_dt),
-            "semantic": schema.encode_array(fr["semantic"], label_dt),
-            "nir": schema.encode_array(fr["nir"], "<f4"),
-            "normal": schema.encode_array(fr["normal"], "<f4"),
-            # matte dielectric everywhere (drop_columns=MATERIAL_COLUMNS gives a shard from before them)
-            "roughness": schema.encode_unit(np.full((h, w), 0.9)), "metallic": schema.encode_unit(np.zeros((h, w))),
-            "K": fr["K"].reshape(-1).tolist(), "T_world_cam": np.eye(4).reshape(-1).tolist(),
-        }
-        for s in sensors:
-            raw = fake_raw(fr, s)
-            row[schema.raw_column(s)] = schema.encode_array(raw, "<f4")
-            row.update(fake_aux(fr, s, raw))
-        rows.append(row)
+    rng = np.random.default_rng([seed, i])
+    fr = synthetic_frame(h, w, rng)
+    row = {
+        "sample_id": schema.sample_id(scene, seed, i), "index": i, "seed": seed, "scene": scene,
+        "scene_json": json.dumps({"name": scene}), "rig_json": "{}",
+        "sensors_json": json.dumps({schema.raw_column(s): {"model": s, "params": {}} for s in sensors}),
+        "height": h, "width": w,
+        "rgb": {"bytes": encode_rgb(fr["rgb"]), "path": None},
+        "depth": schema.encode_array(fr["depth"], "<f4"),
+        "instance": schema.encode_array(fr["instance"], label_dt),
+        "semantic": schema.encode_array(fr["semantic"], label_dt),
+        "nir": schema.encode_array(fr["nir"], "<f4"),
+        "normal": schema.encode_array(fr["normal"], "<f4"),
+        # matte dielectric everywhere (drop_columns=MATERIAL_COLUMNS gives a shard from before them)
+        "roughness": schema.encode_unit(np.full((h, w), 0.9)), "metallic": schema.encode_unit(np.zeros((h, w))),
+        "K": fr["K"].reshape(-1).tolist(), "T_world_cam": np.eye(4).reshape(-1).tolist(),
+    }
+    for s in sensors:
+        raw = fake_raw(fr, s)
+        row[schema.raw_column(s)] = schema.encode_array(raw, "<f4")
+        row.update(fake_aux(fr, s, raw))
+    return row
+
+
+def write_shards(out_dir: str | Path, n: int, h: int = 48, w: int = 64, per_shard: int = 6, row_group: int = 3,
+                 seed: int = 0, scene: str = "synthetic", sensors=SENSORS, drop_columns=(),
+                 version: int = schema.SCHEMA_VERSION) -> Path:
+    """Write n samples (`fixture_row`) into part-NNNNN.parquet files under out_dir/shards; returns that
+    folder. version < 4 writes maps as raw bytes (binary columns), version < 3 what versions 1-2 stored:
+    PNG rgb and int32 label maps. Version 4 rows go through datagen's own writer (`datagen.writer.row_batch`)."""
+    from datagen.writer import row_batch
+
+    out = Path(out_dir) / "shards"
+    out.mkdir(parents=True, exist_ok=True)
+    sch = shard_arrow_schema(sensors, version)
+    rows = [fixture_row(i, h, w, seed, scene, sensors, version) for i in range(n)]
     for j, start in enumerate(range(0, n, per_shard)):
-        t = pa.Table.from_pylist(rows[start:start + per_shard], schema=sch)
+        part = rows[start:start + per_shard]
+        if version >= schema.FIRST_ARROW_MAP_VERSION:
+            t = pa.Table.from_batches([row_batch(r, sch, version) for r in part], schema=sch)
+        else:
+            t = pa.Table.from_pylist(part, schema=sch)
         if drop_columns:
             t = t.drop_columns(list(drop_columns))
         path = out / f"part-{j:05d}.parquet"

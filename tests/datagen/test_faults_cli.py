@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 from shard_fixtures import write_shards
 
-from datagen import cli, manifest
+from datagen import cli, manifest, schema
 
 SCENE = "warehouse_black"
 
@@ -129,7 +129,7 @@ def _rewrite(shard: Path, change) -> None:
 
 EXPORT_CASES = [
     ("path traversal column", "not a safe folder name"),
-    ("height x width disagrees with bytes", "has 192 bytes, expected 7x8x4"),
+    ("height x width disagrees with the maps", "depth: array is 6x8, expected 7x8"),
     ("huge height x width", "exceeds the 67108864 pixel limit"),
     ("png header disagrees", "rgb QOI header says 8x6, expected 6x8"),  # the fixture writes schema version 3
     ("out is a file", "is a file, not a folder"),
@@ -144,15 +144,16 @@ def test_bad_export_input(case, expect, tmp_path, capsys):
     shard = write_shards(ds, 2, h=6, w=8, per_shard=2, sensors=sensors) / "part-00000.parquet"
     out = tmp_path / "export"
     argv = ["export", str(ds), "--format", "png16", "--out", str(out)]
-    if case == "height x width disagrees with bytes":
+    if case == "height x width disagrees with the maps":
         _rewrite(shard, lambda rows: rows[0].update(height=7))
     elif case == "huge height x width":
         _rewrite(shard, lambda rows: rows[0].update(height=1 << 16, width=1 << 16))
     elif case == "png header disagrees":
         def swap(rows):
             rows[0].update(height=8, width=6)
-            for c in ("depth", "instance", "semantic", "nir", "raw_tof_ds77c"):
-                rows[0][c] = np.zeros(48, np.float32).tobytes()
+            for c in rows[0]:  # every map 8x6 (x3): only the image disagrees
+                if schema.is_map_column(c):
+                    rows[0][c] = np.zeros((8, 6, 3) if c == "normal" else (8, 6)).tolist()
         _rewrite(shard, swap)
     elif case == "out is a file":
         out.write_text("x")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+from shard_fixtures import same_row
 
 from datagen import manifest, schema
 from datagen.validate import validate_dataset
@@ -68,7 +69,7 @@ def assert_clean_and_equal(out: Path, ref: dict[int, dict], n: int = N) -> None:
     got = rows(out)
     assert sorted(got) == list(range(n))
     for i in range(n):
-        assert got[i] == ref[i], f"sample {i} differs from an uninterrupted run"
+        assert same_row(got[i], ref[i]), f"sample {i} differs from an uninterrupted run"
 
 
 def wait_for(pred, timeout: float = 120, proc: subprocess.Popen | None = None) -> None:

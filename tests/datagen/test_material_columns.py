@@ -68,8 +68,9 @@ def test_roughness_and_metallic_round_trip_through_a_shard(tmp_path):
     path, info, (f,) = _shard(tmp_path, [_plate_scene(20.0, False)])
     rough, metal = frame_materials(f)
     assert metal is not None and metal.max() == 1.0 and np.isclose(rough[f.instance == 1], 0.3).all()
-    row = pq.read_table(path).to_pylist()[0]
-    assert len(row["roughness"]) == H * W and len(row["metallic"]) == H * W  # uint8: 1 byte a pixel
+    row = schema.table_rows(pq.read_table(path))[0]
+    assert row["roughness"].shape == row["metallic"].shape == (H, W)
+    assert row["roughness"].dtype == row["metallic"].dtype == np.uint8  # 1 byte a pixel
     back = schema.decode_row(row)
     assert np.abs(back["roughness"] - rough).max() <= 0.5 / 255 + 1e-7
     assert np.abs(back["metallic"] - metal).max() <= 0.5 / 255 + 1e-7

@@ -114,7 +114,9 @@ def test_received_rows_write_the_same_shard_as_the_original_rows(tmp_path):
         tables.append(pq.read_table(tmp_path / f"{name}.parquet"))
     assert tables[0].equals(tables[1])
     assert pq.ParquetFile(tmp_path / "b.parquet").num_row_groups == 3
-    assert tables[1].to_pylist() == rows
+    back = schema.table_rows(tables[1])  # maps come back as (H, W[, C]) arrays of the same bytes
+    for got, row in zip(back, rows):
+        assert {k: got[k].tobytes() if schema.is_map_column(k) else got[k] for k in got} == row
     assert tables[1].schema.equals(schema.arrow_schema(["tof"]))
     assert schema.sensors_of_schema(tables[1].schema) == ["tof"]
 

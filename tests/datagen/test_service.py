@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from shard_fixtures import same_row, same_rows
 
 from datagen import manifest, schema, seeding
 from datagen.writer import ShardWriter
@@ -68,7 +69,7 @@ def test_two_worker_run_gives_two_valid_shards_that_hf_datasets_reads(dataset_a)
     assert [s["name"] for s in m["dataset"]["sensors"]] == ["tof_ds77c", "mixed_ds77c"]  # warehouse default
     res = datagen("validate", str(dataset_a))
     assert res.returncode == 0, res.stdout + res.stderr
-    assert "OK (2 shards, 6 samples)" in res.stdout
+    assert "OK (2 shards, 6 samples, schema version 4)" in res.stdout
 
     datasets = pytest.importorskip("datasets")
     ds = datasets.load_dataset("parquet", data_files=[str(p) for p in shards], split="train",
@@ -76,7 +77,11 @@ def test_two_worker_run_gives_two_valid_shards_that_hf_datasets_reads(dataset_a)
     assert len(ds) == 6 and isinstance(ds.features["rgb"], datasets.Image)
     r = ds[5]
     assert r["index"] == 5 and r["rgb"].size == (32, 24) and r["rgb"].mode == "RGB"
-    assert np.frombuffer(r["depth"], "<f4").shape == (32 * 24,)
+    ref = schema.decode_row(rows_by_index(dataset_a)[5])
+    n = ds.with_format("numpy")[5]  # the maps as arrays, with no project code
+    assert n["depth"].shape == (24, 32) and n["depth"].dtype == np.float32 and np.array_equal(n["depth"], ref["depth"])
+    assert n["normal"].shape == (24, 32, 3) and np.array_equal(n["normal"], ref["normal"])
+    assert np.array_equal(n["raw_tof_ds77c"], ref["raw"]["tof_ds77c"])
     assert pq.read_table(shards[0]).num_rows == 4  # plain pyarrow reads it too
 
 
@@ -102,7 +107,8 @@ def test_rows_equal_a_direct_render_frame_and_sensor_call(dataset_a):
             raw = sensors.get(name)(frame, seeds.sensor_rng(name))
             assert np.array_equal(row["raw"][name], raw.depth), name
             # what a user re-filters with, without rendering again (schema 2)
-            assert np.array_equal(row["aux"][f"amp_{name}"], raw.extras["amplitude"]), name
+            # (the amplitude as stored: 11 significant bits, datagen.arrow_layout.STORE_CODECS)
+            assert np.array_equal(row["aux"][f"amp_{name}"], schema.round_significand(raw.extras["amplitude"], 11))
             assert np.array_equal(row["aux"][f"reasons_{name}"], raw.extras["invalid_reasons"]), name
         assert {k: v.tolist() for k, v in row["rig"].items()} == {
             k: (np.linalg.inv(frame.T_world_cam) @ v).tolist() for k, v in frame.rig.items()}
@@ -114,9 +120,8 @@ def test_validate_names_truncated_nan_and_missing_shards(dataset_a, tmp_path):
     shutil.copytree(dataset_a, bad)
     p0, p1 = bad / "shards" / "part-00000.parquet", bad / "shards" / "part-00001.parquet"
     os.truncate(p0, p0.stat().st_size - 100)
-    rows = pq.read_table(p1).to_pylist()
-    h, w = rows[1]["height"], rows[1]["width"]
-    d = schema.decode_array(rows[1]["depth"], "<f4", h, w).copy()
+    rows = schema.table_rows(pq.read_table(p1))
+    d = rows[1]["depth"].copy()
     d[3, 4] = np.nan
     rows[1]["depth"] = schema.encode_array(d, "<f4")
     writer = ShardWriter(p1, {"tof_ds77c": "tof", "mixed_ds77c": "mixed"}, 4, 6, 2)
@@ -156,7 +161,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(dataset_a, tiny_config,
     got, ref = rows_by_index(out), rows_by_index(dataset_a)
     assert sorted(got) == list(range(4))
     for i in range(4):
-        assert got[i] == ref[i], f"sample {i} differs after kill + resume"
+        assert same_row(got[i], ref[i]), f"sample {i} differs after kill + resume"
 
 
 def test_local_and_ray_engines_write_identical_shards(dataset_a, tiny_config, tmp_path):
@@ -167,7 +172,7 @@ def test_local_and_ray_engines_write_identical_shards(dataset_a, tiny_config, tm
     ma, mr = manifest.read(dataset_a), manifest.read(out)
     assert mr["complete"] and mr["dataset"] == ma["dataset"]
     assert {k: v["sha256"] for k, v in mr["shards"].items()} == {k: v["sha256"] for k, v in ma["shards"].items()}
-    assert rows_by_index(out) == rows_by_index(dataset_a)
+    assert same_rows(rows_by_index(out), rows_by_index(dataset_a))
 
 
 def test_shard_slices_for_slurm_arrays_are_disjoint_and_complete(dataset_a, tiny_config, tmp_path):
@@ -178,7 +183,7 @@ def test_shard_slices_for_slurm_arrays_are_disjoint_and_complete(dataset_a, tiny
     assert [p.name for p in (out / "shards").glob("*.parquet")] == ["part-00001.parquet"]
     assert not manifest.read(out)["complete"]
     datagen(*base, "--shard-index", "0", check=True)
-    assert manifest.read(out)["complete"] and rows_by_index(out) == rows_by_index(dataset_a)
+    assert manifest.read(out)["complete"] and same_rows(rows_by_index(out), rows_by_index(dataset_a))
 
 
 @pytest.mark.parametrize("case", ["unknown scene", "n <= 0", "unwritable out", "other dataset", "bad config key",
@@ -230,7 +235,7 @@ def test_overwrite_preview_and_export(tiny_config, tmp_path):
     m = manifest.read(out)
     assert m["dataset"]["seed"] == 2 and m["complete"] and len(m["runs"]) == 1
     second = rows_by_index(out)
-    assert [r["seed"] for r in second.values()] == [2, 2] and second[0]["depth"] != first[0]["depth"]
+    assert [r["seed"] for r in second.values()] == [2, 2] and not np.array_equal(second[0]["depth"], first[0]["depth"])
     assert datagen("validate", str(out)).returncode == 0
 
     res = datagen("preview", str(out), "--n", "2", "--out", str(out / "preview.png"), check=True)
@@ -243,7 +248,8 @@ def test_overwrite_preview_and_export(tiny_config, tmp_path):
     sheet = cv2.imread(str(out / "preview.png"))
     assert sheet is not None and sheet.shape[0] > 2 * 150 and sheet.shape[1] > 4 * 256  # 2 rows x (rgb, gt, 2 raw)
 
-    datagen("export", str(out), "--format", "png16", "--out", str(tmp_path / "png"), check=True)
+    res = datagen("export", str(out), "--format", "png16", "--out", str(tmp_path / "png"), check=True)
+    assert "2 samples (schema version 4)" in res.stdout
     datagen("export", str(out), "--format", "exr", "--out", str(tmp_path / "exr"), check=True)
     s = schema.decode_row(second[1])
     mm = cv2.imread(str(tmp_path / "png" / "depth" / "000001.png"), cv2.IMREAD_UNCHANGED)
@@ -268,8 +274,8 @@ def test_worker_recycling_crash_and_retry_keep_rows_identical(dataset_a):
     assert stats["workers_recycled"] == 1 and stats["workers_started"] == 2
     assert [r["index"] for r in rows] == [3, 4, 5]
     for r in rows:
-        got = pq.read_table(_one_row_shard(r, dataset_a)).to_pylist()[0]
-        assert got == ref[r["index"]]
+        got = schema.table_rows(pq.read_table(_one_row_shard(r, dataset_a)))[0]
+        assert same_row(got, ref[r["index"]])
 
     # a worker killed mid-run (SIGKILL, as the OOM killer would) is replaced and its samples redone
     import psutil
@@ -285,7 +291,7 @@ def test_worker_recycling_crash_and_retry_keep_rows_identical(dataset_a):
     assert stats["crashes"] == 1 and stats["workers_started"] == 2
     assert [r["index"] for r in rows] == list(range(6))
     for r in rows[1:3]:
-        assert pq.read_table(_one_row_shard(r, dataset_a)).to_pylist()[0] == ref[r["index"]]
+        assert same_row(schema.table_rows(pq.read_table(_one_row_shard(r, dataset_a)))[0], ref[r["index"]])
 
     maker = SampleMaker(spec)
     real = maker.renderer
@@ -301,7 +307,7 @@ def test_worker_recycling_crash_and_retry_keep_rows_identical(dataset_a):
 
     maker.renderer = FailsFirst()
     row = maker.make_with_retry(2)
-    assert FailsFirst.calls == 2 and row["depth"] == ref[2]["depth"]
+    assert FailsFirst.calls == 2 and bytes(row["depth"]) == ref[2]["depth"].tobytes()
 
     class AlwaysFails:
         def render(self, *a, **k):
@@ -336,7 +342,7 @@ def test_two_concurrent_runs_never_write_the_same_shard(dataset_a, tiny_config, 
         written.append(int(line.split()[1]))
     assert sum(written) == 6, outs  # every shard written exactly once, by one of the two runs
     assert manifest.read(out)["complete"] and len(manifest.read(out)["runs"]) == 2
-    assert rows_by_index(out) == rows_by_index(dataset_a)
+    assert same_rows(rows_by_index(out), rows_by_index(dataset_a))
 
 
 def test_default_out_dir_is_data_scene_in_the_working_folder(dataset_a, tiny_config, tmp_path):
@@ -349,7 +355,7 @@ def test_default_out_dir_is_data_scene_in_the_working_folder(dataset_a, tiny_con
     assert manifest.read(out)["complete"]
     a, b = rows_by_index(out), rows_by_index(dataset_a)
     assert sorted(a) == sorted(b) == list(range(6))
-    assert all(a[i]["depth"] == b[i]["depth"] and a[i]["rgb"] == b[i]["rgb"] for i in a)
+    assert all(np.array_equal(a[i]["depth"], b[i]["depth"]) and a[i]["rgb"] == b[i]["rgb"] for i in a)
 
 
 def test_the_summary_gives_the_warm_rate_after_each_workers_first_sample():

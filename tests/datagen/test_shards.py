@@ -29,8 +29,8 @@ def _row(i: int, h: int = 6, w: int = 8, seed: int = 3) -> dict:
         "height": h, "width": w,
         "rgb": {"bytes": schema.encode_png(rng.integers(0, 256, (h, w, 3), dtype=np.uint8)), "path": None},
         "depth": schema.encode_array(depth, "<f4"),
-        "instance": schema.encode_array(np.ones((h, w)), "<i4"),
-        "semantic": schema.encode_array(np.full((h, w), 2), "<i4"),
+        "instance": schema.encode_array(np.ones((h, w)), "<u2"),
+        "semantic": schema.encode_array(np.full((h, w), 2), "<u2"),
         "nir": schema.encode_array(np.full((h, w), 0.3), "<f4"),
         "normal": schema.encode_array(np.broadcast_to([0.0, 0.0, -1.0], (h, w, 3)), "<f4"),
         "roughness": schema.encode_unit(np.full((h, w), 0.3)), "metallic": schema.encode_unit(np.zeros((h, w))),
@@ -68,10 +68,17 @@ def test_seeds_depend_only_on_seed_and_index():
 def test_hf_features_metadata_matches_arrow_schema():
     datasets = pytest.importorskip("datasets")
     sch = schema.arrow_schema(SENSORS)
-    feats = datasets.Features.from_arrow_schema(sch)
+    feats = datasets.Features.from_arrow_schema(sch)  # what `datasets` reads from the metadata
     assert isinstance(feats["rgb"], datasets.Image)
-    assert feats.arrow_schema.remove_metadata().equals(sch.remove_metadata())
+    assert feats == datasets.Features.from_dict(schema.hf_features(SENSORS))
+    assert feats["depth"] == datasets.List(datasets.List(datasets.Value("float32")))
+    assert feats["normal"] == datasets.List(datasets.List(datasets.List(datasets.Value("float32"))))
+    assert feats["instance"] == datasets.List(datasets.List(datasets.Value("uint16")))
+    # datasets' own Arrow type differs only in field names and nullability: a table of ours casts to it
+    assert [f.name for f in feats.arrow_schema] == sch.names
     assert schema.sensors_of_schema(sch) == SENSORS and schema.schema_version_of(sch) == schema.SCHEMA_VERSION
+    v3 = schema.arrow_schema(SENSORS, 3)  # the layout version-3 shards have, which validate checks them against
+    assert v3.field("depth").type == "binary" and schema.schema_version_of(v3) == 3
 
 
 def test_writer_is_atomic_streams_row_groups_and_round_trips(tmp_path):
@@ -89,7 +96,7 @@ def test_writer_is_atomic_streams_row_groups_and_round_trips(tmp_path):
     assert (info.rows, info.start, info.stop, info.bytes) == (5, 0, 5, path.stat().st_size)
     pf = pq.ParquetFile(path)
     assert pf.num_row_groups == 3 and pf.metadata.row_group(0).column(0).compression == "ZSTD"
-    back = schema.decode_row(pf.read().to_pylist()[4])
+    back = schema.decode_row(schema.table_rows(pf.read())[4])
     ref = _row(4)
     assert np.array_equal(back["depth"], schema.decode_array(ref["depth"], "<f4", 6, 8))
     assert back["raw"]["holes"].tobytes() == ref["raw_holes"]
@@ -152,14 +159,31 @@ def test_check_shard_names_rows_with_nan_and_bad_sizes(tmp_path):
     path = tmp_path / shard_name(0)
     rows = [_row(i) for i in range(3)]
     rows[1]["depth"] = schema.encode_array(np.full((6, 8), np.nan), "<f4")
-    rows[2]["raw_holes"] = b"\x00" * 12
+    w = ShardWriter(path, SENSORS, 0, 3)
+    with pytest.raises(ValueError, match="raw_holes: map has 12 bytes, expected 6x8"):
+        w.add(dict(rows[2], raw_holes=b"\x00" * 12, index=0))  # the writer refuses a map of the wrong size
+        w._flush()
+    w.abort()
     w = ShardWriter(path, SENSORS, 0, 3)
     for r in rows:
         w.add(r)
     info = w.commit()
-    problems = [str(p) for p in check_shard(path, info.to_dict(), SENSORS, {"seed": 3, "scene": "t"})]
+    # a shard written by other code: a 3x8 raw map in a 6x8 row, and a ragged one
+    import pyarrow as pa
+
+    from datagen import arrays
+
+    t = pq.read_table(path)
+    maps = [arrays.wrap(np.zeros((h, 8), np.float32), "<f4", h, 8) for h in (6, 6, 3)]
+    t = t.set_column(t.schema.get_field_index("raw_holes"), t.schema.field("raw_holes"), pa.chunked_array(maps))
+    ragged = pa.array([[[1.0, 2.0], [3.0]]] * 3, t.schema.field("raw_tof_ds77c").type)
+    t = t.set_column(t.schema.get_field_index("raw_tof_ds77c"), t.schema.field("raw_tof_ds77c"), ragged)
+    pq.write_table(t, path)
+    problems = [str(p) for p in check_shard(path, None, SENSORS, {"seed": 3, "scene": "t"})]
     assert any("row 1" in p and "depth has 48 NaN/inf" in p for p in problems), problems
     assert any("row 2" in p and "raw_holes" in p and "expected 6x8" in p for p in problems), problems
+    assert any("row 0" in p and "raw_tof_ds77c" in p and "ragged" in p for p in problems), problems
+    info = _write(path, 0, 3)
     os.truncate(path, path.stat().st_size // 2)
     problems = [str(p) for p in check_shard(path, info.to_dict(), SENSORS, {})]
     assert any("truncated" in p for p in problems) and any("not a readable Parquet" in p for p in problems)

@@ -1,7 +1,8 @@
 """`ShardDataset`: datagen Parquet shards (layout of `datagen.schema`) as a trainer data source.
 
 Reads only the columns it needs (column projection), one row group at a time (a small LRU of
-decoded row groups), and decodes rows zero-copy from the Arrow buffers. Samples are addressed by a
+decoded row groups), and decodes rows zero-copy from the Arrow buffers: maps are numpy views of the
+nested lists' values (schema version 4) or of the binary values (versions 1-3). Samples are addressed by a
 global sample number over (file, row group, row); the train/validation split is decided per row
 by a hash of `sample_id`, so it is the same whatever the sharding and never leaks between splits.
 The order in which a rank streams samples is `trainer.data.order.StreamOrder` (seeded buffer of
@@ -20,7 +21,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from datagen import schema
+from datagen import arrays, schema
 from trainer.data.errors import DataError
 from trainer.data.order import StreamOrder
 from trainer.data.sample import Sample
@@ -216,13 +217,21 @@ class ShardDataset:
             raise DataError(f"{where}: rgb is not a {h}x{w} colour QOI or PNG image")
 
         def array(name: str) -> np.ndarray:
-            buf = _buf(col(name), row)
-            if buf is None:
-                raise DataError(f"{where}: column {name} is null")
+            """A map column's (h, w[, c]) array: a zero-copy view of the Arrow values (version 4: nested
+            lists) or of the stored bytes (versions 1-3: labels uint16, or int32 before version 3)."""
+            c = col(name)
             try:
-                return schema.decode_map(name, buf, h, w)  # labels: uint16, or int32 before version 3
+                if arrays.is_map_type(c.type):
+                    a = arrays.view(c, row)
+                    if a is not None:
+                        return schema.map_value(name, a, h, w)
+                else:
+                    buf = _buf(c, row)
+                    if buf is not None:
+                        return schema.decode_map(name, buf, h, w)
             except ValueError as e:
                 raise DataError(f"{where}: column {name}: {e}") from None
+            raise DataError(f"{where}: column {name} is null")
 
         depth = array("depth")
         _check_depth(depth, where, "depth")
@@ -235,25 +244,9 @@ class ShardDataset:
             r = array(c)
             _check_depth(r, where, c)
             raw[c] = r
-        normal = None
-        if "normal" in names:
-            buf = _buf(col("normal"), row)
-            if buf is None:
-                raise DataError(f"{where}: column normal is null")
-            try:
-                normal = schema.decode_array(buf, schema.dtype_of("normal"), h, w, schema.channels_of("normal"))
-            except ValueError as e:
-                raise DataError(f"{where}: column normal: {e}") from None
-        unit = {}
-        for c in schema.MATERIAL_COLUMNS:  # optional: older version-2 shards have none
-            if c in names:
-                buf = _buf(col(c), row)
-                if buf is None:
-                    raise DataError(f"{where}: column {c} is null")
-                try:
-                    unit[c] = schema.decode_unit(buf, h, w)
-                except ValueError as e:
-                    raise DataError(f"{where}: column {c}: {e}") from None
+        normal = array("normal") if "normal" in names else None
+        # optional: older version-2 shards have none
+        unit = {c: schema.unit_from_q(array(c)) for c in schema.MATERIAL_COLUMNS if c in names}
         rig = None
         if "rig_json" in names:
             try:
