@@ -33,7 +33,8 @@ from scenes import furniture as F
 from scenes.builder import SceneBuilder
 from scenes.cameras import jittered_intrinsics
 from scenes.materials import sample_material
-from scenes.scene import Scene
+from scenes.nir_light import check_nir, nir_of
+from scenes.scene import Light, Scene
 from scenes.transforms import camera_forward, pose, rot_x
 
 WALL_T = 0.1
@@ -73,6 +74,12 @@ def validate(cfg: dict, scene: str) -> None:
     C.check_range(cfg, "lights.lamp_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.window_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.floor_lamp_intensity", 0.0, 1e4, scene)
+    check_nir(cfg, ("ceiling_lamps", "window", "floor_lamps", "sun"), scene)
+    if "sun_probability" in cfg["lights"]:  # keys added with the sun (configs made before have none)
+        C.check_value(cfg, "lights.sun_probability", 0.0, 1.0, scene)
+        C.check_range(cfg, "lights.sun_elevation_deg", 1.0, 89.0, scene)
+        C.check_range(cfg, "lights.sun_azimuth_deg", -89.0, 89.0, scene)
+        C.check_range(cfg, "lights.sun_irradiance", 0.0, 1e5, scene)
     if "assets" in cfg:
         C.check_range(cfg, "assets.count", 0, 50, scene)
         assets.library(cfg, scene, "furniture")  # loads and checks every asset (errors name the file)
@@ -228,8 +235,10 @@ def _power_weight(radiance, area: float) -> float:
     return max((0.2126 * r + 0.7152 * g + 0.0722 * b) * area, 1e-9)
 
 
-def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, window, lamp_lights: list) -> None:
-    """Ceiling panels (emitter 1 mm below a white fixture), the window's sky, floor lamps (module docstring)."""
+def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, window, lamp_lights: list) -> int | None:
+    """Ceiling panels (emitter 1 mm below a white fixture), the window's sky, floor lamps (module docstring);
+    returns the index of the window's sky in `b.lights` (None without a window)."""
+    i_sky = None
     li = cfg["lights"]
     fixture = sample_material("white_laminate", rng)
     down = np.diag([1.0, -1.0, -1.0])
@@ -240,7 +249,8 @@ def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, windo
         L = rng.uniform(*li["lamp_radiance"])
         warm = rng.uniform(0.85, 1.0)  # 2700-4000 K: redder than neutral
         rad = (L, L * (0.85 + 0.15 * warm), L * warm * 0.8)
-        b.light("area", pose((x, y, H - 0.041), down), rad, (s, s), weight=_power_weight(rad, s * s))
+        b.light("area", pose((x, y, H - 0.041), down), rad, (s, s), weight=_power_weight(rad, s * s),
+                nir=nir_of(cfg, "ceiling_lamps", rad))
     if window is not None:
         k, c, sill, ww, wh = window
         L = rng.uniform(*li["window_radiance"])
@@ -259,20 +269,53 @@ def _lights(b: SceneBuilder, cfg: dict, rng, W: float, D: float, H: float, windo
             T = pose((c, D + out, zc), rot_x(np.pi / 2))
         else:
             T = pose((-out, c, zc), np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]]))
-        b.light("area", T, sky, (sx, sy), weight=_power_weight(sky, sx * sy))
+        i_sky = len(b.lights)
+        b.light("area", T, sky, (sx, sy), weight=_power_weight(sky, sx * sy), nir=nir_of(cfg, "window", sky))
     for x, y, z_bottom, r_shade in lamp_lights:
         # on-axis intensity I (W/sr) from a square diffuser inscribed in the shade's bottom: L = I / area
         inten = rng.uniform(*li["floor_lamp_intensity"])
         side = r_shade * np.sqrt(2.0)
         rad = tuple(inten * f / (side * side) for f in (1.0, 0.85, 0.65))
         b.light("area", pose((x, y, z_bottom - 0.001), down), rad, (side, side),
-                weight=_power_weight(rad, side * side))
+                weight=_power_weight(rad, side * side), nir=nir_of(cfg, "floor_lamps", rad))
+    return i_sky
+
+
+_OUTWARD = {0: (0.0, -1.0, 0.0), 1: (1.0, 0.0, 0.0), 2: (0.0, 1.0, 0.0), 3: (-1.0, 0.0, 0.0)}  # window wall normals
+
+
+def _sun(b: SceneBuilder, cfg: dict, rng, window, i_sky: int | None) -> None:
+    """With probability `lights.sun_probability` (when the room has a window), a sun shining in through it:
+    a directional light from outside the window wall, `sun_elevation_deg` above the horizon and
+    `sun_azimuth_deg` off the wall's normal, of visible irradiance `sun_irradiance`. Mitsuba's shadow rays
+    stop at emitter panels, so the window's sky panel would shade the room from it: with a sun, that sky
+    becomes a constant environment of the same radiance, which the closed room lets in through the
+    opening only. Without the keys, or at probability 0, nothing is drawn (rooms as before)."""
+    li = cfg["lights"]
+    p = float(li.get("sun_probability", 0.0))
+    if window is None or i_sky is None or p <= 0 or rng.random() >= p:
+        return
+    el = np.deg2rad(rng.uniform(*li["sun_elevation_deg"]))
+    az = np.deg2rad(rng.uniform(*li["sun_azimuth_deg"]))
+    inward = -np.asarray(_OUTWARD[window[0]])
+    c, s_ = np.cos(az), np.sin(az)
+    h = np.array([c * inward[0] - s_ * inward[1], s_ * inward[0] + c * inward[1], 0.0])
+    z = np.cos(el) * h + np.array([0.0, 0.0, -np.sin(el)])  # the direction the sunlight travels
+    xa = np.cross(z, [0.0, 0.0, 1.0])
+    xa /= np.linalg.norm(xa)
+    E = rng.uniform(*li["sun_irradiance"])
+    sun = (E, E * 0.96, E * 0.88)
+    area = window[3] * window[4]
+    sky = b.lights[i_sky]
+    b.lights[i_sky] = Light("constant", np.eye(4), sky.radiance, weight=sky.weight, nir=sky.nir)
+    b.light("directional", pose((0, 0, 0), np.column_stack([xa, np.cross(z, xa), z])), sun,
+            weight=_power_weight(sun, area * np.sin(el)), nir=nir_of(cfg, "sun", sun))
 
 
 def generate(name: str, seed: int, cfg: dict) -> Scene:
     """One furnished room. The steps run in this order, each drawing from one generator seeded by
     `seed` (the order is part of the output: a new step goes at the end): room size, shell (walls,
-    floor, ceiling, window), camera, furniture, decor, lights."""
+    floor, ceiling, window), camera, furniture, decor, lights, sun."""
     validate(cfg, name)
     rng = np.random.default_rng(seed)
     b = SceneBuilder(name, seed)
@@ -283,7 +326,8 @@ def generate(name: str, seed: int, cfg: dict) -> Scene:
     plan = F.Floorplan(W, D, (cx, cy, 0.55), cfg["furniture"]["max_items"])
     lamp_lights = _furniture(b, cfg, rng, plan, name)
     _decor(b, cfg, rng, W, D, H, window)
-    _lights(b, cfg, rng, W, D, H, window, lamp_lights)
+    i_sky = _lights(b, cfg, rng, W, D, H, window, lamp_lights)
+    _sun(b, cfg, rng, window, i_sky)
     params = dict(cfg)
     params["derived"] = {"room": [round(W, 6), round(D, 6), round(H, 6)], "window_wall": -1 if window is None
                          else int(window[0])}

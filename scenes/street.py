@@ -21,6 +21,7 @@ from scenes import config as C
 from scenes.builder import SceneBuilder
 from scenes.cameras import jittered_intrinsics
 from scenes.materials import sample_material
+from scenes.nir_light import check_nir, nir_of
 from scenes.scene import Scene
 from scenes.transforms import camera_forward, pose, rot_x, rot_z
 
@@ -53,6 +54,7 @@ def validate(cfg: dict, scene: str) -> None:
     C.check_range(cfg, "lights.sun_elevation_deg", 0.0, 90.0, scene)
     C.check_range(cfg, "lights.sun_irradiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.sky_radiance", 0.0, 1e4, scene)
+    check_nir(cfg, ("sun", "sky"), scene)
 
 
 def max_shapes(cfg: dict) -> dict[str, int]:
@@ -276,9 +278,11 @@ def _sun_and_sky(b: SceneBuilder, cfg: dict, rng) -> float:
     xa = xa / np.linalg.norm(xa) if np.linalg.norm(xa) > 1e-9 else np.array([1.0, 0, 0])
     ya = np.cross(z, xa)
     E = rng.uniform(*li["sun_irradiance"])
-    b.light("directional", pose((0, 0, 0), np.column_stack([xa, ya, z])), (E, E * 0.96, E * 0.88))
+    sun = (E, E * 0.96, E * 0.88)
+    b.light("directional", pose((0, 0, 0), np.column_stack([xa, ya, z])), sun, nir=nir_of(cfg, "sun", sun))
     S = rng.uniform(*li["sky_radiance"])
-    b.light("constant", np.eye(4), (S * 0.75, S * 0.87, S))
+    sky = (S * 0.75, S * 0.87, S)
+    b.light("constant", np.eye(4), sky, nir=nir_of(cfg, "sky", sky))
     return el
 
 

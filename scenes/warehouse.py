@@ -28,6 +28,7 @@ from scenes import config as C
 from scenes.builder import SceneBuilder
 from scenes.cameras import jittered_intrinsics
 from scenes.materials import sample_material
+from scenes.nir_light import check_nir, nir_of
 from scenes.packages import (
     BAG_NU,
     BAG_NV,
@@ -76,6 +77,7 @@ def validate(cfg: dict, scene: str) -> None:
     C.check_range(cfg, "lights.panel_radiance", 0.0, 1e4, scene)
     C.check_range(cfg, "lights.ceiling_clearance", 0.1, 10.0, scene)
     C.check_range(cfg, "lights.ambient", 0.0, 100.0, scene)
+    check_nir(cfg, ("panels", "ambient"), scene)
     if "assets" in cfg:
         C.check_value(cfg, "assets.weight", 0.0, 1.0, scene)
         assets.library(cfg, scene, "package")  # loads and checks every asset (errors name the file)
@@ -306,9 +308,10 @@ def _lights(b: SceneBuilder, cfg: dict, rng, top_z: float) -> None:
         size = (1.2, 0.3) if rng.random() < 0.5 else (0.6, 0.6)
         warm = rng.uniform(0.92, 1.08)  # 4000-6500 K LED white, as a small red/blue tilt
         L = rng.uniform(*lights["panel_radiance"])
-        b.light("area", pose(c, rot_z(rng.uniform(0, np.pi)) @ down), (L * warm, L, L / warm), size)
+        rad = (L * warm, L, L / warm)
+        b.light("area", pose(c, rot_z(rng.uniform(0, np.pi)) @ down), rad, size, nir=nir_of(cfg, "panels", rad))
     amb = rng.uniform(*lights["ambient"])
-    b.light("constant", np.eye(4), (amb, amb, amb))
+    b.light("constant", np.eye(4), (amb, amb, amb), nir=nir_of(cfg, "ambient", (amb, amb, amb)))
 
 
 def generate(name: str, seed: int, cfg: dict) -> Scene:

@@ -47,3 +47,16 @@ lights:
   lamp_radiance: [6.0, 18.0]      # W/(m^2 sr) per channel
   window_radiance: [4.0, 15.0]    # sky seen through the window
   floor_lamp_intensity: [1.0, 4.0]   # on-axis intensity of the diffuser under each shade, W/sr
+  # A sun shining in through the window (scenes/indoor.py `_sun`): off by default; set sun_probability
+  # (e.g. 1.0) for sunlit rooms, whose ToF loses the sun patch (docs/tof.md "Ambient light").
+  sun_probability: 0.0
+  sun_elevation_deg: [15.0, 55.0]
+  sun_azimuth_deg: [-50.0, 50.0]      # off the window wall's normal
+  sun_irradiance: [80.0, 160.0]       # visible, W/m^2 per channel in this scene's units (~15 x the sky's radiance)
+  # In the ToF bands (scenes/nir_light.py; docs/tof.md "Ambient light" gives the spectra and sources):
+  # [850 nm, 940 nm] per unit of the light's drawn visible luminance, W/(m^2 sr nm) (the sun: W/(m^2 nm)).
+  nir:
+    ceiling_lamps: [0.0, 0.0]         # LED panels: no emission above ~780 nm
+    window: [0.0022, 0.0010]          # clear sky through glass: ~0.02 / 0.01 at the middle of window_radiance
+    floor_lamps: [0.00055, 0.0006]    # incandescent (2700 K) bulbs behind the diffuser (Planck's law)
+    sun: [0.0065, 0.0029]             # direct sun through glass: ~0.9 / 0.4 W/(m^2 nm) at 140 (ASTM G173)

@@ -43,3 +43,8 @@ lights:
   sun_elevation_deg: [15.0, 70.0]
   sun_irradiance: [3.0, 6.0]      # W/m^2 per channel, along the sun direction
   sky_radiance: [0.4, 1.0]        # constant environment (bluish)
+  # In the ToF bands (scenes/nir_light.py; docs/tof.md "Ambient light" gives the spectra and sources):
+  # [850 nm, 940 nm] per unit of the drawn visible luminance (the sun: W/(m^2 nm); the sky: W/(m^2 sr nm)).
+  nir:
+    sun: [0.16, 0.07]               # clear-sky direct sun: ~0.95 / 0.4 W/(m^2 nm) at irradiance 6 (ASTM G173)
+    sky: [0.03, 0.013]              # clear-sky diffuse light: ~0.02 / 0.008 W/(m^2 sr nm) at its middle

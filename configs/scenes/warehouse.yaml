@@ -49,3 +49,8 @@ lights:
   panel_radiance: [8.0, 20.0]     # W/(m^2 sr) per channel
   ceiling_clearance: [0.8, 2.0]   # panels this far above the highest possible camera position (m)
   ambient: [0.03, 0.1]            # constant environment radiance (hall bounce light)
+  # In the ToF bands (scenes/nir_light.py; docs/tof.md "Ambient light" gives the spectra and sources):
+  # spectral radiance at [850 nm, 940 nm], W/(m^2 sr nm), per unit of the light's drawn visible radiance.
+  nir:
+    panels: [0.0, 0.0]            # white LED panels (blue die + phosphor): no emission above ~780 nm
+    ambient: [0.04, 0.02]         # hall light with daylight from skylights and doors: ~0.003 / 0.0013

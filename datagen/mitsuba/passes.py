@@ -15,103 +15,144 @@ radiance toward the sensor, L = rho E / pi (W m^-2 sr^-1 nm^-1):
 - point: E = I cos(theta_P) / |q - P|^2 V(P, q).
 This is the direct (one-bounce) part of the ambient light: light reflected between surfaces before it
 reaches P is left out, which under a sun or a window is the smaller part (docs/tof.md, "Ambient light").
-The geometry queries look through area-light panels, as the G-buffer does. Low spp serves: the image
+The primary rays look through area-light panels, as the G-buffer does; the shadow rays see the scene as
+the path tracer's do (`_unoccluded`). Low spp serves: the image
 only sets the ToF's shot noise. A sample's randomness comes from `seed` alone, so a pass is as
 reproducible as the RGB image.
 """
 
 from __future__ import annotations
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
-from datagen.mitsuba.raycaster import intersect
+from datagen.mitsuba.raycaster import _aligned, intersect
+from scenes.distortion import pixel_ray_grid
 from scenes.frame import SensorPass
 from scenes.geometry import camera_rays
 
 SHADOW_EPS = 1e-4  # metres: shadow rays start this far off the surface (above float32 hit noise)
 STREAM_AMBIENT = 0x414D42  # "AMB": the pass's random stream, apart from the render's sampler seed
+_SAMPLERS: dict[str, object] = {}
 
 
-def _visible(loaded, P: np.ndarray, w: np.ndarray, t_max: np.ndarray | None) -> np.ndarray:
-    """True where the ray P + t w (unit w) meets nothing before t_max (None = to infinity)."""
-    if len(P) == 0:
-        return np.zeros(0, bool)
-    g = intersect(loaded, P, w, coherent=False)
-    if t_max is None:
-        return ~g["hit"]
-    return ~(g["hit"] & (g["range"] < t_max))
+def _op(x: float):
+    """A per-frame scalar as an opaque Dr.Jit value: a new light pose or radiance is data, not a new kernel."""
+    return dr.opaque(mi.Float, float(x))
 
 
-def _tangent_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors orthogonal to each unit normal (Duff et al., JCGT 6(1), 2017, branchless)."""
-    sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
-    s = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
-    return t, s
+def _vec(v) -> mi.Vector3f:
+    return mi.Vector3f(_op(v[0]), _op(v[1]), _op(v[2]))
 
 
-def render_ambient(loaded, scene, req: SensorPass, seed: int) -> np.ndarray:
-    """The "ambient" pass of `req` (module docstring): float32 (height, width), 0 where no surface."""
+def _array3(a: np.ndarray, cls):
+    return cls(*(mi.Float(_aligned(a[:, k])) for k in range(3)))
+
+
+def _unoccluded(mi_scene, P, w, t_max=None, active=True):
+    """True where P + t w (unit w) meets nothing before t_max (None: to infinity): Mitsuba's any-hit
+    `ray_test`, which sees the scene as the path tracer's shadow rays do (emitter panels and the
+    circumscribed proxies of spheres and cylinders included, docs/mitsuba.md sec. 12)."""
+    ray = mi.Ray3f(P, w)
+    if t_max is not None:
+        ray = mi.Ray3f(ray, t_max)
+    return ~mi_scene.ray_test(ray, active)
+
+
+def _irradiance(mi_scene, light, value: float, P, n, frame, sampler, spp: int):
+    """E at every point from one emitter (module docstring), a Dr.Jit Float."""
+    T = np.asarray(light.pose, np.float64)
+    axis = T[:3, 2] / np.linalg.norm(T[:3, 2])
+    if light.kind == "directional":
+        w = _vec(-axis)  # toward the sun (the light travels along the pose's +z)
+        cos = dr.dot(n, w)
+        ok = cos > 0
+        return dr.select(ok & _unoccluded(mi_scene, P, w, active=ok), _op(value) * cos, 0.0)
+    E = dr.zeros(mi.Float, dr.width(P))
+    if light.kind == "constant":
+        for _ in range(spp):
+            w = frame.to_world(mi.warp.square_to_cosine_hemisphere(sampler.next_2d()))
+            E += dr.select(_unoccluded(mi_scene, P, w), _op(np.pi * value / spp), 0.0)
+        return E
+    k = spp if light.kind == "area" else 1
+    centre, ax, ay = _vec(T[:3, 3]), _vec(T[:3, 0] * light.size[0]), _vec(T[:3, 1] * light.size[1])
+    scale = _op(value * (light.size[0] * light.size[1] if light.kind == "area" else 1.0) / k)
+    for _ in range(k):
+        q = centre
+        if light.kind == "area":
+            u = sampler.next_2d()
+            q = centre + ax * (u.x - 0.5) + ay * (u.y - 0.5)
+        v = q - P
+        dist2 = dr.squared_norm(v)
+        dist = dr.sqrt(dist2)
+        w = v / dist
+        cos = dr.dot(n, w)
+        g = cos / dist2
+        ok = cos > 0
+        if light.kind == "area":
+            cos_l = -dr.dot(_vec(axis), w)
+            g *= cos_l
+            ok &= cos_l > 0
+        vis = _unoccluded(mi_scene, P, w, dist * (1 - 1e-6), ok)
+        E += dr.select(ok & vis, scale * g, 0.0)
+    return E
+
+
+def _surface_points(loaded, req: SensorPass, frame):
+    """(flat indices of the pixels that see a surface, world points, unit world normals, NIR reflectance)
+    of the pass's grid: camera 0's G-buffer itself when the pass is camera 0's (same K, size, lens, pose),
+    else the G-buffer's query cast from the sensor."""
+    K, T = req.K_matrix, req.pose
+    W, H = req.width, req.height
+    if (frame is not None and (W, H) == (frame.width, frame.height) and tuple(frame.distortion) == req.distortion
+            and np.array_equal(K, frame.K) and np.array_equal(T, frame.T_world_cam)):
+        hit = np.flatnonzero(frame.depth.ravel() > 0)
+        x, y = pixel_ray_grid(K, W, H, req.distortion)
+        z = frame.depth.ravel()[hit].astype(np.float64)
+        pc = (np.broadcast_to(x, (H, W)).ravel()[hit] * z, np.broadcast_to(y, (H, W)).ravel()[hit] * z, z)
+        nc = frame.normal.reshape(-1, 3)[hit].astype(np.float64)
+        R = T[:3, :3]
+        # camera -> world per component (a (N, 3) @ (3, 3) matmul is ~50x slower here: BLAS on thin arrays)
+        P = np.stack([R[k, 0] * pc[0] + R[k, 1] * pc[1] + R[k, 2] * pc[2] + T[k, 3] for k in range(3)], 1)
+        n = np.stack([R[k, 0] * nc[:, 0] + R[k, 1] * nc[:, 1] + R[k, 2] * nc[:, 2] for k in range(3)], 1)
+        return hit, P, n, frame.nir_reflectance.ravel()[hit].astype(np.float64)
+    o, d = camera_rays(K, T, W, H, req.distortion)
+    g = intersect(loaded, o, d, coherent=True)
+    hit = np.flatnonzero(g["hit"])
+    return hit, o[None, :] + d[hit] * g["range"][hit, None], np.asarray(g["normal"][hit], np.float64), \
+        np.asarray(g["nir"][hit], np.float64)
+
+
+def render_ambient(loaded, scene, req: SensorPass, seed: int, frame=None) -> np.ndarray:
+    """The "ambient" pass of `req` (module docstring): float32 (height, width), 0 where no surface. The
+    surface points are the G-buffer's (`_surface_points`); the emitter sampling and shadow rays run in
+    Dr.Jit (fused kernels per emitter sample), every per-frame value opaque, so frames compile nothing new."""
     W, H = req.width, req.height
     out = np.zeros(H * W, np.float32)
     lights = [(light, light.nir_at(req.wavelength_nm)) for light in scene.lights]
     lights = [(light, v) for light, v in lights if v > 0]
     if not lights:
         return out.reshape(H, W)
-    o, d = camera_rays(req.K_matrix, req.pose, W, H, req.distortion)
-    g = intersect(loaded, o, d, coherent=True)
-    idx = np.flatnonzero(g["hit"])
-    if idx.size == 0:
+    if not loaded.jit:
+        raise ValueError("the ambient pass needs a JIT variant (llvm_ad_rgb); the scalar_rgb fallback has none")
+    hit, P, n, rho = _surface_points(loaded, req, frame)
+    if hit.size == 0:
         return out.reshape(H, W)
-    n = np.asarray(g["normal"][idx], np.float64)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    P = o[None, :] + d[idx] * g["range"][idx, None]
-    P_off = P + n * SHADOW_EPS
-    rho = np.asarray(g["nir"][idx], np.float64)
-    rng = np.random.default_rng([int(seed), STREAM_AMBIENT, int(req.wavelength_nm)])
-    E = np.zeros(idx.size, np.float64)
-    spp = int(req.spp)
+    P += n * SHADOW_EPS
+    Pj, nj = _array3(P, mi.Point3f), _array3(n, mi.Vector3f)
+    frame = mi.Frame3f(nj)
+    sampler = _SAMPLERS.get(loaded.variant)
+    if sampler is None:
+        sampler = _SAMPLERS[loaded.variant] = mi.load_dict({"type": "independent"})
+    s32 = int(np.random.SeedSequence([int(seed), STREAM_AMBIENT, int(req.wavelength_nm)]).generate_state(1)[0])
+    sampler.seed(dr.opaque(mi.UInt32, s32), hit.size)
+    E = dr.zeros(mi.Float, hit.size)
     for light, value in lights:
-        T = np.asarray(light.pose, np.float64)
-        if light.kind == "directional":
-            w = -T[:3, 2] / np.linalg.norm(T[:3, 2])  # toward the sun (the light travels along +z)
-            cos = n @ w
-            ok = np.flatnonzero(cos > 0)
-            vis = _visible(loaded, P_off[ok], np.broadcast_to(w, (ok.size, 3)).copy(), None)
-            E[ok] += value * cos[ok] * vis
-        elif light.kind == "constant":
-            t, s = _tangent_frame(n)
-            for _ in range(spp):
-                u1, u2 = rng.random(idx.size), rng.random(idx.size)
-                r, phi = np.sqrt(u1), 2 * np.pi * u2
-                w = (t * (r * np.cos(phi))[:, None] + s * (r * np.sin(phi))[:, None]
-                     + n * np.sqrt(np.maximum(1 - u1, 0))[:, None])
-                E += (np.pi * value / spp) * _visible(loaded, P_off, w, None)
-        else:
-            n_l = T[:3, 2] / np.linalg.norm(T[:3, 2])
-            area = float(light.size[0]) * float(light.size[1])
-            for _ in range(spp if light.kind == "area" else 1):
-                if light.kind == "area":
-                    uv = rng.uniform(-0.5, 0.5, (idx.size, 2)) * np.asarray(light.size, np.float64)[None, :]
-                    q = T[:3, 3][None, :] + uv[:, :1] * T[:3, 0][None, :] + uv[:, 1:] * T[:3, 1][None, :]
-                else:
-                    q = np.broadcast_to(T[:3, 3], P.shape)
-                w = q - P_off
-                dist = np.linalg.norm(w, axis=1)
-                w /= np.maximum(dist, 1e-12)[:, None]
-                cos = np.einsum("ij,ij->i", n, w)
-                if light.kind == "area":
-                    cos_l = -(w @ n_l)
-                    geom = cos * cos_l * area / np.maximum(dist * dist, 1e-12) / spp
-                    ok = np.flatnonzero((cos > 0) & (cos_l > 0))
-                else:
-                    geom = cos / np.maximum(dist * dist, 1e-12)
-                    ok = np.flatnonzero(cos > 0)
-                vis = _visible(loaded, P_off[ok], w[ok], dist[ok] * (1 - 1e-6))
-                E[ok] += value * geom[ok] * vis
-    out[idx] = (rho * E / np.pi).astype(np.float32)
+        E += _irradiance(loaded.mi_scene, light, value, Pj, nj, frame, sampler, int(req.spp))
+        dr.eval(E)
+    out[hit] = (rho * np.array(E, np.float64) / np.pi).astype(np.float32)
     return out.reshape(H, W)
 
 

@@ -193,7 +193,7 @@ class Renderer:
                 raise TypeError(f"render_passes: requests must be scenes.frame.SensorPass, got {type(req).__name__}")
             t0 = time.perf_counter()
             mi.set_variant(self.variant)
-            out[req] = PASSES[req.kind](caster.loaded(), caster.scene, req, int(seed))
+            out[req] = PASSES[req.kind](caster.loaded(), caster.scene, req, int(seed), frame)
             key = f"pass_{req.kind}"
             self.last_timings[key] = self.last_timings.get(key, 0.0) + time.perf_counter() - t0
         return out

@@ -113,3 +113,18 @@ def test_pass_is_reproducible_per_seed_and_zero_without_nir(renderer):
     dark = renderer.render(_floor_scene([Light("constant", np.eye(4), (0.5, 0.5, 0.5))]), spp=1, denoise=False)
     req2 = _request(dark, spp=2)
     assert not renderer.render_passes(dark, [req2])[req2].any()  # a light without `nir` emits nothing there
+
+
+def test_camera0_pass_reuses_the_gbuffer_and_equals_the_cast_one(renderer):
+    """A pass on camera 0's grid and pose takes its surface points from the frame's G-buffer; the same
+    request from a frame-less call casts them: the same image (up to float rounding at shadow edges)."""
+    from datagen.mitsuba.passes import render_ambient
+
+    scene = _floor_scene([_sun(40.0), Light("constant", np.eye(4), (0.5, 0.5, 0.5), nir=(0.02, 0.01))], box=True)
+    frame = renderer.render(scene, spp=1, denoise=False)
+    req = _request(frame, spp=2)
+    loaded = frame.raycaster.loaded()
+    a = render_ambient(loaded, scene, req, 4, frame)
+    b = render_ambient(loaded, scene, req, 4, None)
+    close = np.isclose(a, b, rtol=1e-4, atol=1e-7)
+    assert close.mean() > 0.99
