@@ -14,8 +14,11 @@ normalised unit", so every amplitude parameter is in the camera's unit):
   on pixels with a surface in range (the measured amplitude A (1 + s eps) crosses A_min);
 - amplitude_max: between the largest valid and the smallest saturated amplitude, when pixels
   brighter than every valid one are invalid (else the base's, in the fitted unit);
-- sigma0_m and noise_exponent: log-log least squares of the robust (1.4826 MAD) range residual
-  per amplitude bin against amplitude_ref / A;
+- the noise law (sensors.tof_noise_fit): the shot law sigma0_m (amplitude_ref / A) sqrt(1 + (A + B) / N0),
+  B from the captures' optional `ambient` image, by linear least squares of sigma^2 A^2 on A + B (N0 needs
+  captures where A + B reaches it: near or bright targets, or ambient light), else the power law
+  sigma0_m (amplitude_ref / A)^noise_exponent by log-log least squares; per bin, the robust (1.4826 MAD)
+  range residual;
 - isolated_min_neighbours: the threshold whose simulated chain (sensors.tof_filters.refilter on
   the captures' truth with the fitted law) best matches the observed histogram of valid
   8-neighbour counts.
@@ -26,34 +29,19 @@ preset's; the report lists what was fitted and the fit residuals.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
 from scenes import distortion as lens
-from scenes.atomic import atomic_write_text
 from sensors import tof_filters as tf
 from sensors.errors import CalibrationError
-from sensors.params import params_to_dict
 from sensors.tof import ToFParams
+from sensors.tof_capture import Capture, load_capture, write_preset
+from sensors.tof_noise_fit import fit_noise_law
 
-
-@dataclass
-class Capture:
-    """One frame: depth (H, W) float32 planar metres (0 = invalid), amplitude (H, W) float32,
-    K (3, 3) (this project's pixel-centre convention), optional gt (H, W) planar metres and lens
-    distortion (OpenCV order)."""
-
-    depth: np.ndarray
-    amplitude: np.ndarray
-    K: np.ndarray
-    gt: np.ndarray | None = None
-    distortion: tuple[float, ...] = ()
-    name: str = "capture"
+__all__ = ["CalibrationError", "Capture", "FitResult", "fit_tof", "load_capture", "write_preset"]
 
 
 @dataclass
@@ -166,8 +154,10 @@ def _probit_fit(logA: np.ndarray, valid: np.ndarray):
     return float(cross), 0.0
 
 
-def fit_tof(captures: list[Capture], base: ToFParams, reflectance: float | None = None, seed: int = 0) -> FitResult:
-    """Fit the preset (module docstring) from `captures`, starting from `base`."""
+def fit_tof(captures: list[Capture], base: ToFParams, reflectance: float | None = None, seed: int = 0,
+            noise_law: str = "auto") -> FitResult:
+    """Fit the preset (module docstring) from `captures`, starting from `base`; `noise_law` "auto", "shot" or
+    "power" (sensors.tof_noise_fit)."""
     if not captures:
         raise CalibrationError("no captures given")
     rng = np.random.default_rng(seed)
@@ -230,45 +220,23 @@ def fit_tof(captures: list[Capture], base: ToFParams, reflectance: float | None 
     amax, sat_seen = amax_base, False
     if int((~vv[upper]).sum()) >= 5:
         amax, sat_seen = float(np.exp(-_probit_fit(-la[upper], vv[upper])[0])), True
-    # 4. noise law
+    # 4. noise law (sensors.tof_noise_fit): the shot law's floor N0 where the captures reach it, else the power law
     a_ref = base.amplitude_ref * unit
-    lr, ls, wts = [], [], []
-    res_all, a_all = [], []
+    res_all, a_all, b_all = [], [], []
     for r in rows:
         c = r["cap"]
         m = (c.depth > 0) & ~r["edge"] & (c.amplitude > 0)
         res_all.append((c.depth[m] - r["z_gt"][m]) * r["norm"][m])
         a_all.append(c.amplitude[m])
-    res, amp = np.concatenate(res_all), np.concatenate(a_all)
-    if res.size < 200:
-        raise CalibrationError("fewer than 200 valid pixels to fit the noise law")
-    edges = np.quantile(np.log(amp), np.linspace(0, 1, 21))
-    k = np.clip(np.digitize(np.log(amp), edges) - 1, 0, 19)
-    for b in range(20):
-        e = res[k == b]
-        if e.size < 50:
-            continue
-        sig = 1.4826 * float(np.median(np.abs(e - np.median(e))))
-        if sig <= 0:
-            continue
-        lr.append(np.log(a_ref) - float(np.median(np.log(amp[k == b]))))
-        ls.append(np.log(sig))
-        wts.append(math.sqrt(e.size))
-    if len(lr) < 2:
-        raise CalibrationError("the range residuals do not span enough amplitudes to fit the noise law")
-    lr, ls, wts = np.array(lr), np.array(ls), np.array(wts)
-    if np.ptp(lr) > 0.1:
-        expo, lsig0 = np.linalg.lstsq(np.stack([lr, np.ones_like(lr)], axis=1) * wts[:, None], ls * wts,
-                                      rcond=None)[0]
-        expo = max(float(expo), 0.0)
-    else:
-        expo = base.noise_exponent
-        lsig0 = float(np.average(ls - expo * lr, weights=wts))
-    sigma0 = float(np.exp(lsig0))
-
+        b_all.append(c.ambient[m] if c.ambient is not None else np.zeros(int(m.sum()), np.float32))
+    law = fit_noise_law(np.concatenate(res_all), np.concatenate(a_all), np.concatenate(b_all), a_ref,
+                        base.noise_exponent, noise_law)
+    n0 = law["noise_floor"] if law["noise_floor"] is not None else base.noise_floor * unit
     fitted = dataclasses.replace(base, exposure=exposure, falloff_exponent=falloff, amplitude_min=amin,
                                  amplitude_max=max(amax, amin * 1.01), amplitude_noise_rel=float(s),
-                                 amplitude_ref=a_ref, sigma0_m=sigma0, noise_exponent=expo)
+                                 amplitude_ref=a_ref, sigma0_m=law["sigma0_m"], noise_exponent=law["noise_exponent"],
+                                 noise_law=law["noise_law"], noise_floor=n0)
+    res = np.concatenate(res_all)
 
     # 5. isolated-pixel threshold: the one whose simulated chain matches the observed neighbour counts
     def hist(valid):
@@ -301,7 +269,10 @@ def fit_tof(captures: list[Capture], base: ToFParams, reflectance: float | None 
         "truth": ["given" if c.gt is not None else "plane fit" for c in captures],
         "fitted": {"exposure": reflectance is not None, "falloff_exponent": reflectance is not None,
                    "amplitude_min": True, "amplitude_noise_rel": True, "amplitude_max": sat_seen,
-                   "sigma0_m": True, "noise_exponent": True, "isolated_min_neighbours": bool(scores)},
+                   "sigma0_m": True, "noise_exponent": law["noise_law"] == "power",
+                   "noise_floor": law["noise_law"] == "shot" and law["noise_floor"] is not None,
+                   "isolated_min_neighbours": bool(scores)},
+        "noise_law": {k: law[k] for k in ("noise_law", "rms_power", "rms_shot", "max_load", "noise_floor")},
         "isolated_scores": scores,
         "residual_median_abs_m": float(np.median(np.abs(res))),
         "valid_pixels": int(res.size),
@@ -329,60 +300,3 @@ def _expected_amplitude(r, p: ToFParams, reflectance, observed: np.ndarray) -> n
     return np.where(z > 0, a, 0).astype(np.float32)
 
 
-# --------------------------------------------------------------------------------------------
-# files
-
-
-def load_capture(path: str | Path, opencv_k: bool = False) -> Capture:
-    """A capture from an .npz with keys depth (planar metres, or depth_mm uint16 millimetres),
-    amplitude, K (3x3), optional gt (metres) and distortion. Errors name the file."""
-    path = Path(path)
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise CalibrationError(f"{path}: cannot read as .npz: {e}") from None
-    keys = set(z.files)
-    if "depth" in keys:
-        depth = np.asarray(z["depth"], np.float32)
-    elif "depth_mm" in keys:
-        depth = np.asarray(z["depth_mm"], np.float32) / 1000.0
-    else:
-        raise CalibrationError(f"{path}: missing key 'depth' (metres) or 'depth_mm'; has {sorted(keys)}")
-    for k in ("amplitude", "K"):
-        if k not in keys:
-            raise CalibrationError(f"{path}: missing key '{k}'; has {sorted(keys)}")
-    K = np.asarray(z["K"], np.float64)
-    if K.shape != (3, 3) or not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise CalibrationError(f"{path}: K must be a 3x3 intrinsics matrix with positive focal lengths, got {K!r}")
-    if opencv_k:
-        K = lens.k_from_opencv(K)
-    try:
-        dist = lens.check_distortion(tuple(np.asarray(z["distortion"], np.float64).ravel()) if "distortion" in keys
-                                     else (), f"{path}: distortion")
-    except ValueError as e:
-        raise CalibrationError(str(e)) from None
-    gt = np.asarray(z["gt"], np.float32) if "gt" in keys else None
-    amp = np.asarray(z["amplitude"], np.float32)
-    if depth.ndim != 2 or amp.shape != depth.shape or (gt is not None and gt.shape != depth.shape):
-        raise CalibrationError(f"{path}: depth {depth.shape}, amplitude {amp.shape}"
-                               + (f", gt {gt.shape}" if gt is not None else "") + " must all be the same (H, W)")
-    if not np.all(np.isfinite(depth)) or (depth < 0).any():
-        raise CalibrationError(f"{path}: depth must be finite and >= 0 (0 = invalid)")
-    return Capture(depth=depth, amplitude=amp, K=K, gt=gt, distortion=dist, name=str(path))
-
-
-def write_preset(path: str | Path, fit: FitResult, base_name: str) -> None:
-    """The fitted preset as configs/sensors-style YAML, written atomically (scenes.atomic)."""
-    path = Path(path)
-    rep = fit.report
-    fitted = ", ".join(k for k, v in rep["fitted"].items() if v)
-    kept = ", ".join(k for k, v in rep["fitted"].items() if not v)
-    desc = (f"Fitted by `sensors calibrate-tof` from {len(rep['captures'])} capture(s) "
-            f"({', '.join(sorted(set(rep['truth'])))} as truth), starting from preset {base_name}. Fitted: {fitted}"
-            + (f"; kept from the base: {kept}" if kept else "") + ". Amplitudes are in the camera's unit. "
-            f"Median |range residual| {rep['residual_median_abs_m'] * 1000:.2f} mm over {rep['valid_pixels']} pixels.")
-    params = params_to_dict(fit.params)
-    doc = {"description": desc, "model": "tof", "params": params}
-    text = yaml.safe_dump(doc, sort_keys=False, width=100)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, text)

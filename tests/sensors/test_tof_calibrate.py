@@ -111,3 +111,56 @@ def test_bad_captures_are_rejected(tmp_path):
     np.savez(p, depth=np.full((4, 4), np.nan, np.float32), amplitude=np.ones((4, 4), np.float32), K=np.eye(3))
     with pytest.raises(CalibrationError, match="x.npz.*finite"):
         load_capture(p)
+
+
+TRUE_SHOT = ToFParams(grid="camera", exposure=2.5, falloff_exponent=2.0, amplitude_min=0.06, amplitude_max=6.0,
+                      amplitude_noise_rel=0.04, sigma0_m=0.003, amplitude_ref=0.5, noise_law="shot",
+                      noise_floor=0.8, ambient=True, mixed_pixels=False, multipath_bias_m=0.0, range_min_m=0.1,
+                      range_max_m=8.0, filters=("low_amplitude", "saturation", "range"), specular=False)
+
+
+def _shot_captures(ambient_radiance=(0.0, 0.0, 0.004, 0.0, 0.01), dists=(0.5, 1.0, 1.5, 2.2, 0.7)):
+    """Walls with the shot-noise law; some with ambient light (the pass on the frame, as the renderer gives
+    it, and the capture's `ambient` image B in the amplitude unit, as the camera would report it)."""
+    from sensors.tof_ambient import ambient_level, ambient_request
+
+    caps = []
+    for i, (dist, L) in enumerate(zip(dists, ambient_radiance)):
+        f = make_frame([Plane((dist, 0, 0), (-1, 0, 0), nir=RHO, instance=1, semantic=1)], make_K(W, H, FX), W, H,
+                       look_at((0, 0, 0), (1, 0, 0)))
+        req = ambient_request(f, TRUE_SHOT)
+        f.passes = {req: np.full((H, W), L, np.float32)}
+        raw = simulate_tof(f, TRUE_SHOT, np.random.default_rng(200 + i))
+        x = (np.arange(W) + 0.5 - f.K[0, 2]) / f.K[0, 0]
+        y = (np.arange(H) + 0.5 - f.K[1, 2]) / f.K[1, 1]
+        cos_off = (1 / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1)).astype(np.float32)
+        B = ambient_level(f, TRUE_SHOT, cos_off, f.depth > 0)
+        caps.append(Capture(depth=raw.depth, amplitude=raw.extras["amplitude"], K=f.K, gt=f.depth,
+                            ambient=B, name=f"wall{i}"))
+    return caps
+
+
+def test_shot_noise_law_and_its_floor_are_recovered_with_ambient_captures():
+    fit = fit_tof(_shot_captures(), sensors.get("tof_ds77c").params, reflectance=RHO)
+    p = fit.params
+    assert p.noise_law == "shot" and fit.report["fitted"]["noise_floor"]
+    assert abs(p.noise_floor / TRUE_SHOT.noise_floor - 1) < 0.25
+    a = TRUE_SHOT.amplitude_ref  # sigma at A = 0.5 camera units, B = 0, by the fitted and the true law
+    sig_fit = p.sigma0_m * (p.amplitude_ref / a) * np.sqrt(1 + a / p.noise_floor)
+    assert abs(sig_fit / (TRUE_SHOT.sigma0_m * np.sqrt(1 + a / TRUE_SHOT.noise_floor)) - 1) < 0.1
+
+
+def test_floor_only_captures_leave_the_floor_undetermined():
+    """Far, dim walls (A + B << N0): the data are the floor-dominated limit, so N0 cannot be seen; forcing the
+    shot law keeps the base's floor and says so."""
+    caps = _shot_captures(ambient_radiance=(0.0, 0.0, 0.0), dists=(3.0, 4.0, 5.0))
+    fit = fit_tof(caps, sensors.get("tof_ds77c").params, reflectance=RHO, noise_law="shot")
+    assert fit.params.noise_law == "shot" and not fit.report["fitted"]["noise_floor"]
+    assert fit.report["noise_law"]["noise_floor"] is None
+
+
+def test_a_preset_with_todays_noise_exponent_still_loads(tmp_path, monkeypatch):
+    (tmp_path / "tof_old.yaml").write_text("model: tof\nparams:\n  sigma0_m: 0.004\n  noise_exponent: 0.7\n")
+    monkeypatch.setenv("ANY2FULL_SENSOR_CONFIGS", str(tmp_path))
+    p = sensors.get("tof_old").params
+    assert p.noise_law == "power" and p.noise_exponent == 0.7 and not p.modulation_mhz and not p.ambient
