@@ -37,7 +37,7 @@ def sensor_recipe(columns) -> str | None:
     if not sim:
         return None
     w = SENSOR_SHARE / len(sim)
-    return " + ".join([f"{w:g}*column({c})" for c in sim] + [f"{1 - SENSOR_SHARE:g}*paper"])
+    return " + ".join([f"{w:.4g}*column({c})" for c in sim] + [f"{1 - SENSOR_SHARE:.4g}*paper"])
 
 
 def use_rendered_sensors(cfg, overrides: dict) -> None:
