@@ -25,7 +25,7 @@ from datagen import arrays, columns
 from datagen.codecs import round_significand
 
 HF_META_KEY = b"huggingface"
-ZSTD_LEVEL = 3
+ZSTD_LEVEL = 1  # measured against 3: +4 % bytes, about 20 ms less CPU a 640x480 row (docs/shard_codecs.md)
 # map columns written with BYTE_STREAM_SPLIT (exact names, or prefixes ending in "_")
 BSS_COLUMNS = ("depth", columns.RAW_PREFIX, "amp_")
 # Lossy storage codecs of version 4, by column prefix: (name, function on the float32 map). Amplitude is
