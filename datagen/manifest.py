@@ -13,6 +13,8 @@ Layout:
 Two directories hold "the same dataset" iff their `dataset` dicts are equal; worker counts, engines
 and resume history are deliberately not part of it (they do not change a single byte of a row).
 
+Each rewrite also rewrites the dataset card `DIR/README.md` from the manifest (`datagen.card`).
+
 Several processes may update one manifest (a Slurm array writing disjoint shards into one DIR, a
 Ray driver, a resumed run): every update is a read-modify-write under an exclusive `flock` on
 `DIR/manifest.json.lock`, written to a temporary name and moved into place with `os.replace`, so
@@ -34,7 +36,7 @@ from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 
-from datagen import schema
+from datagen import card, schema
 from datagen.writer import ShardInfo
 from scenes.atomic import fsync_dir
 
@@ -114,15 +116,24 @@ def read(out_dir: str | os.PathLike) -> dict | None:
 
 
 def _write(out_dir: Path, m: dict) -> None:
-    """Atomic replace of the manifest; call only under `locked` (which also makes any other
-    `manifest.json.tmp-*` the leftover of a writer killed mid-write, removed here)."""
+    """Atomic replace of the manifest and of the dataset card beside it (`datagen.card`); call only under
+    `locked` (which also makes any other `manifest.json.tmp-*` / `README.md.tmp-*` the leftover of a
+    writer killed mid-write, removed here). The card is written first under its temporary name, so a
+    full disk fails before the manifest changes; it is renamed into place right after the manifest."""
     path = manifest_path(out_dir)
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    for stale in Path(out_dir).glob(glob.escape(path.name) + ".tmp-*"):
-        try:
-            stale.unlink()
-        except FileNotFoundError:
-            pass
+    for name in (path.name, card.CARD_NAME):
+        for stale in Path(out_dir).glob(glob.escape(name) + ".tmp-*"):
+            try:
+                stale.unlink()
+            except FileNotFoundError:
+                pass
+    try:
+        card_tmp = card.write_temporary(out_dir, m)
+    except OSError as e:
+        if not e.filename:
+            raise OSError(e.errno, e.strerror or str(e), str(card.card_path(out_dir))) from e
+        raise
     try:
         with open(tmp, "w") as f:
             json.dump(m, f, indent=1, sort_keys=True)
@@ -131,13 +142,15 @@ def _write(out_dir: Path, m: dict) -> None:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException as e:  # e.g. ENOSPC: the previous manifest stays as it was, no temporary is left
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        for t in (tmp, card_tmp):
+            try:
+                os.unlink(t)
+            except OSError:
+                pass
         if isinstance(e, OSError) and not e.filename:  # name the file (json/fsync errors carry none)
             raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
+    card.publish(card_tmp)
     fsync_dir(out_dir)
 
 

@@ -54,10 +54,17 @@ def check_writable(out: Path) -> None:
 
 
 def foreign_content(out: Path) -> bool:
-    """True when `out` holds anything besides (a previous attempt at) a datagen dataset."""
+    """True when `out` holds anything besides (a previous attempt at) a datagen dataset. A README.md
+    counts as datagen's only when it is its dataset card (the `datagen` key in its front matter,
+    `datagen.card.is_card`): a user's folder with a README of its own is refused."""
+    from datagen import card
+
     allowed = {SHARDS_DIR, manifest.MANIFEST_NAME, manifest.MANIFEST_NAME + ".lock", "preview.png"}
+    temporaries = (manifest.MANIFEST_NAME + ".tmp-", card.CARD_NAME + ".tmp-")
     for p in out.iterdir():
-        if p.name not in allowed and not p.name.startswith(manifest.MANIFEST_NAME + ".tmp-"):
+        if p.name == card.CARD_NAME and card.is_card(p):
+            continue
+        if p.name not in allowed and not p.name.startswith(temporaries):
             return True
     return False
 
