@@ -77,15 +77,23 @@ def render_tiny(out: Path) -> Path:
     return out
 
 
-def rendered_frames(dataset: Path, coeffs=()) -> list[dict]:
-    """Per rendered row: rgb, gt, K (project convention) and the depth camera's 16UC1 image (mm)."""
+def depth_camera(size: tuple[int, int]) -> np.ndarray:
+    """K_DEPTH_CV scaled to a depth camera of `size` (w, h) (the default 40x30 gives it unchanged)."""
+    K = K_DEPTH_CV.copy()
+    K[:2] *= size[0] / DEPTH_W
+    return K
+
+
+def rendered_frames(dataset: Path, coeffs=(), depth_size: tuple[int, int] = (DEPTH_W, DEPTH_H)) -> list[dict]:
+    """Per rendered row: rgb, gt, K (project convention), the depth camera's K (OpenCV) and its 16UC1 image (mm)."""
     from scenes.distortion import distorted_points, k_from_opencv
     from scenes.frame import pixel_rays
     from sensors import geometry
     from trainer.data.shards import ShardDataset
 
     ds = ShardDataset(dataset, split="all", raw_columns=["raw_tof_ds77c"])
-    K_d = k_from_opencv(K_DEPTH_CV)
+    K_d_cv = depth_camera(depth_size)
+    K_d = k_from_opencv(K_d_cv)
     out = []
     for i in range(len(ds)):
         s = ds[i]
@@ -94,9 +102,10 @@ def rendered_frames(dataset: Path, coeffs=()) -> list[dict]:
         idx = np.flatnonzero(tof > 0)
         pts = pixel_rays(s.K, w, h).reshape(-1, 3)[idx] * tof.reshape(-1)[idx, None].astype(np.float64)
         pts_d = distorted_points(geometry.transform(np.linalg.inv(T_RGB_RAW), pts), coeffs)
-        d, _, _ = geometry.zbuffer_splat(pts_d, K_d, DEPTH_W, DEPTH_H)
+        d, _, _ = geometry.zbuffer_splat(pts_d, K_d, *depth_size)
         mm = np.round(d * 1000).astype(np.uint16)
-        out.append({"rgb": s.rgb, "gt": s.depth, "K": np.asarray(s.K, np.float64), "depth_mm": mm})
+        out.append({"rgb": s.rgb, "gt": s.depth, "K": np.asarray(s.K, np.float64), "depth_mm": mm,
+                    "K_depth_cv": K_d_cv})
     return out
 
 
@@ -259,12 +268,13 @@ def write_bag(path: Path, storage: str, frames: list[dict], rgb: str = "raw", de
                 msg = b.compressed(td, depth_frame, compressed_depth_png(f["depth_mm"], "16UC1"),
                                    depth_fmt or "16UC1; compressedDepth png")
             b.write(depth_topic, msg.__msgtype__, msg, logd)
-            dw, dh = depth_info_size or (DEPTH_W, DEPTH_H)
+            dh, dw = f["depth_mm"].shape
             b.write("/tof/depth/camera_info", "sensor_msgs/msg/CameraInfo",
-                    b.camera_info(td, depth_frame, K_DEPTH_CV, dw, dh, coeffs), logd)
+                    b.camera_info(td, depth_frame, f.get("K_depth_cv", K_DEPTH_CV), *(depth_info_size or (dw, dh)),
+                                  coeffs), logd)
             if ir:
                 b.write(IR_TOPIC, "sensor_msgs/msg/Image",
-                        b.image(td, depth_frame, np.full((DEPTH_H, DEPTH_W), 90, np.uint8), "mono8"), logd)
+                        b.image(td, depth_frame, np.full((dh, dw), 90, np.uint8), "mono8"), logd)
     paired = [i for i, j in enumerate(jitter_ms) if abs(j) <= 20]
     return {"path": path, "rgb_stamps": rgb_stamps, "depth_stamps": depth_stamps, "paired": paired,
             "depth_topic": depth_topic, "K_rgb_cv": K_rgb_cv, "size": (w, h)}
@@ -282,5 +292,5 @@ def write_equivalent_folder(root: Path, frames: list[dict], bag: dict) -> Path:
         np.save(root / "raw" / f"{name}.npy", depth_metres(f["depth_mm"]))
     (root / "intrinsics.json").write_text(json.dumps({
         "K": bag["K_rgb_cv"].tolist(),
-        "raw_camera": {"K": K_DEPTH_CV.tolist(), "T_rgb_raw": T_RGB_RAW.tolist()}}))
+        "raw_camera": {"K": frames[0].get("K_depth_cv", K_DEPTH_CV).tolist(), "T_rgb_raw": T_RGB_RAW.tolist()}}))
     return root
