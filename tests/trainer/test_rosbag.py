@@ -400,3 +400,27 @@ def test_message_decoding_conventions():
     info.K = np.zeros(9)
     with pytest.raises(ri.MessageError, match="not a camera matrix"):
         ri.camera_from_info(info, "/c/camera_info", rectified=False)
+
+
+def test_readme_from_a_robots_recordings_runs_as_written(frames, tmp_path, monkeypatch, capsys):
+    """The README section's two commands, verbatim, on a bag of the user's own (here: SQLite3)."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    from trainer.checkpoint import save_checkpoint
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    start = text.index("## From a robot's recordings")
+    sec = text[start:text.find("\n## ", start + 3)]
+    commands = [ln for ln in re.search(r"```bash\n(.*?)```", sec, re.S).group(1).splitlines() if ln.strip()]
+    assert [c.split()[1] for c in commands] == ["predict", "eval"]
+    monkeypatch.chdir(tmp_path)
+    bf.write_bag(tmp_path / "cell_bag", "sqlite3", frames)
+    torch.manual_seed(0)
+    save_checkpoint(Any2Full("vitt", input_size=int(SIZE)), tmp_path / "runs" / "tiny_cpu" / "model.safetensors")
+    for cmd in commands:
+        assert main(shlex.split(cmd)[1:]) == 0, (cmd, capsys.readouterr().err)
+    msgs, _ = read_bag(tmp_path / "cell_bag_completed")
+    assert len(msgs[COMPLETED]) == 4 and len(list((tmp_path / "pred").glob("*.npy"))) == 4
+    assert json.loads((tmp_path / "runs" / "eval_cell" / "eval.json").read_text())["n_samples"] == 4
