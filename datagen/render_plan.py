@@ -8,6 +8,7 @@ array writes disjoint shards into one DIR). `plan` writes nothing, so a bad comm
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
 import json
 import math
@@ -145,6 +146,29 @@ def _canonical(x):
     return json.loads(json.dumps(x, sort_keys=True))
 
 
+RECORDED_KEYS = ("scene_defaults", "sensors")  # what a dataset keeps from its manifest when the files changed
+
+
+def _recorded_definition(old: dict, new: dict):
+    """When an existing dataset differs from this run's only in its scene defaults and/or its sensors'
+    parameters (the same sensors, in the same order), a function that makes the run's SampleSpec render it
+    from what it recorded: the dataset goes on as it was defined, whatever the scene YAML or preset files
+    say today (keys added since, e.g. a ToF's phase or ambient light, are absent there and each such
+    key's absence is the behaviour before it: sensors.params.added_field, scenes.config.resolve_config).
+    None otherwise (a real difference: the caller reports it)."""
+    if old == new or {k for k in set(old) | set(new) if old.get(k) != new.get(k)} - set(RECORDED_KEYS):
+        return None
+    if [s.get("name") for s in old.get("sensors", [])] != [s.get("name") for s in new.get("sensors", [])]:
+        return None
+
+    def adopt(spec: SampleSpec) -> SampleSpec:
+        return dataclasses.replace(
+            spec, scene_defaults=old["scene_defaults"] if old["scene_defaults"] != new["scene_defaults"] else None,
+            sensor_dicts=tuple(old["sensors"]) if old["sensors"] != new["sensors"] else ())
+
+    return adopt
+
+
 def _positive(name: str, v: int) -> int:
     if v is None or int(v) < 1:
         raise DatagenError(f"{name} must be >= 1, got {v}")
@@ -246,6 +270,9 @@ def plan(req: RenderRequest) -> Plan:
                                f"{schema.SCHEMA_VERSION} (the version is part of the dataset's identity), so it "
                                "cannot add to it: re-render the dataset into a new --out (the trainer, datagen "
                                "validate and datagen export still read the old one), or --overwrite to replace it")
+        recorded = _recorded_definition(existing["dataset"], dataset)
+        if recorded is not None:
+            spec, dataset = recorded(spec), existing["dataset"]
         if existing["dataset"] != dataset:
             diff = manifest.describe_dataset_difference(existing["dataset"], dataset)
             raise DatagenError(f"--out {out}: holds another dataset (differs in {diff}); "

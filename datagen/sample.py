@@ -36,6 +36,10 @@ class SampleSpec:
     config: scene-config overrides merged over the scene's defaults (e.g. {"width": 64, "height": 48}).
     sensors: sensor preset names (`sensors.get`); each becomes a `raw_<name>` column.
     spp: samples per pixel of the RGB path tracer; denoise: OIDN on the RGB.
+    scene_defaults: the scene config the dataset recorded (its manifest's `scene_defaults`), used instead of
+        the scene's YAML when set: resuming a dataset made before a key was added (datagen.render_plan).
+    sensor_dicts: the sensors the dataset recorded (its manifest's `sensors` entries, {"name", "model",
+        "params"[, "randomize"]}), used instead of the presets of those names when set, likewise.
     """
 
     scene: str
@@ -44,23 +48,33 @@ class SampleSpec:
     sensors: tuple[str, ...] = ()
     spp: int = 4
     denoise: bool = True
+    scene_defaults: dict | None = None
+    sensor_dicts: tuple = ()
 
-    def sensor_models(self) -> dict[str, str]:
-        """{sensor name: model name} of the presets (selects each sensor's auxiliary shard columns)."""
+    def sensor_objects(self) -> dict:
+        """{name: sensors.Sensor}: the recorded ones (`sensor_dicts`) where given, else the presets."""
         import sensors
 
-        return {name: sensors.get(name).model for name in self.sensors}
+        rec = {d["name"]: d for d in self.sensor_dicts}
+        return {name: sensors.from_dict({k: v for k, v in rec[name].items() if k != "name"}, name) if name in rec
+                else sensors.get(name) for name in self.sensors}
+
+    def sensor_models(self) -> dict[str, str]:
+        """{sensor name: model name} of the sensors (selects each sensor's auxiliary shard columns)."""
+        return {name: s.model for name, s in self.sensor_objects().items()}
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["sensors"] = list(self.sensors)
+        d["sensor_dicts"] = list(self.sensor_dicts)
         return d
 
     @staticmethod
     def from_dict(d: dict) -> SampleSpec:
         return SampleSpec(scene=d["scene"], seed=int(d["seed"]), config=dict(d.get("config", {})),
                           sensors=tuple(d.get("sensors", ())), spp=int(d.get("spp", 4)),
-                          denoise=bool(d.get("denoise", True)))
+                          denoise=bool(d.get("denoise", True)), scene_defaults=d.get("scene_defaults"),
+                          sensor_dicts=tuple(d.get("sensor_dicts", ())))
 
 
 def _finite_nonneg(name: str, a: np.ndarray, index: int) -> None:
@@ -154,11 +168,10 @@ class SampleMaker:
 
     def __init__(self, spec: SampleSpec, renderer=None, threads: int | None = None):
         import scenes
-        import sensors
 
         self.spec = spec
-        self._generate = scenes.generate
-        self.sensors = {name: sensors.get(name) for name in spec.sensors}
+        self._generate = scenes.generate_from
+        self.sensors = spec.sensor_objects()
         self.models = {name: s.model for name, s in self.sensors.items()}
         # fixed presets: one sensors_json for every row; a randomized one records each row's draw
         self.sensors_json = sensors_json(self.sensors)
@@ -170,12 +183,12 @@ class SampleMaker:
 
     def scene(self, index: int):
         seeds = seeding.derive(self.spec.seed, index)
-        return self._generate(self.spec.scene, seed=seeds.scene, **self.spec.config)
+        return self._generate(self.spec.scene, seeds.scene, self.spec.scene_defaults, self.spec.config)
 
     def render(self, index: int):
         """(scene, frame) of sample `index`."""
         seeds = seeding.derive(self.spec.seed, index)
-        scene = self._generate(self.spec.scene, seed=seeds.scene, **self.spec.config)
+        scene = self._generate(self.spec.scene, seeds.scene, self.spec.scene_defaults, self.spec.config)
         frame = self.renderer.render(scene, camera=0, spp=self.spec.spp, denoise=self.spec.denoise, seed=seeds.render)
         return scene, frame
 

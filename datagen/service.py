@@ -101,6 +101,10 @@ def render(req: RenderRequest, out_stream=None, err_stream=None) -> Summary:
     handler); SampleError when a sample fails all its attempts. Finished shards are always kept."""
     err = err_stream or sys.stderr
     p = plan(req)
+    recorded = [k for k, v in (("scene defaults", p.spec.scene_defaults), ("sensors", p.spec.sensor_dicts)) if v]
+    if recorded:
+        print(f"datagen render: {p.out} was made with other {' and '.join(recorded)} than today's files; going on "
+              "with those its manifest recorded, so its rows stay as they were", file=err)
     argv = req.argv or manifest.argv_now()
     t0 = time.perf_counter()
     summary = Summary(out=p.out, engine=req.engine, workers=p.workers, threads=p.threads)

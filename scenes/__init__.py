@@ -24,8 +24,8 @@ from scenes.config import load_config, names
 from scenes.errors import SceneConfigError
 from scenes.scene import Camera, Light, Material, Scene, Shape
 
-__all__ = ["Camera", "Light", "Material", "Scene", "SceneConfigError", "Shape", "generate", "load_config",
-           "max_shapes", "names"]
+__all__ = ["Camera", "Light", "Material", "Scene", "SceneConfigError", "Shape", "generate", "generate_from",
+           "load_config", "max_shapes", "names"]
 
 
 def _generator(kind: str, scene: str):
@@ -43,13 +43,19 @@ def _generator(kind: str, scene: str):
 
 def generate(name: str, seed: int, **overrides) -> Scene:
     """Scene `name` for `seed` with config `overrides` (see module docstring)."""
+    return generate_from(name, seed, None, overrides)
+
+
+def generate_from(name: str, seed: int, defaults: dict | None, overrides: dict) -> Scene:
+    """`generate` over `defaults` instead of the scene's YAML when given: the scene defaults a dataset recorded
+    (`scenes.config.resolve_config`), so a dataset made before a config key was added resumes unchanged."""
     import numpy as np
 
     from scenes.config import resolve_config
 
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise SceneConfigError(f"{name}: seed must be a non-negative int, got {seed!r}")
-    cfg = resolve_config(name, overrides)
+    cfg = resolve_config(name, overrides, defaults)
     gen = _generator(cfg["generator"], name)
     from scenes.assets import scene_materials
 

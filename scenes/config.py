@@ -119,9 +119,15 @@ def _merge_value(base: Any, new: Any, key: str, scene: str) -> Any:
     raise SceneConfigError(f"{scene}: config key {key!r} has an unsupported type {_type_name(base)}")
 
 
-def resolve_config(name: str, overrides: dict) -> dict:
-    """Config of `name` with `overrides` merged in (type-checked; `generator` cannot be overridden)."""
-    cfg = load_config(name)
+def resolve_config(name: str, overrides: dict, defaults: dict | None = None) -> dict:
+    """Config of `name` with `overrides` merged in (type-checked; `generator` cannot be overridden).
+    `defaults` replaces the scene's YAML as the base: the defaults a dataset recorded in its manifest,
+    so that resuming it generates its scenes as they were (keys added to the YAML since are absent there,
+    and every generator treats an absent added key as the behaviour before it)."""
+    if defaults is not None and defaults.get("generator") != load_config(name).get("generator"):
+        raise SceneConfigError(f"{name}: recorded defaults name generator {defaults.get('generator')!r}, the scene's "
+                               f"is {load_config(name).get('generator')!r}")
+    cfg = copy.deepcopy(defaults) if defaults is not None else load_config(name)
     for k in overrides:
         if k == "generator":
             raise SceneConfigError(f"{name}: 'generator' cannot be overridden")

@@ -103,6 +103,12 @@ def test_rows_equal_a_direct_render_frame_and_sensor_call(dataset_a):
         assert np.allclose(row["K"], frame.K, rtol=0, atol=0)
         assert (frame.depth > 0).mean() > 0.5  # the camera sees the warehouse
         assert np.array_equal(row["normal"], frame.normal) and np.array_equal(row["nir"], frame.nir_reflectance)
+        # the light-transport passes the ToFs ask for (their ambient light), rendered with the frame
+        requests = [req for name in ("tof_ds77c", "mixed_ds77c") for req in sensors.get(name).passes(frame)]
+        assert requests
+        from datagen.mitsuba.renderer import default_renderer
+
+        frame.passes.update(default_renderer().render_passes(frame, requests, seed=seeds.render))
         for name in ("tof_ds77c", "mixed_ds77c"):
             raw = sensors.get(name)(frame, seeds.sensor_rng(name))
             assert np.array_equal(row["raw"][name], raw.depth), name
