@@ -18,12 +18,17 @@ the same frames (samples 0..n-1 of seed 0, the scene's default sensors):
             against a bare render laid out the same way (1 x C threads is the slower layout: its
             threads wait on each other; dividing by it would hide the sensors' cost)
 plus bytes per sample on disk and peak RSS (this process, and the largest worker).
-Target (issue 4 / DESIGN.md): pipeline overhead <= 10 %. The stage table shows where the in-process
-overhead goes (the sensor models dominate). The default run (workers = cores) overlaps the sensors
-and the Parquet writes of one frame with the render of another, but both cores are busy rendering,
-so there the data path still costs its CPU time: the "x2 overhead" column (steady 2-worker engine vs
-bare x2) is that run's overhead. The machine is shared, so compare the lines of one run with each
-other, not with other runs.
+CPU accounting: process CPU seconds per frame (all threads; worker processes included) of the bare
+render and of the data path, in process and in the 2-worker layout; the target (DESIGN.md) is that the
+default run (2 workers) costs <= 10 % more CPU per frame than the bare render laid out the same way
+("x2 CPU overhead"). Bytes and the write stage before and after: every pipeline row is also written
+in the schema-3 layout (maps as bytes, zstd 3: what this service wrote before schema 4), so KiB/sample
+and the write stage's time of both layouts are measured on the same rows, side by side. The stage
+table shows where the in-process overhead goes (the sensor models dominate). The default run
+(workers = cores) overlaps the sensors and the Parquet writes of one frame with the render of
+another, but both cores are busy rendering, so there the data path still costs its CPU time: the
+"x2 overhead" column (steady 2-worker engine vs bare x2, wall time) is that run's overhead. The
+machine is shared, so compare the lines of one run with each other, not with other runs.
 """
 
 from __future__ import annotations
@@ -58,15 +63,16 @@ def _bare_worker(spec, threads: int, indices: list[int], barrier, queue) -> None
 
     render(indices[0])
     barrier.wait()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in indices[1:]:
         render(i)
-    queue.put((len(indices) - 1, time.perf_counter() - t0))
+    queue.put((len(indices) - 1, time.perf_counter() - t0, time.process_time() - c0))
 
 
-def bare_parallel(spec, n: int, workers: int, threads: int) -> float:
-    """Frames/s of the bare render of samples 0..n-1 in `workers` spawned processes x `threads`,
-    started together after each one's warm-up frame (the engine's steady state, without its data path)."""
+def bare_parallel(spec, n: int, workers: int, threads: int) -> tuple[float, float]:
+    """(frames/s, process CPU s per frame summed over the processes) of the bare render of samples
+    0..n-1 in `workers` spawned processes x `threads`, started together after each one's warm-up frame
+    (the engine's steady state, without its data path)."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
@@ -78,7 +84,22 @@ def bare_parallel(spec, n: int, workers: int, threads: int) -> float:
     done = [queue.get() for _ in procs]
     for proc in procs:
         proc.join()
-    return sum(f for f, _ in done) / max(s for _, s in done)
+    frames = sum(f for f, _, _ in done)
+    return frames / max(s for _, s, _ in done), sum(c for _, _, c in done) / frames
+
+
+def cpu_with_children() -> float:
+    """CPU seconds of this process and its live children (the engine's workers), all threads."""
+    import psutil
+
+    me = psutil.Process()
+    total = sum(me.cpu_times()[:2])
+    for c in me.children(recursive=True):
+        try:
+            total += sum(c.cpu_times()[:2])
+        except psutil.Error:  # exited between the listing and the read
+            pass
+    return total
 
 
 def main() -> int:
@@ -141,15 +162,19 @@ def main() -> int:
         w0.commit()
         pipe_s = 0.0
         w = ShardWriter(tmp / "part-00000.parquet", sensors, 0, args.n, int(defaults["row_group_size"]))
+        w3 = ShardWriter(tmp / "before.parquet", sensors, 0, args.n, int(defaults["row_group_size"]), version=3)
+        cpu = {"bare": 0.0, "pipeline": 0.0}
+        write3 = "Parquet write, schema 3 as before (not in the pipeline)"
         # Bare and pipeline runs of frame i are interleaved so both see the same machine load; the
         # pipeline is exactly SampleMaker.make + the shard writer, timed stage by stage.
         def bare(i):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             maker.renderer.render(scenes_[i], camera=0, spp=spec.spp, denoise=spec.denoise, seed=seeds[i].render)
+            cpu["bare"] += time.process_time() - c
             return time.perf_counter() - t
 
         def pipeline(i):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             sd = seeds[i]
             sc = timed("scene generation", lambda: maker.scene(i))
             fr = timed("render (Mitsuba + G-buffer + OIDN)", lambda: maker.renderer.render(
@@ -159,7 +184,10 @@ def main() -> int:
             row = timed("row encoding (PNG, bytes, JSON)", lambda: build_row(spec, i, sc, fr, raws, maker.sensors_json,
                                                                                  maker.models))
             timed("Parquet write (zstd, fsync, sha256)", lambda: w.add(row))
-            return time.perf_counter() - t
+            cpu["pipeline"] += time.process_time() - c
+            elapsed = time.perf_counter() - t
+            timed(write3, lambda: w3.add(row))
+            return elapsed
 
         pair_ratios = []  # pipeline / bare time of each frame: its median shrugs off one frame's hiccup
         for i in range(args.n):  # alternate which goes first, so caches and load favour neither
@@ -172,12 +200,14 @@ def main() -> int:
             bare_s += b
             pipe_s += p
             pair_ratios.append(p / b)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         info = timed("Parquet write (zstd, fsync, sha256)", w.commit)
         pipe_s += time.perf_counter() - t0
+        cpu["pipeline"] += time.process_time() - c0
+        info3 = timed(write3, w3.commit)
         rss_self = psutil.Process().memory_info().rss
 
-        cli, steady = {}, {}
+        cli, steady, cpu_steady = {}, {}, {}
         if not args.skip_cli:
             from datagen.engine_local import render_samples
             from datagen.worker_pool import warm_rate
@@ -188,14 +218,22 @@ def main() -> int:
                 pn = args.pool_n
                 w = ShardWriter(tmp / f"pool{workers}.parquet", sensors, 0, pn, int(defaults["row_group_size"]))
                 st: dict = {}
+                snaps = []  # CPU of this process + the workers after each row is written
                 for row in render_samples(spec, list(range(pn)), workers=workers,
                                           threads=max(1, cores // workers), stats=st):
                     w.add(row)
+                    snaps.append(cpu_with_children())
                 w.commit()
                 cli[workers] = time.perf_counter() - t0
                 # steady state: after every worker delivered its first frame (start-up + kernel compile)
                 steady[workers] = warm_rate(st["completed_at"], workers) or 0.0
-            bare2 = bare_parallel(spec, args.pool_n, 2, max(1, cores // 2))
+                # CPU between the row that ends each worker's first frame and the row `workers` before
+                # the last: at both ends the workers have about the same work in flight (the last rows
+                # have none), so the difference is the CPU of the rows in between
+                a, b = max(1, min(workers, pn - 1)) - 1, pn - 1 - workers
+                a, b = (a, b) if b > a else (a, pn - 1)
+                cpu_steady[workers] = (snaps[b] - snaps[a]) / (b - a)
+            bare2, cpu_bare2 = bare_parallel(spec, args.pool_n, 2, max(1, cores // 2))
             out = tmp / "cli"
             t0 = time.perf_counter()
             with open(os.devnull, "w") as devnull:
@@ -218,7 +256,12 @@ def main() -> int:
     print(f"{'pipeline / bare time ratio (target <= 1.10)':<56} {bare_fps / pipe_fps:>12.3f}")
     print(f"{'overhead over bare render':<56} {100 * (bare_fps / pipe_fps - 1):>11.1f} %")
     print(f"{'  median of the per-frame pipeline / bare ratios':<56} {statistics.median(pair_ratios):>12.3f}")
-    print(f"{'bytes per sample (zstd Parquet)':<56} {info.bytes / n / 1024:>8.0f} KiB")
+    print(f"{'CPU s/frame: bare render (all threads)':<56} {cpu['bare'] / n:>10.3f} s")
+    print(f"{'CPU s/frame: pipeline in one process':<56} {cpu['pipeline'] / n:>10.3f} s")
+    print(f"{'CPU overhead in one process (pipeline / bare - 1)':<56} "
+          f"{100 * (cpu['pipeline'] / cpu['bare'] - 1):>11.1f} %")
+    print(f"{'bytes per sample, schema 4 (this datagen)':<56} {info.bytes / n / 1024:>8.0f} KiB")
+    print(f"{'bytes per sample, schema 3 (before), same rows':<56} {info3.bytes / n / 1024:>8.0f} KiB")
     render_s = stages["render (Mitsuba + G-buffer + OIDN)"]
     print(f"{'  pipeline stages, s/frame (% of its render)':<56}")
     for name, s in stages.items():
@@ -234,7 +277,12 @@ def main() -> int:
         print(f"{'steady 1-worker pipeline / bare time ratio':<56} {bare_fps / steady[1]:>12.3f}")
         print(f"{'bare render_frame, 2 processes x ' + str(c2) + ' threads, warm':<56} {bare2:>9.3f} f/s")
         print(f"{'steady 2-worker pipeline / bare 2-process time ratio':<56} {bare2 / steady[2]:>12.3f}")
-        print(f"{'  (the default run; target <= 1.10)':<56}")
+        print(f"{'CPU s/frame: bare render, 2 processes (steady)':<56} {cpu_bare2:>10.3f} s")
+        print(f"{'CPU s/frame: local engine 1 worker + parent (steady)':<56} {cpu_steady[1]:>10.3f} s")
+        print(f"{'CPU s/frame: local engine 2 workers + parent (steady)':<56} {cpu_steady[2]:>10.3f} s")
+        print(f"{'x2 CPU overhead: 2-worker run / bare 2-process - 1':<56} "
+              f"{100 * (cpu_steady[2] / cpu_bare2 - 1):>11.1f} %")
+        print(f"{'  (the default run; target <= 10 %)':<56}")
         print(f"{'datagen render end to end (manifest, locks, 1 worker)':<56} {pn / cli['cli']:>9.3f} f/s")
     print(f"{'RSS this process after pipeline':<56} {rss_self / 2**20:>8.0f} MiB")
     print(f"{'peak RSS this process':<56} {peak_self:>8.0f} MiB")
@@ -246,6 +294,11 @@ def main() -> int:
                           "overhead_median": 100 * (statistics.median(pair_ratios) - 1),
                           "cli_fps": args.pool_n / cli["cli"] if cli else None,
                           "overhead_x2": 100 * (bare2 / steady[2] - 1) if cli else None,
+                          "cpu_bare": cpu["bare"] / n, "cpu_pipe": cpu["pipeline"] / n,
+                          "cpu_overhead_x2": 100 * (cpu_steady[2] / cpu_bare2 - 1) if cli else None,
+                          "kib_before": info3.bytes / n / 1024,
+                          "write_ms": 1000 * stages["Parquet write (zstd, fsync, sha256)"] / n,
+                          "write_ms_before": 1000 * stages[write3] / n,
                           "rss": max(peak_self, peak_child if cli else 0.0)}))
     if args.soak:
         soak = SampleMaker(SampleSpec(scene=args.scene, seed=1, config={"width": 64, "height": 48},
@@ -265,8 +318,9 @@ def summary(args) -> int:
     """One row per scene, each measured by this script in its own process (`--scene NAME --json`)."""
     print(f"datagen benchmark, one row per scene: {args.width}x{args.height}, default sensors, {args.n} frames "
           f"(bare vs pipeline interleaved), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"{'scene':<16}{'bare f/s':>9}{'pipeline f/s':>13}{'overhead %':>11}{'median %':>9}{'KiB/sample':>11}"
-          f"{'datagen f/s':>12}{'x2 overhead %':>14}{'peak RSS MiB':>13}")
+    print(f"{'scene':<16}{'bare f/s':>9}{'pipeline f/s':>13}{'overhead %':>11}{'median %':>9}"
+          f"{'KiB before/after':>17}{'write ms before/after':>22}{'CPU s/f bare/pipe':>18}"
+          f"{'datagen f/s':>12}{'x2 overhead %':>14}{'x2 CPU overhead %':>18}{'peak RSS MiB':>13}")
     for name in args.scenes.split(","):
         cmd = [sys.executable, __file__, "--scene", name, "--json", "--n", str(args.n), "--pool-n", str(args.pool_n),
                "--width", str(args.width), "--height", str(args.height)] + (["--skip-cli"] if args.skip_cli else [])
@@ -279,8 +333,12 @@ def summary(args) -> int:
         r = json.loads(lines[-1])
         cli = f"{r['cli_fps']:>12.3f}" if r["cli_fps"] is not None else f"{'-':>12}"
         x2 = f"{r['overhead_x2']:>14.1f}" if r["overhead_x2"] is not None else f"{'-':>14}"
+        c2 = f"{r['cpu_overhead_x2']:>18.1f}" if r["cpu_overhead_x2"] is not None else f"{'-':>18}"
+        kib = f"{r['kib_before']:.0f} / {r['kib']:.0f}"
+        wr = f"{r['write_ms_before']:.0f} / {r['write_ms']:.0f}"
+        cp = f"{r['cpu_bare']:.2f} / {r['cpu_pipe']:.2f}"
         print(f"{name:<16}{r['bare_fps']:>9.3f}{r['pipe_fps']:>13.3f}{r['overhead']:>11.1f}{r['overhead_median']:>9.1f}"
-              f"{r['kib']:>11.0f}{cli}{x2}"
+              f"{kib:>17}{wr:>22}{cp:>18}{cli}{x2}{c2}"
               f"{r['rss']:>13.0f}", flush=True)
     return 0
 
