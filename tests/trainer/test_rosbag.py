@@ -424,3 +424,26 @@ def test_readme_from_a_robots_recordings_runs_as_written(frames, tmp_path, monke
     msgs, _ = read_bag(tmp_path / "cell_bag_completed")
     assert len(msgs[COMPLETED]) == 4 and len(list((tmp_path / "pred").glob("*.npy"))) == 4
     assert json.loads((tmp_path / "runs" / "eval_cell" / "eval.json").read_text())["n_samples"] == 4
+
+
+def test_humble_bag_without_message_definitions(frames, weights, tmp_path, capsys):
+    """rosbag2 of Humble and earlier stores no message definitions: read with the Humble type store, and
+    its topics copied into the output bag with definitions from that store."""
+    import re
+    import sqlite3
+
+    bag = bf.write_bag(tmp_path / "humble", "sqlite3", frames)
+    con = sqlite3.connect(next((tmp_path / "humble").glob("*.db3")))
+    con.execute("DELETE FROM message_definitions")
+    con.commit()
+    con.close()
+    meta = tmp_path / "humble" / "metadata.yaml"
+    meta.write_text(re.sub(r"type_description_hash:.*\n(\s+RIHS01_\w+\n)?", "type_description_hash: ''\n",
+                           meta.read_text()))
+    ds = open_reader("rosbag", str(bag["path"]))
+    assert ds._handle.connections[0].msgdef.data == "" and len(ds) == 4
+    out_bag = tmp_path / "humble_completed"
+    assert predict(weights, f"rosbag:{bag['path']}", tmp_path / "pred", "--out-bag", str(out_bag),
+                   "--copy-inputs") == 0, capsys.readouterr().err
+    got, conns = read_bag(out_bag)
+    assert len(got[COMPLETED]) == 4 and len(got["/tf_static"]) == 1 and conns["/tf_static"].msgdef.data
