@@ -51,14 +51,17 @@ class SensorPass:
     `sensors.base.ModelSpec.passes`, rendered with the frame, carried in `Frame.passes`).
 
     kind: "ambient" = the scene's own emitters seen in the sensor's band, without the sensor's
-        illuminator: per pixel, the in-band spectral radiance (W m^-2 sr^-1 nm^-1) that the surface
-        seen through the pixel centre sends back toward the sensor (datagen.mitsuba.passes gives
-        the estimator); 0 where the pixel sees no surface.
+        illuminator: per pixel, the in-band spectral irradiance E (W m^-2 nm^-1) on the surface seen
+        through the pixel centre, as the radiance a white Lambertian surface there would send back,
+        E / pi (W m^-2 sr^-1 nm^-1); the sensor multiplies by the reflectance it sees (datagen.mitsuba.passes
+        gives the estimator); 0 where the pixel sees no surface.
     K: the sensor grid's 3x3 intrinsics, row-major (9 floats, this project's pixel-centre convention);
     width, height: the grid; distortion: its Brown-Conrady lens (OpenCV order), () = pinhole;
     T_world_sensor: the sensor's pose, row-major 4x4 (16 floats, OpenCV axes);
     wavelength_nm: the band's centre (the emitters' `scenes.scene.Light.nir` entry it reads);
-    spp: samples per pixel of each emitter (a directional light is exact with one).
+    spp: samples per pixel of each emitter (a directional light is exact with one);
+    stride: the pass is rendered at every stride-th pixel of the grid in each direction (the centre pixel
+        of each stride x stride block), an image of `shape`; a sensor spreads each value over its block.
     The request is its own key in `Frame.passes`: a model recomputes it from its parameters and the
     frame and looks the image up; two sensors asking the same get one render.
     """
@@ -71,15 +74,16 @@ class SensorPass:
     distortion: tuple[float, ...] = ()
     wavelength_nm: float = 940.0
     spp: int = 4
+    stride: int = 1
 
     def __post_init__(self):
         if self.kind not in PASS_KINDS:
             raise ValueError(f"sensor pass kind must be one of {PASS_KINDS}, got {self.kind!r}")
         if len(self.K) != 9 or len(self.T_world_sensor) != 16:
             raise ValueError("sensor pass: K must have 9 values and T_world_sensor 16 (row-major)")
-        if self.width < 1 or self.height < 1 or self.spp < 1:
-            raise ValueError(f"sensor pass: width, height and spp must be >= 1, got {self.width}, {self.height}, "
-                             f"{self.spp}")
+        if self.width < 1 or self.height < 1 or self.spp < 1 or self.stride < 1:
+            raise ValueError(f"sensor pass: width, height, spp and stride must be >= 1, got {self.width}, "
+                             f"{self.height}, {self.spp}, {self.stride}")
 
     @staticmethod
     def make(kind: str, K, width: int, height: int, T_world_sensor, distortion=(), **settings) -> SensorPass:
@@ -87,6 +91,24 @@ class SensorPass:
         return SensorPass(kind, tuple(float(x) for x in np.asarray(K, np.float64).ravel()), int(width), int(height),
                           tuple(float(x) for x in np.asarray(T_world_sensor, np.float64).ravel()),
                           tuple(float(x) for x in distortion), **settings)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns) of the pass image: the grid sampled every `stride` pixels."""
+        return -(-self.height // self.stride), -(-self.width // self.stride)
+
+    def sample_pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column indices of the grid pixels the pass samples (the centre of each block, clipped)."""
+        s = self.stride
+        return (np.minimum(np.arange(self.shape[0]) * s + s // 2, self.height - 1),
+                np.minimum(np.arange(self.shape[1]) * s + s // 2, self.width - 1))
+
+    def spread(self, image: np.ndarray) -> np.ndarray:
+        """A pass image (`shape`) on the full grid: each value over its stride x stride block."""
+        s = self.stride
+        if s == 1:
+            return image
+        return np.repeat(np.repeat(image, s, axis=0), s, axis=1)[:self.height, :self.width]
 
     @property
     def K_matrix(self) -> np.ndarray:

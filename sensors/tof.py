@@ -255,14 +255,14 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     need_normal = p.multipath_bias_m > 0
     if is_fast_path(frame, p, K_t, w_t, h_t, T_wt):
         g = _gbuffer_from_frame(frame, K_t, dist, p, need_normal)
-        g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit)
+        g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit, g.rho)
         m = measure(g, K_t, p, rng, dist)
         z = m.measured * m.valid
         z /= g.ray_norm
         return RawDepth(finalize_depth(z), {"amplitude": m.amplitude, "invalid_reasons": m.reasons,
                                             "valid": z > 0, "mixed": m.mixed})
     g = _gbuffer_from_rays(frame, K_t, w_t, h_t, dist, T_wt, p, need_normal)
-    g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit)
+    g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit, g.rho)
     m = measure(g, K_t, p, rng, dist)
     # every pixel the ToF hit goes through the z-buffer (an invalid return still occludes what lies
     # behind it in camera 0); the winners carry depth (if valid), amplitude and reasons

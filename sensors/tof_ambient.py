@@ -1,11 +1,13 @@
 """Ambient light at the ToF's wavelength: the pass a ToF asks the renderer for, and its level B.
 
-The renderer's "ambient" pass (`scenes.frame.SensorPass`, made by datagen.mitsuba.passes) is, per ToF
-pixel, the in-band spectral radiance L (W m^-2 sr^-1 nm^-1) at `wavelength_nm` that the surface seen
-through the pixel sends toward the ToF under the scene's own emitters (sun, sky, lamps), without the
-ToF's illuminator. The pixel collects it through the band-pass filter (FWHM `filter_fwhm_nm`) with the
-same lens as the return, so in the amplitude unit (A = exposure for a rho = 1 Lambertian target on axis
-at 1 m, whose radiance under the illuminator's in-band irradiance E_ill at 1 m is E_ill / pi):
+The renderer's "ambient" pass (`scenes.frame.SensorPass`, made by datagen.mitsuba.passes) is, at every
+`ambient_stride`-th ToF pixel, E / pi: the in-band spectral irradiance E (W m^-2 nm^-1) at `wavelength_nm`
+on the surface seen through the pixel under the scene's own emitters (sun, sky, lamps), without the ToF's
+illuminator, as a white Lambertian surface would send it back. Spread over its block and times the NIR
+reflectance rho the ToF sees there, it is the radiance L = rho E / pi reaching the pixel. The pixel
+collects it through the band-pass filter (FWHM `filter_fwhm_nm`) with the same lens as the return, so in
+the amplitude unit (A = exposure for a rho = 1 Lambertian target on axis at 1 m, whose radiance under the
+illuminator's in-band irradiance E_ill at 1 m is E_ill / pi):
 
     B = exposure cos(alpha)^n pi L filter_fwhm_nm / illuminator_w_m2
 
@@ -32,7 +34,7 @@ def ambient_request(frame, p: ToFParams) -> SensorPass | None:
         return None
     K, w, h = tof_grid(frame, p)
     return SensorPass.make("ambient", K, w, h, tof_pose(frame, p), tof_distortion(frame, p),
-                           wavelength_nm=float(p.wavelength_nm), spp=int(p.ambient_spp))
+                           wavelength_nm=float(p.wavelength_nm), spp=int(p.ambient_spp), stride=int(p.ambient_stride))
 
 
 def tof_passes(p: ToFParams, frame) -> tuple[SensorPass, ...]:
@@ -41,9 +43,10 @@ def tof_passes(p: ToFParams, frame) -> tuple[SensorPass, ...]:
     return () if req is None else (req,)
 
 
-def ambient_level(frame, p: ToFParams, cos_off: np.ndarray, hit: np.ndarray) -> np.ndarray | None:
-    """B (float32 (H, W) on the ToF grid, amplitude unit; module docstring), or None when the ToF does
-    not model ambient light or the frame carries no ambient pass."""
+def ambient_level(frame, p: ToFParams, cos_off: np.ndarray, hit: np.ndarray, rho: np.ndarray) -> np.ndarray | None:
+    """B (float32 (H, W) on the ToF grid, amplitude unit; module docstring) from the pass and the NIR
+    reflectance `rho` the ToF sees, or None when the ToF does not model ambient light or the frame carries
+    no ambient pass."""
     req = ambient_request(frame, p)
     if req is None:
         return None
@@ -51,10 +54,11 @@ def ambient_level(frame, p: ToFParams, cos_off: np.ndarray, hit: np.ndarray) -> 
     if L is None:
         return None
     L = np.asarray(L, np.float32)
-    if L.shape != hit.shape:
-        raise ValueError(f"ambient pass has shape {L.shape}, the ToF grid is {hit.shape}")
+    if L.shape != req.shape:
+        raise ValueError(f"ambient pass has shape {L.shape}, the request's is {req.shape}")
     scale = np.float32(p.exposure * np.pi * p.filter_fwhm_nm / p.illuminator_w_m2)
-    B = np.maximum(L, np.float32(0)) * scale
+    B = np.maximum(req.spread(L), np.float32(0)) * scale
+    B *= rho
     B *= _pow(cos_off, p.falloff_exponent)
     B *= hit
     return B.astype(np.float32, copy=False)

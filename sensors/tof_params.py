@@ -49,7 +49,8 @@ class ToFParams:
     ambient: ask the renderer for the ambient pass (scenes.frame.SensorPass "ambient") at
         wavelength_nm (850 or 940) and turn its radiance into B = exposure cos^n(alpha) pi L
         filter_fwhm_nm / illuminator_w_m2, illuminator_w_m2 being the ToF illuminator's in-band
-        irradiance on axis at 1 m (so B is in the amplitude unit); ambient_spp samples per emitter.
+        irradiance on axis at 1 m (so B is in the amplitude unit); ambient_spp samples per emitter, the pass
+        rendered at every ambient_stride-th pixel (irradiance varies slowly over a surface).
     """
 
     grid: str = "camera"
@@ -96,6 +97,7 @@ class ToFParams:
     filter_fwhm_nm: float = added_field(40.0)
     illuminator_w_m2: float = added_field(2.0)
     ambient_spp: int = added_field(2)
+    ambient_stride: int = added_field(2)
 
     def __post_init__(self):
         require(self.grid in GRIDS, "grid", f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")
@@ -155,3 +157,4 @@ class ToFParams:
         require(self.filter_fwhm_nm > 0, "filter_fwhm_nm", f"must be > 0, got {self.filter_fwhm_nm}")
         require(self.illuminator_w_m2 > 0, "illuminator_w_m2", f"must be > 0, got {self.illuminator_w_m2}")
         require(1 <= self.ambient_spp <= 64, "ambient_spp", f"must be in [1, 64], got {self.ambient_spp}")
+        require(1 <= self.ambient_stride <= 8, "ambient_stride", f"must be in [1, 8], got {self.ambient_stride}")

@@ -2,11 +2,12 @@
 against the frame's loaded Mitsuba scene (`Renderer.render_passes`).
 
 "ambient": the scene's own emitters in the sensor's band (`scenes.scene.Light.nir` at the pass's
-wavelength; lights without it emit nothing there), without the sensor's illuminator. Per pixel of the
-sensor's grid and pose: the ray through the pixel centre finds the surface point P (normal n, the
-material's NIR reflectance rho, as the G-buffer does); the irradiance E(P) from every emitter is
-estimated with shadow rays cast through the same scene, and the pixel's value is the Lambertian
-radiance toward the sensor, L = rho E / pi (W m^-2 sr^-1 nm^-1):
+wavelength; lights without it emit nothing there), without the sensor's illuminator. Per sampled pixel of
+the sensor's grid and pose (every `stride`-th, `SensorPass.sample_pixels`): the ray through the pixel
+centre finds the surface point P and its normal n, as the G-buffer does; the irradiance E(P) from every
+emitter is estimated with shadow rays cast through the same scene, and the pixel's value is E / pi, the
+radiance a white Lambertian surface at P sends back (W m^-2 sr^-1 nm^-1; the sensor multiplies by the
+reflectance it sees there):
 - directional (the sun): E = E_sun max(0, n.w) V(P, w), one exact shadow ray toward it;
 - area panel (sky in a window, lamps): spp points q uniform on the rectangle,
   E = L_e cos(theta_P) cos(theta_q) area / |q - P|^2 V(P, q), averaged (the panel emits along its +z);
@@ -16,9 +17,9 @@ radiance toward the sensor, L = rho E / pi (W m^-2 sr^-1 nm^-1):
 This is the direct (one-bounce) part of the ambient light: light reflected between surfaces before it
 reaches P is left out, which under a sun or a window is the smaller part (docs/tof.md, "Ambient light").
 The primary rays look through area-light panels, as the G-buffer does; the shadow rays see the scene as
-the path tracer's do (`_unoccluded`). Low spp serves: the image
-only sets the ToF's shot noise. A sample's randomness comes from `seed` alone, so a pass is as
-reproducible as the RGB image.
+the path tracer's do (`_unoccluded`). Low spp and a stride serve: the image only sets the ToF's shot noise,
+and irradiance varies slowly over a surface (a stride-2 pass misplaces it by at most a pixel at shadow and
+object edges). A sample's randomness comes from `seed` alone, so a pass is as reproducible as the RGB image.
 """
 
 from __future__ import annotations
@@ -30,7 +31,6 @@ import numpy as np
 from datagen.mitsuba.raycaster import _aligned, intersect
 from scenes.distortion import pixel_ray_grid
 from scenes.frame import SensorPass
-from scenes.geometry import camera_rays
 
 SHADOW_EPS = 1e-4  # metres: shadow rays start this far off the surface (above float32 hit noise)
 STREAM_AMBIENT = 0x414D42  # "AMB": the pass's random stream, apart from the render's sampler seed
@@ -100,45 +100,51 @@ def _irradiance(mi_scene, light, value: float, P, n, frame, sampler, spp: int):
 
 
 def _surface_points(loaded, req: SensorPass, frame):
-    """(flat indices of the pixels that see a surface, world points, unit world normals, NIR reflectance)
-    of the pass's grid: camera 0's G-buffer itself when the pass is camera 0's (same K, size, lens, pose),
-    else the G-buffer's query cast from the sensor."""
+    """(flat indices into the pass image of the samples that see a surface, their world points, world
+    normals) at the pass's sampled pixels: camera 0's G-buffer itself when the pass is camera 0's (same K,
+    size, lens, pose), else the G-buffer's query cast from the sensor."""
     K, T = req.K_matrix, req.pose
     W, H = req.width, req.height
+    rows, cols = req.sample_pixels()
+    x, y = pixel_ray_grid(K, W, H, req.distortion)
+    x = np.broadcast_to(x, (H, W))[np.ix_(rows, cols)].ravel()
+    y = np.broadcast_to(y, (H, W))[np.ix_(rows, cols)].ravel()
+    R = T[:3, :3]
+
+    def to_world(a, b, c, t=(0.0, 0.0, 0.0)):
+        # per component (a (N, 3) @ (3, 3) matmul is ~50x slower here: BLAS on thin arrays)
+        return np.stack([R[k, 0] * a + R[k, 1] * b + R[k, 2] * c + t[k] for k in range(3)], 1)
+
     if (frame is not None and (W, H) == (frame.width, frame.height) and tuple(frame.distortion) == req.distortion
             and np.array_equal(K, frame.K) and np.array_equal(T, frame.T_world_cam)):
-        hit = np.flatnonzero(frame.depth.ravel() > 0)
-        x, y = pixel_ray_grid(K, W, H, req.distortion)
-        z = frame.depth.ravel()[hit].astype(np.float64)
-        pc = (np.broadcast_to(x, (H, W)).ravel()[hit] * z, np.broadcast_to(y, (H, W)).ravel()[hit] * z, z)
-        nc = frame.normal.reshape(-1, 3)[hit].astype(np.float64)
-        R = T[:3, :3]
-        # camera -> world per component (a (N, 3) @ (3, 3) matmul is ~50x slower here: BLAS on thin arrays)
-        P = np.stack([R[k, 0] * pc[0] + R[k, 1] * pc[1] + R[k, 2] * pc[2] + T[k, 3] for k in range(3)], 1)
-        n = np.stack([R[k, 0] * nc[:, 0] + R[k, 1] * nc[:, 1] + R[k, 2] * nc[:, 2] for k in range(3)], 1)
-        return hit, P, n, frame.nir_reflectance.ravel()[hit].astype(np.float64)
-    o, d = camera_rays(K, T, W, H, req.distortion)
+        z = frame.depth[np.ix_(rows, cols)].ravel().astype(np.float64)
+        hit = np.flatnonzero(z > 0)
+        z = z[hit]
+        nc = frame.normal[np.ix_(rows, cols)].reshape(-1, 3)[hit].astype(np.float64)
+        return hit, to_world(x[hit] * z, y[hit] * z, z, T[:3, 3]), to_world(nc[:, 0], nc[:, 1], nc[:, 2])
+    d = to_world(x, y, np.ones_like(x))
+    d /= np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)[:, None]
+    o = T[:3, 3].copy()
     g = intersect(loaded, o, d, coherent=True)
     hit = np.flatnonzero(g["hit"])
-    return hit, o[None, :] + d[hit] * g["range"][hit, None], np.asarray(g["normal"][hit], np.float64), \
-        np.asarray(g["nir"][hit], np.float64)
+    return hit, o[None, :] + d[hit] * g["range"][hit, None], np.asarray(g["normal"][hit], np.float64)
 
 
 def render_ambient(loaded, scene, req: SensorPass, seed: int, frame=None) -> np.ndarray:
-    """The "ambient" pass of `req` (module docstring): float32 (height, width), 0 where no surface. The
+    """The "ambient" pass of `req` (module docstring): float32 `req.shape`, 0 where no surface. The
     surface points are the G-buffer's (`_surface_points`); the emitter sampling and shadow rays run in
     Dr.Jit (fused kernels per emitter sample), every per-frame value opaque, so frames compile nothing new."""
-    W, H = req.width, req.height
-    out = np.zeros(H * W, np.float32)
+    shape = req.shape
+    out = np.zeros(shape[0] * shape[1], np.float32)
     lights = [(light, light.nir_at(req.wavelength_nm)) for light in scene.lights]
     lights = [(light, v) for light, v in lights if v > 0]
     if not lights:
-        return out.reshape(H, W)
+        return out.reshape(shape)
     if not loaded.jit:
         raise ValueError("the ambient pass needs a JIT variant (llvm_ad_rgb); the scalar_rgb fallback has none")
-    hit, P, n, rho = _surface_points(loaded, req, frame)
+    hit, P, n = _surface_points(loaded, req, frame)
     if hit.size == 0:
-        return out.reshape(H, W)
+        return out.reshape(shape)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     P += n * SHADOW_EPS
     Pj, nj = _array3(P, mi.Point3f), _array3(n, mi.Vector3f)
@@ -152,8 +158,8 @@ def render_ambient(loaded, scene, req: SensorPass, seed: int, frame=None) -> np.
     for light, value in lights:
         E += _irradiance(loaded.mi_scene, light, value, Pj, nj, frame, sampler, int(req.spp))
         dr.eval(E)
-    out[hit] = (rho * np.array(E, np.float64) / np.pi).astype(np.float32)
-    return out.reshape(H, W)
+    out[hit] = (np.array(E, np.float64) / np.pi).astype(np.float32)
+    return out.reshape(shape)
 
 
 PASSES = {"ambient": render_ambient}

@@ -181,7 +181,7 @@ class Renderer:
 
     def render_passes(self, frame: Frame, requests, seed: int = 0) -> dict[SensorPass, np.ndarray]:
         """The sensor passes `requests` (`scenes.frame.SensorPass`) of a frame this renderer made, each a
-        float32 (height, width) image (`datagen.mitsuba.passes`); `seed` drives their sampling (the
+        float32 image of the request's `shape` (`datagen.mitsuba.passes`); `seed` drives their sampling (the
         frame's render seed: a pass is as reproducible as the RGB). Seconds per pass kind are added to
         `last_timings` as "pass_<kind>"."""
         caster = frame.raycaster

@@ -59,7 +59,7 @@ def test_sunlit_floor_is_rho_e_cos_over_pi_and_the_shadow_is_dark(renderer):
     L = renderer.render_passes(frame, [req], seed=3)[req]
     assert L.shape == (H, W) and L.dtype == np.float32
     floor = frame.instance == 1
-    expect = 0.3 * 0.4 * np.sin(np.radians(50.0)) / np.pi
+    expect = 0.4 * np.sin(np.radians(50.0)) / np.pi  # E / pi (the sensor multiplies by its reflectance)
     lit = floor & (L > 0)
     np.testing.assert_allclose(L[lit], expect, rtol=1e-4)
     # the box (1 m tall, 0.4 m wide) shades the floor on the side away from the sun (+x: image right)
@@ -78,8 +78,8 @@ def test_open_sky_gives_rho_times_its_radiance(renderer):
     frame = renderer.render(_floor_scene([sky]), spp=1, denoise=False)
     req = _request(frame, spp=8)
     L = renderer.render_passes(frame, [req], seed=0)[req]
-    # nothing above the floor: every hemisphere ray escapes, E = pi L_sky, L = rho L_sky exactly
-    np.testing.assert_allclose(L[frame.instance == 1], 0.3 * 0.01, rtol=1e-5)
+    # nothing above the floor: every hemisphere ray escapes, E = pi L_sky, E / pi = L_sky exactly
+    np.testing.assert_allclose(L[frame.instance == 1], 0.01, rtol=1e-5)
 
 
 def test_area_panel_matches_its_form_factor(renderer):
@@ -98,7 +98,7 @@ def test_area_panel_matches_its_form_factor(renderer):
     # E = 4 L_e [a / sqrt(a^2 + h^2)] atan(a / sqrt(a^2 + h^2))
     E = 4 * Le * x * np.arctan(x)
     centre = L[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1]
-    np.testing.assert_allclose(centre.mean(), 0.3 * E / np.pi, rtol=0.06)
+    np.testing.assert_allclose(centre.mean(), E / np.pi, rtol=0.06)
 
 
 def test_pass_is_reproducible_per_seed_and_zero_without_nir(renderer):
@@ -128,3 +128,14 @@ def test_camera0_pass_reuses_the_gbuffer_and_equals_the_cast_one(renderer):
     b = render_ambient(loaded, scene, req, 4, None)
     close = np.isclose(a, b, rtol=1e-4, atol=1e-7)
     assert close.mean() > 0.99
+
+
+def test_a_strided_pass_samples_the_block_centres(renderer):
+    scene = _floor_scene([_sun(50.0)], box=True)
+    frame = renderer.render(scene, spp=1, denoise=False)
+    full_req, half_req = _request(frame, spp=1), _request(frame, spp=1, stride=2)
+    out = renderer.render_passes(frame, [full_req, half_req], seed=3)
+    assert out[half_req].shape == half_req.shape == (H // 2, W // 2)
+    rows, cols = half_req.sample_pixels()
+    np.testing.assert_array_equal(out[half_req], out[full_req][np.ix_(rows, cols)])
+    assert half_req.spread(out[half_req]).shape == (H, W)

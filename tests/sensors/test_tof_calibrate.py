@@ -119,7 +119,7 @@ TRUE_SHOT = ToFParams(grid="camera", exposure=2.5, falloff_exponent=2.0, amplitu
                       range_max_m=8.0, filters=("low_amplitude", "saturation", "range"), specular=False)
 
 
-def _shot_captures(ambient_radiance=(0.0, 0.0, 0.004, 0.0, 0.01), dists=(0.5, 1.0, 1.5, 2.2, 0.7)):
+def _shot_captures(ambient_radiance=(0.0, 0.0, 0.016, 0.0, 0.04), dists=(0.5, 1.0, 1.5, 2.2, 0.7)):
     """Walls with the shot-noise law; some with ambient light (the pass on the frame, as the renderer gives
     it, and the capture's `ambient` image B in the amplitude unit, as the camera would report it)."""
     from sensors.tof_ambient import ambient_level, ambient_request
@@ -129,12 +129,12 @@ def _shot_captures(ambient_radiance=(0.0, 0.0, 0.004, 0.0, 0.01), dists=(0.5, 1.
         f = make_frame([Plane((dist, 0, 0), (-1, 0, 0), nir=RHO, instance=1, semantic=1)], make_K(W, H, FX), W, H,
                        look_at((0, 0, 0), (1, 0, 0)))
         req = ambient_request(f, TRUE_SHOT)
-        f.passes = {req: np.full((H, W), L, np.float32)}
+        f.passes = {req: np.full(req.shape, L, np.float32)}
         raw = simulate_tof(f, TRUE_SHOT, np.random.default_rng(200 + i))
         x = (np.arange(W) + 0.5 - f.K[0, 2]) / f.K[0, 0]
         y = (np.arange(H) + 0.5 - f.K[1, 2]) / f.K[1, 1]
         cos_off = (1 / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1)).astype(np.float32)
-        B = ambient_level(f, TRUE_SHOT, cos_off, f.depth > 0)
+        B = ambient_level(f, TRUE_SHOT, cos_off, f.depth > 0, f.nir_reflectance)
         caps.append(Capture(depth=raw.depth, amplitude=raw.extras["amplitude"], K=f.K, gt=f.depth,
                             ambient=B, name=f"wall{i}"))
     return caps

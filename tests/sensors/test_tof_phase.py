@@ -85,21 +85,21 @@ def test_when_unwrapping_fails_the_jump_is_a_whole_multiple_of_the_range():
 
 
 def _with_ambient(f, p: ToFParams, L: float):
-    """The frame carrying a uniform ambient pass of radiance L (what the renderer would attach)."""
+    """The frame carrying a uniform ambient pass E / pi = L (what the renderer would attach)."""
     req = ambient_request(f, p)
-    f.passes = {req: np.full((req.height, req.width), L, np.float32)}
+    f.passes = {req: np.full(req.shape, L, np.float32)}
     return f
 
 
-@pytest.mark.parametrize("dist,rho,L", [(1.0, 0.8, 0.0), (2.0, 0.8, 0.0), (1.5, 0.3, 0.0), (1.0, 0.8, 0.01),
-                                        (2.0, 0.4, 0.03), (1.5, 0.8, 0.1)])
+@pytest.mark.parametrize("dist,rho,L", [(1.0, 0.8, 0.0), (2.0, 0.8, 0.0), (1.5, 0.3, 0.0), (1.0, 0.8, 0.0125),
+                                        (2.0, 0.4, 0.075), (1.5, 0.8, 0.125)])
 def test_range_noise_follows_the_shot_noise_law_with_ambient_light(dist, rho, L):
     p = _params(noise_law="shot", noise_floor=0.5, ambient=True, exposure=2.0)
     f = _with_ambient(_wall(dist, rho), p, L)
     raw = simulate_tof(f, p, np.random.default_rng(2))
     norm = _norm(f)
     A = p.exposure * rho * (1 / norm) ** (p.falloff_exponent + 1) / (f.depth * norm) ** 2
-    B = p.exposure * (1 / norm) ** p.falloff_exponent * np.pi * L * p.filter_fwhm_nm / p.illuminator_w_m2
+    B = p.exposure * (1 / norm) ** p.falloff_exponent * np.pi * rho * L * p.filter_fwhm_nm / p.illuminator_w_m2
     sigma = p.sigma0_m * p.amplitude_ref / A * np.sqrt(1 + (A + B) / p.noise_floor)
     r = (raw.depth - f.depth) * norm / sigma
     assert abs(r.std() - 1) < 0.03 and abs(r.mean()) < 0.03
@@ -121,11 +121,11 @@ def test_where_the_floor_dominates_the_shot_law_keeps_todays_sigma():
 
 
 def test_ambient_light_empties_pixels_through_the_noise_step_and_saturation():
-    # sigma at B = 0: 4.6 mm on axis, 9 mm in the corners; with B ~ 6-7.5 (L = 0.06): 20-38 mm
+    # sigma at B = 0: 4.6 mm on axis, 9 mm in the corners; with B ~ 6-7.5 (rho E / pi = 0.06): 20-38 mm
     p = _params(noise_law="shot", noise_floor=0.3, ambient=True, max_noise_m=0.015, amplitude_max=8.0,
                 exposure=2.0, filters=("low_amplitude", "saturation", "range", "noise"))
     dark = simulate_tof(_with_ambient(_wall(2.5, 0.5), p, 0.0), p, np.random.default_rng(5))
-    sun = simulate_tof(_with_ambient(_wall(2.5, 0.5), p, 0.06), p, np.random.default_rng(5))
+    sun = simulate_tof(_with_ambient(_wall(2.5, 0.5), p, 0.12), p, np.random.default_rng(5))
     assert (dark.depth > 0).mean() > 0.99
     assert (sun.depth == 0).all()
     assert (sun.extras["invalid_reasons"][sun.depth == 0] == (tf.INVALID | tf.LOWAMP)).all()
