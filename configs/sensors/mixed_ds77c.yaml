@@ -31,7 +31,7 @@ params:
   isolated_min_neighbours: 2
   modulation_mhz: [100.0, 80.0]
   noise_law: shot
-  noise_floor: 1.0
+  noise_floor: 0.1
   max_noise_m: 0.05
   ambient: true
   wavelength_nm: 940.0

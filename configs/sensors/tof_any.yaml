@@ -44,7 +44,7 @@ params:
   modulation_mhz: {choice: [[100.0, 80.0], [200.0, 140.0], [80.0, 60.0], [16.0, 80.0, 120.0], [30.0], [20.0]]}
   unwrap_max_chi: {choice: [0.0, 3.0]}
   noise_law: {choice: [power, shot]}
-  noise_floor: {log_uniform: [0.3, 3.0]}
+  noise_floor: {log_uniform: [0.05, 1.0]}     # the presets' 0.1 inside
   # ambient light (docs/tof.md "Ambient light"): the scene's emitters in the band, through the filter
   ambient: true
   wavelength_nm: {choice: [850.0, 940.0]}

@@ -19,8 +19,9 @@ description: >
   enclosed concave corners.
   Phase (docs/tof.md, "Modulation"): two modulation frequencies, 100 and 80 MHz (unambiguous 1.50 and
   1.87 m, 7.49 m together; the DS77C's set is not published, an assumption), unwrapped by the closest
-  wrap counts; no unwrap filter (Vzense documents none). Noise: the shot-noise law with its floor N0 = 1
-  (sigma at B = 0 as calibrated where the floor dominates, +14 % at A = 0.3) and the ambient pass at
+  wrap counts; no unwrap filter (Vzense documents none). Noise: the shot-noise law with its floor N0 = 0.1
+  (sigma at B = 0 as calibrated where the floor dominates: +10 % at the amplitude threshold, x2 at A = 0.3
+  where the return dominates, docs/tof.md) and the ambient pass at
   940 nm (40 nm filter, illuminator 2 W/m^2 at 1 m, engineering estimates); the confidence ("noise")
   step at 5 cm removes what sunlight's shot noise spoils (Vzense SDK confidence filter, from memory).
 model: tof
@@ -52,7 +53,7 @@ params:
   isolated_min_neighbours: 2
   modulation_mhz: [100.0, 80.0]
   noise_law: shot
-  noise_floor: 1.0
+  noise_floor: 0.1
   max_noise_m: 0.05
   ambient: true
   wavelength_nm: 940.0

@@ -14,7 +14,7 @@ description: >
   Phase (docs/tof.md, "Modulation"): AMCW at two frequencies, 200 and 140 MHz (unambiguous 0.75 and
   1.07 m, 7.49 m together; the Azure Kinect's sensor modulates at up to 320 MHz, Bamji et al. ISSCC
   2018, but its set is not published: an assumption), and the depth engine's invalidation of pixels
-  whose frequencies disagree (the unwrap step, chi > 3). Noise: the shot-noise law, floor N0 = 1, and
+  whose frequencies disagree (the unwrap step, chi > 3). Noise: the shot-noise law, floor N0 = 0.1, and
   the ambient pass at 850 nm (40 nm filter, illuminator 2 W/m^2 at 1 m, engineering estimates); no
   confidence threshold is documented, so sunlight acts through the noise and saturation (A + B).
 model: tof
@@ -43,7 +43,7 @@ params:
   modulation_mhz: [200.0, 140.0]
   unwrap_max_chi: 3.0
   noise_law: shot
-  noise_floor: 1.0
+  noise_floor: 0.1
   ambient: true
   wavelength_nm: 850.0
   filter_fwhm_nm: 40.0

@@ -14,7 +14,7 @@ description: >
   Phase (docs/tof.md, "Modulation"): two frequencies, 80 and 60 MHz (unambiguous 1.87 and 2.50 m,
   7.49 m together; an assumption: ifm publishes ranges per mode, not frequencies), with the O3R's
   plausibility bit for pixels whose frequencies disagree (unwrap step, chi > 3, CONF_UNPLAUSIBLE).
-  Noise: the shot-noise law, N0 = 1; the ambient pass at 940 nm (40 nm filter, a wide-field
+  Noise: the shot-noise law, N0 = 0.1; the ambient pass at 940 nm (40 nm filter, a wide-field
   illuminator of 1 W/m^2 at 1 m, engineering estimates) and the O3R's "distance noise threshold
   exceeded" confidence test (noise step, 6 cm).
 model: tof
@@ -51,7 +51,7 @@ params:
   modulation_mhz: [80.0, 60.0]
   unwrap_max_chi: 3.0
   noise_law: shot
-  noise_floor: 1.0
+  noise_floor: 0.1
   max_noise_m: 0.06
   ambient: true
   wavelength_nm: 940.0
