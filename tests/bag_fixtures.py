@@ -29,6 +29,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 T0 = 1_700_000_000_000_000_000
 PERIOD = 100_000_000
@@ -294,3 +295,44 @@ def write_equivalent_folder(root: Path, frames: list[dict], bag: dict) -> Path:
         "K": bag["K_rgb_cv"].tolist(),
         "raw_camera": {"K": frames[0].get("K_depth_cv", K_DEPTH_CV).tolist(), "T_rgb_raw": T_RGB_RAW.tolist()}}))
     return root
+
+
+# -- shared by tests/trainer/test_rosbag.py and test_rosbag_predict.py ---------------------------------
+@pytest.fixture(scope="session")
+def bag_frames(tmp_path_factory):
+    """The four rendered frames (one `datagen render` for the whole session)."""
+    return rendered_frames(render_tiny(tmp_path_factory.mktemp("render") / "warehouse_black"))
+
+
+@pytest.fixture(scope="session")
+def bag_weights(tmp_path_factory):
+    """A random `vitt` Any2Full in the official state-dict layout (input size 42)."""
+    import torch
+
+    from trainer.model import Any2Full
+
+    torch.manual_seed(0)
+    p = tmp_path_factory.mktemp("ckpt") / "Any2Full_vitt.pth"
+    torch.save(Any2Full("vitt", input_size=42).state_dict(), p)
+    return p
+
+
+def read_bag(path) -> tuple[dict, dict]:
+    """{topic: [(log time, message)]} and {topic: connection} of a bag, read back with rosbags."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    out, conns = {}, {}
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+        for c, t, raw in r.messages():
+            out.setdefault(c.topic, []).append((t, r.deserialize(raw, c.msgtype)))
+            conns[c.topic] = c
+    return out, conns
+
+
+def predict(weights: Path, spec: str, out: Path, *extra: str) -> int:
+    """`trainer predict --input SPEC` with the tiny model, in this process."""
+    from trainer.cli import main
+
+    return main(["predict", "--input", spec, "--checkpoint", str(weights), "--input-size", "42", "--out", str(out),
+                 *extra])

@@ -1,111 +1,34 @@
-"""`rosbag:` bags in, completed depth back out as a bag (README "From a robot's recordings", docs/rosbag.md).
-
-Real bags written with rosbags' own writers (rosbag2 SQLite3, rosbag2 MCAP, ROS 1) from four frames of a
-tiny warehouse_black render (tests/bag_fixtures.py): a depth camera beside the RGB camera on /tf_static,
-depth stamps jittered within and beyond the 20 ms tolerance, a compressed colour topic, compressedDepth.
+"""The `rosbag:` reader (docs/rosbag.md) on real bags written with rosbags' own writers from four frames of a
+tiny warehouse_black render (tests/bag_fixtures.py): /tf_static reprojection equal to the equivalent
+intrinsics.json, undistortion, topic choice, a training source read by forked workers, message decoding,
+a bag without message definitions. The predict / import / eval side: test_rosbag_predict.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import bag_fixtures as bf
 import numpy as np
 import pytest
-import torch
+from bag_fixtures import bag_frames, bag_weights  # noqa: F401 - session fixtures, used through the two below
 
-from trainer.cli import main
 from trainer.data.errors import DataError
 from trainer.data.readers import open_reader
 from trainer.data.readers.base import NATIVE
-from trainer.model import Any2Full
 
-SIZE = "42"
 RGB_RAW = "/cam/color/image_raw"
 COMPLETED = "/tof/depth/image_raw/completed"
 
 
-@pytest.fixture(scope="module")
-def rendered(tmp_path_factory):
-    return bf.render_tiny(tmp_path_factory.mktemp("render") / "warehouse_black")
+@pytest.fixture
+def frames(bag_frames):  # noqa: F811
+    return bag_frames
 
 
-@pytest.fixture(scope="module")
-def frames(rendered):
-    return bf.rendered_frames(rendered)
-
-
-@pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    torch.manual_seed(0)
-    p = tmp_path_factory.mktemp("ckpt") / "Any2Full_vitt.pth"
-    torch.save(Any2Full("vitt", input_size=int(SIZE)).state_dict(), p)
-    return p
-
-
-def read_bag(path):
-    """{topic: [(log time, message)]} and {topic: connection} of a bag, read back with rosbags."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    out, conns = {}, {}
-    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
-        for c, t, raw in r.messages():
-            out.setdefault(c.topic, []).append((t, r.deserialize(raw, c.msgtype)))
-            conns[c.topic] = c
-    return out, conns
-
-
-def predict(weights, spec, out, *extra):
-    return main(["predict", "--input", spec, "--checkpoint", str(weights), "--input-size", SIZE,
-                 "--out", str(out), *extra])
-
-
-FORMATS = {  # storage -> (write_bag options, address query): every storage, colour and depth encoding
-    "sqlite3": ({"rgb": "both", "gt": True, "ir": True}, f"?rgb={RGB_RAW}&depth=/tof/depth/image_raw"),
-    "mcap": ({"rgb": "compressed", "depth": "compressedDepth"}, ""),
-    "ros1": ({"depth": "32FC1", "bgr": True}, ""),
-}
-
-
-def test_predict_writes_one_completed_message_per_paired_frame(frames, weights, tmp_path, capsys):
-    """Each storage in, the same storage out: 32FC1 completed depth with the RGB stamps, frame_id and size,
-    equal to predict's .npy; the three bags (different encodings of the same frames) and the equivalent
-    capture folder complete to identical depth."""
-    preds = {}
-    for storage, (opts, query) in FORMATS.items():
-        bag = bf.write_bag(tmp_path / (storage + ".bag" if storage == "ros1" else storage), storage, frames, **opts)
-        out, out_bag = tmp_path / f"pred_{storage}", tmp_path / (f"done_{storage}" + (".bag" * (storage == "ros1")))
-        assert predict(weights, f"rosbag:{bag['path']}{query}", out, "--out-bag", str(out_bag)) == 0, \
-            capsys.readouterr().err
-        log = capsys.readouterr().out
-        assert "6 RGB frames: 4 paired, 2 dropped (2 no depth within 20 ms)" in log
-        assert f"T_rgb_raw from /tf_static ({bf.DEPTH_FRAME} -> {bf.RGB_FRAME})" in log
-        msgs, _ = read_bag(out_bag)
-        assert (out_bag.suffix == ".bag") == (storage == "ros1")
-        if storage != "ros1":
-            assert list(out_bag.glob("*.mcap" if storage == "mcap" else "*.db3"))
-        completed = msgs[COMPLETED]
-        assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in completed] == \
-            [bag["rgb_stamps"][i] for i in bag["paired"]]
-        for (_, m), i in zip(completed, bag["paired"]):
-            name = f"{bag['rgb_stamps'][i] // 10**9}.{bag['rgb_stamps'][i] % 10**9:09d}"
-            assert (m.encoding, m.width, m.height, m.header.frame_id, m.step) == ("32FC1", 64, 48, bf.RGB_FRAME, 256)
-            depth = np.frombuffer(bytes(m.data), "<f4").reshape(48, 64)
-            np.testing.assert_array_equal(depth, np.load(out / f"{name}.npy"))
-            preds.setdefault(name, []).append(depth)
-        infos = msgs["/tof/depth/image_raw/camera_info"]
-        assert len(infos) == 4 and infos[0][1].header.frame_id == bf.RGB_FRAME
-        k = getattr(infos[0][1], "k", None)
-        np.testing.assert_allclose(np.reshape(k if k is not None else infos[0][1].K, (3, 3)), bag["K_rgb_cv"])
-        assert set(msgs) == {COMPLETED, "/tof/depth/image_raw/camera_info"}  # no --copy-inputs
-    cap = bf.write_equivalent_folder(tmp_path / "cap", frames, bag)
-    assert predict(weights, f"folder:{cap}", tmp_path / "pred_folder") == 0
-    for name, got in preds.items():
-        assert len(got) == 3
-        for d in got[1:] + [np.load(tmp_path / "pred_folder" / f"{name}.npy")]:
-            np.testing.assert_array_equal(d, got[0])
+@pytest.fixture
+def weights(bag_weights):  # noqa: F811
+    return bag_weights
 
 
 def test_tf_static_reprojection_equals_intrinsics_json(frames, tmp_path, capsys):
@@ -157,52 +80,6 @@ def test_distorted_depth_camera_is_undistorted(frames, tmp_path):
             assert np.percentile(err, 90) < 0.01 and err.max() < 0.02, (name, np.percentile(err, 90), err.max())
         else:
             assert np.percentile(err, 90) > 0.04, (name, np.percentile(err, 90))
-
-
-def run_err(argv, capsys):
-    rc = main(argv)
-    err = capsys.readouterr().err
-    assert rc == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
-    return err.strip()
-def test_import_gives_validated_shards_and_eval_scores_the_gt_topic(frames, weights, tmp_path, capsys):
-    from datagen.validate import validate_dataset
-    from trainer.data.shards import ShardDataset
-
-    bag = bf.write_bag(tmp_path / "cell", "sqlite3", frames, rgb="both", gt=True, ir=True)
-    address = f"rosbag:{bag['path']}?rgb={RGB_RAW}&depth=/tof/depth/image_raw"
-    # no gt= topic: refused before a manifest is written, as folder: without gt/ is
-    err = run_err(["import", address, "--out", str(tmp_path / "no_gt")], capsys)
-    assert "no gt=TOPIC in the address; pass --depth-from raw" in err and not (tmp_path / "no_gt").exists()
-    out = tmp_path / "imported"
-    assert main(["import", f"{address}&gt={bf.GT_TOPIC}", "--out", str(out), "--shard-size", "3"]) == 0
-    assert "imported 4 frame(s)" in capsys.readouterr().out
-    assert validate_dataset(out) == []
-    ds = ShardDataset(out, split="all", raw_columns=["raw_native"])
-    reader = open_reader("rosbag", f"{bag['path']}?rgb={RGB_RAW}&depth=/tof/depth/image_raw&gt={bf.GT_TOPIC}")
-    assert len(ds) == 4 and reader.has_gt
-    for i in range(4):
-        s, want = ds[i], reader[i]
-        np.testing.assert_array_equal(s.depth, want.depth)
-        np.testing.assert_array_equal(s.raw["raw_native"], want.raw[NATIVE])
-        np.testing.assert_array_equal(s.depth, frames[i]["gt"])  # the gt topic is the rendered depth
-    import pyarrow.parquet as pq
-
-    row = pq.read_table(sorted((out / "shards").glob("*.parquet"))[0], columns=["scene_json"]).to_pylist()[1]
-    scene = json.loads(row["scene_json"])
-    assert scene["bag"] == "cell" and scene["topics"] == {"rgb": RGB_RAW, "depth": "/tof/depth/image_raw",
-                                                          "gt": bf.GT_TOPIC}
-    assert scene["stamps_ns"] == {"rgb": bag["rgb_stamps"][1], "depth": bag["depth_stamps"][1],
-                                  "gt": bag["rgb_stamps"][1]}
-    # eval scores against the gt topic; without one: one line, and --holdout scores the depth topic itself
-    argv = ["eval", "--checkpoint", str(weights), "--input-size", SIZE, "--no-baseline"]
-    assert main(argv + ["--data", f"{address}&gt={bf.GT_TOPIC}", "--out", str(tmp_path / "e1")]) == 0
-    r = json.loads((tmp_path / "e1" / "eval.json").read_text())
-    assert r["kind"] == "rosbag" and r["n_samples"] == 4 and r["patterns"][0] == "native"
-    assert 0 < r["results"]["native"]["model"]["absrel"] < 10
-    capsys.readouterr()
-    assert "--holdout 0.2" in run_err(argv + ["--data", address], capsys)
-    assert main(argv + ["--data", address, "--holdout", "0.2", "--out", str(tmp_path / "e2")]) == 0
-    assert json.loads((tmp_path / "e2" / "eval.json").read_text())["n_samples"] == 4
 
 
 def test_topic_choice(frames, tmp_path, capsys):
@@ -269,91 +146,6 @@ def _raw_sum(i):
     return float(_INHERITED["ds"][i].raw[NATIVE].sum())
 
 
-def test_bad_inputs_give_one_line_and_write_nothing(frames, weights, tmp_path, capsys):
-    out = tmp_path / "pred"
-
-    def bad(name, storage="ros1", query="", **opts):
-        path = tmp_path / (name + ".bag" if storage == "ros1" else name)
-        bf.write_bag(path, storage, frames, **opts)
-        return run_err(["predict", "--input", f"rosbag:{path}{query}", "--checkpoint", str(weights), "--out", str(out),
-                        "--out-bag", str(tmp_path / f"{name}_out.bag")], capsys)
-
-    # a missing bag, a corrupt one, a truncated one
-    assert "nope.bag: rosbag data not found (expected a rosbag2 folder" in run_err(
-        ["predict", "--input", f"rosbag:{tmp_path / 'nope.bag'}", "--out", str(out)], capsys)
-    (tmp_path / "garbage.bag").write_bytes(b"not a bag at all" * 100)
-    assert "garbage.bag: not a readable bag" in run_err(
-        ["predict", "--input", f"rosbag:{tmp_path / 'garbage.bag'}", "--out", str(out)], capsys)
-    bf.write_bag(tmp_path / "cut", "mcap", frames)
-    mcap = next((tmp_path / "cut").glob("*.mcap"))
-    mcap.write_bytes(mcap.read_bytes()[:2000])
-    assert "cut: not a readable bag" in run_err(["predict", "--input", f"rosbag:{tmp_path / 'cut'}", "--out",
-                                                 str(out)], capsys)
-    # a topic that is not there, an unknown encoding, an RVL compressedDepth, a size unlike the CameraInfo's
-    err = bad("ok", query="?rgb=/cam/left/image_raw")
-    assert "ok.bag: /cam/left/image_raw: topic not in the bag (rgb=); its image topics: /cam/color/image_raw (rgb8)" \
-        in err
-    assert "yuv.bag: /cam/color/image_raw: unknown encoding 'yuv422'" in bad("yuv", query=f"?rgb={RGB_RAW}",
-                                                                            rgb_enc="yuv422")
-    assert "no rgb image topic" in bad("yuv_auto", rgb_enc="yuv422")  # not a candidate when choosing
-    err = bad("rvl", "sqlite3", depth="compressedDepth", depth_fmt="16UC1; compressedDepth rvl")
-    assert "rvl: no depth image topic" in err and "(unknown encoding '16UC1; compressedDepth rvl')" in err
-    err = bad("size", depth_info_size=(32, 24))
-    assert "size.bag: /tof/depth/image_raw: image is 40x30 but /tof/depth/camera_info says 32x24" in err
-    # a distorted colour image, non-optical frames, no extrinsic, an unknown lens model
-    err = bad("bent_rgb", rgb_coeffs=(0.1, 0.0, 0.0, 0.0, 0.0))
-    assert "a distorted colour image (plumb_bob" in err and "/cam/color/image_rect_color" in err
-    assert "'tof_link' is not an optical frame (REP 103" in bad("links", frame_ids=(bf.RGB_FRAME, "tof_link"))
-    err = bad("no_tf", tf=False)
-    assert "no transform between the depth frame 'tof_optical_frame'" in err and "raw_to_rgb=FILE" in err
-    assert "raise tol_ms=" in bad("far", jitter_ms=(40.0, 45.0))
-    assert not out.exists() and not list(tmp_path.glob("*_out.bag")) and not list(tmp_path.glob(".*partial*"))
-    # a later damaged message: the frames before it are whole, the output bag is never written
-    bag = bf.write_bag(tmp_path / "late", "mcap", frames, rgb="compressed", damaged_from=2)
-    err = run_err(["predict", "--input", f"rosbag:{bag['path']}", "--checkpoint", str(weights), "--input-size", SIZE,
-                   "--out", str(out), "--out-bag", str(tmp_path / "late_out")], capsys)
-    assert "late: /cam/color/image_raw/compressed at stamp 1700000000300000000: compressed data" in err
-    assert sorted(p.name for p in out.glob("*.npy")) == ["1700000000.100000000.npy", "1700000000.200000000.npy"]
-    assert not (tmp_path / "late_out").exists() and not list(tmp_path.glob(".late_out*"))
-
-
-def test_out_bag_copies_the_inputs_and_is_atomic(frames, weights, tmp_path, capsys):
-    import os
-
-    for storage in ("sqlite3", "ros1"):
-        name = "in.bag" if storage == "ros1" else "in"
-        bag = bf.write_bag(tmp_path / storage / name, storage, frames, ir=True)
-        out_bag = tmp_path / storage / ("out.bag" if storage == "ros1" else "out")
-        stale = out_bag.parent / f".{out_bag.name}.partial-999999999"  # a killed run's leftover
-        stale.mkdir()
-        args = ["--out-bag", str(out_bag), "--copy-inputs"]
-        assert predict(weights, f"rosbag:{bag['path']}", tmp_path / storage / "pred", *args) == 0
-        assert "4 frame(s) on /tof/depth/image_raw/completed" in capsys.readouterr().out
-        assert not stale.exists() and sorted(os.listdir(out_bag.parent)) == sorted([name, out_bag.name, "pred"])
-        got, conns = read_bag(out_bag)
-        want, in_conns = read_bag(bag["path"])
-        assert set(got) == set(want) | {COMPLETED, "/tof/depth/image_raw/camera_info"}
-        for topic, msgs in want.items():  # copied whole, in log-time order with the completed frames
-            assert [t for t, _ in got[topic]] == [t for t, _ in msgs]
-        if storage == "ros1":
-            assert conns["/tf_static"].ext.latching == 1
-        else:
-            from rosbags.interfaces import QosDurability
-
-            assert conns["/tf_static"].ext.offered_qos_profiles[0].durability == QosDurability.TRANSIENT_LOCAL
-        # the output replays as an input: its completed depth is already in the RGB camera
-        ds = open_reader("rosbag", f"{out_bag}?rgb={RGB_RAW}&depth={COMPLETED}")
-        assert len(ds) == 4 and ds._registered
-        first = np.load(tmp_path / storage / "pred" / "1700000000.100000000.npy")
-        np.testing.assert_array_equal(ds[0].raw[NATIVE], first)
-        # never overwritten: one line, before any work
-        err = run_err(["predict", "--input", f"rosbag:{bag['path']}", "--out", str(tmp_path / "p2"), *args], capsys)
-        assert "exists; choose another path" in err and not (tmp_path / "p2").exists()
-    err = run_err(["predict", "--rgb", "a.png", "--depth", "a.npy", "--out", str(tmp_path / "p3"), "--out-bag",
-                   str(tmp_path / "x")], capsys)
-    assert "--out-bag: for --input rosbag:PATH only" in err
-
-
 def test_message_decoding_conventions():
     """ros_images against hand-made messages: stamps from raw bytes, padded rows, big-endian depth,
     compressedDepth's inverse-depth form, CameraInfo's OpenCV K (+0.5) and the lenses it refuses."""
@@ -402,30 +194,6 @@ def test_message_decoding_conventions():
         ri.camera_from_info(info, "/c/camera_info", rectified=False)
 
 
-def test_readme_from_a_robots_recordings_runs_as_written(frames, tmp_path, monkeypatch, capsys):
-    """The README section's two commands, verbatim, on a bag of the user's own (here: SQLite3)."""
-    import re
-    import shlex
-    from pathlib import Path
-
-    from trainer.checkpoint import save_checkpoint
-
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    start = text.index("## From a robot's recordings")
-    sec = text[start:text.find("\n## ", start + 3)]
-    commands = [ln for ln in re.search(r"```bash\n(.*?)```", sec, re.S).group(1).splitlines() if ln.strip()]
-    assert [c.split()[1] for c in commands] == ["predict", "eval"]
-    monkeypatch.chdir(tmp_path)
-    bf.write_bag(tmp_path / "cell_bag", "sqlite3", frames)
-    torch.manual_seed(0)
-    save_checkpoint(Any2Full("vitt", input_size=int(SIZE)), tmp_path / "runs" / "tiny_cpu" / "model.safetensors")
-    for cmd in commands:
-        assert main(shlex.split(cmd)[1:]) == 0, (cmd, capsys.readouterr().err)
-    msgs, _ = read_bag(tmp_path / "cell_bag_completed")
-    assert len(msgs[COMPLETED]) == 4 and len(list((tmp_path / "pred").glob("*.npy"))) == 4
-    assert json.loads((tmp_path / "runs" / "eval_cell" / "eval.json").read_text())["n_samples"] == 4
-
-
 def test_humble_bag_without_message_definitions(frames, weights, tmp_path, capsys):
     """rosbag2 of Humble and earlier stores no message definitions: read with the Humble type store, and
     its topics copied into the output bag with definitions from that store."""
@@ -443,7 +211,7 @@ def test_humble_bag_without_message_definitions(frames, weights, tmp_path, capsy
     ds = open_reader("rosbag", str(bag["path"]))
     assert ds._handle.connections[0].msgdef.data == "" and len(ds) == 4
     out_bag = tmp_path / "humble_completed"
-    assert predict(weights, f"rosbag:{bag['path']}", tmp_path / "pred", "--out-bag", str(out_bag),
+    assert bf.predict(weights, f"rosbag:{bag['path']}", tmp_path / "pred", "--out-bag", str(out_bag),
                    "--copy-inputs") == 0, capsys.readouterr().err
-    got, conns = read_bag(out_bag)
+    got, conns = bf.read_bag(out_bag)
     assert len(got[COMPLETED]) == 4 and len(got["/tf_static"]) == 1 and conns["/tf_static"].msgdef.data
