@@ -113,9 +113,10 @@ def main(argv=None) -> int:
     for row in schema.iter_dataset_rows(args.dataset, limit=args.limit):
         s = schema.decode_row(row)
         depth, nir = s["depth"], s["nir"]
+        metal_col = s.get("metallic")  # shards with the material columns give the metal split of stored columns too
         for p in presets:
             if p in s["raw"]:
-                stored.setdefault(p, Tally()).add(s["raw"][p], depth, nir)
+                stored.setdefault(p, Tally()).add(s["raw"][p], depth, nir, metal_col, s["semantic"] == 1)
         if now:
             scene = Scene.from_json(row["scene_json"])
             for shape in scene.shapes:
