@@ -61,8 +61,13 @@ def remove_stale(out: Path) -> None:
             shutil.rmtree(p, ignore_errors=True)
 
 
-def check_out_bag(out: Path) -> None:
-    """One line for an --out-bag that cannot be written, before anything is computed."""
+def check_out_bag(out: Path, storage: str | None = None) -> None:
+    """One line for an --out-bag that cannot be written (`storage`: the input's, once known), before anything
+    is computed."""
+    ros1 = storage == "ros1"
+    if storage is not None and ros1 != (out.suffix == ".bag"):  # readers tell ROS 1 from rosbag2 by the name
+        raise CLIError(f"--out-bag {out}: the input is a {'ROS 1 bag' if ros1 else 'rosbag2'}, so the output is one "
+                       f"too: {'name it NAME.bag' if ros1 else 'a folder, named without .bag'}")
     if out.exists():
         raise CLIError(f"--out-bag {out}: exists; choose another path or remove it (a bag is never overwritten)")
     if not out.parent.is_dir():
@@ -79,6 +84,7 @@ class CompletedBag:
 
         self.out, self.ds, self.copy_inputs, self.version = Path(out), ds, copy_inputs, version
         self.ros1 = ds.storage == "ros1"
+        check_out_bag(self.out, ds.storage)
         self.ts = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.LATEST)
         self.image_topic, self.info_topic = topics_for(ds.depth_topic)
         self.written = self.copied = 0

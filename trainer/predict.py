@@ -218,6 +218,8 @@ def run(args) -> int:
 
         check_out_bag(args.out_bag)  # before the bag is scanned or a model loaded
     frames, ds = _dataset_frames(spec) if spec is not None else (_file_frames(pairs, args), None)
+    if args.out_bag is not None:
+        check_out_bag(args.out_bag, ds.storage)
     overrides = {k: v for k, v in (("min_depth", args.min_depth), ("max_depth", args.max_depth),
                                    ("input_size", args.input_size)) if v is not None}
     model = onnx_model = None

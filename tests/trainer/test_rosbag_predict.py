@@ -207,6 +207,10 @@ def test_out_bag_copies_the_inputs_and_is_atomic(frames, weights, tmp_path, caps
         # never overwritten: one line, before any work
         err = run_err(["predict", "--input", f"rosbag:{bag['path']}", "--out", str(tmp_path / "p2"), *args], capsys)
         assert "exists; choose another path" in err and not (tmp_path / "p2").exists()
+        wrong = tmp_path / storage / ("out_folder" if storage == "ros1" else "out2.bag")
+        err = run_err(["predict", "--input", f"rosbag:{bag['path']}", "--checkpoint", str(weights), "--out",
+                       str(tmp_path / "p2"), "--out-bag", str(wrong)], capsys)
+        assert ("name it NAME.bag" if storage == "ros1" else "named without .bag") in err and not wrong.exists()
     err = run_err(["predict", "--rgb", "a.png", "--depth", "a.npy", "--out", str(tmp_path / "p3"), "--out-bag",
                    str(tmp_path / "x")], capsys)
     assert "--out-bag: for --input rosbag:PATH only" in err
