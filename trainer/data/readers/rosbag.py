@@ -179,7 +179,7 @@ class RosBag(ReaderDataset):
             ns = info_topic_candidates(self.rgb_topic)[0].rsplit("/", 1)[0]
             raise DataError(f"{where}: {self.rgb_topic}: a distorted colour image ({self.rgb_cam.model}, D = "
                             f"{[round(c, 5) for c in self.rgb_cam.coeffs if c]}) and the reprojection is pinhole: "
-                            f"record the rectified {ns}/image_rect_color (image_proc) and give rgb= it")
+                            f"record the rectified {ns}/image_rect_color (image_proc) and name it with rgb=")
         self._check_first(self.rgb_topic, firsts, decode_colour, self.rgb_cam)
         self._check_first(self.depth_topic, firsts, decode_depth, self.depth_cam)
         if gt is not None:
