@@ -64,6 +64,8 @@ def measure_phase(R: np.ndarray, sigma: np.ndarray, noise: np.ndarray, freqs_mhz
         rho = np.mod(R + s_k * rng.standard_normal(R.shape, dtype=np.float32), r_k)
         # (unambiguous range, weight 1 / sigma_k^2 relative to the highest's, 1 / (1 + (sigma_k / sigma)^2) for chi)
         others.append((r_k, np.float32((f / freqs[0]) ** 2), np.float32(1.0 / (1.0 + (freqs[0] / f) ** 2)), rho))
+    if len(freqs) == 2:
+        return _unwrap_pair(rho_hi, freqs, others[0], sigma)
     n_cand = max(1, int(math.ceil(combined_range(freqs) / float(r_hi) - 1e-6)))  # R_c is a whole multiple of R_max
     best = np.full(R.shape, np.inf, np.float32)
     best_chi2 = np.zeros(R.shape, np.float32)
@@ -85,3 +87,26 @@ def measure_phase(R: np.ndarray, sigma: np.ndarray, noise: np.ndarray, freqs_mhz
     with np.errstate(divide="ignore", invalid="ignore"):
         chi = np.sqrt(best_chi2 / np.float32(len(others))) / np.maximum(sigma, np.float32(1e-12))
     return out.astype(np.float32, copy=False), chi.astype(np.float32, copy=False)
+
+
+def _unwrap_pair(rho_hi: np.ndarray, freqs, other, sigma: np.ndarray):
+    """Two frequencies f_1 > f_2 with f_k = g a_k (a_1, a_2 coprime): the least-cost candidate of the
+    search above in closed form. In cycles p_k = rho_k / R_k, the true wrap counts satisfy
+    a_2 n_1 - a_1 n_2 = a_1 p_2 - a_2 p_1 = x, an integer but for the noise; every candidate n_1 in
+    [0, a_1) leaves the lower frequency a disagreement of R_2 dist(x - a_2 n_1, a_1 Z) / a_1, least for
+    the n_1 with a_2 n_1 = rint(x) (mod a_1) (a_2 is invertible mod a_1), and that least disagreement is
+    R_2 (x - rint(x)) / a_1: the same range and chi as the search, in a few passes over the image."""
+    r_lo, _, c_lo, rho_lo = other
+    khz = [int(round(f * 1000)) for f in freqs]
+    g = math.gcd(*khz)
+    a1, a2 = khz[0] // g, khz[1] // g
+    r_hi = np.float32(unambiguous_range(freqs[0]))
+    x = np.float32(a1) * (rho_lo / r_lo) - np.float32(a2) * (rho_hi / r_hi)
+    k = np.rint(x)
+    n1 = np.mod(k.astype(np.int64) * pow(a2, -1, a1), a1) if a1 > 1 else np.zeros(x.shape, np.int64)
+    out = rho_hi + n1.astype(np.float32) * r_hi
+    d = (x - k) * (r_lo / np.float32(a1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = np.abs(d) * np.sqrt(c_lo) / np.maximum(sigma, np.float32(1e-12))
+    return out.astype(np.float32, copy=False), chi.astype(np.float32, copy=False)
+
