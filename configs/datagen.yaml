@@ -1,10 +1,12 @@
 # Defaults of `datagen render` (datagen/service.py). Command-line flags override these.
 #
-# Sample count per shard: ~256 rows of 640x480 (RGB PNG + 4 float32/int32 maps + raw depths,
-# ~8 MB per row before zstd) make shards of a few hundred MB to ~1 GB; row groups of 16 rows
-# (~120 MB uncompressed) let readers stream one row group at a time (docs/datasets.md §3).
+# Sample count per shard: 256 rows of 640x480 (QOI RGB + float32 / uint16 maps as Arrow nested lists,
+# ~14 MB per row before zstd, ~1.7 MB after) make shards of ~430 MB. One row per row group: the
+# trainer's loader reads a shuffled sample by decompressing exactly that row, in the one DataLoader
+# worker that decodes it (larger row groups are decompressed whole by every worker that needs one of
+# their rows); the footer grows to ~570 KiB a shard (docs/shard_codecs.md "Loader").
 shard_size: 256
-row_group_size: 16
+row_group_size: 1
 
 # RGB path tracing: 4 spp + OIDN denoise is visually close to an spp512 reference at ~1/10 the
 # cost (docs/mitsuba.md §13).

@@ -48,7 +48,7 @@ def _add_render(sub) -> None:
     p.add_argument("--workers", type=int, help="worker processes / Ray CPUs (default: cores)")
     p.add_argument("--threads", type=int, help="Dr.Jit threads per worker (default: cores // workers)")
     p.add_argument("--shard-size", type=int, help="samples per shard (default 256)")
-    p.add_argument("--row-group-size", type=int, help="rows per Parquet row group (default 16)")
+    p.add_argument("--row-group-size", type=int, help="rows per Parquet row group (default 1, configs/datagen.yaml)")
     p.add_argument("--spp", type=int, help="RGB samples per pixel (default 4)")
     p.add_argument("--no-denoise", dest="denoise", action="store_false", default=None, help="skip OIDN")
     p.add_argument("--resume", action="store_true", help="keep complete, valid shards; redo the rest")

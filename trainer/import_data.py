@@ -31,7 +31,8 @@ def add_parser(sub) -> None:
                                   "rosbag:BAG?gt=TOPIC (README 'From a robot's recordings')")
     p.add_argument("--out", required=True, type=Path, help="dataset folder to write (manifest.json + shards/)")
     p.add_argument("--shard-size", type=int, default=64, help="rows per shard file")
-    p.add_argument("--row-group", type=int, default=16, help="rows per Parquet row group")
+    p.add_argument("--row-group", type=int, default=1,
+                   help="rows per Parquet row group (1: the loader reads each shuffled row alone)")
     p.add_argument("--depth-from", choices=("gt", "raw"), default="gt",
                    help="training target: the gt/ depth (default) or the raw depth itself (no gt/)")
     p.add_argument("--overwrite", action="store_true", help="replace a different dataset already in --out")
@@ -47,7 +48,7 @@ class _Source:
         return json.dumps(self.d, sort_keys=True)
 
 
-def import_dataset(kind: str, path: str, out: Path, shard_size: int = 64, row_group: int = 16,
+def import_dataset(kind: str, path: str, out: Path, shard_size: int = 64, row_group: int = 1,
                    depth_from: str = "gt", overwrite: bool = False) -> dict:
     """Write the shards; returns {"rows", "shards_written", "shards_kept", "out"}. Raises DataError /
     ManifestError on bad input, ValueError when the written dataset does not validate."""

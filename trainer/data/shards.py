@@ -7,6 +7,15 @@ global sample number over (file, row group, row); the train/validation split is 
 by a hash of `sample_id`, so it is the same whatever the sharding and never leaks between splits.
 The order in which a rank streams samples is `trainer.data.order.StreamOrder` (seeded buffer of
 row groups, pure function of (seed, epoch)).
+
+Memory per process (a DataLoader worker) is bounded by the row-group cache: at most `cache_bytes` of
+decompressed columns (default `CACHE_BYTES`) and at most `cache_row_groups` row groups. `stream_order`
+raises the count to the row groups one shuffle window spans, so that in the trainer's order every row
+group is decompressed once per window and process (a window's samples come in random order: a
+smaller cache decompresses a row group again for each of its samples, which is what made the loader
+slow on version-3 shards of 16-row groups). Version-4 shards have one row per row group by default
+(configs/datagen.yaml): every sample is read exactly once, by the one worker that decodes it, and the
+cache holds nothing for long (docs/shard_codecs.md "Loader").
 """
 
 from __future__ import annotations
@@ -32,6 +41,7 @@ CORE_COLUMNS = ("sample_id", "height", "width", "rgb", "depth", "K")
 # geometry-aware models (a ToF with its own pose or grid), NIR reflectance, normals and the rig;
 # and, for the per-package report of `trainer eval`, the scene description
 LABEL_COLUMNS = ("instance", "semantic")
+CACHE_BYTES = 768 * 2**20  # decompressed row groups one process keeps (docs/shard_codecs.md "Loader")
 OPTIONAL_COLUMNS = LABEL_COLUMNS + ("nir", "normal", "rig_json") + tuple(schema.MATERIAL_COLUMNS) + ("scene_json",)
 
 
@@ -94,7 +104,7 @@ class ShardDataset:
 
     def __init__(self, path: str | Path, split: str = "train", val_fraction: float = 0.0,
                  raw_columns: tuple[str, ...] | list[str] = (), name: str = "", cache_row_groups: int = 8,
-                 labels: bool | tuple[str, ...] | list[str] = True):
+                 labels: bool | tuple[str, ...] | list[str] = True, cache_bytes: int = CACHE_BYTES):
         if split not in ("train", "val", "all"):
             raise ValueError(f"split must be train, val or all, got {split!r}")
         self.path = Path(path)
@@ -146,6 +156,9 @@ class ShardDataset:
         self._unit_start = np.concatenate([[0], np.cumsum(self.unit_sizes)]).astype(np.int64)
         self._cache: OrderedDict[tuple[int, int], pa.Table] = OrderedDict()
         self._cache_size = max(1, int(cache_row_groups))
+        self._cache_bytes = max(1, int(cache_bytes))
+        self._cached_nbytes = 0
+        self.peak_cache_nbytes = 0  # the most decompressed bytes this process held at once
 
     # -- indexing -------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -162,10 +175,15 @@ class ShardDataset:
     def __getstate__(self):
         # ParquetFile handles and cached tables are per process (DataLoader workers reopen them).
         d = dict(self.__dict__)
-        d["_pf"], d["_cache"] = {}, OrderedDict()
+        d["_pf"], d["_cache"], d["_cached_nbytes"] = {}, OrderedDict(), 0
         return d
 
     def stream_order(self, seed: int, buffer: int, rank: int = 0, world: int = 1, shuffle: bool = True) -> StreamOrder:
+        """The rank's sample order; the cache is sized to hold the row groups of one shuffle window (the
+        units gathered until they hold `buffer` samples: at most buffer / smallest unit + 1 of them)."""
+        sizes = self.unit_sizes[self.unit_sizes > 0]
+        if sizes.size and sizes.max() > 1:  # single-row units are read once an epoch: nothing to keep
+            self._cache_size = max(self._cache_size, int(np.ceil(buffer / sizes.min())) + 2)
         return StreamOrder(self.unit_sizes, seed, buffer, rank, world, shuffle)
 
     def locate(self, g: int) -> tuple[int, int, int]:
@@ -186,9 +204,15 @@ class ShardDataset:
         except (OSError, pa.ArrowException) as e:
             raise DataError(f"{self.files[fi]}: row group {rg} unreadable: {e}") from None
         self._cache[key] = t
-        while len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
+        self._cached_nbytes += t.nbytes
+        while len(self._cache) > 1 and (len(self._cache) > self._cache_size or self._cached_nbytes > self._cache_bytes):
+            self._cached_nbytes -= self._cache.popitem(last=False)[1].nbytes
+        self.peak_cache_nbytes = max(self.peak_cache_nbytes, self._cached_nbytes)
         return t
+
+    def clear_cache(self) -> None:
+        self._cache.clear()
+        self._cached_nbytes = 0
 
     # -- decoding -------------------------------------------------------------------------------
     def __getitem__(self, g: int) -> Sample:
@@ -282,7 +306,7 @@ class ShardDataset:
         base = [c for c in self.columns if c not in self.raw_columns]
         self.raw_columns = columns
         self.columns = base + list(columns)
-        self._cache.clear()
+        self.clear_cache()
 
     def keep_labels(self, names) -> None:
         """Read only these optional columns (`OPTIONAL_COLUMNS`; those a shard lacks are skipped):
@@ -294,7 +318,7 @@ class ShardDataset:
         present = set(self._optional_present)
         self.columns = [c for c in self.columns if c not in OPTIONAL_COLUMNS]
         self.columns[len(CORE_COLUMNS):len(CORE_COLUMNS)] = [c for c in OPTIONAL_COLUMNS if c in names & present]
-        self._cache.clear()
+        self.clear_cache()
 
     def sensor_params(self, g: int) -> dict:
         """The sensors_json of sample `g`: what produced its baked raw_ columns. Per row: a
