@@ -145,10 +145,13 @@ def main() -> int:
 
     stages: dict[str, float] = {}
 
+    stages_cpu: dict[str, float] = {}
+
     def timed(name, fn):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         stages[name] = stages.get(name, 0.0) + time.perf_counter() - t
+        stages_cpu[name] = stages_cpu.get(name, 0.0) + time.process_time() - c
         return out
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-datagen-"))
@@ -263,9 +266,12 @@ def main() -> int:
     print(f"{'bytes per sample, schema 4 (this datagen)':<56} {info.bytes / n / 1024:>8.0f} KiB")
     print(f"{'bytes per sample, schema 3 (before), same rows':<56} {info3.bytes / n / 1024:>8.0f} KiB")
     render_s = stages["render (Mitsuba + G-buffer + OIDN)"]
-    print(f"{'  pipeline stages, s/frame (% of its render)':<56}")
+    render_c = stages_cpu["render (Mitsuba + G-buffer + OIDN)"]
+    print(f"{'  pipeline stages, wall s/frame (% of its render) | CPU s/frame (% of its render CPU)':<56}")
     for name, s in stages.items():
-        print(f"{'    ' + name:<56} {s / n:>7.3f} s ({100 * s / render_s:>5.1f} %)")
+        c = stages_cpu[name]
+        print(f"{'    ' + name:<56} {s / n:>7.3f} s ({100 * s / render_s:>5.1f} %) | {c / n:>7.3f} s "
+              f"({100 * c / render_c:>5.1f} %)")
     if cli:
         c2 = max(1, cores // 2)
         pn = args.pool_n
@@ -299,6 +305,9 @@ def main() -> int:
                           "kib_before": info3.bytes / n / 1024,
                           "write_ms": 1000 * stages["Parquet write (zstd, fsync, sha256)"] / n,
                           "write_ms_before": 1000 * stages[write3] / n,
+                          "write_cpu_ms": 1000 * stages_cpu["Parquet write (zstd, fsync, sha256)"] / n,
+                          "write_cpu_ms_before": 1000 * stages_cpu[write3] / n,
+                          "stages_cpu": {k: v / n for k, v in stages_cpu.items()},
                           "rss": max(peak_self, peak_child if cli else 0.0)}))
     if args.soak:
         soak = SampleMaker(SampleSpec(scene=args.scene, seed=1, config={"width": 64, "height": 48},
