@@ -98,9 +98,11 @@ def test_tof_on_the_fly_reads_the_stored_normals_and_nir(tmp_path, name):
         black = valid & (s.nir < 0.05) & (s.depth > 1.5)  # rho 0.03 beyond 1.5 m: A < 0.014, below 0.02
         n_bright, n_bright_got = n_bright + bright.sum(), n_bright_got + (got & bright).sum()
         n_black, n_black_got = n_black + black.sum(), n_black_got + (got & black).sum()
-        ok = got & valid & (s.depth < 2.5)  # sigma = 2 mm (0.3 / A): under 1 cm within 2.5 m at rho 0.5
+        # sigma = 2 mm (0.3 / A) sqrt(1 + A / 0.1), the presets' shot-noise law (docs/tof.md): ~1.3 cm at 2.5 m at
+        # rho 0.5 off axis, so the median error stays under 2 cm
+        ok = got & valid & (s.depth < 2.5)
         if ok.any():
-            assert np.median(np.abs(raw[ok] - s.depth[ok])) < 0.01
+            assert np.median(np.abs(raw[ok] - s.depth[ok])) < 0.02
     density = 0.2 if name.startswith("mixed") else 0.95  # Mixed: a 0.447x grid keeps ~20 % of pixels
     assert n_bright > 500 and n_bright_got / n_bright > 0.8 * density
     assert n_black > 100 and n_black_got / n_black < 0.05
