@@ -137,7 +137,7 @@ def card_text(m: dict) -> str:
              "`manifest.json` lists every shard with its SHA-256; `datagen validate DIR` checks them.", "",
              "## Loading", "", "```python",
              "import datasets",
-             "ds = datasets.load_dataset(\"DIR\", split=\"train\").with_format(\"numpy\")",
+             "ds = datasets.load_dataset(\"path/to/this/folder\", split=\"train\").with_format(\"numpy\")",
              "ds[0][\"depth\"]   # (H, W) float32 metres; \"normal\" is (H, W, 3); \"rgb\" an image",
              "```", "",
              "pyarrow, Polars and DuckDB read the shards as they are: every map is a nested list (H rows of W "
