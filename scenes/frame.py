@@ -42,7 +42,7 @@ class RayHits:
     metallic: np.ndarray | None = None
 
 
-PASS_KINDS = ("ambient",)
+PASS_KINDS = ("ambient", "multipath")
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,14 @@ class SensorPass:
     width, height: the grid; distortion: its Brown-Conrady lens (OpenCV order), () = pinhole;
     T_world_sensor: the sensor's pose, row-major 4x4 (16 floats, OpenCV axes);
     wavelength_nm: the band's centre (the emitters' `scenes.scene.Light.nir` entry it reads);
-    spp: samples per pixel of each emitter (a directional light is exact with one);
+    "multipath" = the light of the sensor's own illuminator (a point source at the sensor's centre, unit
+        intensity in the band) that reaches the surface seen through the pixel after one other surface:
+        per modulation frequency f of `modulation_mhz`, the phasor sum over those paths of rho_Q cos(theta_Q)
+        / |Q - O|^2 exp(i 2 pi f L / c) (L the whole path length, O -> Q -> P -> O), real and imaginary
+        parts as channels (2 per frequency, image (2 K, rows, cols)); the sensor scales it by its exposure
+        and the reflectance it sees (datagen.mitsuba.passes).
+    spp: samples per pixel of each emitter (a directional light is exact with one), or of bounce
+        directions (multipath);
     stride: the pass is rendered at every stride-th pixel of the grid in each direction (the centre pixel
         of each stride x stride block), an image of `shape`; a sensor spreads each value over its block.
     The request is its own key in `Frame.passes`: a model recomputes it from its parameters and the
@@ -75,12 +82,15 @@ class SensorPass:
     wavelength_nm: float = 940.0
     spp: int = 4
     stride: int = 1
+    modulation_mhz: tuple[float, ...] = ()
 
     def __post_init__(self):
         if self.kind not in PASS_KINDS:
             raise ValueError(f"sensor pass kind must be one of {PASS_KINDS}, got {self.kind!r}")
         if len(self.K) != 9 or len(self.T_world_sensor) != 16:
             raise ValueError("sensor pass: K must have 9 values and T_world_sensor 16 (row-major)")
+        if self.kind == "multipath" and not self.modulation_mhz:
+            raise ValueError("sensor pass: a multipath pass needs the sensor's modulation frequencies")
         if self.width < 1 or self.height < 1 or self.spp < 1 or self.stride < 1:
             raise ValueError(f"sensor pass: width, height, spp and stride must be >= 1, got {self.width}, "
                              f"{self.height}, {self.spp}, {self.stride}")
@@ -148,7 +158,8 @@ class Frame:
     roughness, metallic: (H, W) float32 of each pixel's material (roughness is the NIR-band
         `Material.sensor_roughness`), or None: then sensors look them up in the scene behind
         `raycaster` (a frame rebuilt from a shard carries them when the shard stores them).
-    passes: `SensorPass` -> float32 (height, width) image of that pass, what the renderer made for the
+    passes: `SensorPass` -> float32 image of that pass (its `shape`, or (channels, *shape) for a multipath
+        pass), what the renderer made for the
         sensors that asked (`datagen.sample.SampleMaker`); empty when none was asked for or the
         frame was not rendered (a frame rebuilt from a shard, a test's analytic frame): a model then
         runs without it and its docstring says what it omits.

@@ -18,7 +18,9 @@ model and its vendor or literature source. Per ToF pixel (ranges R in metres fro
 4. Range noise, AMCW phase noise: sigma_R = sigma0_m (amplitude_ref / A)^noise_exponent, or with
    noise_law "shot" sigma0_m (amplitude_ref / A) sqrt(1 + (A + B) / N0), B the ambient level from the
    renderer's ambient pass (sensors.tof_ambient; 0 without the pass) and N0 the sensor's floor.
-5. Optional multipath bias in concave corners (image-space estimate, `multipath_bias_m`); then, with
+5. Multipath: traced by the renderer (`multipath: traced`, sensors.tof_multipath: the phase of light
+   bounced off another surface, per frequency) or the image-space bias in concave corners
+   (`multipath_bias_m`, the fallback); then, with
    `modulation_mhz`, the phase: wrapped at c / (2 f) for one frequency, unwrapped for several, a wrong
    wrap count at low amplitude (sensors.tof_phase).
 6. The invalidation chain `filters` (sensors.tof_filters): low amplitude, saturation (A + B), range,
@@ -67,6 +69,7 @@ from sensors.tof_geometry import (
     tof_grid,
     tof_pose,
 )
+from sensors.tof_multipath import traced_shift
 from sensors.tof_params import ToFParams
 from sensors.tof_phase import measure_phase
 from sensors.tof_radiometry import frame_materials, hit_materials, return_amplitude
@@ -91,6 +94,7 @@ class _Gbuffer:
     normal_world: np.ndarray | None = None
     R_world_tof: np.ndarray | None = None
     ambient: np.ndarray | None = None  # B, the ambient level (amplitude unit); None = not modelled
+    frame: object = None  # the frame, for passes read after the amplitude (traced multipath)
 
     def normals(self, sub: int) -> np.ndarray:
         """(H, W, 3)[::sub, ::sub] float32 normals in the ToF frame (the multipath estimate reads
@@ -231,8 +235,9 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
     chi = None
     if p.modulation_mhz:
         draw = rng.standard_normal(R.shape, dtype=np.float32)
-        R_true = R + _multipath_bias(g, K, dist, p) if p.multipath_bias_m > 0 else R
-        R_meas, chi = measure_phase(R_true, sigma, draw, p.modulation_mhz, rng)
+        shift = traced_shift(g.frame, p, A, R, g.rho, cos_off, hit) if p.multipath == "traced" else None
+        R_true = R + _multipath_bias(g, K, dist, p) if p.multipath_bias_m > 0 and shift is None else R
+        R_meas, chi = measure_phase(R_true, sigma, draw, p.modulation_mhz, rng, shift)
     else:
         R_meas = sigma
         R_meas *= rng.standard_normal(R.shape, dtype=np.float32)
@@ -252,10 +257,11 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     K_t, w_t, h_t = tof_grid(frame, p)
     dist = tof_distortion(frame, p)
     T_wt = tof_pose(frame, p)
-    need_normal = p.multipath_bias_m > 0
+    need_normal = p.multipath_bias_m > 0  # the image-space estimate (also the traced one's fallback)
     if is_fast_path(frame, p, K_t, w_t, h_t, T_wt):
         g = _gbuffer_from_frame(frame, K_t, dist, p, need_normal)
         g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit, g.rho)
+        g.frame = frame
         m = measure(g, K_t, p, rng, dist)
         z = m.measured * m.valid
         z /= g.ray_norm
@@ -263,6 +269,7 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
                                             "valid": z > 0, "mixed": m.mixed})
     g = _gbuffer_from_rays(frame, K_t, w_t, h_t, dist, T_wt, p, need_normal)
     g.ambient = ambient_level(frame, p, np.float32(1.0) / g.ray_norm, g.hit, g.rho)
+    g.frame = frame
     m = measure(g, K_t, p, rng, dist)
     # every pixel the ToF hit goes through the z-buffer (an invalid return still occludes what lies
     # behind it in camera 0); the winners carry depth (if valid), amplitude and reasons

@@ -38,9 +38,11 @@ def ambient_request(frame, p: ToFParams) -> SensorPass | None:
 
 
 def tof_passes(p: ToFParams, frame) -> tuple[SensorPass, ...]:
-    """`sensors.base.ModelSpec.passes` of the ToF and Mixed models."""
-    req = ambient_request(frame, p)
-    return () if req is None else (req,)
+    """`sensors.base.ModelSpec.passes` of the ToF and Mixed models: the ambient pass and, with
+    `multipath: traced`, the multipath pass (sensors.tof_multipath)."""
+    from sensors.tof_multipath import multipath_request
+
+    return tuple(r for r in (ambient_request(frame, p), multipath_request(frame, p)) if r is not None)
 
 
 def ambient_level(frame, p: ToFParams, cos_off: np.ndarray, hit: np.ndarray, rho: np.ndarray) -> np.ndarray | None:

@@ -16,6 +16,7 @@ from sensors.tof_filters import DEFAULT_STEPS, STEPS
 
 GRIDS = ("camera", "native", "scaled")
 NOISE_LAWS = ("power", "shot")
+MULTIPATH = ("estimate", "traced")
 WAVELENGTHS_NM = (850.0, 940.0)  # the bands scenes.scene.Light.nir gives emitters' radiance in
 
 
@@ -51,6 +52,9 @@ class ToFParams:
         filter_fwhm_nm / illuminator_w_m2, illuminator_w_m2 being the ToF illuminator's in-band
         irradiance on axis at 1 m (so B is in the amplitude unit); ambient_spp samples per emitter, the pass
         rendered at every ambient_stride-th pixel (irradiance varies slowly over a surface).
+    multipath: "estimate" = the image-space concave-corner bias (`multipath_bias_m`); "traced" = the
+        renderer's multipath pass (sensors.tof_multipath; needs modulation_mhz), multipath_spp bounce
+        directions at every multipath_stride-th pixel, the estimate standing in where the pass is absent.
     """
 
     grid: str = "camera"
@@ -98,6 +102,9 @@ class ToFParams:
     illuminator_w_m2: float = added_field(2.0)
     ambient_spp: int = added_field(2)
     ambient_stride: int = added_field(2)
+    multipath: str = added_field("estimate")
+    multipath_spp: int = added_field(16)
+    multipath_stride: int = added_field(2)
 
     def __post_init__(self):
         require(self.grid in GRIDS, "grid", f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")
@@ -158,3 +165,9 @@ class ToFParams:
         require(self.illuminator_w_m2 > 0, "illuminator_w_m2", f"must be > 0, got {self.illuminator_w_m2}")
         require(1 <= self.ambient_spp <= 64, "ambient_spp", f"must be in [1, 64], got {self.ambient_spp}")
         require(1 <= self.ambient_stride <= 8, "ambient_stride", f"must be in [1, 8], got {self.ambient_stride}")
+        require(self.multipath in MULTIPATH, "multipath",
+                f"must be one of {', '.join(MULTIPATH)}, got {self.multipath!r}")
+        require(self.multipath != "traced" or bool(self.modulation_mhz), "multipath",
+                "'traced' needs modulation_mhz (the phase of each path is taken at the modulation frequencies)")
+        require(1 <= self.multipath_spp <= 256, "multipath_spp", f"must be in [1, 256], got {self.multipath_spp}")
+        require(1 <= self.multipath_stride <= 8, "multipath_stride", f"must be in [1, 8], got {self.multipath_stride}")

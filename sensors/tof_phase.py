@@ -47,21 +47,29 @@ def combined_range(freqs_mhz) -> float:
     return C_M_S / (2.0e3 * g)
 
 
-def measure_phase(R: np.ndarray, sigma: np.ndarray, noise: np.ndarray, freqs_mhz, rng: np.random.Generator):
+def measure_phase(R: np.ndarray, sigma: np.ndarray, noise: np.ndarray, freqs_mhz, rng: np.random.Generator,
+                  shift: dict | None = None):
     """(reported range, chi) float32 (H, W) of true ranges R with noise sigma (both metres), the
     highest frequency's standard-normal draw `noise` (the model's range-noise draw) and, for K >= 2,
-    one more draw per other frequency from `rng` (module docstring); chi is 0 for one frequency."""
+    one more draw per other frequency from `rng` (module docstring); chi is 0 for one frequency.
+    `shift`: {frequency: range shift (H, W)} each frequency reads on top of R (traced multipath,
+    sensors.tof_multipath), None = none."""
     freqs = sorted((float(f) for f in freqs_mhz), reverse=True)
     R = np.asarray(R, np.float32)
+    shift = shift or {}
+
+    def at(f):
+        return R + shift[f] if f in shift else R
+
     r_hi = np.float32(unambiguous_range(freqs[0]))
-    rho_hi = np.mod(R + sigma * noise, r_hi).astype(np.float32, copy=False)
+    rho_hi = np.mod(at(freqs[0]) + sigma * noise, r_hi).astype(np.float32, copy=False)
     if len(freqs) == 1:
         return rho_hi, np.zeros(R.shape, np.float32)
     others = []
     for f in freqs[1:]:
         r_k = np.float32(unambiguous_range(f))
         s_k = sigma * np.float32(freqs[0] / f)
-        rho = np.mod(R + s_k * rng.standard_normal(R.shape, dtype=np.float32), r_k)
+        rho = np.mod(at(f) + s_k * rng.standard_normal(R.shape, dtype=np.float32), r_k)
         # (unambiguous range, weight 1 / sigma_k^2 relative to the highest's, 1 / (1 + (sigma_k / sigma)^2) for chi)
         others.append((r_k, np.float32((f / freqs[0]) ** 2), np.float32(1.0 / (1.0 + (freqs[0] / f) ** 2)), rho))
     if len(freqs) == 2:

@@ -20,6 +20,15 @@ The primary rays look through area-light panels, as the G-buffer does; the shado
 the path tracer's do (`_unoccluded`). Low spp and a stride serve: the image only sets the ToF's shot noise,
 and irradiance varies slowly over a surface (a stride-2 pass misplaces it by at most a pixel at shadow and
 object edges). A sample's randomness comes from `seed` alone, so a pass is as reproducible as the RGB image.
+
+"multipath": the sensor's own illuminator (a point source at its centre O, unit in-band intensity)
+reaching the surface point P after one other surface Q: spp cosine-distributed directions from P find Q
+(the G-buffer's query: range, normal, NIR reflectance rho_Q), a shadow ray tests Q against O, and each
+sample adds rho_Q cos(theta_Q) / |Q - O|^2 exp(i 2 pi f L / c), L = |O - Q| + |Q - P| + |P - O| (the
+cosine sampling's pi cancels the Lambertian 1 / pi at Q), per modulation frequency, averaged: the
+irradiance at P from that bounce, as a phasor. The sensor multiplies by its exposure, its falloff and
+rho_P (sensors.tof_multipath). Lambertian bounces, two of them (O -> Q -> P): a glossy bounce and longer
+paths are left out.
 """
 
 from __future__ import annotations
@@ -162,4 +171,64 @@ def render_ambient(loaded, scene, req: SensorPass, seed: int, frame=None) -> np.
     return out.reshape(shape)
 
 
-PASSES = {"ambient": render_ambient}
+C_M_S = 299_792_458.0
+
+
+def _tangent_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors orthogonal to each unit normal (Duff et al., JCGT 6(1), 2017, branchless)."""
+    sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + n[:, 2])
+    b = n[:, 0] * n[:, 1] * a
+    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
+    s = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
+    return t, s
+
+
+def render_multipath(loaded, scene, req: SensorPass, seed: int, frame=None) -> np.ndarray:
+    """The "multipath" pass of `req` (module docstring): float32 (2 K, rows, cols), the real and imaginary
+    parts per frequency of `req.modulation_mhz`, 0 where no surface or no second bounce reaches it."""
+    shape = req.shape
+    K = len(req.modulation_mhz)
+    out = np.zeros((2 * K, shape[0] * shape[1]), np.float32)
+    if not loaded.jit:
+        raise ValueError("the multipath pass needs a JIT variant (llvm_ad_rgb); the scalar_rgb fallback has none")
+    hit, P, n = _surface_points(loaded, req, frame)
+    if hit.size == 0:
+        return out.reshape(2 * K, *shape)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    O = req.pose[:3, 3]
+    back = np.sqrt(((P - O) ** 2).sum(1))  # |P - O|, the last leg
+    P = P + n * SHADOW_EPS
+    t, s = _tangent_frame(n)
+    rng = np.random.default_rng([int(seed), STREAM_AMBIENT + 1])
+    acc = np.zeros((K, hit.size), np.complex128)
+    k_f = 2 * np.pi * np.asarray(req.modulation_mhz, np.float64)[:, None] * 1e6 / C_M_S
+    for _ in range(int(req.spp)):
+        u1, u2 = rng.random(hit.size), rng.random(hit.size)
+        r, phi = np.sqrt(u1), 2 * np.pi * u2
+        w = t * (r * np.cos(phi))[:, None] + s * (r * np.sin(phi))[:, None] + n * np.sqrt(1 - u1)[:, None]
+        g = intersect(loaded, P, w, coherent=False)
+        idx = np.flatnonzero(g["hit"])
+        if idx.size == 0:
+            continue
+        q = P[idx] + w[idx] * g["range"][idx, None]
+        v = O[None, :] - q
+        dist = np.sqrt((v ** 2).sum(1))
+        v /= dist[:, None]
+        cos_q = (np.asarray(g["normal"][idx], np.float64) * v).sum(1)
+        ok = np.flatnonzero(cos_q > 0)
+        idx, q, v, dist, cos_q = idx[ok], q[ok], v[ok], dist[ok], cos_q[ok]
+        q_off = q + v * SHADOW_EPS
+        vis = np.array(_unoccluded(loaded.mi_scene, _array3(q_off, mi.Point3f), _array3(v, mi.Vector3f),
+                                   mi.Float(_aligned(dist * (1 - 1e-4)))), bool)
+        idx, dist, cos_q = idx[vis], dist[vis], cos_q[vis]
+        weight = np.asarray(g["nir"][idx], np.float64) * cos_q / (dist * dist)
+        length = dist + g["range"][idx] + back[idx]
+        acc[:, idx] += weight[None, :] * np.exp(1j * k_f * length[None, :])
+    acc /= int(req.spp)
+    out[0::2, hit] = acc.real.astype(np.float32)
+    out[1::2, hit] = acc.imag.astype(np.float32)
+    return out.reshape(2 * K, *shape)
+
+
+PASSES = {"ambient": render_ambient, "multipath": render_multipath}
