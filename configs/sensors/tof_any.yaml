@@ -51,6 +51,10 @@ params:
   filter_fwhm_nm: {uniform: [20.0, 60.0]}
   illuminator_w_m2: {log_uniform: [0.5, 4.0]}
   ambient_spp: 2
+  ambient_stride: 2
+  # multipath: the image-space estimate above, as every preset; `traced` (the renderer's pass) is opt-in
+  # per preset for its cost (docs/tof.md "Multipath")
+  multipath: estimate
   reflectivity_min: {choice: [0.0, 0.04, 0.06, 0.08]}
   edge_filter_m: {choice: [0.0, 0.1, 0.3, 0.8]}
   isolated_min_neighbours: {uniform: [0, 3]}
