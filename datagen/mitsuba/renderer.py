@@ -108,6 +108,7 @@ class Renderer:
         self._full_depth = None  # the path integrator without Russian roulette, made on first use
         self.last_timings: dict = {}
         self._warned_square = False
+        self._warned_passes = False
 
     # ------------------------------------------------------------------------------------------
     def render(self, scene: Scene, camera: int = 0, spp: int = 4, denoise: bool = True, seed: int = 0,
@@ -188,6 +189,14 @@ class Renderer:
         if not isinstance(caster, MitsubaRayCaster):
             raise ValueError("render_passes: the frame was not rendered by this backend (no Mitsuba ray caster)")
         out = {}
+        if not caster.loaded().jit:
+            # the passes trace in Dr.Jit: the scalar_rgb fallback renders none, and the sensors run without
+            # them (a ToF then omits ambient light and traces no multipath, docs/tof.md)
+            if requests and not self._warned_passes:
+                warnings.warn("scalar_rgb fallback: no sensor passes (a ToF's ambient light and traced multipath are "
+                              "left out); install libLLVM for llvm_ad_rgb", RuntimeWarning, stacklevel=2)
+                self._warned_passes = True
+            return out
         for req in dict.fromkeys(requests):
             if not isinstance(req, SensorPass):
                 raise TypeError(f"render_passes: requests must be scenes.frame.SensorPass, got {type(req).__name__}")

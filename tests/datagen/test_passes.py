@@ -139,3 +139,17 @@ def test_a_strided_pass_samples_the_block_centres(renderer):
     rows, cols = half_req.sample_pixels()
     np.testing.assert_array_equal(out[half_req], out[full_req][np.ix_(rows, cols)])
     assert half_req.spread(out[half_req]).shape == (H, W)
+
+
+def test_the_scalar_fallback_renders_no_pass_and_says_so():
+    import mitsuba as mi
+
+    from datagen.mitsuba.renderer import Renderer
+
+    scalar = Renderer(variant="scalar_rgb")
+    try:
+        frame = scalar.render(_floor_scene([_sun(50.0)]), spp=1, denoise=False)
+        with pytest.warns(RuntimeWarning, match="no sensor passes"):
+            assert scalar.render_passes(frame, [_request(frame)]) == {}
+    finally:
+        mi.set_variant("llvm_ad_rgb")
