@@ -139,7 +139,7 @@ def _tmpfs(path: Path, size: str) -> bool:
 
 def test_disk_full_gives_one_clear_error_then_resume_equals_an_uninterrupted_run(tmp_path, cfg, ref):
     mnt = tmp_path / "small"
-    if not _tmpfs(mnt, "72k"):  # 18 pages: the manifest (twice while it is replaced) and 1-2 of the 6 shards
+    if not _tmpfs(mnt, "96k"):  # 24 pages: manifest and card (each twice while replaced) and 1-2 of the 6 shards
         pytest.skip("needs root and tmpfs for a small filesystem (the EFBIG test covers the rest)")
     try:
         out = mnt / "ds"
