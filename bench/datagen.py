@@ -263,6 +263,10 @@ def main() -> int:
     print(f"{'CPU s/frame: pipeline in one process':<56} {cpu['pipeline'] / n:>10.3f} s")
     print(f"{'CPU overhead in one process (pipeline / bare - 1)':<56} "
           f"{100 * (cpu['pipeline'] / cpu['bare'] - 1):>11.1f} %")
+    # the same pipeline with the schema-3 write stage instead (both writes are timed on these rows)
+    write_gain = stages_cpu[write3] - stages_cpu["Parquet write (zstd, fsync, sha256)"]
+    print(f"{'  with the schema-3 write stage (before), same frames':<56} "
+          f"{100 * ((cpu['pipeline'] + write_gain) / cpu['bare'] - 1):>11.1f} %")
     print(f"{'bytes per sample, schema 4 (this datagen)':<56} {info.bytes / n / 1024:>8.0f} KiB")
     print(f"{'bytes per sample, schema 3 (before), same rows':<56} {info3.bytes / n / 1024:>8.0f} KiB")
     render_s = stages["render (Mitsuba + G-buffer + OIDN)"]
@@ -288,6 +292,8 @@ def main() -> int:
         print(f"{'CPU s/frame: local engine 2 workers + parent (steady)':<56} {cpu_steady[2]:>10.3f} s")
         print(f"{'x2 CPU overhead: 2-worker run / bare 2-process - 1':<56} "
               f"{100 * (cpu_steady[2] / cpu_bare2 - 1):>11.1f} %")
+        print(f"{'  with the schema-3 write stage (before), same frames':<56} "
+              f"{100 * ((cpu_steady[2] + write_gain / n) / cpu_bare2 - 1):>11.1f} %")
         print(f"{'  (the default run; target <= 10 %)':<56}")
         print(f"{'datagen render end to end (manifest, locks, 1 worker)':<56} {pn / cli['cli']:>9.3f} f/s")
     print(f"{'RSS this process after pipeline':<56} {rss_self / 2**20:>8.0f} MiB")
@@ -302,6 +308,10 @@ def main() -> int:
                           "overhead_x2": 100 * (bare2 / steady[2] - 1) if cli else None,
                           "cpu_bare": cpu["bare"] / n, "cpu_pipe": cpu["pipeline"] / n,
                           "cpu_overhead_x2": 100 * (cpu_steady[2] / cpu_bare2 - 1) if cli else None,
+                          "cpu_overhead_x2_before": (100 * ((cpu_steady[2] + write_gain / n) / cpu_bare2 - 1)
+                                                     if cli else None),
+                          "cpu_overhead": 100 * (cpu["pipeline"] / cpu["bare"] - 1),
+                          "cpu_overhead_before": 100 * ((cpu["pipeline"] + write_gain) / cpu["bare"] - 1),
                           "kib_before": info3.bytes / n / 1024,
                           "write_ms": 1000 * stages["Parquet write (zstd, fsync, sha256)"] / n,
                           "write_ms_before": 1000 * stages[write3] / n,
@@ -327,9 +337,12 @@ def summary(args) -> int:
     """One row per scene, each measured by this script in its own process (`--scene NAME --json`)."""
     print(f"datagen benchmark, one row per scene: {args.width}x{args.height}, default sensors, {args.n} frames "
           f"(bare vs pipeline interleaved), load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print("(before = the same frames' rows written in the schema-3 layout, timed in the same run; the CPU overheads "
+          "'before' swap that write stage's CPU in for this one's)")
     print(f"{'scene':<16}{'bare f/s':>9}{'pipeline f/s':>13}{'overhead %':>11}{'median %':>9}"
-          f"{'KiB before/after':>17}{'write ms before/after':>22}{'CPU s/f bare/pipe':>18}"
-          f"{'datagen f/s':>12}{'x2 overhead %':>14}{'x2 CPU overhead %':>18}{'peak RSS MiB':>13}")
+          f"{'KiB before/after':>17}{'write CPU ms before/after':>26}{'CPU s/f bare/pipe':>18}"
+          f"{'CPU overhead % before/after':>28}{'datagen f/s':>12}{'x2 overhead %':>14}"
+          f"{'x2 CPU overhead % before/after':>31}{'peak RSS MiB':>13}")
     for name in args.scenes.split(","):
         cmd = [sys.executable, __file__, "--scene", name, "--json", "--n", str(args.n), "--pool-n", str(args.pool_n),
                "--width", str(args.width), "--height", str(args.height)] + (["--skip-cli"] if args.skip_cli else [])
@@ -342,12 +355,14 @@ def summary(args) -> int:
         r = json.loads(lines[-1])
         cli = f"{r['cli_fps']:>12.3f}" if r["cli_fps"] is not None else f"{'-':>12}"
         x2 = f"{r['overhead_x2']:>14.1f}" if r["overhead_x2"] is not None else f"{'-':>14}"
-        c2 = f"{r['cpu_overhead_x2']:>18.1f}" if r["cpu_overhead_x2"] is not None else f"{'-':>18}"
+        c2 = (f"{r['cpu_overhead_x2_before']:.1f} / {r['cpu_overhead_x2']:.1f}"
+              if r["cpu_overhead_x2"] is not None else "-")
         kib = f"{r['kib_before']:.0f} / {r['kib']:.0f}"
-        wr = f"{r['write_ms_before']:.0f} / {r['write_ms']:.0f}"
+        wr = f"{r['write_cpu_ms_before']:.0f} / {r['write_cpu_ms']:.0f}"
         cp = f"{r['cpu_bare']:.2f} / {r['cpu_pipe']:.2f}"
+        c1 = f"{r['cpu_overhead_before']:.1f} / {r['cpu_overhead']:.1f}"
         print(f"{name:<16}{r['bare_fps']:>9.3f}{r['pipe_fps']:>13.3f}{r['overhead']:>11.1f}{r['overhead_median']:>9.1f}"
-              f"{kib:>17}{wr:>22}{cp:>18}{cli}{x2}{c2}"
+              f"{kib:>17}{wr:>26}{cp:>18}{c1:>28}{cli}{x2}{c2:>31}"
               f"{r['rss']:>13.0f}", flush=True)
     return 0
 
