@@ -194,7 +194,7 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
     summary lands under "packages"), or None."""
     from scenes.geometry import pixel_rays
     from trainer.metrics import METRIC_KEYS, align_least_squares, depth_metrics
-    from trainer.package_metrics import inpaint_raw, packages_of
+    from trainer.package_metrics import inpaint_raw, package_masks, packages_of
 
     was_training = model.training
     model.eval()
@@ -256,13 +256,14 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
             if pkgs and s.instance is not None and s.normal is not None:
                 packages.samples += 1
                 rays = pixel_rays(s.K, s.width, s.height)
+                masks = package_masks(s, pkgs)  # the sample's, shared by every pattern
                 pred_np = out["pred"].float()[:, 0].cpu().numpy()
                 base_np = base[:, 0].cpu().numpy() if base is not None else None
                 for i, p in enumerate(names):
                     preds = {"model": pred_np[i], "inpaint": inpaint_raw(raws[i])}
                     if base_np is not None:
                         preds["baseline"] = base_np[i]
-                    packages.add(p, s, raws[i], preds, rays, pkgs)
+                    packages.add(p, s, raws[i], preds, rays, pkgs, masks)
     if bar is not None:
         bar.close()
     if was_training:

@@ -132,6 +132,11 @@ def inpaint_raw(raw: np.ndarray, radius: float = 5.0) -> np.ndarray:
     return cv2.inpaint(raw, holes, radius, cv2.INPAINT_NS)
 
 
+def package_masks(sample, packages: list[Package]) -> list[np.ndarray]:
+    """(H, W) bool mask of each package with its parts, from the sample's instance map."""
+    return [np.isin(sample.instance, pkg.ids) for pkg in packages]
+
+
 class PackageReport:
     """Accumulates package figures over samples, per pattern (camera), method, class and material."""
 
@@ -144,11 +149,11 @@ class PackageReport:
         self.samples = 0
 
     def add(self, pattern: str, sample, raw: np.ndarray, preds: dict[str, np.ndarray], rays: np.ndarray,
-            packages: list[Package]) -> None:
-        """Score every package of `sample` under `pattern` for each method's (H, W) prediction."""
-        inst = sample.instance
-        for pkg in packages:
-            pixels = np.isin(inst, pkg.ids)
+            packages: list[Package], masks: list[np.ndarray] | None = None) -> None:
+        """Score every package of `sample` under `pattern` for each method's (H, W) prediction.
+        masks: each package's pixels (`package_masks`), when the caller scores several patterns."""
+        masks = package_masks(sample, packages) if masks is None else masks
+        for pkg, pixels in zip(packages, masks, strict=True):
             scored = {meth: package_figures(pred, sample.depth, rays, sample.normal, pixels, self.thresholds)
                       for meth, pred in preds.items()}
             if any(v is None for v in scored.values()):
