@@ -1,41 +1,47 @@
 """The legacy path: a ToF as datasets recorded it before the phase, the ambient light and the shot-noise law
-(their `sensors_json` entries, which lack those fields) gives the bytes the parent commit gave.
+(their `sensors_json` entries, which lack those fields) gives what the parent commit gave.
 
-tests/sensors/data/tof_legacy.json holds, per preset, `Sensor.to_dict()` at commit `commit` and the sha256
-of (raw depth, amplitude, reasons) it produced there on a fixed analytic frame."""
+tests/sensors/data/tof_legacy.json holds, per preset, `Sensor.to_dict()` at commit `commit` (and the sha256 of
+its output on the machine that recorded it, which `python tests/legacy_refs.py` checks when it regenerates);
+tests/sensors/data/tof_legacy_ref.npz holds that commit's (raw depth, amplitude, reasons) on a fixed analytic
+frame. Reason bits exactly; depth and amplitude within `legacy_refs.TOF_RTOL` / `TOF_ATOL_M`: float32
+results differ in their last bits between CPU types (docs/reliability.md)."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
+import legacy_refs
 import numpy as np
 import pytest
-from analytic_raycaster import make_frame, warehouse_scene
 
 import sensors
 
 DATA = json.loads((Path(__file__).parent / "data" / "tof_legacy.json").read_text())
+REF = np.load(legacy_refs.TOF_REF)
 
 
 @pytest.fixture(scope="module")
 def frame():
-    objs, K, T = warehouse_scene(160, 120)
-    return make_frame(objs, K, 160, 120, T)
+    return legacy_refs.tof_frame()
 
 
 @pytest.mark.parametrize("name", sorted(DATA["sensors"]))
-def test_a_recorded_legacy_sensor_gives_the_parent_commits_bytes(frame, name):
+def test_a_recorded_legacy_sensor_gives_the_parent_commits_maps(frame, name):
     rec = DATA["sensors"][name]
+    assert str(REF["commit"]) == DATA["commit"]
     s = sensors.from_dict(rec["sensor"], name.split("@")[0])
     # the rebuilt sensor writes exactly what was recorded: no added field appears at its legacy default
     assert json.dumps(s.to_dict(), sort_keys=True) == json.dumps(rec["sensor"], sort_keys=True)
-    raw = s(frame, np.random.default_rng(7))
-    h = hashlib.sha256()
-    for a in (raw.depth, raw.extras["amplitude"], raw.extras["invalid_reasons"]):
-        h.update(np.ascontiguousarray(a).tobytes())
-    assert h.hexdigest() == rec["sha256"]
+    got = legacy_refs.tof_values(s, frame)
+    np.testing.assert_array_equal(got["reasons"], REF[f"{name}/reasons"])
+    assert got["reasons"].dtype == REF[f"{name}/reasons"].dtype
+    assert np.array_equal(got["depth"] > 0, REF[f"{name}/depth"] > 0)  # which pixels return: exact
+    legacy_refs.assert_close(got["depth"], REF[f"{name}/depth"], legacy_refs.TOF_RTOL, legacy_refs.TOF_ATOL_M,
+                             f"{name} depth")
+    legacy_refs.assert_close(got["amplitude"], REF[f"{name}/amplitude"], legacy_refs.TOF_RTOL,
+                             legacy_refs.TOF_ATOL_M, f"{name} amplitude")
 
 
 def test_the_shipped_presets_are_no_longer_legacy():
