@@ -41,6 +41,26 @@ from datagen.sample import SampleError
 from datagen.worker_pool import warm_rate
 from datagen.writer import ShardInfo
 
+# The summary's warm rate must be backed by enough rows over a long enough interval. Arrival times are when
+# the parent receives rows, and rows that queued meanwhile arrive microseconds apart: a 4-frame render with
+# 2 workers once printed 82081.59 frames/s warm, 2 rows over the 24 us between arrivals 2 and 4. Up to one
+# row per worker can fall either side of the window's ends, so WARM_MIN_ROWS_PER_WORKER = 4 warm rows per
+# worker bound that counting error to a quarter of the rate; WARM_MIN_SPAN_S = 2 s keeps timer and
+# scheduling jitter (milliseconds) under 1 % of the interval. Shorter runs print no warm rate.
+WARM_MIN_ROWS_PER_WORKER = 4
+WARM_MIN_SPAN_S = 2.0
+
+
+def summary_warm_rate(arrivals: list[float], workers: int) -> float | None:
+    """`worker_pool.warm_rate` (frames/s after every worker's first row) when at least
+    WARM_MIN_ROWS_PER_WORKER x workers rows arrived after those first ones, over at least WARM_MIN_SPAN_S
+    seconds; else None (the summary leaves it out)."""
+    t = sorted(arrivals)
+    k = max(1, min(int(workers), len(t) - 1))
+    if len(t) - k < WARM_MIN_ROWS_PER_WORKER * max(1, int(workers)) or t[-1] - t[k - 1] < WARM_MIN_SPAN_S:
+        return None
+    return warm_rate(t, workers)
+
 
 @dataclass
 class Summary:
@@ -60,7 +80,7 @@ class Summary:
     engine: str = "local"
     workers: int = 1
     threads: int = 1
-    warm_fps: float | None = None  # after every worker's first sample (`worker_pool.warm_rate`); local engine
+    warm_fps: float | None = None  # after every worker's first sample (`summary_warm_rate`); local engine
 
     def text(self) -> str:
         fps = self.samples_rendered / self.seconds if self.seconds > 0 else 0.0
@@ -148,7 +168,7 @@ def render(req: RenderRequest, out_stream=None, err_stream=None) -> Summary:
         summary.crashes += st.get("crashes", 0)
         summary.timeouts += st.get("timeouts", 0)
         summary.workers_recycled += st.get("workers_recycled", 0)
-        summary.warm_fps = warm_rate(st.get("completed_at", []), p.workers)
+        summary.warm_fps = summary_warm_rate(st.get("completed_at", []), p.workers)
         summary.shards_busy = list(events.busy)
         summary.shards_kept += len(events.done_elsewhere)
         try:

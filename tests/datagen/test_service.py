@@ -376,3 +376,22 @@ def test_the_summary_gives_the_warm_rate_after_each_workers_first_sample():
     s = Summary(out=Path("/x"), samples_rendered=6, seconds=12.5, workers=2, warm_fps=warm_rate(arrivals, 2))
     assert "0.48 frames/s" in s.text() and "; 2.00 frames/s warm" in s.text()
     assert "warm" not in Summary(out=Path("/x"), samples_rendered=1, seconds=1.0).text()  # e.g. the Ray engine
+
+
+def test_the_summary_prints_a_warm_rate_only_when_enough_rows_back_it():
+    """The demo's 4 frames on 2 workers printed 82081.59 frames/s warm: 2 rows over the 24 us between
+    arrivals 2 and 4. Such a rate is left out; a run with 4 warm rows per worker over >= 2 s keeps it."""
+    from datagen.service import WARM_MIN_ROWS_PER_WORKER, WARM_MIN_SPAN_S, summary_warm_rate
+    from datagen.worker_pool import warm_rate
+
+    demo = [5.0, 5.000012, 5.000024, 3.1]
+    assert warm_rate(demo, 2) > 8e4  # the absurd figure itself
+    assert summary_warm_rate(demo, 2) is None
+    n = 2 + WARM_MIN_ROWS_PER_WORKER * 2  # 2 workers: first rows at 3.0 and 3.4, then one row every 0.4 s
+    steady = [3.0] + [3.4 + 0.4 * i for i in range(n - 1)]
+    assert steady[-1] - steady[1] >= WARM_MIN_SPAN_S
+    assert summary_warm_rate(steady, 2) == pytest.approx(2.5) == warm_rate(steady, 2)
+    assert summary_warm_rate(steady[:-1], 2) is None  # one warm row short
+    fast = [3.0] + [3.4 + 0.01 * i for i in range(n - 1)]  # enough rows but 0.08 s apart: too short to time
+    assert summary_warm_rate(fast, 2) is None
+    assert summary_warm_rate([], 2) is None and summary_warm_rate([1.0], 1) is None
