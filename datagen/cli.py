@@ -3,7 +3,8 @@
     datagen render --scene NAME --n N --out DIR [--config FILE] [--sensors a,b] [--seed S] [--workers W]
                    [--threads T] [--shard-size K] [--row-group-size R] [--spp P] [--no-denoise]
                    [--resume | --overwrite] [--shard-index I --num-shards M] [--engine local|ray]
-                   [--ray-address ADDR] [--sample-timeout SECONDS]
+                   [--ray-address ADDR] [--sample-timeout SECONDS] [--device auto|cpu|cuda]
+                   [--layout shared|render-process]
     datagen validate DIR
     datagen preview DIR --n 16 --out sheet.png          (a dataset)
     datagen preview --scene NAME --seed S --out F.png    (one scene, rendered now)
@@ -59,6 +60,12 @@ def _add_render(sub) -> None:
     p.add_argument("--ray-address", help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--progress", dest="progress", action="store_true", default=None, help="force the progress bar")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None,
+                   help="where to render: cuda (Mitsuba cuda_ad_rgb), cpu (llvm_ad_rgb) or auto (cuda when a GPU is "
+                        "visible and cuda_ad_rgb starts); default: the device recorded in DIR's manifest, else auto")
+    p.add_argument("--layout", choices=("shared", "render-process"), default="shared",
+                   help="local engine: shared (each worker renders and runs the sensors; default) or render-process "
+                        "(one render process feeds the CPU workers that run sensors, encoding and the write)")
     p.add_argument("--sample-timeout", type=float, default=None, metavar="SECONDS",
                    help="per-sample deadline: a sample running longer is killed and retried once "
                         "(default: 20x the median sample time, at least 300 s; 900 s for the first samples; "
@@ -108,7 +115,7 @@ def _run_render(args) -> int:
                             denoise=args.denoise, resume=args.resume, overwrite=args.overwrite,
                             shard_index=args.shard_index, num_shards=args.num_shards, engine=args.engine,
                             ray_address=args.ray_address, progress=args.progress,
-                            sample_timeout=args.sample_timeout, argv=argv)
+                            sample_timeout=args.sample_timeout, argv=argv, device=args.device, layout=args.layout)
         with _Stop():
             summary = render(req)
     except InterruptedRun as e:

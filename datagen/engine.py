@@ -49,6 +49,9 @@ class RunJob:
     max_samples_per_worker: int = 500
     max_worker_rss_mb: float = 4096.0
     ray_address: str | None = None
+    device: str = "cpu"  # recorded per shard in the manifest (datagen.device); not part of the identity
+    variant: str | None = None  # the Mitsuba variant of `device` (datagen.device.variant_of)
+    layout: str = "shared"  # local engine: "shared" or "render-process" (datagen.device.LAYOUTS)
 
     @property
     def shards_dir(self) -> Path:
@@ -140,7 +143,7 @@ def publish_shard(job: RunJob, writer: ShardWriter) -> ShardInfo:
     info = writer.seal()
     try:
         manifest.record_shard(job.out, info, dataset=job.dataset, publish=writer.publish,
-                              unpublish=lambda: writer.final_path.unlink(missing_ok=True))
+                              unpublish=lambda: writer.final_path.unlink(missing_ok=True), device=job.device)
     except manifest.ManifestError as e:
         writer.abort()
         raise StaleRunError(f"{e}; the dataset in {job.out} was replaced or damaged while this run was writing "

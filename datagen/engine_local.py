@@ -43,14 +43,18 @@ __all__ = ["MAX_ATTEMPTS", "WorkerPool", "render_samples", "run_shards"]
 def render_samples(spec: SampleSpec, indices: Iterable[int], workers: int, threads: int | None = None,
                    max_samples: int = 500, max_rss_mb: float = 4096.0, prefetch: int = 2,
                    stats: dict | None = None, deadline: Deadline | None = None,
-                   max_attempts: int = MAX_ATTEMPTS) -> Iterator[dict]:
+                   max_attempts: int = MAX_ATTEMPTS, variant: str | None = None,
+                   layout: str = "shared") -> Iterator[dict]:
     """Yield the rows of `indices` in that order, rendered by `workers` spawned processes. Their large
     binary values are read-only memoryviews into one buffer per row (datagen.row_wire): equal to the
     `bytes` a worker made, readable by numpy / Arrow / QOI as they are.
 
     stats (optional dict) receives counters: retries, workers_started, workers_recycled, crashes,
-    timeouts, workers_killed, and completed_at (time.perf_counter() of each sample's arrival)."""
-    pool = WorkerPool(spec, workers, threads, max_samples, max_rss_mb, prefetch, deadline, max_attempts, stats)
+    timeouts, workers_killed, and completed_at (time.perf_counter() of each sample's arrival).
+    variant: the Mitsuba variant (`datagen.device.variant_of`); layout: "shared" or "render-process"
+    (`datagen.worker_pool.WorkerPool`)."""
+    pool = WorkerPool(spec, workers, threads, max_samples, max_rss_mb, prefetch, deadline, max_attempts, stats,
+                      variant=variant, layout=layout)
     grace = STOP_GRACE_S
     try:
         yield from pool.rows(indices)
@@ -81,7 +85,8 @@ def run_shards(job: RunJob, todo: list[int], events: RunEvents) -> None:
     models = job.spec.sensor_models()
     rows = render_samples(job.spec, indices(), workers=job.workers, threads=job.threads,
                           max_samples=job.max_samples_per_worker, max_rss_mb=job.max_worker_rss_mb,
-                          stats=events.stats, deadline=job.deadline, max_attempts=job.max_attempts)
+                          stats=events.stats, deadline=job.deadline, max_attempts=job.max_attempts,
+                          variant=job.variant, layout=job.layout)
     try:
         for row in rows:
             j = row["index"] // job.shard_size

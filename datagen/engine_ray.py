@@ -15,6 +15,9 @@ tasks report) times its rows, plus the first-sample allowance for the process's 
 past it is cancelled with force (its worker process is killed, the kernel drops its shard lock) and
 resubmitted; after `max_attempts` the run stops with a SampleError naming the shard's samples and
 seed. A sample that raises is retried once inside the task; Ray retries a task whose worker died.
+
+Device: on CUDA each task asks for a share of a GPU (`task_options`: num_gpus = 1 / RAY_TASKS_PER_GPU) and
+renders with `cuda_ad_rgb`; the tasks in flight are bounded by the cluster's GPUs too (`task_slots`).
 """
 
 from __future__ import annotations
@@ -26,19 +29,47 @@ from pathlib import Path
 _MAKERS: dict = {}
 
 
-def _maker(spec_dict: dict, threads: int):
+def _maker(spec_dict: dict, threads: int, variant: str | None = None):
     from datagen.sample import SampleMaker, SampleSpec
 
-    key = (repr(sorted(spec_dict.items())), threads)
+    key = (repr(sorted(spec_dict.items())), threads, variant)
     if key not in _MAKERS:
         renderer = None
-        for (_, t), m in _MAKERS.items():  # reuse the Renderer of an earlier spec in this process
-            if t == threads:
+        for (_, t, v), m in _MAKERS.items():  # reuse the Renderer of an earlier spec in this process
+            if t == threads and v == variant:
                 renderer = m.renderer
                 break
         _MAKERS.clear()
-        _MAKERS[key] = SampleMaker(SampleSpec.from_dict(spec_dict), renderer=renderer, threads=threads)
+        _MAKERS[key] = SampleMaker(SampleSpec.from_dict(spec_dict), renderer=renderer, threads=threads,
+                                   variant=variant)
     return _MAKERS[key]
+
+
+def task_options(job) -> dict:
+    """Ray resources of one render task: `threads` CPUs, and on CUDA a share of a GPU
+    (1 / datagen.device.RAY_TASKS_PER_GPU, as many tasks per GPU as the local engine's default workers)."""
+    from datagen.device import RAY_TASKS_PER_GPU
+
+    opts = {"num_cpus": job.threads, "max_retries": 1}
+    if job.device == "cuda":
+        opts["num_gpus"] = 1.0 / RAY_TASKS_PER_GPU
+    return opts
+
+
+def task_slots(job, resources: dict) -> int:
+    """How many render tasks the cluster (`ray.cluster_resources()`) runs at once; on CUDA also bounded by its
+    GPUs. A CUDA dataset on a cluster without GPUs raises DatagenError (its tasks would never start)."""
+    from datagen.device import RAY_TASKS_PER_GPU
+    from datagen.errors import DatagenError
+
+    slots = max(1, int(resources.get("CPU", job.workers * job.threads)) // job.threads)
+    if job.device == "cuda":
+        gpus = float(resources.get("GPU", 0))
+        if gpus < 1.0 / RAY_TASKS_PER_GPU:
+            raise DatagenError("the Ray cluster has no GPU, and this dataset renders on cuda (--device cuda, or "
+                               "recorded in its manifest); add GPU nodes or pass --device cpu")
+        slots = min(slots, max(1, int(gpus * RAY_TASKS_PER_GPU)))
+    return slots
 
 
 def render_shard(job, j: int) -> dict:
@@ -51,7 +82,7 @@ def render_shard(job, j: int) -> dict:
     if status != "claimed":
         return {"status": status}
     try:
-        maker = _maker(job.spec.to_dict(), job.threads)
+        maker = _maker(job.spec.to_dict(), job.threads, job.variant)
         start, stop = job.shard_range(j)
         writer = ShardWriter(job.shards_dir / shard_name(j), job.spec.sensor_models(), start, stop, job.row_group_size)
         seconds = []
@@ -101,8 +132,8 @@ def run_shards(job, todo: list[int], events) -> None:
         st.setdefault(k, 0)
     running: dict = {}  # future -> (shard j, deadline (monotonic), its length in s)
     try:
-        task = ray.remote(render_shard).options(num_cpus=job.threads, max_retries=1)
-        slots = max(1, int(ray.cluster_resources().get("CPU", job.workers * job.threads)) // job.threads)
+        task = ray.remote(render_shard).options(**task_options(job))
+        slots = task_slots(job, ray.cluster_resources())
         queue = list(todo)
         attempts: dict[int, int] = {}
         durations: list[float] = []

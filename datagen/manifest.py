@@ -7,11 +7,15 @@ Layout:
       "num_shards": M,
       "shards": {"part-00000.parquet": {"rows", "start", "stop", "sha256", "bytes"}, ...},
       "complete": bool,           # every shard 0..M-1 recorded
-      "runs": [{"argv", "engine", "workers", "host", "pid", "started_utc", "versions"}, ...]
+      "device": "cpu" | "cuda",   # settled when the dataset was created (datagen.device); absent before: "cpu"
+      "runs": [{"argv", "engine", "workers", "device", "layout", "host", "pid", "started_utc", "versions"}, ...]
     }
 
-Two directories hold "the same dataset" iff their `dataset` dicts are equal; worker counts, engines
-and resume history are deliberately not part of it (they do not change a single byte of a row).
+Each shard entry also names the device that wrote it ("device"; absent in shards written before --device).
+
+Two directories hold "the same dataset" iff their `dataset` dicts are equal; worker counts, engines, the
+device and resume history are deliberately not part of it (the device is recorded beside it, so datasets
+made before it existed still resume).
 
 Each rewrite also rewrites the dataset card `DIR/README.md` from the manifest (`datagen.card`).
 
@@ -70,8 +74,9 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def run_record(argv: list[str], engine: str, workers: int) -> dict:
-    return {
+def run_record(argv: list[str], engine: str, workers: int, device: str | None = None,
+               layout: str | None = None) -> dict:
+    rec = {
         "argv": list(argv),
         "engine": engine,
         "workers": int(workers),
@@ -80,10 +85,15 @@ def run_record(argv: list[str], engine: str, workers: int) -> dict:
         "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "versions": package_versions(),
     }
+    if device is not None:
+        rec["device"] = device
+    if layout is not None:
+        rec["layout"] = layout
+    return rec
 
 
-def new_manifest(dataset: dict, num_shards: int) -> dict:
-    return {
+def new_manifest(dataset: dict, num_shards: int, device: str | None = None) -> dict:
+    m = {
         "format": FORMAT,
         "schema_version": schema.SCHEMA_VERSION,
         "dataset": dataset,
@@ -92,6 +102,16 @@ def new_manifest(dataset: dict, num_shards: int) -> dict:
         "complete": False,
         "runs": [],
     }
+    if device is not None:
+        m["device"] = device
+    return m
+
+
+def recorded_device(m: dict) -> str:
+    """The device a dataset was settled on (`datagen.device`); "cpu" for manifests written before --device."""
+    from datagen.device import RECORDED_DEFAULT
+
+    return m.get("device") or RECORDED_DEFAULT
 
 
 def read(out_dir: str | os.PathLike) -> dict | None:
@@ -176,26 +196,31 @@ def expected_shard_names(m: dict) -> list[str]:
     return [shard_name(j) for j in range(int(m["num_shards"]))]
 
 
-def start_run(out_dir: str | os.PathLike, dataset: dict, num_shards: int, run: dict, replace: bool = False) -> dict:
+def start_run(out_dir: str | os.PathLike, dataset: dict, num_shards: int, run: dict, replace: bool = False,
+              device: str | None = None) -> dict:
     """Create (or, with replace=True, atomically supersede) the manifest and record this run.
 
     With an existing manifest of the same dataset and replace=False the run is appended. Raises
-    ManifestError when DIR holds a different dataset and replace is False."""
+    ManifestError when DIR holds a different dataset and replace is False. `device` settles a new
+    dataset's device (and an older manifest's, which has none: it was rendered on the CPU)."""
     out_dir = Path(out_dir)
     with locked(out_dir):
         m = None if replace else read(out_dir)
         if m is not None and m["dataset"] != dataset:
             raise ManifestError(f"{manifest_path(out_dir)}: holds another dataset")
         if m is None:
-            m = new_manifest(dataset, num_shards)
+            m = new_manifest(dataset, num_shards, device)
+        elif device is not None and "device" not in m:
+            m["device"] = recorded_device(m)
         m["runs"] = (m.get("runs", []) + [run])[-MAX_RUNS_RECORDED:]
         _write(out_dir, m)
         return m
 
 
 def record_shard(out_dir: str | os.PathLike, info: ShardInfo, dataset: dict | None = None, publish=None,
-                 unpublish=None) -> dict:
-    """Add (or replace) one shard's entry and refresh `complete`; returns the new manifest.
+                 unpublish=None, device: str | None = None) -> dict:
+    """Add (or replace) one shard's entry and refresh `complete`; returns the new manifest. `device`: the
+    device that wrote the shard (`datagen.device`), recorded in its entry.
 
     Under the manifest lock: `dataset` (the identity the shard was rendered for) must equal the
     manifest's, else ForeignShardError and nothing changes; then `publish()` (the rename of the shard
@@ -212,7 +237,7 @@ def record_shard(out_dir: str | os.PathLike, info: ShardInfo, dataset: dict | No
                                     f"for another dataset (differs in {diff})")
         if publish is not None:
             publish()
-        m["shards"][info.name] = info.to_dict()
+        m["shards"][info.name] = info.to_dict() | ({"device": device} if device is not None else {})
         m["complete"] = is_complete(m)
         try:
             _write(out_dir, m)

@@ -109,7 +109,7 @@ def _overwrite(p: Plan, run: dict) -> None:
             held.append(lock)
         # The new manifest (no shards) replaces the old one in one rename, so from this instant the
         # directory claims nothing about the old shards; they are deleted afterwards.
-        manifest.start_run(p.out, p.dataset, p.total_shards, run, replace=True)
+        manifest.start_run(p.out, p.dataset, p.total_shards, run, replace=True, device=p.device)
         for f in p.shards_dir.iterdir():
             if f.name.startswith("part-") and not f.name.endswith(".lock"):
                 f.unlink()
@@ -139,16 +139,22 @@ def _warn_versions(p: Plan, run: dict, err) -> None:
 
 def prepare_dir(p: Plan, err) -> None:
     p.shards_dir.mkdir(parents=True, exist_ok=True)
-    run = manifest.run_record(p.req.argv or manifest.argv_now(), p.req.engine, p.workers)
+    run = manifest.run_record(p.req.argv or manifest.argv_now(), p.req.engine, p.workers, p.device, p.layout)
     if p.req.overwrite:
         _overwrite(p, run)
         return
     if p.req.resume:
         _warn_versions(p, run, err)
     try:
-        manifest.start_run(p.out, p.dataset, p.total_shards, run)
+        m = manifest.start_run(p.out, p.dataset, p.total_shards, run, device=p.device)
     except ManifestError as e:  # another run created a different dataset since plan()
         raise DatagenError(f"{e}; use another --out") from None
+    settled = manifest.recorded_device(m)
+    if p.existing is None and p.req.device is None and settled != p.device:
+        # another run (a Slurm slice on another kind of node) created the dataset since plan() and settled it
+        raise DatagenError(f"--out {p.out}: another run created this dataset meanwhile and settled it on {settled}, "
+                           f"but this run would render on {p.device}; run this slice again (it then renders on "
+                           f"{settled}), or pass --device {p.device} to mix devices on purpose")
 
 
 def shards_to_do(p: Plan, summary: Summary) -> list[int]:

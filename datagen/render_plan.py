@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from datagen import manifest, schema, seeding
+from datagen import device, manifest, schema, seeding
 from datagen.deadline import Deadline
 from datagen.engine import SHARDS_DIR, RunJob
 from datagen.errors import DatagenError
@@ -105,6 +105,8 @@ class RenderRequest:
     progress: bool | None = None  # None: only on a terminal
     sample_timeout: float | None = None  # per-sample deadline in seconds; None: from measured sample times
     argv: list[str] = field(default_factory=list)
+    device: str | None = None  # "auto", "cpu", "cuda"; None (not given): the dataset's recorded one, else auto
+    layout: str = "shared"  # local engine: "shared" or "render-process" (datagen.device.LAYOUTS)
 
 
 @dataclass
@@ -124,6 +126,9 @@ class Plan:
     threads: int
     defaults: dict
     existing: dict | None = None  # the manifest found in DIR at planning time
+    device: str = "cpu"  # where this run renders (datagen.device): recorded in the manifest, not the identity
+    device_note: str = ""  # why (auto's choice, the manifest's record)
+    layout: str = "shared"
 
     def shard_range(self, j: int) -> tuple[int, int]:
         """Samples [start, stop) of shard j."""
@@ -139,7 +144,8 @@ class Plan:
         return RunJob(spec=self.spec, out=self.out, dataset=self.dataset, n=self.n, shard_size=self.shard_size,
                       row_group_size=self.row_group_size, workers=self.workers, threads=self.threads,
                       deadline=deadline, max_samples_per_worker=int(d.get("max_samples_per_worker", 500)),
-                      max_worker_rss_mb=float(d.get("max_worker_rss_mb", 4096)), ray_address=self.req.ray_address)
+                      max_worker_rss_mb=float(d.get("max_worker_rss_mb", 4096)), ray_address=self.req.ray_address,
+                      device=self.device, variant=device.variant_of(self.device), layout=self.layout)
 
 
 def _canonical(x):
@@ -169,6 +175,25 @@ def _recorded_definition(old: dict, new: dict):
     return adopt
 
 
+def _settle_device(req: RenderRequest, existing: dict | None, out: Path) -> tuple[str, str]:
+    """(device, note): the dataset's recorded device when --device is not given (one that cannot run here
+    refuses in one line), else the requested one (`datagen.device.resolve`; "cuda" without one refuses)."""
+    recorded = manifest.recorded_device(existing) if existing is not None and not req.overwrite else None
+    if req.device is None and recorded is not None:
+        if recorded == "cuda" and (problem := device.cuda_problem()):
+            raise DatagenError(f"--out {out}: this dataset renders on cuda (settled in its manifest), but {problem}; "
+                               "continue it on a machine with a GPU, or pass --device cpu to go on on the CPU (the "
+                               "manifest records which device wrote each shard)")
+        return recorded, "settled in the dataset's manifest"
+    try:
+        dev, note = device.resolve(req.device or "auto")
+    except ValueError as e:
+        raise DatagenError(str(e)) from None
+    if recorded is not None and dev != recorded:
+        note += f"; the dataset was settled on {recorded}, this run's shards record {dev}"
+    return dev, note
+
+
 def _positive(name: str, v: int) -> int:
     if v is None or int(v) < 1:
         raise DatagenError(f"{name} must be >= 1, got {v}")
@@ -191,8 +216,16 @@ def plan(req: RenderRequest) -> Plan:
     if seed < 0:
         raise DatagenError(f"--seed must be >= 0, got {seed}")
     cores = available_cores()
-    workers = _positive("--workers", req.workers if req.workers is not None else cores)
-    threads = _positive("--threads", req.threads if req.threads is not None else max(1, cores // workers))
+    for name, v in (("--workers", req.workers), ("--threads", req.threads)):
+        if v is not None:
+            _positive(name, v)
+    if req.layout not in device.LAYOUTS:
+        raise DatagenError(f"--layout must be one of {', '.join(device.LAYOUTS)}, got {req.layout!r}")
+    if req.layout == "render-process" and req.engine != "local":
+        raise DatagenError("--layout render-process is a layout of --engine local; Ray render tasks share a GPU "
+                           "through their num_gpus instead")
+    if req.device is not None and req.device not in device.DEVICES:
+        raise DatagenError(f"--device must be one of {', '.join(device.DEVICES)}, got {req.device!r}")
     m = _positive("--num-shards", req.num_shards)
     if not 0 <= int(req.shard_index) < m:
         raise DatagenError(f"--shard-index must be in [0, {m}), got {req.shard_index}")
@@ -283,4 +316,10 @@ def plan(req: RenderRequest) -> Plan:
             if have:
                 raise DatagenError(f"--out {out}: already holds {len(have)} shard(s) of this dataset "
                                    f"(e.g. {have[0]}); pass --resume to keep them or --overwrite to start over")
-    return Plan(req, spec, out, dataset, n, total, shard_size, rgs, mine, workers, threads, defaults, existing)
+    dev, note = _settle_device(req, existing, out)
+    # the render process takes the Dr.Jit threads; its CPU workers run numpy
+    workers = req.workers if req.workers is not None else device.default_workers(dev, req.layout, cores)
+    threads = req.threads if req.threads is not None else (
+        cores if req.layout == "render-process" else max(1, cores // workers))
+    return Plan(req, spec, out, dataset, n, total, shard_size, rgs, mine, workers, threads, defaults, existing,
+                device=dev, device_note=note, layout=req.layout)

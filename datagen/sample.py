@@ -164,9 +164,11 @@ def sensors_json(sensors: dict) -> str:
 
 
 class SampleMaker:
-    """Makes rows of one SampleSpec; holds one Renderer (kernels compiled once per process)."""
+    """Makes rows of one SampleSpec; holds one Renderer (kernels compiled once per process). `variant`: the
+    Mitsuba variant of the Renderer it builds (`datagen.device.variant_of`; None: llvm_ad_rgb, or the scalar
+    fallback); `renderer` replaces it (a `datagen.render_process.RemoteRenderer` in the render-process layout)."""
 
-    def __init__(self, spec: SampleSpec, renderer=None, threads: int | None = None):
+    def __init__(self, spec: SampleSpec, renderer=None, threads: int | None = None, variant: str | None = None):
         import scenes
 
         self.spec = spec
@@ -178,7 +180,7 @@ class SampleMaker:
         if renderer is None:
             from datagen.mitsuba.renderer import Renderer
 
-            renderer = Renderer(threads=threads)
+            renderer = Renderer(variant=variant, threads=threads)
         self.renderer = renderer
 
     def scene(self, index: int):

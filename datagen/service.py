@@ -125,6 +125,10 @@ def render(req: RenderRequest, out_stream=None, err_stream=None) -> Summary:
     if recorded:
         print(f"datagen render: {p.out} was made with other {' and '.join(recorded)} than today's files; going on "
               "with those its manifest recorded, so its rows stay as they were", file=err)
+    from datagen.device import CUDA_VARIANT
+
+    what = f"cuda ({CUDA_VARIANT})" if p.device == "cuda" else "cpu (llvm_ad_rgb)"
+    print(f"datagen render: device {what}: {p.device_note}; layout {p.layout}", file=err)
     argv = req.argv or manifest.argv_now()
     t0 = time.perf_counter()
     summary = Summary(out=p.out, engine=req.engine, workers=p.workers, threads=p.threads)

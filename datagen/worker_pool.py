@@ -68,7 +68,7 @@ def _next_task(tasks, parent_pid: int):
 
 
 def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results, max_samples: int,
-                 max_rss_mb: float, parent_pid: int) -> None:
+                 max_rss_mb: float, parent_pid: int, variant: str | None = None, render: tuple | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(parent_pid)
     import psutil
@@ -76,8 +76,14 @@ def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results,
     from datagen.sample import SampleMaker
 
     try:
-        # Renderer(threads=...) calls dr.set_thread_count: workers x threads <= cores
-        maker = SampleMaker(SampleSpec.from_dict(spec_dict), threads=threads)
+        # Renderer(threads=...) calls dr.set_thread_count: workers x threads <= cores. In the render-process
+        # layout (`render`: its address and key) the frames come from there (datagen.render_process).
+        renderer = None
+        if render is not None:
+            from datagen.render_process import RemoteRenderer
+
+            renderer = RemoteRenderer(*render)
+        maker = SampleMaker(SampleSpec.from_dict(spec_dict), renderer=renderer, threads=threads, variant=variant)
     except BaseException:
         results.send(("init_error", None, traceback.format_exc()))
         return
@@ -190,11 +196,19 @@ class _Worker:
 
 
 class WorkerPool:
-    """Render samples of one spec on spawned workers; `rows(indices)` yields them in that order."""
+    """Render samples of one spec on spawned workers; `rows(indices)` yields them in that order.
+
+    variant: the workers' Mitsuba variant (`datagen.device.variant_of`). layout: "shared" (each worker renders)
+    or "render-process" (one render process, with `threads` Dr.Jit threads, renders for the workers, which run
+    the sensors, encoding and rows: `datagen.render_process`; restarted when it dies, stats
+    "render_process_restarts")."""
 
     def __init__(self, spec: SampleSpec, workers: int, threads: int | None = None, max_samples: int = 500,
                  max_rss_mb: float = 4096.0, prefetch: int = 2, deadline: Deadline | None = None,
-                 max_attempts: int = MAX_ATTEMPTS, stats: dict | None = None):
+                 max_attempts: int = MAX_ATTEMPTS, stats: dict | None = None, variant: str | None = None,
+                 layout: str = "shared"):
+        if layout not in ("shared", "render-process"):
+            raise ValueError(f"layout must be 'shared' or 'render-process', got {layout!r}")
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         if prefetch < 1:
@@ -211,7 +225,14 @@ class WorkerPool:
         self._ctx = mp.get_context("spawn")
         self._inbox: queue.Queue = queue.Queue()
         self._config = {"spec_dict": spec.to_dict(), "threads": threads, "max_samples": max_samples,
-                        "max_rss_mb": max_rss_mb, "parent_pid": os.getpid()}
+                        "max_rss_mb": max_rss_mb, "parent_pid": os.getpid(), "variant": variant}
+        self._render = None
+        if layout == "render-process":
+            from datagen.render_process import RenderProcess
+
+            self._render = RenderProcess(self._ctx, variant, threads)
+            self._config["render"] = self._render.connect_info()
+            self.st.setdefault("render_process_restarts", 0)
         self._pool: dict[int, _Worker] = {}
         self._retired: list[_Worker] = []
         self._next_wid = 0
@@ -220,9 +241,16 @@ class WorkerPool:
 
     # -- workers ------------------------------------------------------------------------------------
     def _spawn(self) -> None:
+        self._check_render()
         self._pool[self._next_wid] = _Worker(self._ctx, self._next_wid, self._config, self._inbox)
         self._next_wid += 1
         self.st["workers_started"] += 1
+
+    def _check_render(self) -> None:
+        """Render-process layout: (re)start the render process when it is not running. The samples that were
+        waiting on a dead one fail that attempt in their workers and are retried."""
+        if self._render is not None and self._render.ensure() and self._render.starts > 1:
+            self.st["render_process_restarts"] += 1
 
     def _reap_retired(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -253,6 +281,8 @@ class WorkerPool:
             w.close()
         self._pool.clear()
         self._reap_retired(force=True)
+        if self._render is not None:
+            self._render.close(grace)
 
     # -- the run ------------------------------------------------------------------------------------
     def _seed_text(self, index: int) -> str:
@@ -385,4 +415,6 @@ class WorkerPool:
                         break
                     handle(wid, kind, index, payload)
             check_deadlines()
+            if self._pool:
+                self._check_render()
             self._reap_retired()

@@ -9,7 +9,7 @@
     bsdf.py       the merged mesh's BSDF: principled's diffuse + GGX lobes as a Python Mitsuba plugin
     raycaster.py  intersect / MitsubaRayCaster: ray queries against a LoadedScene (scenes.frame.RayCaster)
     surface.py    numpy normals, texture coordinates and albedo of hits, from what LoadedScene wrote
-    denoise.py    Denoiser: OIDN on the CPU
+    denoise.py    Denoiser: OIDN on the CPU; OptixDenoiser (Mitsuba's OptiX) in the CUDA variant
 
 Importing this package prepares the process for Dr.Jit's LLVM backend before anything imports
 drjit: DRJIT_LIBLLVM_PATH (libLLVM >= 16; 14/15 crash with drjit 1.5, 19 works) when unset, and a

@@ -1,10 +1,15 @@
-"""CPU denoising of path-traced RGB with Intel Open Image Denoise (PyPI `pyoidn`).
+"""Denoising of path-traced RGB: Intel Open Image Denoise on the CPU (PyPI `pyoidn`), or Mitsuba's OptiX
+denoiser on the GPU in the CUDA variants (`make_denoiser`).
 
 OIDN's "RT" filter takes the noisy linear HDR colour plus noise-free albedo and normal guides
 (here: the G-buffer's pixel-centre first hit) and returns the denoised colour. It only works on
 independent per-pixel noise, i.e. a **box** reconstruction filter; with Mitsuba's default gaussian
 splatting it is nearly a no-op (docs/mitsuba.md sec. 13). Measured there at 640x480:
 spp 4 -> 33.4 dB with quality "fast" (0.15 s), 34.0 dB with "high" (0.6-0.7 s).
+
+`make_denoiser(variant)` picks: `OptixDenoiser` for a CUDA variant (Mitsuba's `mi.OptixDenoiser`, the driver's
+libnvoptix; it falls back to the CPU OIDN with a warning when it cannot start), `Denoiser` otherwise. The OptiX
+path has not run on a GPU here (no device): its image quality against OIDN is unmeasured.
 
 `Denoiser` owns one OIDN device and filter and caps the device's worker threads (OIDN otherwise
 starts one per core in every process, oversubscribing a machine that runs several render workers).
@@ -28,6 +33,8 @@ def _pyoidn():
 class Denoiser:
     """Reusable OIDN "RT" filter on the CPU with at most `threads` worker threads (None: OIDN's
     default, one per core)."""
+
+    camera_normals = False  # its normal guide: world space (OIDN takes either)
 
     def __init__(self, threads: int | None = None):
         oidn = _pyoidn()
@@ -79,6 +86,55 @@ class Denoiser:
         self._check("filter execution")
         self._bound = (c, a, n, out)
         return out.clip(0, None)
+
+
+class OptixDenoiser:
+    """Mitsuba's OptiX denoiser (CUDA variants only; HDR model with albedo and normal guides), called like
+    `Denoiser`. Its normal guide is in the sensor's frame: `camera_normals` tells the renderer to pass the
+    G-buffer's camera-frame normals (OpenCV axes), turned here into Mitsuba's camera axes (x left, y up,
+    z forward: x and y negated). `quality` is OIDN's notion and is ignored."""
+
+    camera_normals = True
+
+    def __init__(self):
+        import mitsuba as mi
+
+        if not mi.variant() or not mi.variant().startswith("cuda"):
+            raise RuntimeError(f"the OptiX denoiser needs a CUDA variant, not {mi.variant()!r}")
+        self._mi = mi
+        self._by_size: dict = {}
+
+    def __call__(self, color: np.ndarray, albedo: np.ndarray | None = None, normal: np.ndarray | None = None,
+                 quality: str = "fast") -> np.ndarray:
+        mi = self._mi
+        c = np.ascontiguousarray(np.nan_to_num(color, nan=0.0, posinf=0.0, neginf=0.0).clip(0, None), np.float32)
+        h, w = c.shape[:2]
+        use_n = normal is not None and albedo is not None
+        key = (w, h, albedo is not None, use_n)
+        if key not in self._by_size:
+            self._by_size[key] = mi.OptixDenoiser(mi.ScalarVector2u(w, h), albedo=albedo is not None, normals=use_n)
+        kw = {}
+        if albedo is not None:
+            kw["albedo"] = mi.TensorXf(np.ascontiguousarray(np.clip(albedo, 0.0, 1.0), np.float32))
+        if use_n:
+            n = np.clip(normal, -1.0, 1.0).astype(np.float32) * np.array([-1.0, -1.0, 1.0], np.float32)
+            kw["normals"] = mi.TensorXf(np.ascontiguousarray(n))
+        out = np.array(self._by_size[key](mi.TensorXf(c), **kw), np.float32).reshape(h, w, 3)
+        return out.clip(0, None)
+
+
+def make_denoiser(variant: str | None, threads: int | None = None):
+    """The denoiser for a Mitsuba variant: OptiX on CUDA (CPU OIDN with a warning when OptiX does not start),
+    OIDN on the CPU otherwise."""
+    if variant is not None and variant.startswith("cuda"):
+        try:
+            return OptixDenoiser()
+        except Exception as e:  # noqa: BLE001 - no libnvoptix, an old driver: the CPU denoiser still works
+            import warnings
+
+            warnings.warn(f"Mitsuba's OptiX denoiser does not start ({type(e).__name__}: {e}); denoising on the CPU "
+                          "with OIDN instead", RuntimeWarning, stacklevel=2)
+    return Denoiser(threads=threads)
 
 
 _DEFAULT: Denoiser | None = None

@@ -28,7 +28,8 @@ Per frame (docs/mitsuba.md is the source of every number and pitfall cited here)
 4. Sensor passes (`render_passes`, after `render`): the light-transport images sensors ask for
    (`scenes.frame.SensorPass`, e.g. a ToF's ambient light in its band, `datagen.mitsuba.passes`),
    from the sensor's own pose and grid against the same loaded scene.
-5. Denoise: OIDN "fast" with the G-buffer albedo and normal as noise-free guides (sec. 13).
+5. Denoise: OIDN "fast" with the G-buffer albedo and normal as noise-free guides (sec. 13); in the CUDA
+   variant Mitsuba's OptiX denoiser with the same guides (`datagen.mitsuba.denoise.make_denoiser`).
 6. Tone: linear radiance * exposure -> sRGB (IEC 61966-2-1 transfer curve) -> uint8. The exposure is
    `scene.params["exposure"]` when the generator sets it, else 1 (radiance 1 = white).
 
@@ -49,7 +50,7 @@ import numpy as np
 
 from datagen.mitsuba import select_variant
 from datagen.mitsuba.constants import MAX_DEPTH
-from datagen.mitsuba.denoise import Denoiser
+from datagen.mitsuba.denoise import make_denoiser
 from datagen.mitsuba.loaded import path_integrator
 from datagen.mitsuba.passes import PASSES
 from datagen.mitsuba.pool import ScenePool
@@ -167,10 +168,11 @@ class Renderer:
             lin = self._path_trace_scalar(loaded, cam, int(spp), int(seed), integrator)
         t3 = time.perf_counter()
         if denoise:
-            if self._denoiser is None:
-                self._denoiser = Denoiser(threads=self.threads)  # same thread budget as Dr.Jit
+            if self._denoiser is None:  # OptiX on CUDA, else OIDN with the same thread budget as Dr.Jit
+                self._denoiser = make_denoiser(self.variant, self.threads)
             albedo = np.where(hit[:, None], g["albedo"], 0.0).reshape(H, W, 3)
-            lin = self._denoiser(lin, albedo, n_world.reshape(H, W, 3), quality=self.denoise_quality)
+            guide = normal if self._denoiser.camera_normals else n_world.reshape(H, W, 3)
+            lin = self._denoiser(lin, albedo, guide, quality=self.denoise_quality)
         t4 = time.perf_counter()
         rgb = linear_to_srgb8(lin * exposure)
         self.last_timings = {"scene_build": t1 - t0, "gbuffer": t2 - t1, "path_trace": t3 - t2, "denoise": t4 - t3,
