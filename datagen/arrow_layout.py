@@ -30,7 +30,8 @@ ZSTD_LEVEL = 1  # measured against 3: +4 % bytes, about 20 ms less CPU a 640x480
 BSS_COLUMNS = ("depth", columns.RAW_PREFIX, "amp_")
 # Lossy storage codecs of version 4, by column prefix: (name, function on the float32 map). Amplitude is
 # read by nothing in the trainer (only `calibrate-tof`'s refilter); 11 significant bits are float16's
-# precision (relative step 2^-11) without its range limits (max 65504, subnormals below 6e-5).
+# precision without its range limits (max 65504, subnormals below 6e-5): in [2^e, 2^(e+1)) the step is
+# 2^(e-10), up to 2^-10 of the value, and rounding to nearest errs by at most half of it, <= 2^-11 relative.
 AMP_BITS = 11
 STORE_CODECS = {"amp_": (f"significand rounded to {AMP_BITS} bits", lambda a: round_significand(a, AMP_BITS))}
 

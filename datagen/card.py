@@ -20,6 +20,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from datagen import schema
@@ -59,7 +60,8 @@ _MEANING = {
 _PREFIX_MEANING = {
     schema.RAW_PREFIX: "raw depth of sensor `{s}` (H, W) float32, metres, 0 = no return",
     "amp_": "ToF return amplitude of `{s}` (H, W) float32 in camera 0's grid, the model's normalised unit, "
-            "noise-free; stored to 11 significant bits (relative step 2^-11)",
+            "noise-free; stored rounded to 11 significant bits (relative rounding error <= 2^-11 = 0.049 %, "
+            "steps between 2^-11 and 2^-10 of the value)",
     "reasons_": "why `{s}` gave no return (H, W) uint16: bits of the filter that removed it, 0 = valid",
     "points_": "LiDAR returns of `{s}`: float32 N x 5 [x, y, z, intensity, ring] in the LiDAR frame "
                "(x forward, y left, z up; metres), raw little-endian bytes",
@@ -122,6 +124,70 @@ def _command(run: dict) -> str:
             f"{run.get('started_utc')}); {versions}")
 
 
+EXAMPLE_PATH = "path/to/this/folder"  # the loading example's stand-in for the dataset folder
+
+
+def cache_bytes_per_pixel(sensors: dict[str, str | None]) -> int:
+    """Bytes a pixel of one row's maps in `datasets`' Arrow cache, which holds them uncompressed as stored:
+    float32 4, uint16 2, uint8 1, times the channels, plus the int32 offset of each pixel's channel list
+    (`normal`: 12 + 4). RGB stays QOI there; the row offsets and the JSON columns add about 2 %. Measured on
+    a 640x480 warehouse_black row with tof_ds77c and mixed_ds77c (`datasets` 5.2): 15.64 MB in the cache,
+    50.9 B a pixel, where this gives 50 (15.36 MB), against 1.87 MB for the row in its shard."""
+    total = 0
+    for c in schema.column_names(sensors):
+        if schema.is_map_column(c) and c != "rgb":
+            ch = schema.channels_of(c)
+            total += ch * np.dtype(schema.dtype_of(c)).itemsize + (4 if ch > 1 else 0)
+    return total
+
+
+def example_columns(sensors: dict[str, str | None]) -> list[str]:
+    """The maps the loading example selects: RGB, the exact depth and the first sensor's raw depth."""
+    return ["rgb", "depth", *[schema.raw_column(s) for s in list(sensors)[:1]]]
+
+
+def _frame_size(d: dict) -> tuple[int, int] | None:
+    cfg = {**(d.get("scene_defaults") or {}), **(d.get("config") or {})}
+    h, w = cfg.get("height"), cfg.get("width")
+    return (h, w) if isinstance(h, int) and isinstance(w, int) else None
+
+
+def loading_section(m: dict) -> list[str]:
+    """The card's loading example (streaming first, the maps named) and what the non-streaming cache costs.
+    tests/datagen/test_card.py runs the example's code block as the card prints it."""
+    d = m.get("dataset", {})
+    sensors = _sensors(d)
+    cols = example_columns(sensors)
+    bpp = cache_bytes_per_pixel(sensors)
+    rows = sum(int(e.get("rows", 0)) for e in m.get("shards", {}).values())
+    shard_bytes = sum(int(e.get("bytes", 0)) for e in m.get("shards", {}).values())
+    size = _frame_size(d)
+    cost = f"{bpp} bytes a pixel of maps"
+    if size is not None:
+        row = bpp * size[0] * size[1]
+        cost += f", about {_mb(row)} a {size[1]}x{size[0]} row"
+        if rows and shard_bytes:
+            cost += f" against {_mb(shard_bytes / rows)} in the shards"
+        if d.get("n"):
+            cost += f", {_mb(row * int(d['n']))} for all {d['n']} samples"
+    return ["```python",
+            "import datasets",
+            f"ds = datasets.load_dataset({json.dumps(EXAMPLE_PATH)}, split=\"train\", streaming=True)"
+            "  # reads the shards",
+            f"ds = ds.select_columns({json.dumps(cols)}).with_format(\"numpy\")  # the maps you need",
+            "row = next(iter(ds))",
+            "row[\"depth\"]   # (H, W) float32 metres; \"rgb\" (H, W, 3) uint8; \"normal\", if selected, (H, W, 3)",
+            "```", "",
+            "`streaming=True` reads the Parquet shards as they are, row by row. Without it, `load_dataset` first "
+            "copies every row into `datasets`' uncompressed Arrow cache (`~/.cache/huggingface/datasets`, or "
+            f"`cache_dir=`): {cost}. For random access, cache only the maps you need: "
+            f"`datasets.load_dataset(DIR, split=\"train\", columns={json.dumps(cols)})`."]
+
+
+def _mb(nbytes: float) -> str:
+    return f"{nbytes / 1e9:.1f} GB" if nbytes >= 1e9 else f"{nbytes / 1e6:.2f} MB"
+
+
 def card_text(m: dict) -> str:
     """The whole README.md of manifest `m`."""
     d = m.get("dataset", {})
@@ -135,11 +201,7 @@ def card_text(m: dict) -> str:
              f"{' (complete)' if m.get('complete') else ' (incomplete: `datagen render ... --resume` continues)'}, "
              f"seed {d.get('seed')}, {m.get('num_shards')} shard(s) of {d.get('shard_size')} rows under `shards/`. "
              "`manifest.json` lists every shard with its SHA-256; `datagen validate DIR` checks them.", "",
-             "## Loading", "", "```python",
-             "import datasets",
-             "ds = datasets.load_dataset(\"path/to/this/folder\", split=\"train\").with_format(\"numpy\")",
-             "ds[0][\"depth\"]   # (H, W) float32 metres; \"normal\" is (H, W, 3); \"rgb\" an image",
-             "```", "",
+             "## Loading", "", *loading_section(m), "",
              "pyarrow, Polars and DuckDB read the shards as they are: every map is a nested list (H rows of W "
              "values). `datasets`' numpy format widens integer maps to int64 and floats to float32 "
              "(`K` and poses are float64 in the files).", "",

@@ -3,6 +3,8 @@ and told apart from a user's own README by its `datagen` key, never by its name.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import yaml
@@ -55,6 +57,7 @@ def test_the_card_follows_every_manifest_rewrite(tmp_path):
     assert "sensor `tof_ds77c` (model `tof`)" in text and '"p": 1' in text
     assert "planar z along the optical axis in metres" in text and "0 means" in text and "OpenCV" in text
     assert "| `amp_tof_ds77c` |" in text and "| `depth` | exact planar depth" in text
+    assert "rounding error <= 2^-11" in text and "relative step 2^-11" not in text  # 11 bits: steps up to 2^-10
     assert not list(out.glob("README.md.tmp-*"))
 
 
@@ -76,6 +79,56 @@ def test_load_dataset_on_the_folder_uses_the_card(tmp_path):
     r = ds.with_format("numpy")[3]
     want = schema.decode_map("depth", fixture_row(3, 6, 8, seed=7)["depth"], 6, 8)
     assert r["depth"].shape == (6, 8) and np.array_equal(r["depth"], want)
+
+
+def _code_block(text: str, section: str) -> str:
+    body = text[text.index(f"## {section}"):]
+    return body[body.index("```python\n") + len("```python\n"):body.index("\n```", body.index("```python"))]
+
+
+def test_the_cards_loading_example_streams_the_maps_it_names_and_runs_as_printed(tmp_path, monkeypatch):
+    """Issue 33: `load_dataset(DIR)` alone copied every row into the uncompressed cache (~14 MB a 640x480
+    row) and filled a disk. The card streams first, names its maps, and says what the cache would cost."""
+    datasets = pytest.importorskip("datasets")
+    monkeypatch.setenv("HF_DATASETS_CACHE", str(tmp_path / "hf_default"))  # the example's own cache, if any
+    out = tmp_path / "ds"
+    h, w = 96, 128
+    dataset = {"scene": "synthetic", "seed": 7, "n": 4, "shard_size": 2, "schema_version": schema.SCHEMA_VERSION,
+               "scene_defaults": {"width": w, "height": h},
+               "sensors": [{"name": s, "model": m, "params": {"p": 1}} for s, m in MODELS.items()]}
+    (out / "shards").mkdir(parents=True)
+    manifest.start_run(out, dataset, 2, manifest.run_record(["datagen", "render"], "local", 1))
+    for j in range(2):
+        wr = ShardWriter(out / "shards" / shard_name(j), MODELS, 2 * j, 2 * j + 2)
+        for i in range(2 * j, 2 * j + 2):
+            wr.add(fixture_row(i, h, w, seed=7))
+        manifest.record_shard(out, wr.commit())
+    text = (out / card.CARD_NAME).read_text()
+    code = _code_block(text, "Loading")
+    assert code.index("streaming=True") < code.index("select_columns")  # streaming first, then the maps
+    assert card.EXAMPLE_PATH in code
+    ns: dict = {}
+    exec(code.replace(card.EXAMPLE_PATH, str(out)), ns)  # the example exactly as the card prints it
+    cols = card.example_columns(MODELS)
+    assert cols == ["rgb", "depth", "raw_tof_ds77c"] and sorted(ns["row"]) == sorted(cols)
+    want = schema.decode_map("depth", fixture_row(0, h, w, seed=7)["depth"], h, w)
+    assert ns["row"]["depth"].dtype == np.float32 and np.array_equal(ns["row"]["depth"], want)
+    assert ns["row"]["rgb"].shape == (h, w, 3)
+    assert not (tmp_path / "hf_default").exists() or not list((tmp_path / "hf_default").rglob("*.arrow"))
+
+    # what the card says the cache costs, against the cache itself: every column, then only the named ones
+    bpp = card.cache_bytes_per_pixel(MODELS)
+    stated = float(text.split(f"{bpp} bytes a pixel of maps, about ")[1].split(" MB")[0]) * 1e6
+    assert stated == pytest.approx(bpp * h * w, rel=0.01)
+    full = datasets.load_dataset(str(out), split="train", cache_dir=str(tmp_path / "full"))
+    cached = sum(p.stat().st_size for p in (tmp_path / "full").rglob("*.arrow")) / len(full)
+    # the maps are the cache; RGB (QOI), JSON and offsets add the rest: ~2 % on a render, more on the
+    # fixture, whose RGB is noise
+    assert stated <= cached <= 1.15 * stated
+    assert f'columns={json.dumps(cols)}' in text
+    some = datasets.load_dataset(str(out), split="train", cache_dir=str(tmp_path / "some"), columns=cols)
+    assert some.column_names == cols
+    assert sum(p.stat().st_size for p in (tmp_path / "some").rglob("*.arrow")) / len(some) < cached / 3
 
 
 def test_a_users_readme_is_foreign_and_the_card_is_not(tmp_path):
