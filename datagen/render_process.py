@@ -25,9 +25,10 @@ Transport: a Unix socket in a private temporary folder (`multiprocessing.connect
 key), one connection per worker; each message is a pickle (protocol 5) whose numpy buffers travel out of band,
 raw, behind it, and are received into writable buffers (no copy into the pickle, none out of it).
 
-Faults: the parent restarts a render process that died (`RenderProcess.ensure`); the samples that were
-waiting on it fail that attempt and are retried (`datagen.worker_pool`), so a crash costs one attempt of the
-samples in flight. A worker reconnects on its next call. The render process dies with the parent
+Faults: the parent restarts a render process that died (`RenderProcess.ensure`). A sample whose passes or casts
+were in flight fails that attempt and is retried (`datagen.worker_pool`); a sample's first call (`render`) is
+made again on a fresh connection, since the render process holds nothing of that sample yet, so an idle worker's
+stale connection costs no attempt. The render process dies with the parent
 (PR_SET_PDEATHSIG) and ignores SIGINT, like the workers.
 """
 
@@ -257,7 +258,12 @@ class RemoteRenderer:
         return reply[1]
 
     def render(self, scene, camera: int = 0, spp: int = 4, denoise: bool = True, seed: int = 0) -> Frame:
-        d = self.call("render", scene, camera, spp, denoise, seed)
+        try:
+            d = self.call("render", scene, camera, spp, denoise, seed)
+        except RenderProcessLost:
+            # a sample's first call holds no state of the render process: after a restart (this worker's
+            # connection went stale while it was idle) it is simply made again, charging no attempt
+            d = self.call("render", scene, camera, spp, denoise, seed)
         return Frame(**d, raycaster=RemoteRayCaster(self, scene))
 
     def render_passes(self, frame: Frame, requests, seed: int = 0) -> dict:
