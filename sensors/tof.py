@@ -71,7 +71,7 @@ from sensors.tof_geometry import (
 )
 from sensors.tof_multipath import traced_shift
 from sensors.tof_params import ToFParams
-from sensors.tof_phase import measure_phase
+from sensors.tof_phase import measure_phase, measure_phase_direct
 from sensors.tof_radiometry import frame_materials, hit_materials, return_amplitude
 
 # --------------------------------------------------------------------------------------------
@@ -215,9 +215,18 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
     hit = g.hit & (g.cos_inc > 0)
     need_edges = p.mixed_pixels or ("flying" in p.filters and p.edge_filter_m > 0)
     edges = edge_jumps(R, g.hit, p.edge_jump_rel) if need_edges else None
+    per_pixel = p.noise_draws == "pixel"  # every draw over the whole grid (ToFParams.noise_draws)
+    cover = None
+    if per_pixel and p.mixed_pixels:
+        cover = rng.random(R.shape, dtype=np.float32)  # U(0, 1) per pixel, scaled to U(0.5, 1) where used
     if p.mixed_pixels and edges[0].size:
         e, nbe, _ = edges
-        c = rng.uniform(0.5, 1.0, size=e.size).astype(np.float32)
+        if cover is not None:
+            c = cover.ravel()[e]
+            c *= np.float32(0.5)
+            c += np.float32(0.5)
+        else:
+            c = rng.uniform(0.5, 1.0, size=e.size).astype(np.float32)
         Rf, Af = R.ravel(), A.ravel()
         a_n = np.where(g.hit.ravel()[nbe], Af[nbe], 0)
         a_m = c * Af[e] + (1 - c) * a_n
@@ -229,7 +238,7 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
         R.ravel()[e] = r_m
         A.ravel()[e] = a_m
         mixed.ravel()[e] = True
-    A_meas = noisy_amplitude(A, p, rng)
+    A_meas = noisy_amplitude(A, p, rng, per_pixel)
     # noise on every pixel (no-hit ones are invalid from the start, whatever their value)
     sigma = noise_sigma(A, p, g.ambient)
     chi = None
@@ -237,7 +246,11 @@ def measure(g: _Gbuffer, K: np.ndarray, p: ToFParams, rng: np.random.Generator, 
         draw = rng.standard_normal(R.shape, dtype=np.float32)
         shift = traced_shift(g.frame, p, A, R, g.rho, cos_off, hit) if p.multipath == "traced" else None
         R_true = R + _multipath_bias(g, K, dist, p) if p.multipath_bias_m > 0 and shift is None else R
-        R_meas, chi = measure_phase(R_true, sigma, draw, p.modulation_mhz, rng, shift)
+        if per_pixel:
+            R_meas, chi = measure_phase_direct(R_true, sigma, draw, p.modulation_mhz, rng, shift,
+                                               need_chi="unwrap" in p.filters and p.unwrap_max_chi > 0)
+        else:
+            R_meas, chi = measure_phase(R_true, sigma, draw, p.modulation_mhz, rng, shift)
     else:
         R_meas = sigma
         R_meas *= rng.standard_normal(R.shape, dtype=np.float32)

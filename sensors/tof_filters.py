@@ -81,17 +81,21 @@ def noise_sigma(A: np.ndarray, p, B: np.ndarray | None = None) -> np.ndarray:
     return np.float32(p.sigma0_m) * np.power(ratio, np.float32(p.noise_exponent))
 
 
-def noisy_amplitude(A: np.ndarray, p, rng: np.random.Generator) -> np.ndarray:
+def noisy_amplitude(A: np.ndarray, p, rng: np.random.Generator, per_pixel: bool = False) -> np.ndarray:
     """Measured amplitude A (1 + amplitude_noise_rel N(0, 1)). The noise can only change a pixel's
-    fate near a threshold (amplitude_min, amplitude_max), so it is drawn only within 8 sigma of one;
-    elsewhere the measured amplitude equals A (same validity, a fraction of the cost)."""
+    fate near a threshold (amplitude_min, amplitude_max), so it is applied only within 8 sigma of one;
+    elsewhere the measured amplitude equals A (same validity, a fraction of the cost). per_pixel
+    (`noise_draws: pixel`): the draw covers the whole grid, so a pixel's draw does not depend on how
+    many others are near a threshold; else only the near pixels are drawn."""
     if p.amplitude_noise_rel <= 0:
         return A
     k = 1.0 + 8.0 * p.amplitude_noise_rel
     near = np.flatnonzero(((A > p.amplitude_min / k) & (A < p.amplitude_min * k))
                           | ((A > p.amplitude_max / k) & (A < p.amplitude_max * k)))
     out = A.copy()
-    out.ravel()[near] *= 1 + np.float32(p.amplitude_noise_rel) * rng.standard_normal(near.size, dtype=np.float32)
+    n = rng.standard_normal(A.shape, dtype=np.float32).ravel()[near] if per_pixel else \
+        rng.standard_normal(near.size, dtype=np.float32)
+    out.ravel()[near] *= 1 + np.float32(p.amplitude_noise_rel) * n
     return out
 
 

@@ -17,6 +17,7 @@ from sensors.tof_filters import DEFAULT_STEPS, STEPS
 GRIDS = ("camera", "native", "scaled")
 NOISE_LAWS = ("power", "shot")
 MULTIPATH = ("estimate", "traced")
+NOISE_DRAWS = ("compact", "pixel")
 WAVELENGTHS_NM = (850.0, 940.0)  # the bands scenes.scene.Light.nir gives emitters' radiance in
 
 
@@ -55,6 +56,12 @@ class ToFParams:
     multipath: "estimate" = the image-space concave-corner bias (`multipath_bias_m`); "traced" = the
         renderer's multipath pass (sensors.tof_multipath; needs modulation_mhz), multipath_spp bounce
         directions at every multipath_stride-th pixel, the estimate standing in where the pass is absent.
+    noise_draws: how the random draws map to pixels. "compact" (datasets made before) draws only what
+        the pixels that need it use (the mixed-pixel coverage of the edge pixels, the amplitude noise of
+        the pixels near a threshold), so one more edge pixel shifts every later draw; "pixel" draws each
+        over the whole ToF grid in a fixed order, so a pixel's noise depends on the generator and its
+        position only: two runs of one preset on slightly different geometry (the baked column and the
+        on-the-fly run from a shard) share their noise wherever they see the same pixel.
     """
 
     grid: str = "camera"
@@ -105,6 +112,7 @@ class ToFParams:
     multipath: str = added_field("estimate")
     multipath_spp: int = added_field(16)
     multipath_stride: int = added_field(2)
+    noise_draws: str = added_field("compact")
 
     def __post_init__(self):
         require(self.grid in GRIDS, "grid", f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")
@@ -170,4 +178,6 @@ class ToFParams:
         require(self.multipath != "traced" or bool(self.modulation_mhz), "multipath",
                 "'traced' needs modulation_mhz (the phase of each path is taken at the modulation frequencies)")
         require(1 <= self.multipath_spp <= 256, "multipath_spp", f"must be in [1, 256], got {self.multipath_spp}")
+        require(self.noise_draws in NOISE_DRAWS, "noise_draws",
+                f"must be one of {', '.join(NOISE_DRAWS)}, got {self.noise_draws!r}")
         require(1 <= self.multipath_stride <= 8, "multipath_stride", f"must be in [1, 8], got {self.multipath_stride}")

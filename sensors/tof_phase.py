@@ -22,6 +22,14 @@ what the camera reports:
   invalidate pixels whose frequencies disagree, docs/tof.md).
 The range noise of the reported value is sigma (that of the highest frequency): the calibrated noise
 law (sigma0_m at amplitude_ref) is what the camera outputs.
+
+`measure_phase_direct` (presets with `noise_draws: pixel`) gives the same two-frequency result from the
+range errors themselves, with no image-wide modulo: with e_k = R_k's error (noise, shift) and
+s = a_1 / R_2 = a_2 / R_1, the lattice coordinate is x = s (e_2 - e_1) + an integer, so the wrap count is
+wrong exactly where j = rint(s (e_2 - e_1)) != 0, the reported range is (R + e_1 + (j a_2^-1 mod a_1) R_1)
+mod R_c, and the disagreement d = (s (e_2 - e_1) - j) / s; only those pixels (and ranges beyond R_c) are
+corrected. It equals `measure_phase` up to float32 rounding (the modulo of the latter rounds R + e_1 once
+more), from the same draws.
 """
 
 from __future__ import annotations
@@ -118,3 +126,48 @@ def _unwrap_pair(rho_hi: np.ndarray, freqs, other, sigma: np.ndarray):
         chi = np.abs(d) * np.sqrt(c_lo) / np.maximum(sigma, np.float32(1e-12))
     return out.astype(np.float32, copy=False), chi.astype(np.float32, copy=False)
 
+
+
+def measure_phase_direct(R: np.ndarray, sigma: np.ndarray, noise: np.ndarray, freqs_mhz, rng: np.random.Generator,
+                         shift: dict | None = None, need_chi: bool = True):
+    """`measure_phase` (same arguments, the same draws from `rng`) for presets with `noise_draws: pixel`;
+    two frequencies in closed form on the range errors (module docstring), others by `measure_phase`.
+    need_chi False: chi is not computed (None), for a chain without the unwrap step."""
+    freqs = sorted((float(f) for f in freqs_mhz), reverse=True)
+    if len(freqs) != 2:
+        return measure_phase(R, sigma, noise, freqs_mhz, rng, shift)
+    shift = shift or {}
+    f1, f2 = freqs
+    R = np.asarray(R, np.float32)
+    khz = [int(round(f * 1000)) for f in freqs]
+    g = math.gcd(*khz)
+    a1, a2 = khz[0] // g, khz[1] // g
+    r_hi = unambiguous_range(f1)
+    r_c = a1 * r_hi  # the combined range c / (2 g)
+    s = a1 / unambiguous_range(f2)  # = a2 / r_hi
+    e1 = sigma * noise  # the highest frequency's range error (its draw, the model's range noise)
+    if f1 in shift:
+        e1 += shift[f1]
+    e2 = sigma * np.float32(f1 / f2)
+    e2 *= rng.standard_normal(R.shape, dtype=np.float32)  # the lower frequency's draw, as measure_phase's
+    if f2 in shift:
+        e2 += shift[f2]
+    delta = e2
+    delta -= e1
+    delta *= np.float32(s)  # s (e_2 - e_1): the lattice coordinate's offset from its integer
+    out = R + e1
+    wrong = np.flatnonzero(np.abs(delta.ravel()) >= np.float32(0.5))
+    if wrong.size:  # a wrong wrap count: a whole number of highest-frequency ranges added
+        j = np.rint(delta.ravel()[wrong]).astype(np.int64)
+        out.ravel()[wrong] += np.mod(j * pow(a2, -1, a1), a1).astype(np.float32) * np.float32(r_hi)  # a1 >= 2
+    far = np.flatnonzero((out.ravel() >= np.float32(r_c)) | (out.ravel() < 0))
+    if far.size:  # beyond the combined range (or below 0): it wraps
+        out.ravel()[far] = np.mod(out.ravel()[far], np.float32(r_c))
+    if not need_chi:
+        return out, None
+    delta -= np.rint(delta)
+    np.abs(delta, out=delta)
+    delta *= np.float32(math.sqrt(1.0 / (1.0 + (f1 / f2) ** 2)) / s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = delta / np.maximum(sigma, np.float32(1e-12))
+    return out, chi.astype(np.float32, copy=False)

@@ -55,6 +55,7 @@ params:
   # multipath: the image-space estimate above, as every preset; `traced` (the renderer's pass) is opt-in
   # per preset for its cost (docs/tof.md "Multipath")
   multipath: estimate
+  noise_draws: pixel   # every draw over the whole ToF grid (docs/tof.md, "On the fly vs baked")
   reflectivity_min: {choice: [0.0, 0.04, 0.06, 0.08]}
   edge_filter_m: {choice: [0.0, 0.1, 0.3, 0.8]}
   isolated_min_neighbours: {uniform: [0, 3]}

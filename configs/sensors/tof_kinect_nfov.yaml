@@ -50,3 +50,4 @@ params:
   illuminator_w_m2: 2.0
   ambient_spp: 2
   filters: [low_amplitude, saturation, unwrap, range, flying]
+  noise_draws: pixel   # every draw over the whole ToF grid: a pixel's noise depends on its position only (docs/tof.md, "On the fly vs baked")

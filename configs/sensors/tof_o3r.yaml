@@ -58,3 +58,4 @@ params:
   filter_fwhm_nm: 40.0
   illuminator_w_m2: 1.0
   ambient_spp: 2
+  noise_draws: pixel   # every draw over the whole ToF grid: a pixel's noise depends on its position only (docs/tof.md, "On the fly vs baked")
