@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.frame import RayHits
-from scenes.geometry import pixel_xy, rotate, transform
+from scenes.geometry import nearest_per_pixel, pixel_xy, rotate, transform
 
 _MIN_AXIS_COS = 0.1  # rays beyond ~84 deg off the bundle axis leave the tangent plane: misses
 _MAX_CELLS = 16  # the virtual image has at most this many times camera 0's pixel count
@@ -164,18 +164,13 @@ class GBufferRayCaster:
         vi = [c[idx] for c in qp]
         dist = np.sqrt(vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2])  # |v|: E is orthonormal
         flat = (cpy[idx].astype(np.float64) * gw + cpx[idx]).astype(np.int64)  # exact: float64 integers
-        # nearest sample per cell: one sort of (cell, range) packed into a uint64, the range as its
-        # float32 bit pattern (monotonic for non-negative floats; equal ranges go to the earlier pixel),
-        # then each cell's first entry
-        key = (flat.astype(np.uint64) << np.uint64(32)) | dist.view(np.uint32).astype(np.uint64)
-        order = np.argsort(key, kind="stable")
-        flat_s = flat[order]
-        first = np.ones(len(order), bool)
-        first[1:] = flat_s[1:] != flat_s[:-1]
+        # nearest sample per cell (equal ranges go to the earlier pixel); only the samples that share a
+        # cell are sorted (scenes.geometry.nearest_per_pixel), most cells holding one
+        won, cells = nearest_per_pixel(flat, dist, gw * gh)
         best = np.full(gw * gh, np.inf, np.float32)
         owner = np.full(gw * gh, -1, np.int64)
-        best[flat_s[first]] = dist[order[first]]
-        owner[flat_s[first]] = idx[order[first]]
+        best[cells] = dist[won]
+        owner[cells] = idx[won]
         best, owner = _fill_empty(best.reshape(gh, gw), owner.reshape(gh, gw))
         crx = np.floor((qrx - np.float32(lo[0])) * inv)
         cry = np.floor((qry - np.float32(lo[1])) * inv)

@@ -114,3 +114,28 @@ def scaled_intrinsics(K: np.ndarray, width: int, height: int, scale: float) -> t
     w2 = max(1, int(round(width * scale)))
     h2 = max(1, int(round(height * scale)))
     return resize_intrinsics(K, width, height, w2, h2), w2, h2
+
+
+def nearest_per_pixel(pix: np.ndarray, zf: np.ndarray, n_pix: int) -> tuple[np.ndarray, np.ndarray]:
+    """For points at flat pixels `pix` with float32 depths `zf`: (index of each occupied pixel's
+    nearest point, ties to the lowest index; those pixels, ascending).
+
+    Used by the z-buffer of `sensors.geometry.zbuffer_splat` and the cells of
+    `scenes.gbuffer_raycast`. Most pixels receive one point (a ToF grid no finer than camera 0's, a
+    small baseline), so only
+    the points sharing a pixel are sorted: one sort on the composite key (pixel, depth) of that subset
+    (positive float32 bit patterns order like the floats; a stable sort keeps the lowest index first
+    among equal keys), the same winners as sorting every point, at a fraction of the cost."""
+    owner = np.full(n_pix, -1, np.int64)
+    owner[pix] = np.arange(len(pix))  # right wherever one point lands; shared pixels are set below
+    multi = np.flatnonzero(np.bincount(pix, minlength=n_pix)[pix] > 1)
+    if len(multi):
+        pm = pix[multi]
+        key = (pm << 32) | zf[multi].view(np.uint32).astype(np.int64)
+        order = np.argsort(key, kind="stable")
+        pm_s = pm[order]
+        first = np.ones(len(order), bool)
+        first[1:] = pm_s[1:] != pm_s[:-1]
+        owner[pm_s[first]] = multi[order[first]]
+    wpix = np.flatnonzero(owner >= 0)
+    return owner[wpix], wpix

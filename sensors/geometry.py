@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from scenes import distortion as lens
-from scenes.geometry import ray_grid, rotate, scaled_intrinsics, transform
+from scenes.geometry import nearest_per_pixel, ray_grid, rotate, scaled_intrinsics, transform
 
 __all__ = ["camera_distortion", "intrinsics_from_fov", "ray_grid", "rotate", "scaled_intrinsics", "transform",
            "translation", "zbuffer_splat", "zbuffer_camera0"]
@@ -85,29 +85,8 @@ def zbuffer_splat(points_cam: np.ndarray, K: np.ndarray, width: int, height: int
     pix *= width
     pix += u.astype(np.int64)
     zf = zs.astype(np.float32)
-    winners, wpix = _nearest_per_pixel(pix, zf, width * height)
+    winners, wpix = nearest_per_pixel(pix, zf, width * height)
     depth.ravel()[wpix] = zf[winners]
     return depth, (winners if idx is None else idx[winners]), wpix
 
 
-def _nearest_per_pixel(pix: np.ndarray, zf: np.ndarray, n_pix: int) -> tuple[np.ndarray, np.ndarray]:
-    """For points at flat pixels `pix` with float32 depths `zf`: (index of each occupied pixel's
-    nearest point, ties to the lowest index; those pixels, ascending).
-
-    Most pixels receive one point (a ToF grid no finer than camera 0's, a small baseline), so only
-    the points sharing a pixel are sorted: one sort on the composite key (pixel, depth) of that subset
-    (positive float32 bit patterns order like the floats; a stable sort keeps the lowest index first
-    among equal keys), the same winners as sorting every point, at a fraction of the cost."""
-    owner = np.full(n_pix, -1, np.int64)
-    owner[pix] = np.arange(len(pix))  # right wherever one point lands; shared pixels are set below
-    multi = np.flatnonzero(np.bincount(pix, minlength=n_pix)[pix] > 1)
-    if len(multi):
-        pm = pix[multi]
-        key = (pm << 32) | zf[multi].view(np.uint32).astype(np.int64)
-        order = np.argsort(key, kind="stable")
-        pm_s = pm[order]
-        first = np.ones(len(order), bool)
-        first[1:] = pm_s[1:] != pm_s[:-1]
-        owner[pm_s[first]] = multi[order[first]]
-    wpix = np.flatnonzero(owner >= 0)
-    return owner[wpix], wpix
