@@ -39,8 +39,15 @@ from typing import Literal
 import numpy as np
 
 from scenes.errors import AssetError, SceneConfigError
-from scenes.material_files import _check, _range, _read_yaml, load_material_file, parse_materials, user_materials
-from scenes.mesh_files import _embedded_uv, _load_trimesh, _solid_problem, texture_image
+from scenes.material_files import (
+    check_entry,
+    load_material_file,
+    parse_materials,
+    parse_range,
+    read_yaml,
+    user_materials,
+)
+from scenes.mesh_files import embedded_uv, load_trimesh, solid_problem, texture_image
 from scenes.scene import Material
 
 ASSET_YAML = "assets.yaml"
@@ -112,17 +119,17 @@ def load_asset(folder: Path, entry, defaults: dict, role: str, materials: set[st
     # the asset's own units / scale win over the folder default
     unit_src = entry if ("units" in entry or "scale" in entry) else defaults
     if "scale" in unit_src:
-        scale = _check(unit_src["scale"], float, "scale", str(path))
+        scale = check_entry(unit_src["scale"], float, "scale", str(path))
         if not scale > 0:
             raise AssetError(f"{path}: scale: expected metres per file unit > 0, got {scale!r}")
         unit_txt = f"scale {scale}"
     else:
-        units = _check(unit_src.get("units", "m"), Literal[tuple(UNITS)], "units", str(path))
+        units = check_entry(unit_src.get("units", "m"), Literal[tuple(UNITS)], "units", str(path))
         scale, unit_txt = UNITS[units], f"units {units}"
-    up = _check(entry.get("up", defaults.get("up", "y" if path.suffix.lower() in (".glb", ".gltf") else "z")),
+    up = check_entry(entry.get("up", defaults.get("up", "y" if path.suffix.lower() in (".glb", ".gltf") else "z")),
                 Literal["y", "z"], "up", str(path))
 
-    mesh, n_geoms = _load_trimesh(path)
+    mesh, n_geoms = load_trimesh(path)
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.faces, np.int64).reshape(-1, 3) if mesh.faces is not None else np.zeros((0, 3), np.int64)
     if len(f) == 0:
@@ -136,7 +143,7 @@ def load_asset(folder: Path, entry, defaults: dict, role: str, materials: set[st
                          f"in file units)")
     need_solid = ROLES[role]["solid"]
     if need_solid:
-        why = _solid_problem(mesh)
+        why = solid_problem(mesh)
         if why:
             raise AssetError(f"{path}: {why}; a {role} must be a closed solid")
     v = v * float(scale)
@@ -146,15 +153,15 @@ def load_asset(folder: Path, entry, defaults: dict, role: str, materials: set[st
     v = v - np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
     longest = float((hi - lo).max())
     limits = entry.get("size_limits", ROLES[role]["size"])
-    smin, smax = _range(limits, f"{path}", "size_limits", 0.0, 1e4)
+    smin, smax = parse_range(limits, f"{path}", "size_limits", 0.0, 1e4)
     if not smin <= longest <= smax:
         raise AssetError(f"{path}: {longest:.4g} m long after scaling ({unit_txt}): outside the size limits "
                          f"[{smin}, {smax}] m for a {role}; wrong units? (set 'units' or 'scale' in {where})")
-    uv = _embedded_uv(mesh, n_geoms) if _check(entry.get("texture", True), bool, "texture", str(path)) else None
-    weight = _check(entry.get("weight", 1.0), float, "weight", str(path))
+    uv = embedded_uv(mesh, n_geoms) if check_entry(entry.get("texture", True), bool, "texture", str(path)) else None
+    weight = check_entry(entry.get("weight", 1.0), float, "weight", str(path))
     if weight < 0:
         raise AssetError(f"{path}: weight: expected a non-negative number, got {weight!r}")
-    stackable = _check(entry.get("stackable", False), bool, "stackable", str(path))
+    stackable = check_entry(entry.get("stackable", False), bool, "stackable", str(path))
     return Asset(name=path.stem, file=str(path), semantic=sem, material=mat, vertices=v, faces=f, uv=uv,
                  texture=uv is not None, weight=float(weight), stackable=stackable, solid=need_solid)
 
@@ -200,7 +207,7 @@ def load_folder(folder, role: str, extra_materials: dict | None = None) -> tuple
     key = (_folder_key(folder), role, tuple(sorted((extra_materials or {}).keys())))
     if key in _FOLDERS:
         return _FOLDERS[key]
-    data = _read_yaml(meta)
+    data = read_yaml(meta)
     if not isinstance(data, dict) or not isinstance(data.get("assets"), list) or not data["assets"]:
         raise AssetError(f"{meta}: needs a non-empty 'assets:' list")
     unknown = sorted(set(data) - FOLDER_KEYS)
@@ -263,7 +270,7 @@ def scene_materials(cfg: dict, scene: str):
             folder = Path(f).resolve()
             meta = folder / ASSET_YAML
             if meta.is_file():
-                data = _read_yaml(meta)
+                data = read_yaml(meta)
                 if isinstance(data, dict):
                     specs.update(parse_materials(data.get("materials"), str(meta)))
     with user_materials(specs):

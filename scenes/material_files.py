@@ -29,19 +29,19 @@ MATERIAL_KEYS = {"albedo", "brightness", "nir", "roughness", "metallic", "textur
 RGB = tuple[float, float, float]
 
 
-def _check(value, tp, key: str, where: str):
+def check_entry(value, tp, key: str, where: str):
     """`scenes.config_check.check_type` with this module's error type."""
     from scenes.config_check import check_type
 
     return check_type(value, tp, key, where, AssetError)
 
 
-def _range(v, where: str, key: str, lo: float = 0.0, hi: float = 1.0) -> tuple[float, float]:
+def parse_range(v, where: str, key: str, lo: float = 0.0, hi: float = 1.0) -> tuple[float, float]:
     """A value or [lo, hi] (the form of the built-in table's ranges) inside [lo, hi]."""
     if isinstance(v, list | tuple):
-        a, b = _check(v, tuple[float, float], key, where)
+        a, b = check_entry(v, tuple[float, float], key, where)
     else:
-        a = b = _check(v, float, key, where)
+        a = b = check_entry(v, float, key, where)
     if not (lo <= a <= b <= hi):
         raise AssetError(f"{where}: {key}: expected {lo} <= lo <= hi <= {hi}, got {[a, b]}")
     return a, b
@@ -64,10 +64,11 @@ def parse_material(name: str, d, where: str):
                                                             else ""))
     alb = d["albedo"]
     nested = isinstance(alb, list) and bool(alb) and isinstance(alb[0], list | tuple)
-    palette = _check(alb, tuple[RGB, ...], "albedo", where) if nested else (_check(alb, RGB, "albedo", where),)
+    palette = (check_entry(alb, tuple[RGB, ...], "albedo", where) if nested
+               else (check_entry(alb, RGB, "albedo", where),))
     if not palette or not all(0 <= x <= 1 for c in palette for x in c):
         raise AssetError(f"{where}: albedo: expected [r, g, b] linear RGB in [0, 1] or a list of them, got {alb!r}")
-    if not _check(d["note"], str, "note", where).strip():
+    if not check_entry(d["note"], str, "note", where).strip():
         raise AssetError(f"{where}: note: expected the source of the numbers, got an empty string")
     tex, tex_scale, tex_contrast = None, (0.01, 0.01), (0.1, 0.1)
     if d.get("texture") is not None:
@@ -76,16 +77,16 @@ def parse_material(name: str, d, where: str):
             raise AssetError(f"{where}: 'texture' must be {{kind: {'|'.join(TEXTURE_KINDS)}, scale: [lo, hi] m, "
                              f"contrast: [lo, hi]}}, got {t!r}")
         tex = t["kind"]
-        tex_scale = _range(t.get("scale", 0.05), where, "texture.scale", 1e-4, 100.0)
+        tex_scale = parse_range(t.get("scale", 0.05), where, "texture.scale", 1e-4, 100.0)
         if tex_scale[0] <= 0:
             raise AssetError(f"{where}: 'texture.scale' must be > 0")
-        tex_contrast = _range(t.get("contrast", 0.2), where, "texture.contrast")
+        tex_contrast = parse_range(t.get("contrast", 0.2), where, "texture.contrast")
     return MaterialSpec(
         palette=tuple(palette),
-        brightness=_range(d.get("brightness", 1.0), where, "brightness", 0.0, 10.0),
-        nir=_range(d["nir"], where, "nir"),
-        roughness=_range(d.get("roughness", 0.8), where, "roughness"),
-        metallic=_range(d.get("metallic", 0.0), where, "metallic"),
+        brightness=parse_range(d.get("brightness", 1.0), where, "brightness", 0.0, 10.0),
+        nir=parse_range(d["nir"], where, "nir"),
+        roughness=parse_range(d.get("roughness", 0.8), where, "roughness"),
+        metallic=parse_range(d.get("metallic", 0.0), where, "metallic"),
         texture=tex, texture_scale=tex_scale, texture_contrast=tex_contrast, note=d["note"].strip())
 
 
@@ -100,7 +101,7 @@ def parse_materials(table, where: str) -> dict:
 _YAML: dict[str, tuple[tuple[int, int], object]] = {}
 
 
-def _read_yaml(path: Path):
+def read_yaml(path: Path):
     """Parsed YAML, cached per file modification time and size (configs are resolved for every sample)."""
     try:
         st = path.stat()
@@ -118,7 +119,7 @@ def _read_yaml(path: Path):
 def load_material_file(path) -> dict:
     """A user material YAML file (top level: name -> material, or {materials: {...}})."""
     path = Path(path)
-    data = _read_yaml(path)
+    data = read_yaml(path)
     if isinstance(data, dict) and set(data) == {"materials"}:
         data = data["materials"]
     if not isinstance(data, dict) or not data:

@@ -14,7 +14,7 @@ import numpy as np
 from scenes.errors import AssetError
 
 
-def _load_trimesh(path: Path):
+def load_trimesh(path: Path):
     import trimesh
 
     try:
@@ -33,7 +33,7 @@ def _load_trimesh(path: Path):
     return loaded, 1
 
 
-def _embedded_uv(mesh, n_geoms: int) -> np.ndarray | None:
+def embedded_uv(mesh, n_geoms: int) -> np.ndarray | None:
     import trimesh
 
     vis = getattr(mesh, "visual", None)
@@ -62,7 +62,7 @@ def texture_image(path) -> np.ndarray:
     key = (path, os.stat(path).st_mtime_ns)
     if key in _IMAGES:
         return _IMAGES[key]
-    mesh, n = _load_trimesh(Path(path))
+    mesh, n = load_trimesh(Path(path))
     vis = mesh.visual
     mat = getattr(vis, "material", None)
     img = getattr(mat, "baseColorTexture", None) or getattr(mat, "image", None)
@@ -79,7 +79,7 @@ def texture_image(path) -> np.ndarray:
     return out
 
 
-def _solid_problem(mesh) -> str | None:
+def solid_problem(mesh) -> str | None:
     """Why a mesh is not a closed, consistently wound 2-manifold (None when it is one)."""
     import trimesh
 

@@ -17,9 +17,9 @@ from functools import lru_cache
 import numpy as np
 
 from scenes.geometry import transform_many
-from scenes.render_mesh import MeshData, _unit_normals_many
+from scenes.render_mesh import MeshData, unit_normals_many
 from scenes.scene import Shape
-from scenes.tessellation import _unit_cylinder, _unit_sphere
+from scenes.tessellation import unit_cylinder, unit_sphere
 
 PROXY_SECTIONS = 32  # circumscribed cylinder proxies: faces at r, corners at r / cos(pi / 32) = 1.0048 r
 PROXY_SUBDIVISIONS = 3  # circumscribed icosphere proxies: faces at >= r, corners at 1.0045 r
@@ -43,7 +43,7 @@ def _unit_proxy(kind: str, sections: int, subdivisions: int) -> tuple[np.ndarray
     """Circumscribed proxy of the unit sphere (radius 1) or unit cylinder (radius 1, height 1, centred):
     unindexed corners (F, 3, 3), analytic shading normals (F, 3, 3) and Mitsuba uv (F, 3, 2)."""
     if kind == "sphere":
-        v, f = _unit_sphere(subdivisions)
+        v, f = unit_sphere(subdivisions)
         tri = v[f]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         n /= np.linalg.norm(n, axis=2 if n.ndim == 3 else 1, keepdims=True)
@@ -55,7 +55,7 @@ def _unit_proxy(kind: str, sections: int, subdivisions: int) -> tuple[np.ndarray
         pole = np.hypot(nrm[..., 0], nrm[..., 1]) < 1e-9
         uv = np.stack([_periodic_unwrap(u, pole), np.arccos(np.clip(nrm[..., 2], -1, 1)) / np.pi], axis=-1)
         return tri, nrm, uv
-    v, f = _unit_cylinder(sections)
+    v, f = unit_cylinder(sections)
     tri = v[f] * np.array([1.0 / math.cos(math.pi / sections), 1.0 / math.cos(math.pi / sections), 1.0])
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     cap = np.abs(fn[:, 2]) > 0.9 * np.linalg.norm(fn, axis=1)
@@ -106,7 +106,7 @@ def proxy_corners_many(kind: str, poses: np.ndarray, sizes: np.ndarray, sections
     diag[:, [0, 1, 2], [0, 1, 2]] = scale
     nmat = np.linalg.inv(poses[:, :3, :3] @ diag).transpose(0, 2, 1)  # inverse transpose of the scaled rotation
     uv = _unit_proxy(kind, int(sections), int(subdivisions))[2]
-    return pos, _unit_normals_many(nmat, nrm), corner, uv.reshape(-1, 2)
+    return pos, unit_normals_many(nmat, nrm), corner, uv.reshape(-1, 2)
 
 
 def proxy_mesh_many(kind: str, poses: np.ndarray, sizes: np.ndarray, sections: int = PROXY_SECTIONS,

@@ -14,7 +14,7 @@ import numpy as np
 
 from scenes.geometry import rotate, rotate_many, transform, transform_many
 from scenes.scene import Shape
-from scenes.tessellation import _box_template, box_faces, rectangle_local
+from scenes.tessellation import box_faces, box_template, rectangle_local
 from scenes.texture_kinds import TEXTURE_KINDS
 
 CREASE_COS = math.cos(math.radians(45.0))  # meshes: shading normals are smoothed below this angle
@@ -30,7 +30,7 @@ class MeshData:
     faces: np.ndarray
 
 
-def _unit_normals_many(nmat: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+def unit_normals_many(nmat: np.ndarray, nrm: np.ndarray) -> np.ndarray:
     """World shading normals (N, M, 3): object normals nrm (M, 3) through the stacked normal matrices
     nmat (N, 3, 3), normalized."""
     wn = rotate_many(nmat, nrm)
@@ -44,11 +44,11 @@ def box_mesh_many(poses: np.ndarray, sizes: np.ndarray, tile_m: np.ndarray) -> t
     shading normals (N, 24, 3) and uv (N, 24, 2) for poses (N, 4, 4), sizes (N, 3) and texture tile edges
     tile_m (N,) metres; every box uses the faces of `box_faces()`."""
     half = np.asarray(sizes, np.float64) / 2.0
-    sign, nrm, axes, _ = _box_template()
+    sign, nrm, axes, _ = box_template()
     pos = sign * half[:, None, :]  # exact: a sign times a half-extent
     st = pos[:, np.arange(len(sign))[:, None], axes] + half[:, axes]
     nmat = np.linalg.inv(poses[:, :3, :3]).transpose(0, 2, 1)  # normals: inverse transpose (poses may carry scale)
-    return transform_many(poses, pos), _unit_normals_many(nmat, nrm), st / np.asarray(tile_m, np.float64)[:, None, None]
+    return transform_many(poses, pos), unit_normals_many(nmat, nrm), st / np.asarray(tile_m, np.float64)[:, None, None]
 
 
 def _orient_faces(v: np.ndarray, f: np.ndarray, eye_obj: np.ndarray) -> np.ndarray:

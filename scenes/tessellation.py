@@ -25,7 +25,7 @@ SPHERE_SUBDIVISIONS = 3
 
 
 @lru_cache(maxsize=1)
-def _box_template() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def box_template() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The unit box's corner signs (24, 3), normals (24, 3), surface axes (24, 2) and faces (12, 3):
     faces normal to z use (x, y), to x use (y, z), to y use (x, z)."""
     sign, nrm, axes, faces = [], [], [], []
@@ -54,7 +54,7 @@ def _box_template() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 def box_faces() -> np.ndarray:
     """The (12, 3) faces of a box's 24 vertices (`box_local`, `box_mesh_many`), read-only."""
-    return _box_template()[3]
+    return box_template()[3]
 
 
 def box_local(size) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -62,7 +62,7 @@ def box_local(size) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     scenes/textures.py convention: faces normal to z use (x, y), to x use (y, z), to y use (x, z)),
     faces wound counter-clockwise seen from outside."""
     half = np.asarray(size, np.float64) / 2.0
-    sign, nrm, axes, faces = _box_template()
+    sign, nrm, axes, faces = box_template()
     pos = sign * half  # exact: a sign times a half-extent
     rows = np.arange(len(pos))[:, None]
     st = pos[rows, axes] + half[axes]
@@ -80,7 +80,7 @@ def rectangle_local(size):
 
 
 @lru_cache(maxsize=8)
-def _unit_cylinder(sections: int) -> tuple[np.ndarray, np.ndarray]:
+def unit_cylinder(sections: int) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
     m = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=sections)
@@ -88,7 +88,7 @@ def _unit_cylinder(sections: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=8)
-def _unit_sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
+def unit_sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
@@ -113,10 +113,10 @@ def shape_object_mesh(shape: Shape, sections: int = CYLINDER_SECTIONS,
         pos, _, _, faces = rectangle_local((sx, sy))
         return pos, faces
     if shape.kind == "cylinder":
-        v, f = _unit_cylinder(sections)
+        v, f = unit_cylinder(sections)
         return v * np.array([sx, sx, sz]), f
     if shape.kind == "sphere":
-        v, f = _unit_sphere(subdivisions)
+        v, f = unit_sphere(subdivisions)
         return v * sx, f
     if shape.kind == "mesh":
         if shape.vertices is None or shape.faces is None:

@@ -60,11 +60,11 @@ from sensors.base import GEOMETRY_READS, ModelSpec, RawDepth, finalize_depth
 from sensors.tof_ambient import ambient_level, tof_passes
 from sensors.tof_filters import INVALID, apply_chain, edge_jumps, noise_sigma, noisy_amplitude
 from sensors.tof_geometry import (
-    _rotated_rays,
-    _to_camera0,
     is_fast_path,
     ray_grid,
     rays,
+    rotated_rays,
+    to_camera0,
     tof_distortion,
     tof_grid,
     tof_pose,
@@ -128,7 +128,7 @@ def _gbuffer_from_rays(frame, K: np.ndarray, w: int, h: int, dist, T_wt: np.ndar
     grid = ray_grid(K, w, h, dist)
     R_wt = T_wt[:3, :3]
     # world directions R (x, y, 1) / |(x, y, 1)|, as a (N, 3) view of (3, N) rows: contiguous per component
-    dirs_w = _rotated_rays(R_wt, grid)
+    dirs_w = rotated_rays(R_wt, grid)
     dirs_w /= grid.norm64
     dirs_w = dirs_w.reshape(3, h * w).T
     # one origin for every ray, as a stride-0 view: a caster may trace such a bundle as coherent rays
@@ -293,7 +293,7 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     # (so the winners index the ToF grid itself: no gathers of 300k rows into and out of the hit subset)
     z_t = np.where(m.hit, r_pos, np.float32(np.nan)).astype(np.float64)
     T_cam_tof = np.linalg.inv(np.asarray(frame.T_world_cam, np.float64)) @ T_wt
-    pts_cam = _to_camera0(T_cam_tof, grid, z_t)
+    pts_cam = to_camera0(T_cam_tof, grid, z_t)
     zc, src, pix = geometry.zbuffer_camera0(pts_cam, frame)
     shape = frame.depth.shape
     amp = np.zeros(shape, np.float32)

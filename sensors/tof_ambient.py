@@ -25,7 +25,7 @@ import numpy as np
 from scenes.frame import SensorPass
 from sensors.tof_geometry import tof_distortion, tof_grid, tof_pose
 from sensors.tof_params import ToFParams
-from sensors.tof_radiometry import _pow
+from sensors.tof_radiometry import small_pow
 
 
 def ambient_request(frame, p: ToFParams) -> SensorPass | None:
@@ -61,6 +61,6 @@ def ambient_level(frame, p: ToFParams, cos_off: np.ndarray, hit: np.ndarray, rho
     scale = np.float32(p.exposure * np.pi * p.filter_fwhm_nm / p.illuminator_w_m2)
     B = np.maximum(req.spread(L), np.float32(0)) * scale
     B *= rho
-    B *= _pow(cos_off, p.falloff_exponent)
+    B *= small_pow(cos_off, p.falloff_exponent)
     B *= hit
     return B.astype(np.float32, copy=False)

@@ -36,7 +36,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from sensors.tof_radiometry import _pow
+from sensors.tof_radiometry import small_pow
 
 INVALID = 1
 SATURATED = 2
@@ -159,7 +159,7 @@ def apply_chain(p, R: np.ndarray, A_meas: np.ndarray, hit: np.ndarray, *, cos_of
             # rho_est < min  <=>  A R^2 < min exposure cos^n (no division on every pixel)
             lim = np.float32(p.reflectivity_min * p.exposure)
             if cos_off is not None:
-                lim = lim * _pow(cos_off, p.falloff_exponent)
+                lim = lim * small_pow(cos_off, p.falloff_exponent)
             _remove(reasons, valid, A_meas * R * R < lim, REFLECTIVITY)
         elif step == "flying" and p.edge_filter_m > 0:
             e, _, jump = edges if edges is not None else edge_jumps(R, hit, p.edge_jump_rel)

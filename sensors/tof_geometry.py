@@ -92,7 +92,7 @@ def ray_grid(K: np.ndarray, w: int, h: int, dist: tuple[float, ...] = ()) -> _Ra
     return _ray_grid_cached(np.ascontiguousarray(K, np.float64).tobytes(), int(w), int(h), tuple(dist))
 
 
-def _rotated_rays(R: np.ndarray, grid: _RayGrid) -> np.ndarray:
+def rotated_rays(R: np.ndarray, grid: _RayGrid) -> np.ndarray:
     """R (x, y, 1) for every pixel of `grid`: (3, H, W) float64, per component (R[k,0] x + R[k,1] y) + R[k,2],
     `geometry.rotate`'s arithmetic bit for bit. On a pinhole grid the two products are a (1, W) row and an
     (H, 1) column, so each (H, W) plane costs one broadcast add and one add (18 passes over 300k pixels
@@ -105,11 +105,11 @@ def _rotated_rays(R: np.ndarray, grid: _RayGrid) -> np.ndarray:
     return out
 
 
-def _to_camera0(T: np.ndarray, grid: _RayGrid, z: np.ndarray) -> np.ndarray:
+def to_camera0(T: np.ndarray, grid: _RayGrid, z: np.ndarray) -> np.ndarray:
     """Points z (x, y, 1) of the ToF grid (z: (H, W) planar depth in the ToF frame, float64) in the
-    frame T maps them to: z R (x, y, 1) + t, per component (`_rotated_rays`), as the (N, 3) transpose of
+    frame T maps them to: z R (x, y, 1) + t, per component (`rotated_rays`), as the (N, 3) transpose of
     a (3, N) buffer so the z-buffer reads contiguous columns (no (N, 3) stacks of 300k rows)."""
-    out = _rotated_rays(T, grid)
+    out = rotated_rays(T, grid)
     out *= z
     out += T[:3, 3, None, None]
     return out.reshape(3, -1).T

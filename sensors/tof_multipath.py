@@ -28,7 +28,7 @@ from scenes.frame import SensorPass
 from sensors.tof_geometry import tof_distortion, tof_grid, tof_pose
 from sensors.tof_params import ToFParams
 from sensors.tof_phase import C_M_S
-from sensors.tof_radiometry import _pow
+from sensors.tof_radiometry import small_pow
 
 
 def multipath_request(frame, p: ToFParams) -> SensorPass | None:
@@ -53,7 +53,7 @@ def traced_shift(frame, p: ToFParams, A: np.ndarray, R: np.ndarray, rho: np.ndar
     want = (2 * len(req.modulation_mhz), *req.shape)
     if img.shape != want:
         raise ValueError(f"multipath pass has shape {img.shape}, the request's is {want}")
-    scale = np.float32(p.exposure) * _pow(cos_off, p.falloff_exponent) * rho
+    scale = np.float32(p.exposure) * small_pow(cos_off, p.falloff_exponent) * rho
     safe_A = np.where(hit & (A > 0), A, np.float32(1)).astype(np.float64)
     out = {}
     for k, f in enumerate(req.modulation_mhz):

@@ -114,7 +114,7 @@ def hit_materials(frame, hits) -> tuple[np.ndarray | None, np.ndarray | None]:
     return _materials(hits, hits.instance, frame)
 
 
-def _pow(x: np.ndarray, n: float) -> np.ndarray:
+def small_pow(x: np.ndarray, n: float) -> np.ndarray:
     """x**n, by repeated multiplication for small integer n (np.power with a float exponent is
     several times slower and this runs on every pixel)."""
     if n == 1:
@@ -179,7 +179,7 @@ def return_amplitude(rho: np.ndarray, cos_inc: np.ndarray, cos_off: np.ndarray, 
         brdf = rho * c
     r2 = np.maximum(R * R, np.float32(1e-12))  # no-hit pixels have R = 0 and brdf = 0: keeps 0 / 0 out
     brdf *= np.float32(p.exposure)
-    brdf *= _pow(cos_off, p.falloff_exponent)
+    brdf *= small_pow(cos_off, p.falloff_exponent)
     brdf /= r2
     brdf *= hit
     return brdf.astype(np.float32, copy=False)

@@ -37,7 +37,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from datagen.mitsuba.raycaster import _aligned, intersect
+from datagen.mitsuba.raycaster import aligned_copy, intersect
 from scenes.distortion import pixel_ray_grid
 from scenes.frame import SensorPass
 
@@ -56,7 +56,7 @@ def _vec(v) -> mi.Vector3f:
 
 
 def _array3(a: np.ndarray, cls):
-    return cls(*(mi.Float(_aligned(a[:, k])) for k in range(3)))
+    return cls(*(mi.Float(aligned_copy(a[:, k])) for k in range(3)))
 
 
 def _unoccluded(mi_scene, P, w, t_max=None, active=True):
@@ -220,7 +220,7 @@ def render_multipath(loaded, scene, req: SensorPass, seed: int, frame=None) -> n
         idx, q, v, dist, cos_q = idx[ok], q[ok], v[ok], dist[ok], cos_q[ok]
         q_off = q + v * SHADOW_EPS
         vis = np.array(_unoccluded(loaded.mi_scene, _array3(q_off, mi.Point3f), _array3(v, mi.Vector3f),
-                                   mi.Float(_aligned(dist * (1 - 1e-4)))), bool)
+                                   mi.Float(aligned_copy(dist * (1 - 1e-4)))), bool)
         idx, dist, cos_q = idx[vis], dist[vis], cos_q[vis]
         weight = np.asarray(g["nir"][idx], np.float64) * cos_q / (dist * dist)
         length = dist + g["range"][idx] + back[idx]

@@ -124,7 +124,7 @@ def intersect(loaded: LoadedScene, origins: np.ndarray, directions: np.ndarray, 
     return res
 
 
-def _aligned(a: np.ndarray, alignment: int = 64) -> np.ndarray:
+def aligned_copy(a: np.ndarray, alignment: int = 64) -> np.ndarray:
     """Contiguous float32 copy whose data starts on a 64-byte boundary. Dr.Jit maps numpy memory
     directly and emits `align 64` or `align 1` loads depending on the pointer, so arbitrary numpy
     alignment would make the same kernel compile in up to 2^inputs variants (measured: a cache miss
@@ -138,13 +138,13 @@ def _aligned(a: np.ndarray, alignment: int = 64) -> np.ndarray:
 
 
 def _rays(o: np.ndarray, d: np.ndarray):
-    dx, dy, dz = (mi.Float(_aligned(a)) for a in (d[:, 0], d[:, 1], d[:, 2]))
+    dx, dy, dz = (mi.Float(aligned_copy(a)) for a in (d[:, 0], d[:, 1], d[:, 2]))
     if len(o) > 1 and o.strides[0] == 0:
         # one origin for every ray (a camera-like bundle): three opaque scalars that Dr.Jit broadcasts,
         # not three copies of N floats; opaque, so a new origin is a new value, not a new kernel
         org = mi.Point3f(*(dr.opaque(mi.Float, float(np.float32(c))) for c in o[0]))
     else:
-        org = mi.Point3f(*(mi.Float(_aligned(a)) for a in (o[:, 0], o[:, 1], o[:, 2])))
+        org = mi.Point3f(*(mi.Float(aligned_copy(a)) for a in (o[:, 0], o[:, 1], o[:, 2])))
     return mi.Ray3f(org, mi.Vector3f(dx, dy, dz))
 
 
