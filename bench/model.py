@@ -10,7 +10,7 @@ Each pattern's latency ratio is printed next to its own FLOP ratio (torch.utils.
 first prompt block attends only to patches holding depth, so a dense input costs more FLOPs than a sparse one);
 target (issue 15): latency ratio <= 1.05 x the FLOP ratio.
 Also printed: FLOPs of one forward of each, FLOP ratios for ViT-S/B/L (meta
-device), the parameter counts, and the Any2Full graph exported to ONNX (`trainer.onnx_graph`, preprocessing and
+device), the parameter counts, and the Any2Full graph exported to ONNX (`trainer.export.onnx_graph`, preprocessing and
 alignment included) under onnxruntime vs the eager torch model on the same uint8 input, interleaved
 (`--no-onnx` skips the export, which takes a minute or more for ViT-S).
 
@@ -30,8 +30,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from trainer.model import Any2Full, DepthAnythingV2, is_sape_key, parameter_table  # noqa: E402
-from trainer.preprocess import any2full_size, normalize_rgb  # noqa: E402
+from trainer.model.any2full import Any2Full, DepthAnythingV2, is_sape_key, parameter_table  # noqa: E402
+from trainer.model.preprocess import any2full_size, normalize_rgb  # noqa: E402
 
 
 def depth_patterns(h: int, w: int) -> dict[str, torch.Tensor]:
@@ -61,7 +61,7 @@ def encoder_flops(encoder: str, mh: int, mw: int) -> tuple[float, float]:
     """FLOPs of DA-v2 and of the SAPE parts at an (mh, mw) model grid, counted on the meta device (no memory):
     the three prompt steps (first one unmasked: an upper bound), Local Enrichment, fusion and the patch
     embedding matmuls (the fill and pooling are a few element-wise ops and not counted)."""
-    from trainer.sape import GRIDS, ScalePromptFusion
+    from trainer.model.sape import GRIDS, ScalePromptFusion
 
     gh, gw = mh // 14, mw // 14
     with torch.device("meta"):
@@ -160,7 +160,7 @@ def main() -> int:
 def onnx_row(a2f, h: int, w: int, repeats: int, threads: int) -> None:
     import tempfile
 
-    from trainer.onnx_graph import export_onnx, time_onnx_vs_torch
+    from trainer.export.onnx_graph import export_onnx, time_onnx_vs_torch
 
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()

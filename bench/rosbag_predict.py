@@ -63,7 +63,7 @@ def main() -> int:
 
     from trainer.cli import main as trainer
     from trainer.data.readers import open_reader
-    from trainer.model import Any2Full
+    from trainer.model.any2full import Any2Full
 
     tmp = Path(tempfile.mkdtemp(prefix="rosbag_bench_"))
     try:

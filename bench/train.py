@@ -76,11 +76,11 @@ class TrainerOrder:
 def loader_rows(shards: Path, n: int, crop: tuple[int, int], on_the_fly: tuple[str, ...] = (),
                 buffer: int = 64, workers: int = 2, batch: int = 4) -> list[tuple[str, tuple[float, float], float]]:
     """(stage, (samples/s wall, samples/s per CPU-s), peak row-group cache MiB per worker) per stage."""
-    from trainer.config import AugmentConfig
     from trainer.data.augment import color_jitter, random_geometry
     from trainer.data.malloc import keep_freed_memory
     from trainer.data.raw_input import RawInput
     from trainer.data.shards import ShardDataset
+    from trainer.run.config import AugmentConfig
 
     keep_freed_memory()  # as TrainStream does in the decoding process (trainer/data/malloc.py)
     paper = RawInput("paper")
@@ -181,10 +181,10 @@ def loader_rows(shards: Path, n: int, crop: tuple[int, int], on_the_fly: tuple[s
 
 
 def step_rows(shards: Path, encoder: str, crop: tuple[int, int], batch: int, steps: int) -> list[tuple[str, float]]:
-    from trainer.config import config_from_dict
     from trainer.data.build import build_train_stream
-    from trainer.losses import Any2FullLoss
-    from trainer.runtime import build_model, to_model_inputs
+    from trainer.run.config import config_from_dict
+    from trainer.run.runtime import build_model, to_model_inputs
+    from trainer.training.losses import Any2FullLoss
 
     cfg = config_from_dict({
         "model": {"encoder": encoder, "mode": "fixed", "input_size": min(crop)},
@@ -242,7 +242,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=5, help="training steps timed (0: loader table only)")
     ap.add_argument("--on-the-fly", default="tof_ds77c,mixed_ds77c",
                     help="ToF presets timed on the fly from the stored G-buffer ('' = none); target <= 100 ms a frame")
-    from trainer.config import DataConfig
+    from trainer.run.config import DataConfig
 
     dc = DataConfig()
     ap.add_argument("--buffer", type=int, default=dc.shuffle_buffer, help="the trainer's shuffle buffer (samples)")

@@ -309,7 +309,7 @@ def bag_weights(tmp_path_factory):
     """A random `vitt` Any2Full in the official state-dict layout (input size 42)."""
     import torch
 
-    from trainer.model import Any2Full
+    from trainer.model.any2full import Any2Full
 
     torch.manual_seed(0)
     p = tmp_path_factory.mktemp("ckpt") / "Any2Full_vitt.pth"

@@ -127,3 +127,88 @@ def test_a_deliberate_loop_is_caught(tmp_path):
         "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg import a\n")
     (pkg / "e.py").write_text("import pkg.d\n")
     assert circles(tmp_path, "pkg") == [["pkg.a", "pkg.c", "pkg.sub.b"]]
+
+
+# The trainer's rooms, lowest first. A module may import its own room and the rooms of a lower rank;
+# training and evaluation share a rank and never import each other (both score through scoring/).
+# Top-level modules: errors and moved are leaves any room may import; cli and the package's
+# __init__ sit above every room.
+TRAINER_RANKS = {"model": 0, "data": 1, "run": 2, "scoring": 3, "training": 4, "evaluation": 4,
+                 "export": 5, "commands": 6}
+TRAINER_LEAVES = {"errors", "moved"}
+
+
+def _room(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else None
+
+
+def wrong_way_imports(root: Path, package: str = "trainer") -> list[tuple[str, str]]:
+    """(importer, imported) pairs that break `TRAINER_RANKS` between the rooms of `package`."""
+    modules = module_files(root, package)
+    bad = []
+    for name, path in modules.items():
+        src = _room(name)
+        if src is None or src in ("cli", "__main__"):
+            continue
+        for dst_mod in sorted(import_edges(name, path, modules)):
+            dst = _room(dst_mod)
+            if dst is None or dst == src or dst in TRAINER_LEAVES:
+                continue
+            if src in TRAINER_LEAVES or dst not in TRAINER_RANKS or src not in TRAINER_RANKS \
+                    or TRAINER_RANKS[dst] >= TRAINER_RANKS[src]:
+                bad.append((name, dst_mod))
+    return bad
+
+
+def test_trainer_rooms_import_only_downwards():
+    rooms = {p.name for p in (ROOT / "trainer").iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert rooms == set(TRAINER_RANKS), f"a room without a rank, or a rank without a room: {rooms ^ set(TRAINER_RANKS)}"
+    assert not wrong_way_imports(ROOT), f"imports against the rooms' direction: {wrong_way_imports(ROOT)}"
+
+
+def test_a_planted_wrong_way_import_is_caught(tmp_path):
+    pkg = tmp_path / "trainer"
+    for room in ("model", "training", "evaluation", "scoring"):
+        (pkg / room).mkdir(parents=True)
+        (pkg / room / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "errors.py").write_text("")
+    (pkg / "model" / "net.py").write_text("from trainer import errors\n")  # a leaf: fine
+    (pkg / "scoring" / "score.py").write_text("from trainer.model.net import x\n")  # downwards: fine
+    (pkg / "training" / "fit.py").write_text("from trainer.scoring.score import y\n")  # downwards: fine
+    (pkg / "evaluation" / "protocol.py").write_text("def f():\n    from trainer.training.fit import z\n")
+    (pkg / "model" / "head.py").write_text("import trainer.scoring.score\n")
+    assert sorted(wrong_way_imports(tmp_path)) == [("trainer.evaluation.protocol", "trainer.training.fit"),
+                                                  ("trainer.model.head", "trainer.scoring.score")]
+
+
+def private_imports(root: Path, packages=PACKAGES) -> list[str]:
+    """`from X import _name` (a private name of another module) anywhere in `packages`; dunders and
+    imports under ``if TYPE_CHECKING:`` aside. A module's private names are its own: one another
+    module needs is public, or lives in a module of its own."""
+    found = []
+    for package in packages:
+        for path in module_files(root, package).values():
+            for node in _imports(ast.parse(path.read_text(), filename=str(path))):
+                if not isinstance(node, ast.ImportFrom):
+                    continue
+                for alias in node.names:
+                    if alias.name.startswith("_") and not alias.name.startswith("__"):
+                        found.append(f"{path.relative_to(root)}:{node.lineno}: from {'.' * node.level}"
+                                     f"{node.module or ''} import {alias.name}")
+    return found
+
+
+def test_no_private_name_crosses_a_module_line():
+    found = private_imports(ROOT)
+    assert not found, "private names imported across modules:\n" + "\n".join(found)
+
+
+def test_a_planted_private_import_is_caught(tmp_path):
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("_x = 1\n__all__ = ['y']\n")
+    (pkg / "b.py").write_text("from pkg.a import __all__\nfrom .a import _x\n")
+    assert private_imports(tmp_path, ("pkg",)) == ["pkg/b.py:2: from .a import _x"]

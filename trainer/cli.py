@@ -1,4 +1,4 @@
-"""`trainer` console script: predict, fit, eval and import (trainer/{predict,fit,evaluate,import_data}.py).
+"""`trainer` console script: predict, fit, eval, export and import (trainer/commands/).
 
 Each subcommand module exposes `add_parser(subparsers)` and `run(args) -> int`; they are imported
 lazily so `trainer --help` stays fast and one broken subcommand cannot break the others.
@@ -13,11 +13,11 @@ import sys
 from trainer.errors import CLIError
 
 SUBCOMMANDS = {
-    "predict": "trainer.predict",
-    "fit": "trainer.fit",
-    "eval": "trainer.evaluate",
-    "export": "trainer.export",
-    "import": "trainer.import_data",
+    "predict": "trainer.commands.predict",
+    "fit": "trainer.commands.fit",
+    "eval": "trainer.commands.eval",
+    "export": "trainer.commands.export",
+    "import": "trainer.commands.import_data",
 }
 
 

@@ -1,5 +1,5 @@
 # A tiny SAPE on the tiny "vitt" encoder that trains in minutes on a laptop CPU: the recipe bare
-# `trainer fit` uses on a machine without CUDA (trainer/defaults.py).
+# `trainer fit` uses on a machine without CUDA (trainer/training/defaults.py).
 # Data: every dataset under data/ (what `datagen render --scene NAME` writes to data/NAME), e.g.
 #   datagen render --scene warehouse_black --n 320 --config configs/train/tiny_cpu_render.yaml
 # (224x168 frames render fast; full-size frames work too: the crop sees the whole, downscaled frame).
@@ -11,7 +11,7 @@ amp: none
 deterministic: true
 model:
   encoder: vitt
-  mode: fixed          # explicit validity mask, scatter resize, deterministic alignment (trainer/model.py)
+  mode: fixed          # explicit validity mask, scatter resize, deterministic alignment (trainer/model/any2full.py)
   input_size: 126
   backbone_weights: null   # no tiny DA-v2 weights exist: random frozen backbone, the SAPE must do the work
 data:

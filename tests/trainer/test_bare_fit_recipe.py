@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import shard_fixtures as sf
 
-from trainer import defaults
-from trainer.config import load_config
 from trainer.data.raw_input import RawInput
+from trainer.run.config import load_config
+from trainer.training import defaults
 
 
 def test_sensor_recipe_weights_and_real_columns():
@@ -22,7 +22,7 @@ def test_sensor_recipe_weights_and_real_columns():
 
 def _bare(tmp_path, sets=None):
     """What `trainer fit` without --config does, with `sets` as its --set overrides."""
-    from trainer.config import merge
+    from trainer.run.config import merge
 
     path, _ = defaults.default_config()
     over = merge({"data": {"discover": str(tmp_path / "data")}}, sets or {})

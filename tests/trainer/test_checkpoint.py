@@ -8,7 +8,8 @@ import collections
 import pytest
 import torch
 
-from trainer.checkpoint import (
+from trainer.model.any2full import Any2Full, DepthAnythingV2, is_sape_key
+from trainer.model.checkpoint import (
     CheckpointError,
     infer_encoder,
     load_any2full,
@@ -18,8 +19,7 @@ from trainer.checkpoint import (
     read_metadata,
     save_checkpoint,
 )
-from trainer.model import Any2Full, DepthAnythingV2, is_sape_key
-from trainer.preprocess import normalize_rgb
+from trainer.model.preprocess import normalize_rgb
 
 SIZE = 42
 

@@ -9,7 +9,6 @@ import pytest
 import torch
 from shard_fixtures import synthetic_frame, write_hypersim, write_shards
 
-from trainer.config import AugmentConfig
 from trainer.data.augment import color_jitter, random_geometry, resize_sparse
 from trainer.data.errors import DataError
 from trainer.data.hypersim import HypersimDataset, intrinsics, planar_factor, tonemap
@@ -17,6 +16,7 @@ from trainer.data.mixing import SourceMix
 from trainer.data.order import StreamOrder, epoch_order
 from trainer.data.sample import Sample
 from trainer.data.shards import ShardDataset
+from trainer.run.config import AugmentConfig
 
 
 @pytest.fixture(scope="module")

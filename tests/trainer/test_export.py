@@ -12,10 +12,10 @@ import torch
 import yaml
 from shard_fixtures import write_shards
 
-from trainer.checkpoint import load_any2full, model_from_checkpoint, save_checkpoint
 from trainer.cli import main
-from trainer.model import Any2Full
-from trainer.onnx_graph import OnnxModel, example_inputs, export_onnx, max_relative_error, torch_reference
+from trainer.export.onnx_graph import OnnxModel, example_inputs, export_onnx, max_relative_error, torch_reference
+from trainer.model.any2full import Any2Full
+from trainer.model.checkpoint import load_any2full, model_from_checkpoint, save_checkpoint
 
 SIZE = 42
 

@@ -11,8 +11,8 @@ import os
 import pytest
 import torch
 
-from trainer import run_guard
-from trainer.train_state import CheckpointManager, ResumeError, load_optim, read_state, rng_state
+from trainer.run import guard as run_guard
+from trainer.run.state import CheckpointManager, ResumeError, load_optim, read_state, rng_state
 
 pytestmark = pytest.mark.slow  # the fit-level tests train a tiny model
 
@@ -144,7 +144,7 @@ def test_dataset_manifest_is_checked(tmp_path):
     ("data.augment.hue_jitter", 2.0, "data.augment.hue_jitter"),
 ])
 def test_config_range_problems_name_the_key(key, value, expect):
-    from trainer.config import TrainConfig
+    from trainer.run.config import TrainConfig
 
     cfg = TrainConfig()
     assert run_guard.config_range_problems(cfg) == []
@@ -158,7 +158,7 @@ def test_config_range_problems_name_the_key(key, value, expect):
 
 
 def test_all_zero_loss_weights_are_refused():
-    from trainer.config import TrainConfig
+    from trainer.run.config import TrainConfig
 
     cfg = TrainConfig()
     for k in ("ssi", "gm", "anchor", "rssim"):
@@ -175,7 +175,7 @@ def shards(tmp_path_factory):
 
 
 def _cfg(shards, out, **optim):
-    from trainer.config import config_from_dict
+    from trainer.run.config import config_from_dict
 
     return config_from_dict({
         "out_dir": str(out), "seed": 3, "device": "cpu", "amp": "none", "deterministic": True,
@@ -191,7 +191,7 @@ def _cfg(shards, out, **optim):
 
 
 def test_fit_refuses_a_fresh_run_into_a_run_and_resumes_past_a_corrupt_last_checkpoint(shards, tmp_path):
-    from trainer.fit import Trainer
+    from trainer.training.fit import Trainer
 
     full = Trainer(_cfg(shards, tmp_path / "a")).fit()
     with pytest.raises(run_guard.GuardError, match="already holds a run"):
@@ -210,7 +210,7 @@ def test_fit_refuses_a_fresh_run_into_a_run_and_resumes_past_a_corrupt_last_chec
 
 
 def test_fit_stops_on_a_non_finite_loss_without_saving(shards, tmp_path):
-    from trainer.fit import Trainer
+    from trainer.training.fit import Trainer
 
     out = tmp_path / "nan"
     # a learning rate of 1e30 without clipping blows the SAPE weights up: the loss turns non-finite
@@ -231,7 +231,7 @@ def test_fit_reads_the_dataset_manifest(tmp_path):
 
     from datagen import manifest
     from datagen.writer import ShardInfo, sha256_file
-    from trainer.fit import Trainer
+    from trainer.training.fit import Trainer
 
     ds = tmp_path / "ds"
     sh = write_shards(ds, 12, per_shard=6, row_group=3)

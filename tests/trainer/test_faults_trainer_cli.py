@@ -13,7 +13,7 @@ import torch
 import yaml
 
 from trainer.cli import main
-from trainer.model import Any2Full
+from trainer.model.any2full import Any2Full
 
 H, W = 30, 44
 

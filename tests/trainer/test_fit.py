@@ -12,9 +12,9 @@ from reader_fixtures import write_tartanair, write_vkitti2
 from shard_fixtures import write_hypersim, write_shards
 
 from trainer.cli import main as trainer_main
-from trainer.config import config_from_dict
-from trainer.fit import Trainer, lr_factor
-from trainer.logging_utils import read_jsonl
+from trainer.run.config import config_from_dict
+from trainer.training.fit import Trainer, lr_factor
+from trainer.training.logging_utils import read_jsonl
 
 pytestmark = pytest.mark.slow
 
@@ -170,7 +170,7 @@ def test_shipped_configs_read_datagen_default_paths(tmp_path, monkeypatch):
     """Every shipped training config reads what `datagen render --scene NAME` writes (data/NAME) for
     scene names of `scenes.names()`, plus data/hypersim; run from a folder holding exactly those."""
     import scenes
-    from trainer.config import load_config
+    from trainer.run.config import load_config
 
     root = Path(__file__).resolve().parents[2] / "configs" / "train"
     for name in scenes.names():

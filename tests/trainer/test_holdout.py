@@ -14,8 +14,8 @@ import torch
 from trainer.cli import main
 from trainer.data.readers import open_reader
 from trainer.data.readers.base import NATIVE
-from trainer.holdout import HoldoutDataset, block_size, hidden_mask
-from trainer.model import Any2Full
+from trainer.evaluation.holdout import HoldoutDataset, block_size, hidden_mask
+from trainer.model.any2full import Any2Full
 
 SIZE = "42"
 

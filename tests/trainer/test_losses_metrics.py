@@ -8,11 +8,11 @@ import math
 import pytest
 import torch
 
-from trainer.alignment import fit_scale_shift
-from trainer.losses import AnchorL1Loss, Any2FullLoss, GradientMatchingLoss, RelativeSSIMLoss, SSIL1Loss
-from trainer.metrics import align_least_squares, depth_metrics, mde_ls_baseline
-from trainer.model import Any2Full, is_sape_key
-from trainer.preprocess import normalize_rgb
+from trainer.model.alignment import fit_scale_shift
+from trainer.model.any2full import Any2Full, is_sape_key
+from trainer.model.preprocess import normalize_rgb
+from trainer.scoring.metrics import align_least_squares, depth_metrics, mde_ls_baseline
+from trainer.training.losses import AnchorL1Loss, Any2FullLoss, GradientMatchingLoss, RelativeSSIMLoss, SSIL1Loss
 
 
 def scene(b=2, h=24, w=30, seed=0):
@@ -118,7 +118,7 @@ def test_least_squares_recovers_metric_depth_exactly_for_affine_prediction():
     valid = gt > 0
     assert torch.allclose(depth[valid], gt[valid], rtol=1e-5)
     # the release's solver gets the same answer
-    from trainer.alignment import align_to_metric
+    from trainer.model.alignment import align_to_metric
     ref, _, _ = align_to_metric(rel, sparse, 1e-3, 1e3, solver="reference", generator=torch.Generator().manual_seed(0))
     assert torch.allclose(ref[valid], gt[valid], rtol=1e-4)
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from trainer.dinov2 import ENCODERS, interpolate_pos_embed
-from trainer.model import Any2Full, DepthAnythingV2, count_parameters, is_sape_key, parameter_table
-from trainer.preprocess import any2full_size, normalize_rgb, resize_depth_nearest, resize_depth_scatter
-from trainer.sape import fill_within_patches
+from trainer.model.any2full import Any2Full, DepthAnythingV2, count_parameters, is_sape_key, parameter_table
+from trainer.model.dinov2 import ENCODERS, interpolate_pos_embed
+from trainer.model.preprocess import any2full_size, normalize_rgb, resize_depth_nearest, resize_depth_scatter
+from trainer.model.sape import fill_within_patches
 
 SIZE = 42  # vitt model short side (3 patches) keeps forwards in the millisecond range
 
@@ -98,7 +98,7 @@ def test_resize_rule_examples():
     assert any2full_size(352, 1216) == (518, 1792)
     assert any2full_size(518, 518) == (518, 518)
     assert any2full_size(54, 80, input_size=126) == (126, 196)  # float ceil would give 140 here
-    from trainer.preprocess import dav2_size
+    from trainer.model.preprocess import dav2_size
 
     assert dav2_size(480, 640) == (518, 686)  # DA-v2's own rule rounds instead of ceiling
     for h, w in [(100, 333), (1080, 1920), (37, 29)]:
@@ -155,7 +155,7 @@ def test_first_prompt_block_ignores_invalid_patches():
 def test_dropping_invalid_keys_equals_the_additive_mask():
     import torch.nn.functional as F
 
-    from trainer.dinov2 import _masked_keys
+    from trainer.model.dinov2 import _masked_keys
 
     torch.manual_seed(0)
     q, k, v = torch.randn(3, 3, 2, 40, 8)
@@ -220,8 +220,8 @@ def test_reference_jitter_is_reproducible_with_a_generator():
 
 
 def test_reference_validity_quirk_vs_fixed_mask():
-    from trainer.preprocess import depth_to_disparity, standardize_disparity
-    from trainer.sape import reference_validity
+    from trainer.model.preprocess import depth_to_disparity, standardize_disparity
+    from trainer.model.sape import reference_validity
 
     dense = torch.linspace(1.0, 5.0, 14 * 28).reshape(1, 1, 14, 28)
     x = standardize_disparity(depth_to_disparity(dense))

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from trainer.dinov2 import Block
-from trainer.model import validate_inputs
+from trainer.model.any2full import validate_inputs
+from trainer.model.dinov2 import Block
 
 
 def _depth(b=3, h=5, w=6):

@@ -1,4 +1,4 @@
-"""Per-package metrics (`trainer.package_metrics`): a perfect prediction scores 0 mm and 100 %
+"""Per-package metrics (`trainer.scoring.package_metrics`): a perfect prediction scores 0 mm and 100 %
 grasp-ready; a known 1 cm offset and a known 10 degree tilt of the top face give the figures the
 geometry says; parts (a label) count with their package; black and other classes are told apart by
 material; slivers are skipped and counted."""
@@ -11,7 +11,7 @@ import pytest
 from scenes.geometry import pixel_rays
 from scenes.materials import SEMANTIC_IDS
 from trainer.data.sample import Sample
-from trainer.package_metrics import (
+from trainer.scoring.package_metrics import (
     PackageReport,
     Thresholds,
     inpaint_raw,

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.checkpoint import save_checkpoint
 from trainer.cli import main
-from trainer.depth_io import DepthFileError, read_depth, read_ply
-from trainer.model import Any2Full
+from trainer.data.depth_io import DepthFileError, read_depth, read_ply
+from trainer.model.any2full import Any2Full
+from trainer.model.checkpoint import save_checkpoint
 
 SIZE = "42"
 

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from shard_fixtures import synthetic_frame, write_shards
 
-from trainer.config import TrainConfig, config_from_dict
 from trainer.data.build import open_source
 from trainer.data.errors import DataError
 from trainer.data.raw_input import RawInput, eval_rng
 from trainer.data.sample import Sample
 from trainer.data.shards import ShardDataset
+from trainer.run.config import TrainConfig, config_from_dict
 
 MIX = "0.5*column(raw_tof_ds77c) + 0.25*random(100~2000) + 0.25*hole"
 

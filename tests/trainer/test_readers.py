@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import reader_fixtures as fx
 
-from trainer.config import config_from_dict
 from trainer.data.errors import DataError
 from trainer.data.readers import KINDS, READERS, open_reader, split_source
 from trainer.data.readers.base import NATIVE
+from trainer.run.config import config_from_dict
 
 
 def test_registry_and_kind_path_addressing():
@@ -27,7 +27,7 @@ def test_registry_and_kind_path_addressing():
         split_source("nyu:")
     from typing import get_args, get_type_hints
 
-    from trainer.config import SourceConfig
+    from trainer.run.config import SourceConfig
 
     assert set(get_args(get_type_hints(SourceConfig)["kind"])) == set(KINDS)
     cfg = config_from_dict({"data": {"sources": ["vkitti2:/v", {"path": "tartanair:/t", "weight": 0.5},
@@ -264,7 +264,7 @@ def test_every_registered_reader_is_tested():
 def test_paper_original_config_mixes_the_papers_training_sets():
     from pathlib import Path
 
-    from trainer.config import load_config
+    from trainer.run.config import load_config
 
     cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / "train" / "paper_vits_original.yaml")
     got = {s.name: (s.kind, s.weight) for s in cfg.data.sources}

@@ -14,7 +14,7 @@ import reader_fixtures as fx
 import torch
 
 from trainer.cli import main
-from trainer.model import Any2Full
+from trainer.model.any2full import Any2Full
 
 SIZE = "42"
 
@@ -165,7 +165,7 @@ def test_readme_bring_your_own_data_runs_as_written(tmp_path, monkeypatch, capsy
 
     import cv2
 
-    from trainer.checkpoint import save_checkpoint
+    from trainer.model.checkpoint import save_checkpoint
 
     sec = _readme_section("Bring your own data")
     meta = json.loads(re.search(r"```json\n(.*?)```", sec, re.S).group(1))

@@ -116,7 +116,7 @@ def test_topic_choice(frames, tmp_path, capsys):
 def test_training_source_and_forked_workers_reopen_the_bag(frames, tmp_path):
     import multiprocessing
 
-    from trainer.config import config_from_dict
+    from trainer.run.config import config_from_dict
 
     bag = bf.write_bag(tmp_path / "cell.mcap_bag", "mcap", frames, rgb="compressed", depth="compressedDepth")
     cfg = config_from_dict({"model": {"encoder": "vitt", "input_size": 42},

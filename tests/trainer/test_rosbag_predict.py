@@ -18,7 +18,7 @@ from bag_fixtures import bag_frames, bag_weights  # noqa: F401 - session fixture
 from trainer.cli import main
 from trainer.data.readers import open_reader
 from trainer.data.readers.base import NATIVE
-from trainer.model import Any2Full
+from trainer.model.any2full import Any2Full
 
 SIZE = "42"
 RGB_RAW = "/cam/color/image_raw"
@@ -222,7 +222,7 @@ def test_readme_from_a_robots_recordings_runs_as_written(frames, tmp_path, monke
     import shlex
     from pathlib import Path
 
-    from trainer.checkpoint import save_checkpoint
+    from trainer.model.checkpoint import save_checkpoint
 
     text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     start = text.index("## From a robot's recordings")

@@ -18,11 +18,15 @@ models that look at the rendered colour (dark/highlight holes) see the true imag
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 
-from trainer.config import AugmentConfig
 from trainer.data.sample import Sample
+
+if TYPE_CHECKING:  # annotations only: the data room imports nothing of trainer.run
+    from trainer.run.config import AugmentConfig
 
 
 def resize_sparse(raw: np.ndarray, out_h: int, out_w: int, window: tuple[int, int, int, int] | None = None,

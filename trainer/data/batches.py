@@ -11,17 +11,20 @@ generators keyed by (seed, source, epoch, sample key), never from global RNG sta
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from trainer.config import AugmentConfig
 from trainer.data.augment import color_jitter, random_geometry
 from trainer.data.malloc import keep_freed_memory
 from trainer.data.mixing import SourceMix
 from trainer.data.order import StreamOrder
 from trainer.data.raw_input import RawInput
 from trainer.data.sample import Sample, key_hash
+
+if TYPE_CHECKING:  # annotations only: the data room imports nothing of trainer.run
+    from trainer.run.config import AugmentConfig
 
 SAMPLE_SALT = 0x5341  # "SA"
 

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
-from trainer.config import SourceConfig, TrainConfig
+from typing import TYPE_CHECKING
+
 from trainer.data.batches import SourceStream, TrainStream
 from trainer.data.errors import DataError
 from trainer.data.hypersim import HypersimDataset
 from trainer.data.raw_input import RawInput, required_columns
 from trainer.data.readers import READERS, open_reader
 from trainer.data.shards import ShardDataset
+
+if TYPE_CHECKING:  # annotations only: the data room imports nothing of trainer.run
+    from trainer.run.config import SourceConfig, TrainConfig
 
 
 def check_reader_columns(ds, where: str, kind: str, raw_inputs: list[RawInput]) -> None:

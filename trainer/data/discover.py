@@ -4,7 +4,7 @@ shards/part-*.parquet and a manifest) and a Hypersim-layout tree (ai_VVV_NNN sce
 A datagen dataset whose manifest is not complete (a render still running, one slice of a Slurm
 array, a killed run) is left out of discovery, with the reason: training on every folder under
 data/ must not stop at one that is still being made. Named explicitly as a source it is refused
-(`trainer.run_guard.dataset_fingerprint`)."""
+(`trainer.run.guard.dataset_fingerprint`)."""
 
 from __future__ import annotations
 

@@ -21,7 +21,7 @@ class Sample:
     roughness, metallic: (H, W) float32 in [0, 1] of each pixel's material (roughness: the NIR-band
         value the ToF's specular term uses), or None (not read / not stored).
     scene: the parsed `scene_json` of a rendered row (its shapes with instance ids, parents and
-        materials: `trainer.package_metrics`), or None (not read / not a shard).
+        materials: `trainer.scoring.package_metrics`), or None (not read / not a shard).
     """
 
     key: str

@@ -162,7 +162,7 @@ class CaptureFolder(ReaderDataset):
         return items
 
     def _depth(self, path: Path, scale_key: str) -> np.ndarray:
-        from trainer.depth_io import DepthFileError, read_depth
+        from trainer.data.depth_io import DepthFileError, read_depth
 
         scale = None
         if path.suffix.lower() == ".png":
@@ -175,7 +175,7 @@ class CaptureFolder(ReaderDataset):
             raise DataError(str(e)) from None
 
     def load(self, it: Item) -> Sample:
-        from trainer.depth_io import DepthFileError, read_rgb
+        from trainer.data.depth_io import DepthFileError, read_rgb
 
         where = f"{self.root / META}"
         fm = it.meta["frame"]

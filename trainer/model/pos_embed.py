@@ -1,5 +1,5 @@
-"""Position-embedding resizing shared by the ViT encoder (`trainer.dinov2`) and the SAPE's sparse-depth
-patch embedding (`trainer.sape`): both carry a CLS + square-grid embedding trained at 518 pixels and
+"""Position-embedding resizing shared by the ViT encoder (`trainer.model.dinov2`) and the SAPE's sparse-depth
+patch embedding (`trainer.model.sape`): both carry a CLS + square-grid embedding trained at 518 pixels and
 resize it to the input's patch grid by DINOv2's rule.
 """
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from trainer.config import ConfigError, TrainConfig
+from trainer.run.config import ConfigError, TrainConfig
 
 
 class Dist:
@@ -54,14 +54,14 @@ class Dist:
 
 def build_model(cfg: TrainConfig, device: torch.device):
     """Any2Full from the config; the random init is seeded so `trainer eval` can rebuild it."""
-    from trainer.model import Any2Full
+    from trainer.model.any2full import Any2Full
 
     m = cfg.model
     torch.manual_seed(cfg.seed)
     model = Any2Full(encoder=m.encoder, mode=m.mode, min_depth=m.min_depth, max_depth=m.max_depth,
                      input_size=m.input_size)
     if m.backbone_weights:
-        from trainer.checkpoint import load_dav2
+        from trainer.model.checkpoint import load_dav2
 
         if not Path(m.backbone_weights).is_file():
             raise ConfigError(f"{cfg.source_file}: model.backbone_weights: file not found: {m.backbone_weights} "
@@ -69,7 +69,7 @@ def build_model(cfg: TrainConfig, device: torch.device):
                               "there or pass --backbone-weights PATH)")
         load_dav2(model, m.backbone_weights)
     if m.init_weights:
-        from trainer.checkpoint import load_any2full
+        from trainer.model.checkpoint import load_any2full
 
         if not Path(m.init_weights).is_file():
             raise ConfigError(f"{cfg.source_file}: model.init_weights: file not found: {m.init_weights} "
@@ -81,7 +81,7 @@ def build_model(cfg: TrainConfig, device: torch.device):
 
 def to_model_inputs(batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """uint8 (B,H,W,3) -> ImageNet-normalized (B,3,H,W) float32; depth/raw (B,1,H,W) float32 on device."""
-    from trainer.preprocess import normalize_rgb
+    from trainer.model.preprocess import normalize_rgb
 
     rgb = batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float().div_(255.0)
     return (normalize_rgb(rgb), batch["depth"].to(device, non_blocking=True),

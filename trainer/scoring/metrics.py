@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from trainer.alignment import align_to_metric
+from trainer.model.alignment import align_to_metric
 
 METRIC_KEYS = ("absrel", "rmse", "mae", "irmse", "d125", "d105")
 
@@ -73,7 +73,7 @@ def depth_metrics(pred, gt, valid=None, reduction: str = "mean") -> dict:
 
 def align_least_squares(rel_disparity: torch.Tensor, sparse_depth: torch.Tensor, min_depth: float = 1e-6,
                         max_depth: float = 1e3) -> torch.Tensor:
-    """One global scale/shift per image in disparity (deterministic float64 fit, see `trainer.alignment`)
+    """One global scale/shift per image in disparity (deterministic float64 fit, see `trainer.model.alignment`)
     from the relative disparity (B,1,H,W) and sparse metric depth on the same grid -> metric depth (B,1,H,W),
     clamped to [min_depth, max_depth]. Degenerate inputs (one point, constant values) give finite results."""
     if rel_disparity.shape != sparse_depth.shape:
@@ -88,7 +88,7 @@ def mde_ls_baseline(model, rgb: torch.Tensor, depth: torch.Tensor) -> torch.Tens
     """The "MDE + least squares" baseline: bare DA-v2 relative disparity of `model` (an Any2Full; its
     `forward_relative`) aligned globally to the sparse depth at the input resolution, clamped to the model's
     depth range. rgb (B,3,H,W) ImageNet-normalized, depth (B,1,H,W) metric, 0 = missing."""
-    from trainer.model import validate_inputs
+    from trainer.model.any2full import validate_inputs
 
     validate_inputs(rgb, depth)
     rel = model.forward_relative(rgb)

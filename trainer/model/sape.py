@@ -3,7 +3,7 @@ embedding, Local Enrichment and the Scale Prompt Fusion MLPs.
 
 Behaviour and names follow the official inference code as `docs/depth_models.md`
 sec. 2.3, 2.4 and 2.6 describes it, and the paper (Sec. 3.2; Supp. "Sparse Depth Embedding"). Input is
-the standardized sparse disparity map (B, 1, H, W) (`trainer.preprocess.standardize_disparity`), H and W
+the standardized sparse disparity map (B, 1, H, W) (`trainer.model.preprocess.standardize_disparity`), H and W
 multiples of 14. Written for this project; not a copy of the upstream code.
 """
 
@@ -13,7 +13,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from trainer.pos_embed import interpolate_pos_embed
+from trainer.model.pos_embed import interpolate_pos_embed
 
 PATCH = 14
 GRIDS = (14, 7, 3)  # multi-grid pooled sizes inside each 14x14 patch (3 = 14 // 4), as released

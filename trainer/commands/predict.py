@@ -12,10 +12,10 @@ cloud coloured by the RGB). Directory mode pairs files by stem (RGB .png/.jpg/.j
 README "Bring your own data"; kitti_dc, void, eth3d): its raw depth, reprojected into the RGB camera where the
 folder says so, and its K (so a PLY is written for every frame); outputs are named by frame (a bag's frames
 by their RGB header stamp, SEC.NANOSEC). `--out-bag OUT` with a `rosbag:` input also writes the completed
-depth as a new bag of the input's storage (`trainer.bag_out`, docs/rosbag.md).
+depth as a new bag of the input's storage (`trainer.export.bag_out`, docs/rosbag.md).
 Checkpoints: official Any2Full `.pth`/`.pth.tar` (plain or under "state_dict", optional `module.` prefix) or
 ours (`.safetensors`); the encoder is inferred from the weights unless `--encoder` is given. A `.onnx` file from
-`trainer export --format onnx` runs through onnxruntime on CPU (`trainer.onnx_graph.OnnxModel`): its depth
+`trainer export --format onnx` runs through onnxruntime on CPU (`trainer.export.onnx_graph.OnnxModel`): its depth
 range, input size and mode are fixed in the graph, so the model options below do not apply to it.
 """
 
@@ -95,7 +95,7 @@ def add_parser(subparsers) -> None:
 
 
 def _pairs(args) -> list[tuple[str, Path, Path]]:
-    from trainer.depth_io import DEPTH_SUFFIXES
+    from trainer.data.depth_io import DEPTH_SUFFIXES
     from trainer.errors import CLIError
 
     single = args.rgb is not None or args.depth is not None
@@ -191,7 +191,7 @@ def _dataset_frames(spec: str):
 
 
 def _file_frames(pairs, args):
-    from trainer.depth_io import read_depth, read_rgb
+    from trainer.data.depth_io import read_depth, read_rgb
 
     for name, rgb_path, depth_path in pairs:
         check_image_size(rgb_path, args.max_megapixels)
@@ -207,14 +207,14 @@ def _file_frames(pairs, args):
 def run(args) -> int:
     import torch
 
-    from trainer.depth_io import parse_intrinsics
+    from trainer.data.depth_io import parse_intrinsics
     from trainer.errors import CLIError
-    from trainer.resolve import CheckpointNotFound, load_model
+    from trainer.run.resolve import CheckpointNotFound, load_model
 
     pairs = _pairs(args)
     spec = _bag_address(args)
     if args.out_bag is not None:
-        from trainer.bag_out import check_out_bag
+        from trainer.export.bag_out import check_out_bag
 
         check_out_bag(args.out_bag)  # before the bag is scanned or a model loaded
     frames, ds = _dataset_frames(spec) if spec is not None else (_file_frames(pairs, args), None)
@@ -227,7 +227,7 @@ def run(args) -> int:
         intr = parse_intrinsics(args.intrinsics) if args.intrinsics else None
         device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
         if args.checkpoint is not None and args.checkpoint.suffix == ".onnx":
-            from trainer.onnx_graph import OnnxModel
+            from trainer.export.onnx_graph import OnnxModel
 
             given = [f"--{k.replace('_', '-')}" for k in overrides] + ["--encoder"] * bool(args.encoder) \
                 + ["--mode"] * bool(args.mode) + ["--device"] * bool(args.device)
@@ -243,7 +243,7 @@ def run(args) -> int:
     if args.out.exists() and not args.out.is_dir():
         raise CLIError(f"--out {args.out}: exists and is not a directory")
     if args.out_bag is not None:
-        from trainer.bag_out import CompletedBag
+        from trainer.export.bag_out import CompletedBag
 
         out_bag = CompletedBag(args.out_bag, ds, args.copy_inputs, args.out_bag_version)
     else:
@@ -259,9 +259,9 @@ def _complete(frames, args, model, onnx_model, device, intr, out_bag) -> None:
     import torch
 
     from datagen import viz
-    from trainer.depth_io import backproject, write_npy, write_ply
+    from trainer.data.depth_io import backproject, write_npy, write_ply
     from trainer.errors import CLIError
-    from trainer.preprocess import normalize_rgb
+    from trainer.model.preprocess import normalize_rgb
 
     while True:  # the output folder is made by the first write, so a bad first input leaves nothing behind
         try:

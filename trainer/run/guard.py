@@ -3,13 +3,13 @@ another, a non-finite loss, a dataset that is incomplete or not the one the run 
 config values outside their ranges. Each check is a plain function that raises one `GuardError`
 whose message names the file or key, the problem and what to do.
 
-Where `trainer.fit` calls them (one line each):
+Where `trainer.training.fit` calls them (one line each):
 - `check_out_dir(out_dir, resume, overwrite)`            before anything is written to out_dir;
 - `dataset_fingerprint(paths, allow_incomplete)`          when building the train stream; store the
   result in state.json and compare on resume with `check_same_dataset(saved, now)`;
 - `check_finite_loss(step, loss, batch_keys, last_good)`  after the loss of each micro-batch,
   before backward/step/save (so a NaN is never stepped, saved, nor allowed to prune checkpoints);
-- `config_range_problems(cfg)`                            from trainer.config's check, one error per item.
+- `config_range_problems(cfg)`                            from trainer.run.config's check, one error per item.
 """
 
 from __future__ import annotations
@@ -153,7 +153,7 @@ def _finite(x) -> bool:
 
 def config_range_problems(cfg) -> list[tuple[str, str]]:
     """(key, problem) for every numeric training-config value outside its range (beyond the checks
-    trainer.config already makes): NaN/inf anywhere, negative seeds, weights, ratios and rates."""
+    trainer.run.config already makes): NaN/inf anywhere, negative seeds, weights, ratios and rates."""
     out: list[tuple[str, str]] = []
 
     def need(key: str, value, ok: bool, what: str) -> None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 DATA_DIR = "data"
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "train"
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "train"
 DEVICE_CONFIGS = {"cpu": "tiny_cpu.yaml", "cuda": "paper_vits.yaml"}
 SENSOR_SHARE = 0.5  # of the raw input drawn from the rendered sensors; the rest is the paper recipe
 REAL_COLUMNS = frozenset({"raw_native"})

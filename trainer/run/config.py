@@ -34,7 +34,7 @@ class ConfigError(ValueError):
 class ModelConfig:
     encoder: Literal["vitt", "vits", "vitb", "vitl"] = "vits"
     mode: Literal["reference", "fixed"] = "reference"
-    input_size: int = 518  # short side the model resizes to (its own resize rule, trainer.preprocess)
+    input_size: int = 518  # short side the model resizes to (its own resize rule, trainer.model.preprocess)
     min_depth: float = 1e-6  # metres; clamp of the metric output (official CLI default)
     max_depth: float = 1e3  # metres
     backbone_weights: str | None = None  # official DA-v2 .pth; None = random init (tests only)
@@ -217,7 +217,7 @@ def _check(cfg: TrainConfig, where: str) -> None:
         err("log.every", "must be >= 1")
     if cfg.val.max_samples < 0:
         err("val.max_samples", "must be >= 0")
-    from trainer.run_guard import config_range_problems
+    from trainer.run.guard import config_range_problems
 
     for key, problem in config_range_problems(cfg):  # finite values and the ranges of rates and weights
         err(key, problem)

@@ -15,7 +15,7 @@ previous checkpoint or the new one, never half of one. `resolve_resume` still ve
 loads: when the newest checkpoint is unreadable (a truncated `optim.pt` from a disk that lied about
 its fsync, a file damaged later) it falls back to the newest one that loads, and says so. The frozen backbone is not
 copied into every checkpoint (hundreds of MB for ViT-L); `state.json` records how it was built
-(encoder, mode, backbone weights path, init seed) and `trainer.evaluate` rebuilds it from that.
+(encoder, mode, backbone weights path, init seed) and `trainer.run.resolve` rebuilds it from that.
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ class CheckpointManager:
     def save(self, step: int, model, optimizer, scheduler, state: dict) -> Path:
         """Write step `step`'s checkpoint, point latest.json at it, then prune to `keep_last`.
 
-        Refuses a state whose loss is not finite (the caller stops first, see trainer.run_guard), so
+        Refuses a state whose loss is not finite (the caller stops first, see trainer.run.guard), so
         a NaN never becomes a checkpoint nor prunes good ones."""
         for key in ("loss", "val_absrel"):
             v = state.get(key)

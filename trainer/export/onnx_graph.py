@@ -6,7 +6,7 @@ Graph contract (`FORMAT`):
   outputs  pred   (1, H, W) float32 metric depth [m], clamped to [min_depth, max_depth]
            scale, shift  (1,) float32: the disparity fit  disp = scale * relative + shift
 H and W are fixed when the graph is exported (`--height/--width`, the camera's resolution) and recorded in the
-model's metadata with the model's configuration. The model's own size rule (`trainer.preprocess.any2full_size`)
+model's metadata with the model's configuration. The model's own size rule (`trainer.model.preprocess.any2full_size`)
 depends on H and W through min/ceil, and the position-embedding resize through a data-dependent scale factor;
 with a fixed size both become constants and the graph holds no shape arithmetic.
 
@@ -14,9 +14,9 @@ Inside the graph everything is the eager model's code (`Any2Full.forward` on the
 normalization, bicubic resize of RGB, nearest ("reference") or scatter ("fixed") resize of depth, disparity
 standardization, the SAPE and DA-v2, bilinear resize back. Three parts take static forms while
 `torch.compiler.is_exporting()`: the in-patch fill (all dilations, no early exit;
-`trainer.sape.fill_within_patches_static`), the first prompt block's key mask (additive -inf mask instead of
+`trainer.model.sape.fill_within_patches_static`), the first prompt block's key mask (additive -inf mask instead of
 gathering the valid keys) and the alignment (masked float64 normal equations,
-`trainer.alignment.fit_scale_shift_masked`; for "reference" checkpoints this replaces the jittered float32
+`trainer.model.alignment.fit_scale_shift_masked`; for "reference" checkpoints this replaces the jittered float32
 pinverse). A frame with no valid depth point gives max_depth everywhere (a graph cannot raise);
 `OnnxModel.predict` rejects such input first.
 """
@@ -30,8 +30,8 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from trainer.model import Any2Full
-from trainer.preprocess import IMAGENET_MEAN, IMAGENET_STD, any2full_size
+from trainer.model.any2full import Any2Full
+from trainer.model.preprocess import IMAGENET_MEAN, IMAGENET_STD, any2full_size
 
 FORMAT = "any2full-onnx/1"
 OPSET = 18  # ScatterElements with reduction="min" (the scatter resize) needs opset >= 18
@@ -73,7 +73,7 @@ def example_inputs(height: int, width: int, seed: int = 0, density: float = 0.05
 
 def torch_reference(model: Any2Full, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """The eager model on the graph's input format (what the graph must reproduce), (1, H, W) float32."""
-    from trainer.preprocess import normalize_rgb
+    from trainer.model.preprocess import normalize_rgb
 
     x = normalize_rgb(torch.from_numpy(rgb).permute(0, 3, 1, 2).float() / 255.0)
     d = torch.from_numpy(depth)[:, None]

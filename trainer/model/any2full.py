@@ -18,7 +18,7 @@ Modes:
   at construction (before any weights load), `prompt_detph_norm` frozen (the release's name filter),
   pinverse alignment with 1e-10 jitter drawn from the `generator` passed to `forward` (or the global RNG).
 - "fixed" (for training new SAPEs): explicit validity mask (depth > 0), scatter resize, `prompt_depth_qk`
-  re-copied from the *loaded* `qkv` by `trainer.checkpoint.load_dav2` (`copy_prompt_qk_from_backbone`),
+  re-copied from the *loaded* `qkv` by `trainer.model.checkpoint.load_dav2` (`copy_prompt_qk_from_backbone`),
   `prompt_detph_norm` trainable (it is the prompt stream's final norm; freezing it at its init was an
   accident of the release's name filter), float64 normal-equation alignment without jitter (deterministic).
 
@@ -31,10 +31,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from trainer.alignment import align_to_metric
-from trainer.dinov2 import ENCODERS, PATCH, DinoVisionTransformer
-from trainer.dpt import DPTHead
-from trainer.preprocess import (
+from trainer.model.alignment import align_to_metric
+from trainer.model.dinov2 import ENCODERS, PATCH, DinoVisionTransformer
+from trainer.model.dpt import DPTHead
+from trainer.model.preprocess import (
     any2full_size,
     depth_to_disparity,
     resize_back,
@@ -43,7 +43,7 @@ from trainer.preprocess import (
     resize_rgb,
     standardize_disparity,
 )
-from trainer.sape import ScalePromptFusion, film_mlp
+from trainer.model.sape import ScalePromptFusion, film_mlp
 
 MODES = ("reference", "fixed")
 SAPE_MARKERS = ("prompt_depth", "prompt_detph")  # every SAPE parameter name contains one of these
@@ -177,7 +177,7 @@ class Any2Full(nn.Module):
         """rgb (B,3,H,W) ImageNet-normalized float32; depth (B,1,H,W) metric, 0 = missing.
 
         generator: RNG for the reference-mode alignment jitter (seed it for bit-exact repeats).
-        Under graph export (`trainer.onnx_graph`) the input checks are skipped (they are data-dependent; the
+        Under graph export (`trainer.export.onnx_graph`) the input checks are skipped (they are data-dependent; the
         graph's wrapper sanitizes depth) and the alignment takes its mask-based closed form."""
         if not torch.compiler.is_exporting():
             validate_inputs(rgb, depth)

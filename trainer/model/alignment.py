@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import torch
 
-from trainer.preprocess import depth_to_disparity
+from trainer.model.preprocess import depth_to_disparity
 
 POINT_EPS = 1e-5  # sparse disparity threshold for a fitting point (release constant)
 JITTER = 1e-10  # release: pred + 1e-10 * rand before pinverse

@@ -21,8 +21,8 @@ import torch
 import torch.nn as nn
 
 from scenes.atomic import atomic_path
-from trainer.dinov2 import ENCODERS
-from trainer.model import Any2Full, is_sape_key
+from trainer.model.any2full import Any2Full, is_sape_key
+from trainer.model.dinov2 import ENCODERS
 
 FORMAT = "any2full-trainer/1"
 _LIST_LIMIT = 20  # keys shown per category in an error message

@@ -42,7 +42,7 @@ def _run_of(p: Path) -> Path | None:
 
 
 def _from_run(run: Path) -> Resolved:
-    from trainer.train_state import BEST, STATE_FILE, CheckpointManager, ResumeError
+    from trainer.run.state import BEST, STATE_FILE, CheckpointManager, ResumeError
 
     ck = run / "checkpoints"
     if (ck / BEST / STATE_FILE).is_file():
@@ -78,7 +78,7 @@ def resolve_checkpoint(path: str | Path | None) -> Resolved:
         return Resolved("weights", final, run) if final.is_file() else _from_run(run)
     p = Path(path)
     if p.is_dir():
-        from trainer.train_state import STATE_FILE
+        from trainer.run.state import STATE_FILE
 
         if (p / "checkpoints").is_dir():
             return _from_run(p)
@@ -108,13 +108,13 @@ def load_model(path: str | Path | None, device, input_size: int | None = None, *
     """(model in eval mode, description, (run folder or None, training config dict)) for what
     `resolve_checkpoint(path)` finds. A checkpoint folder rebuilds the frozen backbone as the run built
     it (its state.json config) and loads the SAPE; a weights file is our safetensors model file or an
-    official Any2Full .pth / .pth.tar (`trainer.checkpoint.model_from_checkpoint`, which takes
+    official Any2Full .pth / .pth.tar (`trainer.model.checkpoint.model_from_checkpoint`, which takes
     `encoder`, `mode`, `min_depth`, `max_depth` and `input_size` overrides). The config is the
     checkpoint's own, else the run's config.yaml, else {}."""
-    from trainer.checkpoint import CheckpointError, model_from_checkpoint
-    from trainer.config import config_from_dict
-    from trainer.runtime import build_model
-    from trainer.train_state import ResumeError, load_trainable, read_state
+    from trainer.model.checkpoint import CheckpointError, model_from_checkpoint
+    from trainer.run.config import config_from_dict
+    from trainer.run.runtime import build_model
+    from trainer.run.state import ResumeError, load_trainable, read_state
 
     r = resolve_checkpoint(path)
     if r.kind == "checkpoint":

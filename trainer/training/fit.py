@@ -1,14 +1,15 @@
-"""`trainer fit`: train the Scale-Aware Prompt Encoder on a frozen Depth Anything v2.
+"""The training loop of `trainer fit` (`trainer.commands.fit`): the Scale-Aware Prompt Encoder on a
+frozen Depth Anything v2.
 
     trainer fit                                   # the device's default recipe on the datasets under data/
     trainer fit --config configs/train/NAME.yaml [--resume] [--backbone-weights PATH] [--set KEY=VALUE]
 
 Recipe (paper §3.3 and Supp. "Loss Definition"): frozen DA-v2 encoder + DPT head, trainable SAPE;
 Adam, linear warm-up then cosine decay; loss = 0.5 (L_ssi + L_gm + L_anchor + L_rssim) on the
-model's relative disparity (`trainer.losses.Any2FullLoss`). bf16 autocast on CUDA only (CPU runs
+model's relative disparity (`trainer.training.losses.Any2FullLoss`). bf16 autocast on CUDA only (CPU runs
 in float32); gradient accumulation; clipping of the global gradient norm.
 
-Without --config the recipe is chosen for the device (`trainer.defaults`): a small one that learns
+Without --config the recipe is chosen for the device (`trainer.training.defaults`): a small one that learns
 in minutes on a CPU, the paper's ViT-S on CUDA; its data are the datasets `datagen render` wrote
 under data/ (and a Hypersim tree at data/hypersim).
 
@@ -35,13 +36,10 @@ import numpy as np
 import torch
 import yaml
 
-from trainer.config import ConfigError, TrainConfig, load_config, merge, parse_set, to_dict
-from trainer.data.errors import DataError
-from trainer.errors import CLIError
-from trainer.resolve import CheckpointNotFound
-from trainer.run_guard import GuardError, check_finite_loss, check_out_dir, check_same_dataset, dataset_fingerprints
-from trainer.runtime import Dist, build_model, to_model_inputs
-from trainer.train_state import (
+from trainer.run.config import ConfigError, TrainConfig, to_dict
+from trainer.run.guard import GuardError, check_finite_loss, check_out_dir, check_same_dataset, dataset_fingerprints
+from trainer.run.runtime import Dist, build_model, to_model_inputs
+from trainer.run.state import (
     CheckpointManager,
     ResumeError,
     load_optim,
@@ -50,52 +48,6 @@ from trainer.train_state import (
     rng_state,
     set_rng_state,
 )
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("fit", help="train the SAPE (frozen DA-v2 backbone) from a YAML config")
-    p.add_argument("--config", default=None,
-                   help="configs/train/NAME.yaml (default: the device's recipe on the datasets under data/)")
-    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in out_dir")
-    p.add_argument("--overwrite", action="store_true",
-                   help="delete the run already in out_dir and start over (without it, a fresh run there is refused)")
-    p.add_argument("--allow-data-mismatch", action="store_true",
-                   help="train on an incomplete datagen dataset, or resume although its shards changed")
-    p.add_argument("--backbone-weights", default=None, help="official depth_anything_v2_vit*.pth (overrides config)")
-    p.add_argument("--init-weights", default=None, help="official Any2Full_vit*.pth to start the SAPE from")
-    p.add_argument("--out-dir", default=None, help="override out_dir")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, e.g. --set optim.steps=100 (repeatable)")
-    p.add_argument("--stop-after", type=int, default=None, metavar="N",
-                   help="checkpoint and exit after N more steps (for preemptible jobs; continue with --resume)")
-
-
-def run(args) -> int:
-    from trainer import defaults
-
-    try:
-        over = parse_set(args.set)
-        if args.backbone_weights:
-            over = merge(over, {"model": {"backbone_weights": args.backbone_weights}})
-        if args.init_weights:
-            over = merge(over, {"model": {"init_weights": args.init_weights}})
-        if args.out_dir:
-            over["out_dir"] = args.out_dir
-        if args.config is None:
-            path, device = defaults.default_config()
-            over = merge({"data": {"discover": defaults.DATA_DIR}}, over)
-            cfg = load_config(path, over)
-            defaults.use_rendered_sensors(cfg, over)
-            print(defaults.describe_choice(path, device, cfg), flush=True)
-        else:
-            cfg = load_config(args.config, over)
-        for note in cfg.skipped_sources:
-            print(f"trainer fit: {note}", file=sys.stderr)
-        Trainer(cfg, allow_data_mismatch=args.allow_data_mismatch).fit(
-            resume=args.resume, stop_after=args.stop_after, overwrite=args.overwrite)
-    except (ConfigError, DataError, ResumeError, CheckpointNotFound, GuardError) as e:
-        raise CLIError(str(e)) from None
-    return 0
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -129,7 +81,7 @@ class Trainer:
     # -- the loop ----------------------------------------------------------------------------------
     def fit(self, resume: bool = False, stop_after: int | None = None, overwrite: bool = False) -> dict:
         """Train to `optim.steps` (or `stop_after` more steps, then checkpoint and return). A fresh run
-        into a folder that holds a run is refused unless `overwrite` (trainer.run_guard)."""
+        into a folder that holds a run is refused unless `overwrite` (trainer.run.guard)."""
         cfg, o = self.cfg, self.cfg.optim
         was_deterministic = torch.are_deterministic_algorithms_enabled()
         if cfg.deterministic:
@@ -200,7 +152,7 @@ class Trainer:
         if dist.initialized:
             self.ddp_model = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[dist.device.index] if dist.device.type == "cuda" else None)
-        from trainer.losses import Any2FullLoss
+        from trainer.training.losses import Any2FullLoss
 
         self.loss_fn = Any2FullLoss(weights=(cfg.loss.ssi, cfg.loss.gm, cfg.loss.anchor, cfg.loss.rssim))
         self.step = self.start_step
@@ -225,7 +177,7 @@ class Trainer:
 
     def check_datasets(self) -> None:
         """The datagen datasets must be complete and, on resume, hold the shards the run started on
-        (the sample order depends on them), unless allow_data_mismatch (trainer.run_guard)."""
+        (the sample order depends on them), unless allow_data_mismatch (trainer.run.guard)."""
         warn = (lambda m: print(f"trainer fit: warning: {m}", file=sys.stderr)) if self.dist.main else None
         self.datasets = dataset_fingerprints(self.cfg.data.sources, self.allow_data_mismatch)
         saved = (self.resume_state or {}).get("datasets") or {}
@@ -239,7 +191,7 @@ class Trainer:
                     warn(str(e))
 
     def open_logs(self, resume: bool) -> None:
-        from trainer.logging_utils import JsonlLog, TensorBoard
+        from trainer.training.logging_utils import JsonlLog, TensorBoard
 
         cfg, o = self.cfg, self.cfg.optim
         self.log = self.tb = self.bar = None
@@ -321,7 +273,7 @@ class Trainer:
 
     def validate_and_keep_best(self) -> float | None:
         """Held-out AbsREL (main rank; None without validation data); saves `best/` when it improves."""
-        from trainer.evaluate import evaluate
+        from trainer.scoring.score import evaluate
 
         if not self.dist.main or not self.val_sets:
             return None
@@ -345,7 +297,7 @@ class Trainer:
     def finish(self, final_val: float | None) -> None:
         """Final weights (a finished run), then close the logs."""
         if self.dist.main and self.step == self.cfg.optim.steps:
-            from trainer.checkpoint import save_checkpoint
+            from trainer.model.checkpoint import save_checkpoint
 
             save_checkpoint(self.model, self.out / "model.safetensors", {"step": self.step, "val_absrel": final_val})
         self.dist.barrier()
@@ -369,7 +321,7 @@ class Trainer:
 
     def _panel(self, batch: dict, outp: dict) -> None:
         from datagen import viz
-        from trainer.logging_utils import image_panel
+        from trainer.training.logging_utils import image_panel
 
         rgb = batch["rgb"][0].numpy()
         raw = batch["raw"][0, 0].numpy()

@@ -6,8 +6,8 @@ patch 14, `pos_embed` for a 518-pixel (37x37) grid plus CLS, LayerScale, no regi
 `blocks.i`, final `norm`; bicubic position-embedding interpolation with DINOv2's 0.1 offset.
 
 Any2Full adds, inside this module (prefix `pretrained.`):
-- `prompt_depth_embedding` (`trainer.sape.SparseDepthEmbed`; both resize position embeddings with
-  `trainer.pos_embed`),
+- `prompt_depth_embedding` (`trainer.model.sape.SparseDepthEmbed`; both resize position embeddings with
+  `trainer.model.pos_embed`),
 - in the blocks at `tap_layers[1:]`: `attn.prompt_depth_{norm,bias,proj,qk}` and
   `prompt_depth_{mlp,norm2,ls2}` (`PromptAttention` / the prompt half of `Block`),
 - `prompt_detph_norm` (sic; the release's spelling, kept so released checkpoints load strictly).
@@ -21,8 +21,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from trainer.pos_embed import interpolate_pos_embed
-from trainer.sape import SparseDepthEmbed
+from trainer.model.pos_embed import interpolate_pos_embed
+from trainer.model.sape import SparseDepthEmbed
 
 # Encoder configurations (DA-v2 sec. 1.1). "vitt" is ours: a tiny encoder with the same module
 # structure and names for CPU tests and the tiny training config; no official checkpoint exists for it.
