@@ -44,6 +44,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -99,7 +100,8 @@ def run(cmd: list[str], timeout: float, stamps: list | None = None) -> tuple[int
     """(exit code or None on timeout, output, wall s) of `cmd` with the prefix first on PYTHONPATH; with
     `stamps`, each output line's arrival time is appended to it."""
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, cwd=ROOT, env=env_site(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env_site(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)  # its own process group: a timeout ends its workers too
     lines: list[str] = []
 
     def pump():
@@ -113,7 +115,11 @@ def run(cmd: list[str], timeout: float, stamps: list | None = None) -> tuple[int
     try:
         rc = p.wait(timeout=max(timeout, 1.0))
     except subprocess.TimeoutExpired:
-        p.kill()
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait()
         rc = None
     th.join(5)
     return rc, "".join(lines), time.perf_counter() - t0
@@ -272,7 +278,7 @@ if stage("check", 10):
     rc, out, dt = run([PY, "-c", CHECK, str(SITE), variant], timeout=min(120, left()))
     line = next((ln for ln in out.splitlines() if ln.startswith("CHECK ")), None)
     if line is None:
-        fail(f"check: the prefix does not import ({"timed out" if rc is None else f"rc {rc}"}): {tail(out, 2)}")
+        fail(f"check: the prefix does not import ({'timed out' if rc is None else f'rc {rc}'}): {tail(out, 2)}")
     check = json.loads(line[6:])
     for w in (ln for ln in out.splitlines() if "warn" in ln.lower() and not ln.startswith("CHECK")):
         notes.append(f"check: {w.strip()[:160]}")
@@ -281,7 +287,8 @@ if stage("check", 10):
     for m in check["missing"]:
         print(f"  missing: {m}")
     rows.append(("check", f"{dt:.1f} s", f"{check.get('render', variant + ' failed')}; mitsuba {check['mitsuba']}; "
-                 f"slimmed variants absent: {check['slimmed']}; OptiX: {check.get('optix') or 'MISSING'}; "
+                 f"slimmed variants absent: {check['slimmed']}; "
+                 f"OptiX: {check.get('optix') or ('not found (not needed on the CPU)' if DRY else 'MISSING')}; "
                  f"libLLVM: {check.get('libllvm') or 'missing'}; torch {check.get('torch')}"
                  + (f"; MISSING: {'; '.join(check['missing'])}" if check["missing"] else "")))
 variant_ok = check.get("variant_ok", True)
@@ -292,12 +299,10 @@ if any(s in ONLY for s in ("scenes", "datagen")):
     _, help_out, _ = run([PY, "-m", "datagen", "render", "--help"], timeout=60)
 has_device = "--device" in help_out
 dev_flags = ["--device", DEVICE] if has_device else []
-denoise_flags: list[str] = []
-denoise_note = "OIDN denoise"
-if not check.get("pyoidn", True) and "optix" not in help_out.lower():
+denoise_flags: list[str] = []  # on CUDA datagen denoises with Mitsuba's OptiX; its OIDN fallback needs pyoidn
+denoise_note = "OIDN denoise" if DRY else "OptiX denoise (datagen's CUDA default)"
+if not check.get("pyoidn", True) and not has_device:
     denoise_flags, denoise_note = ["--no-denoise"], "no denoise (pyoidn does not travel)"
-elif not check.get("pyoidn", True):
-    denoise_note = "denoise as datagen picks for CUDA (no pyoidn)"
 gpu_render_ok = DRY or (has_device and variant_ok)
 if not DRY and not has_device:
     notes.append("datagen render has no --device yet: the GPU render rows are not measured")
@@ -312,32 +317,35 @@ def rates(out: str) -> tuple[str, str]:
 
 
 def render(scene: str, n: int, out_dir: Path, extra=(), timeout=120.0, stamps=None):
-    cmd = [PY, "-m", "datagen", "render", "--scene", scene, "--n", str(n), "--out", str(out_dir), "--no-progress",
-           "--overwrite", *dev_flags, *denoise_flags, *extra]
-    return run(cmd, timeout=timeout, stamps=stamps)
+    global denoise_flags, denoise_note
+    t0 = time.perf_counter()
+    while True:
+        cmd = [PY, "-m", "datagen", "render", "--scene", scene, "--n", str(n), "--out", str(out_dir), "--no-progress",
+               "--overwrite", *dev_flags, *denoise_flags, *extra]
+        rc, out, dt = run(cmd, timeout=timeout - (time.perf_counter() - t0), stamps=stamps)
+        if rc in (0, None) or denoise_flags or "pyoidn" not in out:
+            return rc, out, dt
+        denoise_flags, denoise_note = ["--no-denoise"], "no denoise (OptiX's did not start and pyoidn does not travel)"
+        say(f"{scene}: the denoiser fell back to OIDN, which is not here: again with --no-denoise")
 
 
 def depth_diff(scene: str, data: Path) -> str:
     import numpy as np
     sys.path.insert(0, str(ROOT / "scripts"))
-    from fetch_gpu_wheels import read_maps
+    from fetch_gpu_wheels import load_ref, read_maps
 
     f = REF / f"{scene}.npz"
     if not f.is_file():
         return f"no CPU reference ({f}; scripts/fetch_gpu_wheels.py --refs)"
-    ref = np.load(f)
+    ref = load_ref(f)
     got = read_maps(data)
     worst, bad, tot, flips, used = 0.0, 0, 0, 0, []
-    for key in ref.files:
-        if not key.startswith("depth_"):
-            continue
-        i = int(key.split("_")[1])
+    for i in sorted(ref):
         if i not in got:
             continue
-        d0, d1 = ref[key], got[i]["depth"]
+        d0, d1, ins = ref[i]["depth"], got[i]["depth"], ref[i]["instance"]
         if d0.shape != d1.shape:
             return f"shape {d1.shape} vs reference {d0.shape}"
-        ins = ref.get(f"instance_{i}")
         edge = np.zeros(d0.shape, bool)  # a pixel next to another instance or a depth step > 2 %
         pad_d = np.pad(d0, 1, mode="edge")
         pad_i = np.pad(ins, 1, mode="edge") if ins is not None else None
@@ -395,11 +403,15 @@ if gpu_render_ok and stage("scenes", 20 * len(SCENES)):
 big = WORK / "big"
 if gpu_render_ok and stage("datagen", 40 if not DRY else 10):
     smp = Sampler()
-    rc, out, dt = render("warehouse_black", N_BIG, big, timeout=min(150, left() - 90 if not DRY else left()))
+    rc, out, dt = render("warehouse_black", N_BIG, big, extra=("--shard-size", str(max(1, min(50, N_BIG)))),
+                         timeout=min(150, left() - 90 if not DRY else left()))
     samples = smp.stop()
     rate, warm = rates(out)
-    said = [ln.strip() for ln in out.splitlines() if re.search(r"device|layout|variant|cuda|gpu", ln, re.I)]
-    layout = "; ".join(said[:3]) or "as datagen chose (it printed no device / layout line)"
+    if rc is None:  # timed out: the rate of the shards (50 frames each) that were complete by then
+        done = len(list((big / "shards").glob("part-*.parquet"))) * min(50, N_BIG)
+        rate, warm, out = f">= {done / dt:.2f}", "?", f"timed out after {dt:.0f} s with {done} frames in shards"
+    said = [ln.strip() for ln in out.splitlines() if re.search(r"\b(layout|device)\b", ln) and str(WORK) not in ln]
+    layout = "; ".join(said[:2]) or "as datagen chose (it printed no device / layout line)"
     if samples:
         u = [x[1] for x in samples]
         busy = [x for x in samples if x[1] > 0]
@@ -408,7 +420,7 @@ if gpu_render_ok and stage("datagen", 40 if not DRY else 10):
                 f"between the first and last busy sample ({len(u)} nvidia-smi samples)")
     else:
         idle = "GPU idle share: not measured (no GPU)" if DRY else "GPU idle share: nvidia-smi gave no samples"
-    if rc == 0:
+    if rc == 0 or (rc is None and not rate.endswith(" 0.00")):
         rows.append((f"datagen render --n {N_BIG}", f"{rate} frames/s ({warm} warm)",
                      f"warehouse_black in {dt:.0f} s; {idle}; {layout}; {denoise_note}"))
     else:

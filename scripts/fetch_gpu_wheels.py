@@ -236,6 +236,33 @@ def read_maps(dataset: Path, columns=("depth", "instance")) -> dict[int, dict]:
     return out
 
 
+def save_ref(path: Path, maps: dict[int, dict]) -> None:
+    """Reference maps as one .npz; float32 depth stored as its four byte planes (half the size compressed)."""
+    import numpy as np
+
+    arrays = {}
+    for i, row in sorted(maps.items()):
+        d = np.ascontiguousarray(row["depth"], np.float32)
+        arrays[f"depthplanes_{i}"] = np.ascontiguousarray(d.view(np.uint8).reshape(*d.shape, 4).transpose(2, 0, 1))
+        arrays[f"instance_{i}"] = row["instance"]
+    np.savez_compressed(path, **arrays)
+
+
+def load_ref(path: Path) -> dict[int, dict]:
+    """{sample index: {"depth": float32 (H, W), "instance": (H, W)}} of a file `save_ref` wrote."""
+    import numpy as np
+
+    z = np.load(path)
+    out: dict[int, dict] = {}
+    for k in z.files:
+        if k.startswith("depthplanes_"):
+            i = int(k.split("_")[1])
+            planes = z[k]
+            out[i] = {"depth": np.ascontiguousarray(planes.transpose(1, 2, 0)).view(np.float32)[..., 0],
+                      "instance": z[f"instance_{i}"] if f"instance_{i}" in z.files else None}
+    return out
+
+
 def summary_rate(text: str) -> tuple[float | None, float | None]:
     """(frames/s, warm frames/s) from `datagen render`'s summary."""
     m = re.search(r"([\d.]+) frames/s \(", text)
@@ -244,24 +271,25 @@ def summary_rate(text: str) -> tuple[float | None, float | None]:
 
 
 def render_refs(ref: Path, scenes: tuple[str, ...], n: int) -> None:
-    import numpy as np
 
     datagen = [sys.executable, "-m", "datagen"]
     ref.mkdir(parents=True, exist_ok=True)
     meta = {"made": time.strftime("%Y-%m-%d %H:%M:%S"), "host_cores": os.cpu_count(), "n": n, "scenes": {},
+            "rate_of": f"{n + 2} frames, 1 worker x all cores (warm: after the first frame)",
             "commit": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
                                      text=True).stdout.strip(), "python": sys.version.split()[0]}
     with tempfile.TemporaryDirectory() as tmp:
         for s in scenes:
             t0 = time.perf_counter()
-            cmd = [*datagen, "render", "--scene", s, "--n", str(n), "--out", f"{tmp}/{s}", "--no-progress",
-                   "--overwrite"]
+            # one worker and two frames more than are kept, so the summary has a warm rate (after the first frame)
+            cmd = [*datagen, "render", "--scene", s, "--n", str(n + 2), "--out", f"{tmp}/{s}", "--no-progress",
+                   "--overwrite", "--workers", "1"]
             r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
             if r.returncode != 0:
                 raise FetchError(f"reference render of {s} failed: {(r.stderr or r.stdout).strip()[-400:]}")
             rate, warm = summary_rate(r.stdout + r.stderr)
-            maps = read_maps(Path(tmp) / s)
-            np.savez_compressed(ref / f"{s}.npz", **{f"{k}_{i}": v[k] for i, v in sorted(maps.items()) for k in v})
+            maps = {i: v for i, v in read_maps(Path(tmp) / s).items() if i < n}
+            save_ref(ref / f"{s}.npz", maps)
             variant = re.search(r"\b(llvm_ad_rgb|scalar_rgb|cuda_ad_rgb)\b", r.stdout + r.stderr)
             meta["scenes"][s] = {"indices": sorted(maps), "frames_per_s": rate, "warm_frames_per_s": warm,
                                  "shape": list(next(iter(maps.values()))["depth"].shape),
