@@ -11,22 +11,23 @@
 # It is meant for an offline machine with Python 3.12, torch, numpy, pyarrow, opencv, onnxruntime, PyYAML,
 # scipy, safetensors and tqdm: mitsuba, drjit, trimesh, OpenEXR and qoi come from .gpu/wheels, installed
 # into a temporary prefix (first on PYTHONPATH, the repository second; nothing is installed system-wide).
-# pyoidn does not travel, so without it frames are rendered with --no-denoise (said in the table) unless
-# `datagen render` offers an OptiX denoiser. Without a GPU (and without --dry-run) it prints one line and
-# exits 0: it fakes nothing. Every step prints its time; the table says which numbers were not measured.
+# pyoidn does not travel: on CUDA datagen denoises with Mitsuba's OptiX, and where that falls back to OIDN the
+# step runs again with --no-denoise (said in the table). Without a GPU (and without --dry-run) it prints one
+# line and exits 0: it fakes nothing. Every step prints its time; the table says which numbers were not measured.
+# Where the GPU machine has libLLVM and time is left, the scenes are also rendered on its CPU (step "cpu").
 #
 # Environment: PYTHON (interpreter; default python3, .venv's in a dry run), GPU_BENCH_WHEELS (.gpu/wheels),
 # GPU_BENCH_REF (.gpu/ref), GPU_BENCH_WORK (a temporary folder, removed unless given), GPU_BENCH_ONLY
-# (stages: install,check,scenes,datagen,fit,predict), GPU_BENCH_SCENES, GPU_BENCH_SCENE_N (frames per
-# scene, 8), GPU_BENCH_N (500), GPU_BENCH_STEPS (200), GPU_BENCH_BUDGET_S (285: later stages are skipped,
-# and said so, when the budget runs out).
+# (steps: install,check,scenes,datagen,fit,predict,cpu), GPU_BENCH_SCENES, GPU_BENCH_SCENE_N (frames per
+# scene, 24), GPU_BENCH_N (500), GPU_BENCH_STEPS (200), GPU_BENCH_BUDGET_S (285: later steps are skipped,
+# and said so, when it runs out), GPU_BENCH_SCENES_S / _DATAGEN_S / _FIT_S (caps: 110, 75, 110 s).
 set -uo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 dry=0
 case "${1:-}" in
   --dry-run) dry=1 ;;
   "") ;;
-  -h|--help) sed -n '2,24p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+  -h|--help) sed -n '2,23p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
   *) echo "bench/gpu.sh: unknown argument ${1} (only --dry-run)" >&2; exit 2 ;;
 esac
 if [ "$dry" = 0 ] && ! { command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L 2>/dev/null | grep -q '^GPU'; }; then
@@ -56,7 +57,7 @@ T_START = time.perf_counter()
 ROOT = Path.cwd()
 DRY = os.environ["GPU_BENCH_DRY"] == "1"
 ENV = os.environ.get
-STAGES = ("install", "check", "scenes", "datagen", "fit", "predict")
+STAGES = ("install", "check", "scenes", "datagen", "fit", "predict", "cpu")
 ONLY = [s for s in ENV("GPU_BENCH_ONLY", ",".join(STAGES)).split(",") if s]
 BUDGET = float(ENV("GPU_BENCH_BUDGET_S", "285"))
 PY = sys.executable
@@ -64,7 +65,7 @@ PYV = f"{sys.version_info.major}.{sys.version_info.minor}"
 DEVICE = "cpu" if DRY else "cuda"
 SCENES = ENV("GPU_BENCH_SCENES", "warehouse_black" if DRY else "warehouse_black,warehouse,indoor_room,street")
 SCENES = [s for s in SCENES.split(",") if s]
-SCENE_N = int(ENV("GPU_BENCH_SCENE_N", "2" if DRY else "8"))
+SCENE_N = int(ENV("GPU_BENCH_SCENE_N", "2" if DRY else "24"))  # datagen's warm rate needs 4 frames a worker
 N_BIG = int(ENV("GPU_BENCH_N", "4" if DRY else "500"))
 STEPS = int(ENV("GPU_BENCH_STEPS", "3" if DRY else "200"))
 REF = Path(ENV("GPU_BENCH_REF", str(ROOT / ".gpu" / "ref")))
@@ -372,31 +373,44 @@ def depth_diff(scene: str, data: Path) -> str:
 ref_meta = json.loads((REF / "meta.json").read_text()) if (REF / "meta.json").is_file() else {"scenes": {}}
 
 # ---- per scene: GPU rate and depth against the CPU's ------------------------------------------------
+SCENE_CAP = float(ENV("GPU_BENCH_SCENES_S", "110"))  # the whole scene step; later steps keep their share
+scene_rows: dict[str, int] = {}
+
+
+def partial_rate(data: Path, per_shard: int, dt: float) -> str:
+    done = len(list((data / "shards").glob("part-*.parquet"))) * per_shard
+    return f">= {done / dt:.2f}" if done else "0 frames"
+
+
 if gpu_render_ok and stage("scenes", 20 * len(SCENES)):
-    cpu_here = (not DRY) and has_device and bool(check.get("libllvm")) and ENV("GPU_BENCH_CPU", "1") == "1"
-    for s in SCENES:
-        if left() < 20:
-            rows.append((f"scene {s}", "not run", "budget"))
+    t_scenes = time.perf_counter()
+    for k, s in enumerate(SCENES):
+        share = (SCENE_CAP - (time.perf_counter() - t_scenes)) / (len(SCENES) - k)
+        if share < 15 or left() < 20:
+            rows.append((f"scene {s}", "not run", f"the scene step's {SCENE_CAP:.0f} s were used up"))
             continue
-        rc, out, dt = render(s, SCENE_N, WORK / "scenes" / s, timeout=min(120, left() - 10))
-        if rc != 0:
+        per = max(1, SCENE_N // 3)
+        rc, out, dt = render(s, SCENE_N, WORK / "scenes" / s, extra=("--shard-size", str(per)),
+                             timeout=min(share, left() - 10))
+        if rc is None:
+            out = f"timed out after {dt:.0f} s"
+            rate, warm = partial_rate(WORK / "scenes" / s, per, dt), "?"
+        elif rc != 0:
             rows.append((f"scene {s}", "FAILED", f"rc {rc} after {dt:.0f} s: {tail(out, 2)}"))
             say(f"scenes: {s} failed: {tail(out, 2)}")
             continue
-        rate, warm = rates(out)
+        else:
+            rate, warm = rates(out)
         diff = depth_diff(s, WORK / "scenes" / s)
         ref = ref_meta["scenes"].get(s, {})
-        cpu = (f"CPU (other machine, {ref_meta.get('host_cores')} cores, {ref.get('variant')}): "
-               f"{ref.get('frames_per_s')} frames/s, {ref.get('warm_frames_per_s')} warm") if ref else "CPU: no ref"
-        if cpu_here and left() > 40:
-            rc2, out2, dt2 = run([PY, "-m", "datagen", "render", "--scene", s, "--n", str(SCENE_N), "--out",
-                                  str(WORK / "cpu" / s), "--no-progress", "--overwrite", "--device", "cpu",
-                                  *denoise_flags], timeout=min(120, left() - 20))
-            cpu = (f"CPU here (llvm_ad_rgb): {'/'.join(rates(out2))} frames/s (all/warm) in {dt2:.0f} s" if rc2 == 0
-                   else f"CPU here failed: {tail(out2, 1)}") + f"; {cpu}"
+        cpu = (f"CPU of another machine ({ref_meta.get('host_cores')} cores, {ref.get('variant')}, "
+               f"{ref_meta.get('rate_of', '')}): {ref.get('frames_per_s')} frames/s, "
+               f"{ref.get('warm_frames_per_s')} warm") if ref else "CPU: no reference"
         label = "CPU (llvm_ad_rgb)" if DRY else "GPU"
+        scene_rows[s] = len(rows)
         rows.append((f"scene {s}: {label} frames/s", f"{rate} ({warm} warm)",
-                     f"{SCENE_N} frames in {dt:.0f} s, {denoise_note}; depth vs CPU: {diff}; {cpu}"))
+                     f"{SCENE_N} frames in {dt:.0f} s{' (timed out)' if rc is None else ''}, {denoise_note}; "
+                     f"depth vs CPU: {diff}; {cpu}"))
         say(f"scenes: {s} {rate} frames/s ({warm} warm) in {dt:.1f} s; depth vs CPU: {diff}")
 
 # ---- datagen render --n 500: rate, layout, GPU idle share -------------------------------------------
@@ -404,7 +418,7 @@ big = WORK / "big"
 if gpu_render_ok and stage("datagen", 40 if not DRY else 10):
     smp = Sampler()
     rc, out, dt = render("warehouse_black", N_BIG, big, extra=("--shard-size", str(max(1, min(50, N_BIG)))),
-                         timeout=min(150, left() - 90 if not DRY else left()))
+                         timeout=min(float(ENV("GPU_BENCH_DATAGEN_S", "75")), left() - 90) if not DRY else left())
     samples = smp.stop()
     rate, warm = rates(out)
     if rc is None:  # timed out: the rate of the shards (50 frames each) that were complete by then
@@ -487,7 +501,7 @@ if stage("fit", 30 if DRY else 60):
         cmd = [PY, "-c", FIT, "fit", "--config", "configs/train/paper_vits.yaml", "--out-dir", str(fit_dir),
                "--overwrite", *[a for s in sets for a in ("--set", s)]]
         smp = Sampler()
-        rc, out, dt = run(cmd, timeout=min(200, left() - 30 if not DRY else left()))
+        rc, out, dt = run(cmd, timeout=min(float(ENV("GPU_BENCH_FIT_S", "110")), left() - 30) if not DRY else left())
         samples = smp.stop()
         recs = []
         if (fit_dir / "metrics.jsonl").is_file():
@@ -546,6 +560,21 @@ if stage("predict", 20):
                 say(f"predict: {model_ms:.0f} ms a frame (model), {dt:.1f} s in all")
             else:
                 rows.append(("trainer predict", "FAILED", f"rc {rc}: {tail(out, 2)}"))
+
+# ---- CPU rate on this machine, when it has libLLVM and time is left ---------------------------------
+if scene_rows and not DRY and has_device and check.get("libllvm") and "cpu" in ONLY:
+    for s, j in scene_rows.items():
+        if left() < 40:
+            notes.append(f"no time left to render {s} on this machine's CPU (libLLVM is here)")
+            continue
+        rc, out, dt = run([PY, "-m", "datagen", "render", "--scene", s, "--n", "8", "--out", str(WORK / "cpu" / s),
+                           "--no-progress", "--overwrite", "--device", "cpu", *denoise_flags],
+                          timeout=min(60, left() - 25))
+        got = (f"CPU here (llvm_ad_rgb, {os.cpu_count()} cores): {'/'.join(rates(out))} frames/s (all/warm), "
+               f"8 frames in {dt:.0f} s" if rc == 0 else f"CPU here: {'timed out' if rc is None else 'failed'}")
+        a_, b_, c_ = rows[j]
+        rows[j] = (a_, b_, f"{c_}; {got}")
+        say(f"cpu: {s} {got}")
 
 # ---- the table ----------------------------------------------------------------------------------------
 total = time.perf_counter() - T_START

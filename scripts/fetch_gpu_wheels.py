@@ -275,14 +275,15 @@ def render_refs(ref: Path, scenes: tuple[str, ...], n: int) -> None:
     datagen = [sys.executable, "-m", "datagen"]
     ref.mkdir(parents=True, exist_ok=True)
     meta = {"made": time.strftime("%Y-%m-%d %H:%M:%S"), "host_cores": os.cpu_count(), "n": n, "scenes": {},
-            "rate_of": f"{n + 2} frames, 1 worker x all cores (warm: after the first frame)",
+            "rate_of": f"{n + 4} frames, 1 worker x all cores (warm: after the first frame)",
             "commit": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
                                      text=True).stdout.strip(), "python": sys.version.split()[0]}
     with tempfile.TemporaryDirectory() as tmp:
         for s in scenes:
             t0 = time.perf_counter()
-            # one worker and two frames more than are kept, so the summary has a warm rate (after the first frame)
-            cmd = [*datagen, "render", "--scene", s, "--n", str(n + 2), "--out", f"{tmp}/{s}", "--no-progress",
+            # one worker and four frames more than are kept: the summary prints a warm rate (after the first
+            # frame) only when four frames a worker back it
+            cmd = [*datagen, "render", "--scene", s, "--n", str(n + 4), "--out", f"{tmp}/{s}", "--no-progress",
                    "--overwrite", "--workers", "1"]
             r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
             if r.returncode != 0:
