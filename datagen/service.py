@@ -128,7 +128,8 @@ def render(req: RenderRequest, out_stream=None, err_stream=None) -> Summary:
     from datagen.device import CUDA_VARIANT
 
     what = f"cuda ({CUDA_VARIANT})" if p.device == "cuda" else "cpu (llvm_ad_rgb)"
-    print(f"datagen render: device {what}: {p.device_note}; layout {p.layout}", file=err)
+    print(f"datagen render: device {what}: {p.device_note}; layout {p.layout}", file=out_stream or sys.stdout,
+          flush=True)  # stdout: a fault's own message stays the one line on stderr
     argv = req.argv or manifest.argv_now()
     t0 = time.perf_counter()
     summary = Summary(out=p.out, engine=req.engine, workers=p.workers, threads=p.threads)

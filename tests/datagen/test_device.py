@@ -48,7 +48,7 @@ def small(tmp_path_factory) -> Path:
 def shared_ds(tmp_path_factory, small) -> Path:
     out = tmp_path_factory.mktemp("shared") / "ds"
     res = ok(datagen("render", "--scene", SCENE, "--out", str(out), "--config", str(small), *COMMON))
-    assert "device cpu" in res.stderr and "layout shared" in res.stderr
+    assert "device cpu" in res.stdout and "layout shared" in res.stdout
     return out
 
 
@@ -77,7 +77,7 @@ def test_render_process_layout_gives_the_shared_layouts_shards_byte_for_byte(sha
     out = tmp_path / "rp"
     res = ok(datagen("render", "--scene", SCENE, "--out", str(out), "--config", str(small), *COMMON,
                      "--layout", "render-process"))
-    assert "layout render-process" in res.stderr
+    assert "layout render-process" in res.stdout
     a, b = manifest.read(shared_ds), manifest.read(out)
     assert b["complete"] and b["dataset"] == a["dataset"]
     assert _sha(out) == _sha(shared_ds) and len(_sha(out)) == 2
@@ -225,7 +225,7 @@ def test_the_device_is_settled_at_creation_and_later_runs_keep_it(shared_ds, sma
     (out / "shards" / "part-00001.parquet").unlink()
     res = ok(datagen("render", "--scene", SCENE, "--out", str(out), "--config", str(small), *COMMON, "--resume",
                      "--device", "cpu"))
-    assert "this run's shards record cpu" in res.stderr
+    assert "this run's shards record cpu" in res.stdout
     m2 = manifest.read(out)
     assert m2["device"] == "cuda" and m2["complete"] and _sha(out) == _sha(shared_ds)
     assert "device" not in m2["shards"]["part-00000.parquet"] and m2["shards"]["part-00001.parquet"]["device"] == "cpu"
