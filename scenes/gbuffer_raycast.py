@@ -89,8 +89,16 @@ class GBufferRayCaster:
         o = np.asarray(origins, np.float64).reshape(-1, 3)
         d = np.asarray(directions, np.float64).reshape(-1, 3)
         n = len(d)
-        d = np.ascontiguousarray((d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)).T,
-                                 dtype=np.float32)  # (3, n) unit directions
+        # (3, n) float32 unit directions, per component (linalg.norm's sum of squares, in its order)
+        comp = [d[:, i] for i in range(3)]
+        nrm = comp[0] * comp[0]
+        nrm += comp[1] * comp[1]
+        nrm += comp[2] * comp[2]
+        np.sqrt(nrm, out=nrm)
+        np.maximum(nrm, 1e-300, out=nrm)
+        d = np.empty((3, n), np.float32)
+        for i in range(3):
+            np.divide(comp[i], nrm, out=d[i], casting="same_kind")
         win = np.full(n, -1, np.int64)  # winning surface sample per ray
         rng = np.zeros(n, np.float32)
         one = n and (o == o[0]).all()  # one sensor pose: one bundle (np.unique would sort every ray)
@@ -146,9 +154,15 @@ class GBufferRayCaster:
             return miss
         ra = np.where(ray_ok, qr[2], np.float32(1))
         qrx, qry = qr[0] / ra, qr[1] / ra
-        fx, fy, rx, ry = qpx[front], qpy[front], qrx[ray_ok], qry[ray_ok]
-        lo = np.array([max(rx.min(), fx.min()), max(ry.min(), fy.min())], np.float64) - 2 * self._cell
-        hi = np.array([min(rx.max(), fx.max()), min(ry.max(), fy.max())], np.float64) + 2 * self._cell
+        inf = np.float32(np.inf)
+
+        def lo_hi(a, m):  # min and max of a over mask m, without gathering the subset
+            return np.min(a, where=m, initial=inf), np.max(a, where=m, initial=-inf)
+
+        (fx0, fx1), (fy0, fy1), (rx0, rx1), (ry0, ry1) = (lo_hi(qpx, front), lo_hi(qpy, front),
+                                                          lo_hi(qrx, ray_ok), lo_hi(qry, ray_ok))
+        lo = np.array([max(rx0, fx0), max(ry0, fy0)], np.float64) - 2 * self._cell
+        hi = np.array([min(rx1, fx1), min(ry1, fy1)], np.float64) + 2 * self._cell
         if np.any(hi <= lo):
             return miss
         cell = self._cell
@@ -185,22 +199,28 @@ class GBufferRayCaster:
 
 
 def _fill_empty(best: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Give each empty cell the nearest (smallest-range) sample among its 8 neighbours."""
-    empty = owner < 0
-    if not empty.any():
+    """Give each empty cell the nearest (smallest-range) sample among its 8 neighbours (the first in
+    row-major neighbour order among equals); only the empty cells are visited."""
+    empty = np.flatnonzero(owner.reshape(-1) < 0)
+    if not empty.size:
         return best, owner
     h, w = best.shape
-    pad_b = np.pad(best, 1, constant_values=np.inf)
-    pad_o = np.pad(owner, 1, constant_values=-1)
-    nb_best = best.copy()
-    nb_owner = owner.copy()
-    nb_best[empty] = np.inf
+    pad_b = np.pad(best, 1, constant_values=np.inf).reshape(-1)
+    pad_o = np.pad(owner, 1, constant_values=-1).reshape(-1)
+    at = (empty // w + 1) * (w + 2) + empty % w + 1  # each empty cell in the padded grid
+    nb_best = np.full(empty.size, np.inf, np.float32)
+    nb_owner = np.full(empty.size, -1, np.int64)
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             if dy == 0 and dx == 0:
                 continue
-            b = pad_b[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-            better = empty & (b < nb_best)
+            j = at + (dy * (w + 2) + dx)
+            b = pad_b[j]
+            better = b < nb_best
             nb_best[better] = b[better]
-            nb_owner[better] = pad_o[1 + dy:1 + dy + h, 1 + dx:1 + dx + w][better]
-    return nb_best, nb_owner
+            nb_owner[better] = pad_o[j][better]
+    best = best.copy()
+    owner = owner.copy()
+    best.reshape(-1)[empty] = nb_best
+    owner.reshape(-1)[empty] = nb_owner
+    return best, owner
