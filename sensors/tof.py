@@ -295,6 +295,8 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     T_cam_tof = np.linalg.inv(np.asarray(frame.T_world_cam, np.float64)) @ T_wt
     pts_cam = to_camera0(T_cam_tof, grid, z_t)
     zc, src, pix = geometry.zbuffer_camera0(pts_cam, frame)
+    if p.reproject_fill:
+        zc, src, pix = fill_gaps(zc, src, pix, p.edge_jump_rel)
     shape = frame.depth.shape
     amp = np.zeros(shape, np.float32)
     amp.ravel()[pix] = m.amplitude.ravel()[src]
@@ -308,6 +310,45 @@ def simulate_tof(frame, p: ToFParams, rng: np.random.Generator, depth: np.ndarra
     z = finalize_depth(z)
     return RawDepth(z, {"amplitude": amp, "invalid_reasons": reasons, "valid": z > 0, "mixed": mix})
 
+
+def fill_gaps(zc: np.ndarray, src: np.ndarray, pix: np.ndarray, jump_rel: float):
+    """One-pixel gaps of the reprojection into camera 0 (`reproject_fill`): a camera-0 pixel that no ToF
+    sample landed in, between two that did (left and right, or above and below) whose planar depths agree
+    within `jump_rel` of the nearer (one surface; a parallax shadow's jump is never bridged), takes the
+    nearer of the two samples (its depth, validity, amplitude and reasons), as a depth camera's registration
+    to a colour camera rasterizes each depth pixel's footprint rather than its centre point. Without it a
+    ToF grid as fine as camera 0's, seen from a baseline, leaves a gap beside every pair of samples that
+    the range noise moved into one camera-0 pixel.
+
+    zc: (H, W) float32 planar depth of the z-buffer's winners (0 = none); src, pix: the winners' ToF
+    indices and flat camera-0 pixels (`sensors.geometry.zbuffer_splat`). Returns (zc, src, pix) with the
+    filled pixels' depths written and their (source, pixel) pairs appended."""
+    h, w = zc.shape
+    own = np.full(h * w, -1, np.int64)
+    own[pix] = src
+    empty = np.flatnonzero(own < 0)
+    if empty.size == 0:
+        return zc, src, pix
+    zf = zc.reshape(-1)
+    row, col = np.divmod(empty, w)
+    best_z = np.full(empty.size, np.inf, np.float32)
+    best_src = np.full(empty.size, -1, np.int64)
+    for step, inside in ((1, (col > 0) & (col < w - 1)), (w, (row > 0) & (row < h - 1))):
+        k = np.flatnonzero(inside)
+        e = empty[k]
+        a, b = own[e - step], own[e + step]
+        za, zb = zf[e - step], zf[e + step]
+        near = np.minimum(za, zb)
+        ok = (a >= 0) & (b >= 0) & (np.abs(za - zb) <= np.float32(jump_rel) * near) & (near < best_z[k])
+        k = k[ok]
+        best_z[k] = near[ok]
+        best_src[k] = np.where(za[ok] <= zb[ok], a[ok], b[ok])
+    fill = np.flatnonzero(best_src >= 0)
+    if fill.size == 0:
+        return zc, src, pix
+    zc = zc.copy()
+    zc.reshape(-1)[empty[fill]] = best_z[fill]
+    return zc, np.concatenate([src, best_src[fill]]), np.concatenate([pix, empty[fill]])
 
 
 def tof_reads(params: ToFParams) -> tuple[str, ...]:

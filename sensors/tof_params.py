@@ -62,6 +62,10 @@ class ToFParams:
         over the whole ToF grid in a fixed order, so a pixel's noise depends on the generator and its
         position only: two runs of one preset on slightly different geometry (the baked column and the
         on-the-fly run from a shard) share their noise wherever they see the same pixel.
+    reproject_fill: on the reprojection path, a camera-0 pixel no ToF sample landed in, between two
+        samples of one surface, takes the nearer of them (`sensors.tof.fill_gaps`: the footprint a
+        registration to the colour camera rasterizes); for ToF grids as fine as camera 0's (off: such
+        pixels stay INVALID, as in datasets made before).
     """
 
     grid: str = "camera"
@@ -113,6 +117,7 @@ class ToFParams:
     multipath_spp: int = added_field(16)
     multipath_stride: int = added_field(2)
     noise_draws: str = added_field("compact")
+    reproject_fill: bool = added_field(False)
 
     def __post_init__(self):
         require(self.grid in GRIDS, "grid", f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")

@@ -61,3 +61,4 @@ params:
   illuminator_w_m2: 2.0
   ambient_spp: 2
   noise_draws: pixel   # every draw over the whole ToF grid: a pixel's noise depends on its position only (docs/tof.md, "On the fly vs baked")
+  reproject_fill: true   # one-pixel gaps of the reprojection between samples of one surface take the nearer (docs/tof.md, "Calibration of tof_ds77c")
