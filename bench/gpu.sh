@@ -403,7 +403,8 @@ if gpu_render_ok and stage("scenes", 20 * len(SCENES)):
             rate, warm = rates(out)
         diff = depth_diff(s, WORK / "scenes" / s)
         ref = ref_meta["scenes"].get(s, {})
-        cpu = (f"CPU of another machine ({ref_meta.get('host_cores')} cores, {ref.get('variant')}, "
+        cpu = (f"CPU {'reference run' if DRY else 'of another machine'} ({ref_meta.get('host_cores')} cores, "
+               f"{ref.get('variant')}, "
                f"{ref_meta.get('rate_of', '')}): {ref.get('frames_per_s')} frames/s, "
                f"{ref.get('warm_frames_per_s')} warm") if ref else "CPU: no reference"
         label = "CPU (llvm_ad_rgb)" if DRY else "GPU"
