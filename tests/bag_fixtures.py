@@ -13,7 +13,8 @@ driver would publish it). The bag holds
     /tof/depth/camera_info            frame tof_optical_frame, plumb_bob with `coeffs`
     /tof/ir/image_raw                 mono8 IR (ir=True)
     /cam/gt/depth                     32FC1 ground truth in the RGB camera (gt=True)
-    /tf_static                        cam_link -> cam_color_optical_frame and cam_link -> tof_optical_frame
+    /tf_static                        cam_link -> cam_color_optical_frame (4 deg about x, 12 mm) and
+                                      cam_link -> tof_optical_frame (1.5 deg about y, 3 cm along x)
                                       (transient_local / latched)
 
 RGB frame i is stamped t0 + i * 100 ms and logged 5-15 ms later; its depth frame is stamped
@@ -36,7 +37,7 @@ PERIOD = 100_000_000
 DEPTH_JITTER_MS = (3.0, -8.0, 14.0, -19.5, 27.0, -60.0)  # frames 4 and 5 fall beyond 20 ms
 DEPTH_W, DEPTH_H = 40, 30
 RGB_FRAME, DEPTH_FRAME = "cam_color_optical_frame", "tof_optical_frame"
-IR_TOPIC, GT_TOPIC = "/tof/ir/image_raw", "/cam/gt/depth"
+IR_TOPIC, GT_TOPIC, AUX_TOPIC = "/tof/ir/image_raw", "/cam/gt/depth", "/cam/aux/image"
 
 
 def rotation_y(deg: float) -> np.ndarray:
@@ -57,10 +58,25 @@ def rigid(R: np.ndarray, t) -> np.ndarray:
     return T
 
 
-# the two cameras on one mount: T_link_rgb, T_link_tof; T_rgb_raw = inv(T_link_rgb) @ T_link_tof
-T_LINK_RGB = rigid(rotation_y(0.0), [0.0, 0.0, 0.0])
+def rotation_x(deg: float) -> np.ndarray:
+    a = np.radians(deg)
+    return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+# the two cameras on one mount, two non-identity /tf_static edges through cam_link (each the child's pose in
+# cam_link), about different axes so that composing them in the wrong order or direction gives another
+# transform: the colour camera 4 deg about x and 12 mm off, the ToF 1.5 deg about y and 3 cm along x.
+T_LINK_RGB = rigid(rotation_x(4.0), [-0.012, 0.004, 0.001])
 T_LINK_TOF = rigid(rotation_y(1.5), [0.03, -0.005, 0.002])
 T_RGB_RAW = np.linalg.inv(T_LINK_RGB) @ T_LINK_TOF
+
+
+def tof_to_rgb(p: np.ndarray) -> np.ndarray:
+    """Points (N, 3) of the ToF's optical frame in the colour camera's, edge by edge and without a 4x4 inverse
+    (the independent check of the composed T_RGB_RAW): into cam_link by the ToF's edge, then out of it by
+    the colour camera's (R^T (x - t))."""
+    in_link = p @ T_LINK_TOF[:3, :3].T + T_LINK_TOF[:3, 3]
+    return (in_link - T_LINK_RGB[:3, 3]) @ T_LINK_RGB[:3, :3]
 K_DEPTH_CV = np.array([[34.0, 0, 19.3], [0, 34.0, 14.6], [0, 0, 1]])  # OpenCV convention, as CameraInfo
 
 
@@ -222,11 +238,14 @@ def write_bag(path: Path, storage: str, frames: list[dict], rgb: str = "raw", de
               gt: bool = False, ir: bool = False, coeffs=(), tf: bool = True, bgr: bool = False,
               rgb_enc: str | None = None, depth_fmt: str | None = None, depth_info_size: tuple | None = None,
               rgb_coeffs=(), frame_ids: tuple[str, str] = (RGB_FRAME, DEPTH_FRAME), damaged_from: int | None = None,
-              jitter_ms=DEPTH_JITTER_MS) -> dict:
+              jitter_ms=DEPTH_JITTER_MS, depth_enc: str | None = None, aux: bool = False,
+              depth_K_from: dict | None = None) -> dict:
     """Write a bag (module docstring); returns what the tests compare against. rgb: "raw", "compressed",
     "both" or "none"; the keyword overrides make the bad inputs: rgb_enc / depth_fmt replace the
     encoding / format string, depth_info_size the depth CameraInfo's size, rgb_coeffs the colour lens,
-    frame_ids the two images' frames, damaged_from the compressed colour data from that frame on."""
+    frame_ids the two images' frames, damaged_from the compressed colour data from that frame on, depth_enc
+    the depth Image's encoding; aux adds AUX_TOPIC (32FC1 in the RGB camera, a name no depth driver uses);
+    depth_K_from {frame index: K (OpenCV)} the depth CameraInfo's K from that frame on (a recalibration)."""
     rng = np.random.default_rng(7)
     h, w = frames[0]["rgb"].shape[:2]
     K_rgb_cv = frames[0]["K"] - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])
@@ -261,8 +280,11 @@ def write_bag(path: Path, storage: str, frames: list[dict], rgb: str = "raw", de
             td = t + int(jitter * 1e6)
             logd = td + int(rng.integers(5, 15)) * 1_000_000
             depth_stamps.append(td)
+            if aux:
+                b.write(AUX_TOPIC, "sensor_msgs/msg/Image", b.image(t, rgb_frame, f["gt"].astype(np.float32), "32FC1"),
+                        log + 2)
             if depth == "16UC1":
-                msg = b.image(td, depth_frame, f["depth_mm"], "16UC1")
+                msg = b.image(td, depth_frame, f["depth_mm"], depth_enc or "16UC1")
             elif depth == "32FC1":
                 msg = b.image(td, depth_frame, depth_metres(f["depth_mm"]), "32FC1")
             else:
@@ -270,9 +292,11 @@ def write_bag(path: Path, storage: str, frames: list[dict], rgb: str = "raw", de
                                    depth_fmt or "16UC1; compressedDepth png")
             b.write(depth_topic, msg.__msgtype__, msg, logd)
             dh, dw = f["depth_mm"].shape
+            K_d = f.get("K_depth_cv", K_DEPTH_CV)
+            for since, K_new in sorted((depth_K_from or {}).items()):
+                K_d = K_new if i >= since else K_d
             b.write("/tof/depth/camera_info", "sensor_msgs/msg/CameraInfo",
-                    b.camera_info(td, depth_frame, f.get("K_depth_cv", K_DEPTH_CV), *(depth_info_size or (dw, dh)),
-                                  coeffs), logd)
+                    b.camera_info(td, depth_frame, K_d, *(depth_info_size or (dw, dh)), coeffs), logd)
             if ir:
                 b.write(IR_TOPIC, "sensor_msgs/msg/Image",
                         b.image(td, depth_frame, np.full((dh, dw), 90, np.uint8), "mono8"), logd)

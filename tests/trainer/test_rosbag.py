@@ -94,7 +94,8 @@ def test_topic_choice(frames, tmp_path, capsys):
     ds = open_reader("rosbag", f"{both}?rgb=/cam/color/image_raw/compressed&gt={bf.GT_TOPIC}")
     out = capsys.readouterr().out
     assert "rgb given, depth the only depth topic" in out and ds.depth_topic == "/tof/depth/image_raw"
-    assert ds.rgb_topic == "/cam/color/image_raw/compressed" and bf.IR_TOPIC not in out  # mono8 IR: not colour
+    assert ds.rgb_topic == "/cam/color/image_raw/compressed"  # mono8 IR: not colour, and named as passed over
+    assert f"passed over {bf.IR_TOPIC} (mono8, not named)" in out and f"passed over {RGB_RAW} (rgb8, not named)" in out
     np.testing.assert_array_equal(ds[0].rgb, frames[0]["rgb"])
     # a ToF alone: its mono8 IR is the colour image (one frame with the depth: registered, used as is)
     tof = bf.write_bag(tmp_path / "tof.bag", "ros1", frames, rgb="none", ir=True, tf=False)["path"]
@@ -215,3 +216,104 @@ def test_humble_bag_without_message_definitions(frames, weights, tmp_path, capsy
                    "--copy-inputs") == 0, capsys.readouterr().err
     got, conns = bf.read_bag(out_bag)
     assert len(got[COMPLETED]) == 4 and len(got["/tf_static"]) == 1 and conns["/tf_static"].msgdef.data
+
+
+# -- issue 33: what the summary says, and what stops ------------------------------------------------------
+def test_tf_static_chain_composes_in_order_and_the_summary_prints_it(frames, tmp_path, capsys):
+    """Two non-identity edges through cam_link (bag_fixtures): the reader's T_rgb_raw moves points as the
+    edge-by-edge computation does, and the composition in another order would not; the summary prints its
+    translation (mm) and axis-angle rotation (deg) as scipy computes them from the same matrix's edges."""
+    from scipy.spatial.transform import Rotation
+
+    from trainer.data.readers.ros_topics import TfTree
+
+    bag = bf.write_bag(tmp_path / "chain.bag", "ros1", frames)
+    capsys.readouterr()
+    ds = open_reader("rosbag", str(bag["path"]))
+    out = capsys.readouterr().out
+    pts = np.random.default_rng(3).uniform([-1, -1, 0.5], [1, 1, 3], (50, 3))
+    got = pts @ ds.T_rgb_raw[:3, :3].T + ds.T_rgb_raw[:3, 3]
+    np.testing.assert_allclose(got, bf.tof_to_rgb(pts), atol=1e-9)
+    wrong = [bf.T_LINK_TOF @ np.linalg.inv(bf.T_LINK_RGB), np.linalg.inv(bf.T_LINK_TOF) @ bf.T_LINK_RGB,
+             bf.T_LINK_RGB @ bf.T_LINK_TOF]
+    for W in wrong:  # every other order or direction moves these points by more than a millimetre
+        assert np.abs(pts @ W[:3, :3].T + W[:3, 3] - bf.tof_to_rgb(pts)).max() > 1e-3
+    tree = TfTree()  # a longer chain: target <- a <- b, and target <- c, composed the same way
+    Ta, Tb = bf.rigid(bf.rotation_x(10), [0.1, 0, 0]), bf.rigid(bf.rotation_y(20), [0, 0.2, 0])
+    tree.add("target", "a", Ta)
+    tree.add("a", "b", Tb)
+    p_b = pts[:3]
+    want = ((p_b @ Tb[:3, :3].T + Tb[:3, 3]) @ Ta[:3, :3].T) + Ta[:3, 3]
+    T = tree.lookup("target", "b")
+    np.testing.assert_allclose(p_b @ T[:3, :3].T + T[:3, 3], want, atol=1e-12)
+    # the summary's figures, against scipy's rotation vector of R_rgb^T R_tof
+    R = bf.T_LINK_RGB[:3, :3].T @ bf.T_LINK_TOF[:3, :3]
+    t_mm = bf.tof_to_rgb(np.zeros((1, 3)))[0] * 1000
+    rv = Rotation.from_matrix(R).as_rotvec()
+    angle, axis = np.degrees(np.linalg.norm(rv)), rv / np.linalg.norm(rv)
+    line = next(ln for ln in out.splitlines() if "T_rgb_raw from /tf_static" in ln)
+    assert f"translation ({', '.join(f'{v:.1f}' for v in t_mm)}) mm" in line, line
+    assert f"rotation {angle:.2f} deg about ({', '.join(f'{v:.3f}' for v in axis)})" in line, line
+    assert 4.0 < angle < 4.5  # 4 deg about x and 1.5 deg about y
+
+
+def test_describe_transform_edge_cases():
+    from trainer.data.readers.ros_topics import describe_transform
+
+    assert describe_transform(np.eye(4)) == ("translation (0.0, 0.0, 0.0) mm, rotation 0.00 deg about "
+                                             "(0.000, 0.000, 1.000)")
+    T = bf.rigid(bf.rotation_y(180.0), [0.025, 0, 0])
+    assert describe_transform(T) == "translation (25.0, 0.0, 0.0) mm, rotation 180.00 deg about (0.000, 1.000, 0.000)"
+
+
+def test_passed_over_topics_are_named_and_an_unread_depth_camera_stops(frames, tmp_path, capsys):
+    """A ToF topic in an encoding the reader does not decode is not skipped without a word: the summary names
+    every image topic passed over and why, and when it is the only topic that looks like a depth camera's
+    (the 32FC1 topic that would be completed is /cam/aux/image), the reader stops with one line."""
+    bag = bf.write_bag(tmp_path / "tof8.bag", "ros1", frames, depth_enc="8UC3", aux=True, ir=True)["path"]
+    with pytest.raises(DataError) as e:
+        open_reader("rosbag", str(bag))
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert ("/tof/depth/image_raw looks like the depth camera's topic but has encoding '8UC3', which this reader "
+            "does not decode") in msg
+    assert f"the only depth topic it reads is {bf.AUX_TOPIC} (32FC1): name it with depth={bf.AUX_TOPIC}" in msg
+    # named: completed, and the summary says what it passed over and why
+    capsys.readouterr()
+    ds = open_reader("rosbag", f"{bag}?depth={bf.AUX_TOPIC}")
+    out = capsys.readouterr().out
+    assert ds.depth_topic == bf.AUX_TOPIC
+    assert "passed over /tof/depth/image_raw (encoding '8UC3', not read)" in out
+    assert f"passed over {bf.IR_TOPIC} (mono8, not named)" in out
+    # a depth topic that looks like one (the gt topic, not named gt=): completed, the 8UC3 one still named
+    gt = bf.write_bag(tmp_path / "tof8_gt.bag", "ros1", frames, depth_enc="8UC3", gt=True, ir=True)["path"]
+    capsys.readouterr()
+    ds = open_reader("rosbag", str(gt))
+    out = capsys.readouterr().out
+    assert ds.depth_topic == bf.GT_TOPIC
+    assert "passed over /tof/depth/image_raw (encoding '8UC3', not read)" in out
+    assert f"passed over {bf.IR_TOPIC} (mono8, taken for an IR image (the bag has a colour topic))" in out
+    # gt= named: no depth topic left, said once, with the reason
+    with pytest.raises(DataError) as e:
+        open_reader("rosbag", f"{gt}?gt={bf.GT_TOPIC}")
+    msg = str(e.value)
+    assert msg.endswith(")") and "(depth)" not in msg and msg.count("no depth") == 1, msg
+    assert "no depth topic this reader can decode: /tof/depth/image_raw has encoding '8UC3', which it does not read" \
+        in msg
+
+
+def test_a_calibration_that_changes_mid_bag_stops(frames, tmp_path):
+    """The depth camera's K changes from frame 2 on (a recalibration): one line naming the topic, the stamp,
+    the old and new K and how to split the bag; an unchanged K still reads."""
+    K2 = bf.K_DEPTH_CV * np.array([[1.05], [1.05], [1]])
+    bag = bf.write_bag(tmp_path / "recal.bag", "ros1", frames, depth_K_from={2: K2})
+    with pytest.raises(DataError) as e:
+        open_reader("rosbag", str(bag["path"]))
+    msg = str(e.value)
+    t2 = bag["depth_stamps"][2]
+    assert "\n" not in msg and "/tof/depth/camera_info: the calibration changes at stamp " \
+        f"{t2 // 10**9}.{t2 % 10**9:09d}" in msg, msg
+    assert "K (fx, fy, cx, cy) [34.0, 34.0, 19.3, 14.6] -> [35.7, 35.7, 20.265, 15.33]" in msg, msg
+    assert "split the bag at that log time" in msg and "rosbag filter recal.bag before.bag 't.to_nsec() < " in msg
+    same = bf.write_bag(tmp_path / "same", "sqlite3", frames, depth_K_from={2: bf.K_DEPTH_CV.copy()})
+    assert len(open_reader("rosbag", str(same["path"]))) == 4

@@ -4,6 +4,7 @@ the `raw_to_rgb` file (trainer/data/readers/rosbag.py has the reader, docs/rosba
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from urllib.parse import unquote
 
@@ -58,8 +59,21 @@ def bag_errors() -> tuple[type[BaseException], ...]:
 
 
 def one_line(e: BaseException) -> str:
-    """An exception's text on one line (YAML and storage errors span several)."""
-    return " ".join(str(e).split())
+    """An exception's text on one line (YAML and storage errors span several), as a sentence: rosbags
+    formats a wrapped error's `args` into its own ("Bag index looks damaged: ('Header could not be read
+    from file.',)"), so a tuple's repr is replaced by its text."""
+    text = " ".join(str(e).split())
+    text = re.sub(r"\(((?:'[^']*'|\"[^\"]*\")(?:, (?:'[^']*'|\"[^\"]*\"))*),?\)",
+                  lambda m: "; ".join(x[1:-1] for x in re.findall(r"'[^']*'|\"[^\"]*\"", m.group(1))), text)
+    return text.rstrip(".")
+
+
+def not_readable(path, e: BaseException) -> str:
+    """The one line for a bag rosbags cannot open or scan (truncated, damaged, or not a bag)."""
+    hint = ""
+    if str(path).endswith(".bag") and "index" in str(e).lower():
+        hint = " (a ROS 1 bag cut short, or still being recorded, has no index: `rosbag reindex` rebuilds it)"
+    return f"{path}: not a readable bag: {one_line(e)}{hint}"
 
 
 def open_bag(path: Path):
@@ -78,7 +92,7 @@ def open_bag(path: Path):
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except bag_errors() as e:
-        raise DataError(f"{path}: not a readable bag: {one_line(e)}") from None
+        raise DataError(not_readable(path, e)) from None
     return reader
 
 

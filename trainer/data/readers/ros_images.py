@@ -246,7 +246,7 @@ class Camera:
         return f"{self.model} undistorted" if self.coeffs else "no distortion"
 
 
-def _field(msg, lower: str):
+def info_field(msg, lower: str):
     """CameraInfo's matrices are k, d, r, p in ROS 2 and K, D, R, P in ROS 1."""
     return getattr(msg, lower) if hasattr(msg, lower) else getattr(msg, lower.upper())
 
@@ -255,9 +255,9 @@ def camera_from_info(msg, info_topic: str, rectified: bool) -> Camera:
     """A `Camera` from a CameraInfo message; MessageError for an uncalibrated K or an unknown lens model."""
     from scenes.distortion import check_distortion, k_from_opencv
 
-    K = np.asarray(_field(msg, "k"), np.float64).reshape(3, 3)
-    P = np.asarray(_field(msg, "p"), np.float64).reshape(3, 4)
-    D = [float(v) for v in _field(msg, "d")]
+    K = np.asarray(info_field(msg, "k"), np.float64).reshape(3, 3)
+    P = np.asarray(info_field(msg, "p"), np.float64).reshape(3, 4)
+    D = [float(v) for v in info_field(msg, "d")]
     model = str(msg.distortion_model or "")
     if rectified and P[0, 0] > 0 and P[1, 1] > 0:
         K = P[:, :3].copy()

@@ -21,11 +21,13 @@ both frame_ids must end in `_optical_frame` or `_optical`, else the transform is
 from __future__ import annotations
 
 import bisect
+import re
 from collections import deque
 
 import numpy as np
 
 from trainer.data.errors import DataError
+from trainer.data.readers.ros_images import KNOWN
 
 OPTICAL_SUFFIXES = ("_optical_frame", "_optical")
 TF_STATIC = "/tf_static"
@@ -61,11 +63,59 @@ def choose(where: str, kinds: dict[str, tuple[str, str]], rgb: str | None, depth
                 raise DataError(f"{where}: {len(cands)} {kind} topics, pick one with {role}=TOPIC in the address: "
                                 f"{listed}")
         listed = ", ".join(f"{t} ({k[1]})" for t, k in sorted(kinds.items())) or "none"
-        raise DataError(f"{where}: no {role} image topic ({' or '.join(wanted)}); image topics: {listed}")
+        unread = [t for t, k in sorted(kinds.items()) if k[0] == "unknown" and looks_like_depth(t) == (role == "depth")]
+        if unread:  # the topic the user meant is there, in an encoding this reader does not decode: say that alone
+            named = "; ".join(f"{t} has {kinds[t][1].removeprefix('unknown ')}" for t in unread)
+            raise DataError(f"{where}: no {role} topic this reader can decode: {named}, which it does not read "
+                            f"(known: {KNOWN})")
+        kinds_wanted = {"rgb": "colour or mono8", "depth": "16UC1, 32FC1 or compressedDepth"}[role]
+        other = f" other than gt= {gt}" if role == "depth" and gt is not None else ""
+        raise DataError(f"{where}: no {role} topic ({kinds_wanted}){other}; image topics: {listed}")
 
     rgb_topic, how_rgb = pick("rgb", ("colour", "mono"), rgb)
     depth_topic, how_depth = pick("depth", ("depth",), depth)
     return rgb_topic, depth_topic, f"rgb {how_rgb}, depth {how_depth}"
+
+
+DEPTH_WORDS = ("depth", "tof", "range", "ranges", "distance")
+
+
+def looks_like_depth(topic: str) -> bool:
+    """A topic a depth camera's driver would publish, by its name (/tof/..., .../depth/..., aligned_depth_...)."""
+    words = re.split(r"[/_.-]+", topic.lower())
+    return any(w in DEPTH_WORDS for w in words)
+
+
+def passed_over(kinds: dict[str, tuple[str, str]], chosen: tuple[str | None, ...], given: bool) -> dict[str, str]:
+    """{image topic: why it is not read} for the image topics of `kinds` not among `chosen`."""
+    have_colour = any(k[0] == "colour" for k in kinds.values())
+    why = {}
+    for t, (kind, label) in sorted(kinds.items()):
+        if t in chosen:
+            continue
+        if kind == "unknown":
+            why[t] = f"{label.removeprefix('unknown ')}, not read"
+        elif given:
+            why[t] = f"{label}, not named"
+        elif kind == "mono" and have_colour:
+            why[t] = f"{label}, taken for an IR image (the bag has a colour topic)"
+        else:
+            why[t] = f"{label}, not chosen"
+    return why
+
+
+def describe_transform(T: np.ndarray) -> str:
+    """A rigid 4x4's translation in mm and its rotation as axis-angle in degrees (for a check against a calibration)."""
+    R, t = T[:3, :3], T[:3, 3] * 1000
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if np.linalg.norm(axis) < 1e-9:  # 0 deg (no axis) or 180 deg (the axis is R + I's largest column)
+        c = R + np.eye(3)
+        axis = c[:, int(np.argmax(np.linalg.norm(c, axis=0)))] if angle > 90 else np.array([0.0, 0.0, 1.0])
+    axis = axis / np.linalg.norm(axis)
+    ts = ", ".join(f"{v:.1f}" for v in t)
+    ax = ", ".join(f"{v:.3f}" for v in axis)
+    return f"translation ({ts}) mm, rotation {angle:.2f} deg about ({ax})"
 
 
 # -- pairing ----------------------------------------------------------------------------------------

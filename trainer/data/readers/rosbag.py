@@ -38,6 +38,7 @@ from trainer.data.readers.ros_bagfile import (
     DEFAULT_TOL_MS,
     bag_errors,
     load_transform,
+    not_readable,
     one_line,
     open_bag,
     split_address,
@@ -47,6 +48,7 @@ from trainer.data.readers.ros_images import (
     CAMERA_INFO,
     COMPRESSED,
     IMAGE,
+    KNOWN,
     Camera,
     MessageError,
     camera_from_info,
@@ -55,18 +57,28 @@ from trainer.data.readers.ros_images import (
     header_stamp,
     image_kind,
     image_size,
+    info_field,
+    message_stamp,
 )
 from trainer.data.readers.ros_topics import (
     TF_STATIC,
     TfTree,
     choose,
+    describe_transform,
     info_topic_candidates,
     is_optical,
+    looks_like_depth,
     nearest,
     pair,
+    passed_over,
     transform_matrix,
 )
 from trainer.data.sample import Sample
+
+
+def _fxfycxcy(k: np.ndarray) -> list[float]:
+    k = k.reshape(3, 3)
+    return [round(float(v), 3) for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])]
 
 
 class RosBag(ReaderDataset):
@@ -133,7 +145,7 @@ class RosBag(ReaderDataset):
         except bag_errors() as e:
             if isinstance(e, DataError):
                 raise
-            raise DataError(f"{self.bag}: not a readable bag: {one_line(e)}") from None
+            raise DataError(not_readable(self.bag, e)) from None
 
     def _scan(self) -> list[Item]:
         where = str(self.bag)
@@ -145,13 +157,14 @@ class RosBag(ReaderDataset):
             tol_ms = -1.0
         if not tol_ms >= 0:
             raise DataError(f"{where}: tol_ms={self.options['tol_ms']} must be a number of milliseconds >= 0")
-        kinds, firsts, unknown = {}, {}, {}
+        kinds, firsts, unknown, empty = {}, {}, {}, []
         types = {t: cs[0].msgtype for t, cs in self._conns.items()}
         for topic, msgtype in sorted(types.items()):
             if msgtype not in (IMAGE, COMPRESSED):
                 continue
             first = self._first(topic)
             if first is None:
+                empty.append(topic)
                 continue
             firsts[topic] = first
             try:
@@ -172,6 +185,16 @@ class RosBag(ReaderDataset):
             if kinds[gt][0] != "depth":
                 raise DataError(f"{where}: {gt}: holds {kinds[gt][0]} ({kinds[gt][1]}), not depth (gt=)")
         self.gt_topic = gt
+        given = any(r in self.options for r in ("rgb", "depth"))
+        skipped = passed_over(kinds, (self.rgb_topic, self.depth_topic, gt), given)
+        skipped.update({t: "no messages" for t in empty})
+        if "depth" not in self.options and not looks_like_depth(self.depth_topic):
+            unread = [t for t in unknown if looks_like_depth(t) and t != gt]
+            if unread:  # the depth camera's topic is the one passed over: completing another would mislead
+                raise DataError(f"{where}: {unread[0]} looks like the depth camera's topic but has "
+                                f"{kinds[unread[0]][1].removeprefix('unknown ')}, which this reader does not decode "
+                                f"(known: {KNOWN}); the only depth topic it reads is {self.depth_topic} "
+                                f"({kinds[self.depth_topic][1]}): name it with depth={self.depth_topic} to complete it")
         infos = sorted(t for t, m in types.items() if m == CAMERA_INFO)
         self.rgb_cam = self._camera(self.rgb_topic, firsts[self.rgb_topic], infos)
         self.depth_cam = self._camera(self.depth_topic, firsts[self.depth_topic], infos)
@@ -198,6 +221,8 @@ class RosBag(ReaderDataset):
               f"  depth {self.depth_topic} ({kinds[self.depth_topic][1]}, {c_d.width}x{c_d.height}, {c_d.describe()}, "
               f"frame {self.depth_frame})" + (f"\n  gt    {gt} ({kinds[gt][1]})" if gt else "") +
               f"\n  T_rgb_raw from {t_source}" + ("" if not self._registered else " (depth already registered)") +
+              f": {describe_transform(self.T_rgb_raw)}" +
+              "".join(f"\n  passed over {t} ({why})" for t, why in skipped.items()) +
               f"\n  {self.summary}", flush=True)
         return items
 
@@ -267,8 +292,12 @@ class RosBag(ReaderDataset):
         r = self._reader()
         topics = [t for t in (self.rgb_topic, self.depth_topic, self.gt_topic) if t is not None]
         seen: dict[str, list[tuple[int, int]]] = {t: [] for t in topics}
-        for c, log_time, raw in r.messages(connections=[c for t in topics for c in self._conns[t]]):
-            seen[c.topic].append((header_stamp(raw, r.is2), log_time))
+        cams = {c.info_topic: c for c in (self.rgb_cam, self.depth_cam)}  # every CameraInfo must repeat the first
+        for c, log_time, raw in r.messages(connections=[c for t in [*topics, *cams] for c in self._conns[t]]):
+            if c.topic in cams:
+                self._same_calibration(cams[c.topic], r.deserialize(raw, c.msgtype), log_time)
+            else:
+                seen[c.topic].append((header_stamp(raw, r.is2), log_time))
         rgb = sorted(seen[self.rgb_topic])
         stamps = [s for s, _ in rgb]
         tol = int(round(tol_ms * 1e6))
@@ -296,6 +325,26 @@ class RosBag(ReaderDataset):
             raise DataError(f"{where}: no RGB frame of {self.rgb_topic} pairs with {self.depth_topic} "
                             f"({self.summary}){near}")
         return items
+
+    def _same_calibration(self, cam: Camera, msg, log_time: int) -> None:
+        """Stop when a camera's CameraInfo changes (a recalibration, a zoom): one calibration per camera is used."""
+        first = cam.msg
+        for name in ("k", "d", "p"):
+            a, b = (np.asarray(info_field(m, name), np.float64) for m in (first, msg))
+            if a.shape == b.shape and np.allclose(a, b, rtol=1e-7, atol=1e-9):
+                continue
+            stamp = message_stamp(msg)
+            what = (f"K (fx, fy, cx, cy) {_fxfycxcy(a)} -> {_fxfycxcy(b)}" if name == "k" and a.size == b.size == 9
+                    else f"{name.upper()} {np.round(a, 6).tolist()} -> {np.round(b, 6).tolist()}")
+            split = (f"rosbag filter {self.bag.name} before.bag 't.to_nsec() < {log_time}'" if self.storage == "ros1"
+                     else "ros2 bag convert, one output bag per part")
+            raise DataError(f"{self.bag}: {cam.info_topic}: the calibration changes at stamp "
+                            f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d} (log time {log_time} ns): {what}; "
+                            f"one CameraInfo per camera is used, so split the bag at that log time into parts of one "
+                            f"calibration each ({split}) and read each part")
+        if (int(msg.width), int(msg.height)) != (int(first.width), int(first.height)):
+            raise DataError(f"{self.bag}: {cam.info_topic}: the image size changes from {first.width}x{first.height} "
+                            f"to {msg.width}x{msg.height} at log time {log_time} ns; split the bag there")
 
     # -- frames -------------------------------------------------------------------------------------
     def _decoded(self, topic: str, at: tuple[int, int], decode, cam: Camera) -> np.ndarray:
