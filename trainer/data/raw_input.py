@@ -17,8 +17,11 @@ generator (so sample i gets the same draw in every run, worker and rank):
   (RDF-GAN highlight / black / spatter / semantic masks): `PAPER_RECIPE` in the sensors grammar.
 - a preset name (`sensors.names()`, e.g. "holes", "tof_ds77c"): applied on the fly to a `Frame`
   built from the sample; a shard that carries the baked column raw_<name> gives that instead. A
-  randomized preset ("tof_any") draws the sample's camera from (S, i) of its id `<scene>/<S>/<i>`,
-  the render's own draw (`sample_seed_index`).
+  randomized preset ("tof_any") runs with the camera the row records for it (its `sensors_json`
+  entry raw_<name>: the render's own draw, whatever the preset file says today); a row without one
+  (another dataset, a source without sensors_json) draws from (S, i) of its id `<scene>/<S>/<i>`
+  with today's preset file (`sample_seed_index`), which is the render's draw while the file is
+  unchanged.
 - anything else: a `sensors.parse_pattern` chain, e.g. "random(100~2000)" or "range(20~80)|random(500)".
 
 Example: `0.5*column(raw_tof_ds77c) + 0.25*random(100~2000) + 0.25*hole`.
@@ -113,6 +116,26 @@ def sample_seed_index(key: str) -> tuple[int, int]:
     if len(parts) == 3 and parts[1].isdigit() and parts[2].isdigit():
         return int(parts[1]), int(parts[2])
     return key_hash(key), 0
+
+
+def sample_sensor(sensor, sample: Sample):
+    """The camera a randomized preset runs with on `sample`: the draw its row records (`Sample.sensors`,
+    the row's sensors_json entry raw_<name>, rebuilt by `sensors.from_dict`), so a preset file edited
+    since the render (a key added, removed or re-ranged, which moves every later draw of the stream)
+    changes nothing for rendered rows; without a record, today's preset drawn for (S, i) of the
+    sample id (`sample_seed_index`). A fixed preset is returned as it is."""
+    import sensors
+
+    if not getattr(sensor, "randomized", False):
+        return sensor
+    rec = (sample.sensors or {}).get(schema.raw_column(sensor.name))
+    if rec:
+        try:
+            return sensors.from_dict(rec, sensor.name)
+        except ValueError as e:  # sensors.SensorConfigError
+            raise DataError(f"{sample.source}: sample {sample.key}: its sensors_json entry "
+                            f"{schema.raw_column(sensor.name)} is not a sensor this version can build: {e}") from None
+    return sensor.drawn(*sample_seed_index(sample.key))
 
 
 def eval_rng(seed: int, key: str, pattern: str) -> np.random.Generator:
@@ -236,9 +259,13 @@ class RawInput:
         return any(c.fn is not None and self._uses_column(c, available) is None for c in self.components)
 
     def optional_columns(self, available: set[str] | None) -> tuple[str, ...]:
-        """The optional shard columns (labels, normal, nir, rig_json) the on-the-fly models read."""
+        """The optional shard columns (labels, normal, nir, rig_json) the on-the-fly models read, and
+        sensors_json when one of them is a randomized preset (its camera is the row's recorded draw)."""
         fields = self.frame_fields(available)
-        return tuple(sorted({FIELD_COLUMNS[f] for f in fields} | required_columns(fields)))
+        recorded = any(getattr(x, "randomized", False) for c in self.components
+                       if self._uses_column(c, available) is None for x in c.sensors())
+        return tuple(sorted({FIELD_COLUMNS[f] for f in fields} | required_columns(fields)
+                            | ({"sensors_json"} if recorded else set())))
 
     def label_maps(self, available: set[str] | None) -> tuple[str, ...]:
         """The label maps ("instance", "semantic") the on-the-fly models read (`Sensor.reads`)."""
@@ -260,7 +287,7 @@ class RawInput:
 
     def _run(self, fn, sample: Sample, rng: np.random.Generator, fields: frozenset) -> np.ndarray:
         if getattr(fn, "randomized", False):  # a randomized preset: this sample's camera, as rendered
-            fn = fn.drawn(*sample_seed_index(sample.key))
+            fn = sample_sensor(fn, sample)
         frame = sample_frame(sample, fields)
         try:
             out = fn(frame, rng)

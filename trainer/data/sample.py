@@ -22,6 +22,9 @@ class Sample:
         value the ToF's specular term uses), or None (not read / not stored).
     scene: the parsed `scene_json` of a rendered row (its shapes with instance ids, parents and
         materials: `trainer.scoring.package_metrics`), or None (not read / not a shard).
+    sensors: the parsed `sensors_json` of a rendered row (raw column -> the `Sensor.to_dict()` that made
+        it; a randomized preset's own draw for this row), or None (not read / not a shard): what an
+        on-the-fly run of a randomized preset draws its camera from (`trainer.data.raw_input`).
     """
 
     key: str
@@ -38,6 +41,7 @@ class Sample:
     roughness: np.ndarray | None = None
     metallic: np.ndarray | None = None
     scene: dict | None = None
+    sensors: dict | None = None
 
     @property
     def height(self) -> int:

@@ -38,11 +38,13 @@ from trainer.data.sample import Sample
 # columns every training/eval sample needs
 CORE_COLUMNS = ("sample_id", "height", "width", "rgb", "depth", "K")
 # read only when a sensor model run on the fly needs them: label maps (hole masks) and, for
-# geometry-aware models (a ToF with its own pose or grid), NIR reflectance, normals and the rig;
+# geometry-aware models (a ToF with its own pose or grid), NIR reflectance, normals and the rig; the
+# sensors a row was rendered with (a randomized preset's recorded draw, for its on-the-fly run);
 # and, for the per-package report of `trainer eval`, the scene description
 LABEL_COLUMNS = ("instance", "semantic")
 CACHE_BYTES = 768 * 2**20  # decompressed row groups one process keeps (docs/shard_codecs.md "Loader")
-OPTIONAL_COLUMNS = LABEL_COLUMNS + ("nir", "normal", "rig_json") + tuple(schema.MATERIAL_COLUMNS) + ("scene_json",)
+OPTIONAL_COLUMNS = (LABEL_COLUMNS + ("nir", "normal", "rig_json") + tuple(schema.MATERIAL_COLUMNS)
+                    + ("sensors_json", "scene_json"))
 
 
 def is_validation(sample_id: str, fraction: float) -> bool:
@@ -283,8 +285,14 @@ class ShardDataset:
                 scene = json.loads(col("scene_json")[row].as_py() or "null")
             except (ValueError, TypeError) as e:
                 raise DataError(f"{where}: column scene_json: {e}") from None
+        recorded = None
+        if "sensors_json" in names:
+            try:
+                recorded = json.loads(col("sensors_json")[row].as_py() or "{}")
+            except (ValueError, TypeError) as e:
+                raise DataError(f"{where}: column sensors_json: {e}") from None
         return Sample(
-            key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3), scene=scene,
+            key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3), scene=scene, sensors=recorded,
             instance=array("instance") if "instance" in names else None,
             semantic=array("semantic") if "semantic" in names else None,
             raw=raw, source=self.name, normal=normal, nir=array("nir") if "nir" in names else None, rig=rig,
