@@ -100,6 +100,7 @@ def measure_gap(fixed, reference, ds, pattern: str, max_samples: int, seed: int 
     from trainer.data.raw_input import RawInput, eval_rng
     from trainer.run.runtime import to_model_inputs
     from trainer.scoring.metrics import depth_metrics
+    from trainer.scoring.score import sample_batch
 
     ri = RawInput(pattern)
     rows = {"ref_vs_fixed": [], "fixed_vs_gt": [], "ref_vs_gt": [], "ref_vs_fixed_max": []}
@@ -111,8 +112,7 @@ def measure_gap(fixed, reference, ds, pattern: str, max_samples: int, seed: int 
         if np.count_nonzero(raw > 0) < 2:
             skipped += 1
             continue
-        batch = {"rgb": torch.from_numpy(np.ascontiguousarray(s.rgb))[None],
-                 "depth": torch.from_numpy(s.depth)[None, None], "raw": torch.from_numpy(raw)[None, None]}
+        batch = sample_batch(s, [raw])  # copies the loader's read-only views where torch would share them
         rgb, gt, raw_t = to_model_inputs(batch, torch.device("cpu"))
         pf = fixed(rgb, raw_t, generator=gen.manual_seed(seed))["pred"]
         pr = reference(rgb, raw_t, generator=gen.manual_seed(seed))["pred"]

@@ -57,6 +57,26 @@ def label(pattern: str, labels: dict[str, str] | None = None) -> str:
     return f"Sparse-Random ({m.group(1).replace(' ', '')})" if m else pattern
 
 
+def writable(a: np.ndarray) -> np.ndarray:
+    """`a` itself when torch may share it (writable, C-contiguous), else a copy of its own."""
+    return a if a.flags.writeable and a.flags.c_contiguous else np.array(a, order="C")
+
+
+def sample_batch(s, raws: list[np.ndarray]) -> dict:
+    """One sample scored under len(raws) raw inputs: a batch of that many rows, as `to_model_inputs` takes it.
+
+    What is shared and what is copied: the schema-4 shard loader's maps (`s.depth`, `s.raw[...]`, the other
+    map columns) are read-only zero-copy views of the cached Arrow row group (trainer.data.shards), so a
+    tensor must not share them (torch warns, and a write through it would change the cache). The gt depth
+    is copied here once per sample, where it is a read-only view (`writable`), and expanded to the rows
+    without another copy; the raw inputs are copied by np.stack (a column pattern returns the view itself);
+    the rgb is decoded per row (QOI / PNG / a reader's own array), writable, and shared as it is."""
+    b = len(raws)
+    return {"rgb": torch.from_numpy(writable(s.rgb))[None].expand(b, -1, -1, -1),
+            "depth": torch.from_numpy(writable(s.depth))[None, None].expand(b, -1, -1, -1),
+            "raw": torch.from_numpy(np.stack(raws))[:, None]}
+
+
 @torch.no_grad()
 def evaluate(model, datasets: list, patterns: list[str], device: torch.device, seed: int = 0,
              max_samples: int | None = None, baseline: bool = True, use_amp: bool = False,
@@ -104,9 +124,7 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
             if not names:
                 continue
             b = len(names)
-            batch = {"rgb": torch.from_numpy(np.ascontiguousarray(s.rgb))[None].expand(b, -1, -1, -1),
-                     "depth": torch.from_numpy(s.depth)[None, None].expand(b, -1, -1, -1),
-                     "raw": torch.from_numpy(np.stack(raws))[:, None]}
+            batch = sample_batch(s, raws)
             rgb, gt, raw_t = to_model_inputs(batch, device)
             gen.manual_seed(seed)
             with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp and device.type == "cuda"):
