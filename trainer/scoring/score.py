@@ -108,7 +108,7 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
         for g in range(n):
             s = ds[g]
             n_samples += 1
-            names, raws = [], []
+            names, raws, no_raw = [], [], []
             for p, ri in inputs.items():
                 if ri.column is not None and ri.column not in s.raw:
                     unavailable[p] += 1
@@ -116,11 +116,14 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
                 raw = ri(s, eval_rng(seed, s.key, p))
                 if np.count_nonzero(raw > 0) < 2:
                     skipped[p] += 1
+                    no_raw.append(p)
                     continue
                 names.append(p)
                 raws.append(raw)
             if bar is not None:
                 bar.update(1)
+            if packages is not None and no_raw:
+                packages.skip_sample(no_raw, s)  # its packages, counted as skipped under those patterns
             if not names:
                 continue
             b = len(names)
