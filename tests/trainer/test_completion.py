@@ -153,13 +153,17 @@ def test_keep_rule_drops_a_flying_pixel_and_an_isolated_return():
     raw[10, 40] = 1.85  # a flying pixel on the top's edge, halfway between the top (1.7) and the floor (2.0)
     raw[30, 5] = 1.2  # a lone spike on the floor
     raw[55, 70] = 0.0
-    lone = np.zeros((H, W), np.float32)
-    lone[5, 5] = 2.0  # an isolated return inside an otherwise empty region
+    lone = np.where(top, 0, gt).astype(np.float32)
+    lone[30, 40] = 1.2  # an isolated return inside the black top's hole (multipath)
     for x in ((10, 40), (30, 5)):
         assert not keep_mask(raw)[x]
     assert keep_mask(raw).sum() == (raw > 0).sum() - 2  # nothing else: edges, corners, border pixels stay
-    assert not keep_mask(lone)[5, 5]
-    assert keep_mask(raw, None)[10, 40] and keep_mask(lone, None)[5, 5]  # the rule switched off
+    assert not keep_mask(lone)[30, 40]
+    assert keep_mask(raw, None)[10, 40] and keep_mask(lone, None)[30, 40]  # the rule switched off
+    assert abs(complete_depth(model, lone)[30, 40] - 1.7) < 0.02
+    sparse = np.zeros((H, W), np.float32)
+    sparse[::6, ::6] = 2.0  # a sparse sensor: every point alone by design, all kept
+    assert np.array_equal(keep_mask(sparse), sparse > 0)
     out = complete_depth(model, raw)
     assert abs(out[10, 40] - 1.7) < 0.02  # filled as part of the top it lies on (the model's side of the edge)
     assert abs(out[30, 5] - 2.0) < 0.01
@@ -224,3 +228,29 @@ def test_predict_completes_by_default_and_global_is_todays_output(tmp_path, caps
     assert np.array_equal(completed, complete_depth(glob, raw))
     out = capsys.readouterr().out
     assert "completed: kept" in out and "global" in out
+
+
+def test_evaluate_scores_completed_beside_the_global_fit():
+    import torch
+
+    from trainer.data.sample import Sample
+    from trainer.model.any2full import Any2Full
+    from trainer.scoring.score import evaluate, markdown_table
+
+    torch.manual_seed(0)
+    model = Any2Full("vitt", mode="fixed", input_size=42)
+    gt, top, raw, _ = step_scene()
+    raw = raw.copy()
+    raw[29:31, 20:60] = gt[29:31, 20:60]  # tape on the top: two depths for the global fit
+    rng = np.random.default_rng(0)
+    s = Sample(key="s0", rgb=rng.integers(0, 255, (H, W, 3), dtype=np.uint8), depth=gt,
+               K=np.array([[60.0, 0, W / 2], [0, 60.0, H / 2], [0, 0, 1]]), raw={"raw_tof": raw})
+    res = evaluate(model, [[s]], ["column:raw_tof"], torch.device("cpu"), complete=True)
+    r = res["results"]["column:raw_tof"]
+    # completed keeps the floor the sensor measured and fills the top with the model's shape: a random model's
+    # global fit is far off, the completion is off on the top only
+    assert r["completed"]["absrel"] < r["model"]["absrel"]
+    assert set(res["average"]) == {"model", "completed", "baseline"}
+    md = markdown_table(res)
+    assert "| Any2Full completed |" in md and "| Any2Full |" in md and "one global least-squares fit" in md
+    assert "completed" not in evaluate(model, [[s]], ["column:raw_tof"], torch.device("cpu"))["average"]

@@ -38,7 +38,9 @@ that are wrong to keep, and fills them like holes:
 - flying pixels: a return with a valid 3x3 neighbour nearer and one farther by more than
   `flying_rel` x its depth (a ToF pixel mixing the two surfaces of a depth edge lands between them);
 - isolated returns: fewer than `min_support` valid 3x3 neighbours within `support_rel` x its depth
-  (a lone return in a hole, multipath or a speckle of a dark surface, is not a surface).
+  (a lone return in a hole, multipath or a speckle of a dark surface, is not a surface). This test applies
+  to a dense sensor's frame only (at least `dense_coverage` of the pixels return): every point of a sparse
+  input (LiDAR rings, SfM, random points) is alone by design.
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ class KeepRule:
     flying_rel: float = 0.03  # a flying pixel is farther than this from a nearer and a farther neighbour
     support_rel: float = 0.02  # a neighbour supports a return when it is within this of its depth
     min_support: int = 2  # returns with fewer supporting neighbours are dropped as isolated
+    dense_coverage: float = 0.3  # ... when at least this share of the frame returns (a sparse sensor's are all lone)
 
     def mask(self, raw: np.ndarray) -> np.ndarray:
         """(H, W) bool: the returns of `raw` (> 0) that this rule keeps."""
@@ -84,16 +87,20 @@ def keep_mask(raw: np.ndarray, rule: KeepRule | None = KeepRule()) -> np.ndarray
     nmin = cv2.erode(np.where(valid, raw, np.float32(np.inf)), box, borderType=cv2.BORDER_REPLICATE)
     nmax = cv2.dilate(raw, box, borderType=cv2.BORDER_REPLICATE)
     flying = (nmin < raw * (1.0 - rule.flying_rel)) & (nmax > raw * (1.0 + rule.flying_rel))
-    pad = np.pad(raw, 1)
+    keep = valid & ~flying
+    if valid.mean() < rule.dense_coverage:
+        return keep
+    pad = cv2.copyMakeBorder(raw, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     h, w = raw.shape
-    sup = rule.support_rel * raw
-    support = np.zeros(raw.shape, np.uint8)
+    sup = (rule.support_rel * raw).astype(np.float32)
+    support = np.zeros(raw.shape, np.uint16)  # 255 per supporting neighbour (OpenCV's compare gives 0 / 255)
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             if dy or dx:
                 # an empty neighbour (0) is |0 - z| = z > sup away, so it never supports
-                support += np.abs(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] - raw) <= sup
-    return valid & ~flying & (support >= rule.min_support)
+                near = cv2.compare(cv2.absdiff(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], raw), sup, cv2.CMP_LE)
+                cv2.add(support, near, dst=support, dtype=cv2.CV_16U)
+    return keep & (support >= 255 * rule.min_support)
 
 
 def complete_depth(model: np.ndarray, raw: np.ndarray, method: str = DEFAULT_METHOD,
@@ -116,6 +123,8 @@ def complete_depth(model: np.ndarray, raw: np.ndarray, method: str = DEFAULT_MET
         raise ValueError(f"model and raw must be two (H, W) maps of one size, got {model.shape} and {raw.shape}")
     if not (np.isfinite(model).all() and np.isfinite(raw).all()):
         raise ValueError("model and raw depth must be finite (0 = no measurement)")
+    if method == "global" and model_kind == "depth":
+        return model.copy()
     kept = keep_mask(raw, keep)
     if model_kind == "disparity":
         model = _align_disparity(model, raw, kept, min_depth, max_depth)

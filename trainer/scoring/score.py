@@ -40,7 +40,10 @@ LABELS = {
     "native": "Native",
     "raw_native": "Native",
 }
-METHODS = {"model": "Any2Full", "baseline": "MDE + LS"}
+METHODS = {"model": "Any2Full", "completed": "Any2Full completed", "baseline": "MDE + LS"}
+METHOD_NOTES = {"model": "the paper's output, one global least-squares fit",
+                "completed": "the raw depth where the sensor returned, the model's shape in the holes "
+                             "(trainer.model.completion, docs/completion.md)"}
 
 
 _RANDOM_N = re.compile(r"^random\(\s*([0-9.]+\s*%?)\s*\)$")
@@ -80,11 +83,14 @@ def sample_batch(s, raws: list[np.ndarray]) -> dict:
 @torch.no_grad()
 def evaluate(model, datasets: list, patterns: list[str], device: torch.device, seed: int = 0,
              max_samples: int | None = None, baseline: bool = True, use_amp: bool = False,
-             progress: bool = False, labels: dict[str, str] | None = None, packages=None) -> dict:
+             progress: bool = False, labels: dict[str, str] | None = None, packages=None,
+             complete: bool = False) -> dict:
     """Score `model` (and the MDE + LS baseline) on every sample x pattern. Samples whose raw input has
     fewer than 2 valid points are skipped (no least-squares fit exists) and counted. packages: a
     `trainer.scoring.package_metrics.PackageReport` to fill for samples that describe their packages (its
-    summary lands under "packages"), or None."""
+    summary lands under "packages"), or None. complete: also score "completed", the model's depth completed
+    around the raw input (`trainer.model.completion.complete_depth`, its defaults), beside "model" (the
+    paper's global fit)."""
     from scenes.geometry import pixel_rays
     from trainer.scoring.metrics import METRIC_KEYS, align_least_squares, depth_metrics
     from trainer.scoring.package_metrics import inpaint_raw, package_masks, packages_of
@@ -92,7 +98,8 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
     was_training = model.training
     model.eval()
     inputs = {p: RawInput(p) for p in patterns}
-    per = {p: {"model": defaultdict(list), "baseline": defaultdict(list)} for p in patterns}
+    per = {p: {"model": defaultdict(list), "completed": defaultdict(list), "baseline": defaultdict(list)}
+           for p in patterns}
     skipped = dict.fromkeys(patterns, 0)
     unavailable = dict.fromkeys(patterns, 0)
     n_samples = 0
@@ -137,6 +144,17 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
             for i, p in enumerate(names):
                 for k in METRIC_KEYS:
                     per[p]["model"][k].append(m[k][i])
+            pred_np = out["pred"].float()[:, 0].cpu().numpy()
+            comp_np = None
+            if complete:
+                from trainer.model.completion import complete_depth
+
+                comp_np = np.stack([complete_depth(pred_np[i], raws[i], min_depth=model.min_depth,
+                                                   max_depth=model.max_depth) for i in range(b)])
+                mc = depth_metrics(torch.from_numpy(comp_np)[:, None].to(gt.device), gt, reduction="none")
+                for i, p in enumerate(names):
+                    for k in METRIC_KEYS:
+                        per[p]["completed"][k].append(mc[k][i])
             base = None
             if baseline:
                 base = align_least_squares(rel.float().expand(b, -1, -1, -1), raw_t, model.min_depth, model.max_depth)
@@ -151,10 +169,11 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
                 packages.samples += 1
                 rays = pixel_rays(s.K, s.width, s.height)
                 masks = package_masks(s, pkgs)  # the sample's, shared by every pattern
-                pred_np = out["pred"].float()[:, 0].cpu().numpy()
                 base_np = base[:, 0].cpu().numpy() if base is not None else None
                 for i, p in enumerate(names):
                     preds = {"model": pred_np[i], "inpaint": inpaint_raw(raws[i])}
+                    if comp_np is not None:
+                        preds["completed"] = comp_np[i]
                     if base_np is not None:
                         preds["baseline"] = base_np[i]
                     packages.add(p, s, raws[i], preds, rays, pkgs, masks)
@@ -162,7 +181,7 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
         bar.close()
     if was_training:
         model.train()
-    methods = ["model"] + (["baseline"] if baseline else [])
+    methods = ["model"] + (["completed"] if complete else []) + (["baseline"] if baseline else [])
     results = {}
     for p in patterns:
         r = {"label": label(p, labels), "n": len(per[p]["model"]["absrel"]), "skipped": skipped[p],
@@ -175,7 +194,7 @@ def evaluate(model, datasets: list, patterns: list[str], device: torch.device, s
     average = {meth: {k: _nanmean([results[p][meth][k] for p in scored]) for k in METRIC_KEYS} for meth in methods}
     res = {"patterns": patterns, "results": results, "average": average, "n_samples": n_samples, "seed": seed}
     if packages is not None:
-        res["packages"] = packages.summary(patterns, ["model"] + (["baseline"] if baseline else []) + ["inpaint"],
+        res["packages"] = packages.summary(patterns, methods + ["inpaint"],
                                            {p: results[p]["label"] for p in patterns})
     return res
 
@@ -206,4 +225,6 @@ def markdown_table(res: dict) -> str:
     missing = [res["results"][p]["label"] for p in res["patterns"] if res["results"][p]["n"] == 0]
     if missing:
         notes.append("not available in this data: " + ", ".join(missing))
+    if "completed" in methods:
+        notes.append("; ".join(f"{METHODS[m]}: {METHOD_NOTES[m]}" for m in ("model", "completed")))
     return "\n".join(lines + ([""] + notes if notes else []))
