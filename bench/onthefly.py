@@ -7,8 +7,10 @@ standing in for the scene (a ToF with its own pose or grid sees only what camera
 column was measured at render time with the scene's full geometry. Per preset with a baked column,
 over the frames of the dataset: the IoU of the two valid masks, the median |on the fly - baked| over
 pixels valid in both (mm), the share of baked-valid pixels the on-the-fly run also returns, and the
-on-the-fly CPU time per frame (one thread; the noise draw uses the row's own seed, so only the
-geometry differs, not the noise stream).
+on-the-fly CPU time per frame (one thread; the noise draw uses the row's own seed, and presets with
+`noise_draws: pixel` draw each ToF pixel's noise from its position, so only the geometry differs, not the
+noise; with "compact" draws one more edge pixel shifts every later draw, and the two runs' noise is
+independent).
 
     python bench/onthefly.py DATASET [--presets tof_ds77c,mixed_ds77c,tof_any] [--n 12]
 """
