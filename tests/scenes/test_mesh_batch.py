@@ -22,7 +22,7 @@ from scenes.mesh import (
 )
 from scenes.proxy_mesh import _unit_proxy
 from scenes.scene import Material, Shape
-from scenes.tessellation import _box_template
+from scenes.tessellation import box_template
 from scenes.transforms import pose, rot_x, rot_y, rot_z
 
 MAT = Material("m", (0.4, 0.3, 0.2), 0.5)
@@ -46,7 +46,7 @@ def test_box_mesh_many_is_the_per_box_formula_bit_for_bit():
     rng = np.random.default_rng(0)
     poses, sizes, tile = _poses(40, 1), rng.uniform(0.01, 30.0, (40, 3)), rng.uniform(0.05, 3.0, 40)
     pos, nrm, uv = box_mesh_many(poses, sizes, tile)
-    sign, n0, axes, _ = _box_template()
+    sign, n0, axes, _ = box_template()
     for i in range(40):  # the per-shape formula: half extents, inverse-transpose normals, surface coordinates
         half = sizes[i] / 2.0
         p = sign * half

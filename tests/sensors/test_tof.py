@@ -496,8 +496,8 @@ def test_cast_rays_and_reprojection_equal_the_plain_float64_formulas(warehouse, 
         np.testing.assert_array_equal(g.normals(sub), n_tof[::sub, ::sub])
     z = np.random.default_rng(1).uniform(0.3, 4.0, len(x))
     grid = tof.ray_grid(K, w, h, lens)
-    np.testing.assert_array_equal(tof._to_camera0(T, grid, z.reshape(h, w)),
+    np.testing.assert_array_equal(tof.to_camera0(T, grid, z.reshape(h, w)),
                                   geometry.rotate(T, ray) * z[:, None] + T[:3, 3])
     # the same points as transforming z (x, y, 1), to float64 rounding
-    np.testing.assert_allclose(tof._to_camera0(T, grid, z.reshape(h, w)),
+    np.testing.assert_allclose(tof.to_camera0(T, grid, z.reshape(h, w)),
                                geometry.transform(T, ray * z[:, None]), rtol=0, atol=1e-12)
