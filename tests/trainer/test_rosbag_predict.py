@@ -147,15 +147,24 @@ def test_bad_inputs_give_one_line_and_write_nothing(frames, weights, tmp_path, c
     mcap.write_bytes(mcap.read_bytes()[:2000])
     assert "cut: not a readable bag" in run_err(["predict", "--input", f"rosbag:{tmp_path / 'cut'}", "--out",
                                                  str(out)], capsys)
+    # a ROS 1 bag cut short: a sentence, not rosbags' tuple repr
+    whole = bf.write_bag(tmp_path / "whole.bag", "ros1", frames)["path"]
+    (tmp_path / "short.bag").write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    err = run_err(["predict", "--input", f"rosbag:{tmp_path / 'short.bag'}", "--out", str(out)], capsys)
+    assert "short.bag: not a readable bag: Bag index looks damaged: Header could not be read from file (a ROS 1 bag " \
+           "cut short, or still being recorded, has no index: `rosbag reindex` rebuilds it)" in err, err
+    assert "('" not in err and "',)" not in err
     # a topic that is not there, an unknown encoding, an RVL compressedDepth, a size unlike the CameraInfo's
     err = bad("ok", query="?rgb=/cam/left/image_raw")
     assert "ok.bag: /cam/left/image_raw: topic not in the bag (rgb=); its image topics: /cam/color/image_raw (rgb8)" \
         in err
     assert "yuv.bag: /cam/color/image_raw: unknown encoding 'yuv422'" in bad("yuv", query=f"?rgb={RGB_RAW}",
                                                                             rgb_enc="yuv422")
-    assert "no rgb image topic" in bad("yuv_auto", rgb_enc="yuv422")  # not a candidate when choosing
+    assert ("yuv_auto.bag: no rgb topic this reader can decode: /cam/color/image_raw has encoding 'yuv422', which "
+            "it does not read (known: rgb8") in bad("yuv_auto", rgb_enc="yuv422")  # not a candidate when choosing
     err = bad("rvl", "sqlite3", depth="compressedDepth", depth_fmt="16UC1; compressedDepth rvl")
-    assert "rvl: no depth image topic" in err and "(unknown encoding '16UC1; compressedDepth rvl')" in err
+    assert ("rvl: no depth topic this reader can decode: /tof/depth/image_raw/compressedDepth has encoding "
+            "'16UC1; compressedDepth rvl', which it does not read") in err
     err = bad("size", depth_info_size=(32, 24))
     assert "size.bag: /tof/depth/image_raw: image is 40x30 but /tof/depth/camera_info says 32x24" in err
     # a distorted colour image, non-optical frames, no extrinsic, an unknown lens model
@@ -240,3 +249,62 @@ def test_readme_from_a_robots_recordings_runs_as_written(frames, tmp_path, monke
     assert json.loads((tmp_path / "runs" / "eval_cell" / "eval.json").read_text())["n_samples"] == 4
 
 
+
+
+def test_path_arguments_are_checked_before_the_bag_is_scanned(frames, weights, tmp_path, capsys):
+    """issue 33: a missing --checkpoint, --data or raw_to_rgb= file stops before any long step (the bag's scan
+    prints its summary, so nothing of it may appear), in predict, eval and import."""
+    bag = bf.write_bag(tmp_path / "cell.bag", "ros1", frames, gt=True)["path"]
+    capsys.readouterr()
+
+    def first_line(argv):
+        rc = main(argv)
+        cap = capsys.readouterr()
+        assert rc == 2 and "rosbag cell.bag" not in cap.out and len(cap.err.strip().splitlines()) == 1, cap
+        return cap.err.strip()
+
+    missing = tmp_path / "runs" / "tiny_cpu" / "model.safetensors"
+    err = first_line(["predict", "--input", f"rosbag:{bag}", "--checkpoint", str(missing), "--out",
+                      str(tmp_path / "p")])
+    assert f"{missing}: checkpoint not found" in err
+    err = first_line(["predict", "--input", f"rosbag:{bag}", "--raw-to-rgb", str(tmp_path / "T.json"), "--checkpoint",
+                      str(weights), "--out", str(tmp_path / "p")])
+    assert f"raw_to_rgb={tmp_path / 'T.json'}: no such file" in err
+    err = first_line(["predict", "--rgb", str(tmp_path / "a.png"), "--depth", str(tmp_path / "a.npy"), "--checkpoint",
+                      str(weights), "--out", str(tmp_path / "p")])
+    assert f"--rgb {tmp_path / 'a.png'}: no such file" in err
+    err = first_line(["eval", "--checkpoint", str(missing), "--data", f"rosbag:{bag}?gt={bf.GT_TOPIC}"])
+    assert f"{missing}: checkpoint not found" in err
+    err = first_line(["eval", "--checkpoint", str(weights), "--data", f"rosbag:{tmp_path / 'nope.bag'}"])
+    assert f"{tmp_path / 'nope.bag'}: rosbag data not found" in err
+    err = first_line(["eval", "--checkpoint", str(weights), "--data", str(tmp_path / "no_shards")])
+    assert f"--data {tmp_path / 'no_shards'}: {tmp_path / 'no_shards'}: no such file or folder" in err
+    err = first_line(["import", f"rosbag:{bag}?gt={bf.GT_TOPIC}&raw_to_rgb={tmp_path / 'T.txt'}", "--out",
+                      str(tmp_path / "imp")])
+    assert f"raw_to_rgb={tmp_path / 'T.txt'}: no such file" in err and not (tmp_path / "imp").exists()
+    assert not (tmp_path / "p").exists()
+
+
+def test_the_output_bag_folder_is_fsynced_before_its_rename(frames, weights, tmp_path, monkeypatch, capsys):
+    """issue 33: OUT/'s entries (metadata.yaml, the .db3) are durable before the rename makes OUT appear."""
+    import os
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        return real_fsync(fd)
+
+    def replace(a, b):
+        events.append(("replace", str(a)))
+        return real_replace(a, b)
+
+    bag = bf.write_bag(tmp_path / "in", "sqlite3", frames)
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    assert bf.predict(weights, f"rosbag:{bag['path']}", tmp_path / "pred", "--out-bag", str(tmp_path / "out")) == 0
+    built = next(p for kind, p in events if kind == "replace" and p.endswith("/out"))
+    at = events.index(("replace", built))
+    assert ("fsync", built) in events[:at], events  # the folder itself, before the rename
+    assert ("fsync", str(tmp_path)) in events[at:]  # then its parent, as before

@@ -52,9 +52,13 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from trainer.commands.paths import check_checkpoint, check_source
     from trainer.run.resolve import CheckpointNotFound, load_model
     from trainer.run.runtime import Dist
 
+    if args.data:  # every path argument before the model is loaded or data read
+        check_source(args.data, "--data")
+    check_checkpoint(args.checkpoint)
     try:
         device = Dist(args.device).device
         model, desc, (run_dir, rc) = load_model(args.checkpoint, device, args.input_size)

@@ -137,6 +137,7 @@ def import_dataset(kind: str, path: str, out: Path, shard_size: int = 64, row_gr
 
 def run(args) -> int:
     from datagen.manifest import ManifestError
+    from trainer.commands.paths import check_source
     from trainer.data.errors import DataError
     from trainer.data.readers import READERS, split_source
     from trainer.errors import CLIError
@@ -144,6 +145,9 @@ def run(args) -> int:
     kind, path = split_source(args.source)
     if kind not in READERS:
         raise CLIError(f"{args.source!r}: expected KIND:PATH with KIND one of {', '.join(READERS)}")
+    check_source(args.source)  # its path and raw_to_rgb= file, before the source is scanned
+    if args.out.exists() and not args.out.is_dir():
+        raise CLIError(f"--out {args.out}: exists and is not a folder")
     try:
         res = import_dataset(kind, path, args.out, args.shard_size, args.row_group, args.depth_from, args.overwrite)
     except (DataError, ManifestError, ValueError) as e:

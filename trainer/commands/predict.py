@@ -207,6 +207,7 @@ def _file_frames(pairs, args):
 def run(args) -> int:
     import torch
 
+    from trainer.commands.paths import check_checkpoint, check_files, check_source
     from trainer.data.depth_io import parse_intrinsics
     from trainer.errors import CLIError
     from trainer.run.resolve import CheckpointNotFound, load_model
@@ -217,6 +218,10 @@ def run(args) -> int:
         from trainer.export.bag_out import check_out_bag
 
         check_out_bag(args.out_bag)  # before the bag is scanned or a model loaded
+    if spec is not None:  # every path argument, too, before the bag is scanned or a model loaded
+        check_source(spec, "--input")
+    check_files(rgb=args.rgb, depth=args.depth)
+    check_checkpoint(args.checkpoint)
     frames, ds = _dataset_frames(spec) if spec is not None else (_file_frames(pairs, args), None)
     if args.out_bag is not None:
         check_out_bag(args.out_bag, ds.storage)

@@ -116,11 +116,15 @@ class CompletedBag:
         try:
             self._copy_until(None)
             self.w.close()
-            for f in (self.staging / self.out.name).rglob("*") if not self.ros1 else [self.staging / self.out.name]:
+            built = self.staging / self.out.name
+            for f in built.rglob("*") if not self.ros1 else [built]:
                 if f.is_file():
                     with open(f, "rb+") as fh:
                         os.fsync(fh.fileno())
-            os.replace(self.staging / self.out.name, self.out)
+            if not self.ros1:  # a rosbag2 folder: its entries (metadata.yaml, the storage files) durable before
+                for d in [*(d for d in built.rglob("*") if d.is_dir()), built]:  # the rename, as the shard writer's
+                    fsync_dir(d)
+            os.replace(built, self.out)
             fsync_dir(self.out.parent)
         except BaseException:
             self._discard()

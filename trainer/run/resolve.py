@@ -5,7 +5,9 @@ Accepted, in this order:
 - nothing: the newest training run under `runs/` of the current folder (`trainer fit`'s default
   out_dir parent): its final `model.safetensors` when the run finished, else its best / latest
   checkpoint;
-- a run folder (the `out_dir` of `trainer fit`): its `checkpoints/best/`, else the latest checkpoint;
+- a run folder (the `out_dir` of `trainer fit`): its newest weights: the final `model.safetensors` of a
+  finished run, else (a run stopped by `--stop-after`, a signal or a kill, or resumed for more steps
+  since it finished) its latest checkpoint; `checkpoints/best/` is named as a checkpoint folder;
 - a checkpoint folder (`sape.safetensors` + `state.json`);
 - a weights file: our `.safetensors` or an official Any2Full / DA-v2 `.pth` / `.pth.tar`.
 Every failure is a `CheckpointNotFound` naming the path and what was looked for.
@@ -41,19 +43,38 @@ def _run_of(p: Path) -> Path | None:
     return None
 
 
-def _from_run(run: Path) -> Resolved:
-    from trainer.run.state import BEST, STATE_FILE, CheckpointManager, ResumeError
+def _step_of_weights(path: Path) -> int | None:
+    """The training step `trainer fit` recorded in a final weights file (None when it recorded none)."""
+    from trainer.model.checkpoint import read_metadata
 
-    ck = run / "checkpoints"
-    if (ck / BEST / STATE_FILE).is_file():
-        return Resolved("checkpoint", ck / BEST, run)
+    try:
+        return int(read_metadata(path).get("step", ""))
+    except (ValueError, OSError):
+        return None
+
+
+def _from_run(run: Path) -> Resolved:
+    """A run folder's newest weights (module docstring)."""
+    from trainer.run.state import BEST, STATE_FILE, CheckpointManager, ResumeError, read_state
+
+    ck, final = run / "checkpoints", run / FINAL_WEIGHTS
     try:
         latest = CheckpointManager(run, 1).latest()
+        latest_step = read_state(latest).get("step") if latest is not None else None
     except ResumeError as e:
-        raise CheckpointNotFound(str(e)) from None
-    if latest is None:
-        raise CheckpointNotFound(f"{run}: run folder without checkpoints (no {ck}/best or latest.json)")
-    return Resolved("checkpoint", latest, run)
+        if not final.is_file():
+            raise CheckpointNotFound(str(e)) from None
+        latest, latest_step = None, None
+    if final.is_file():
+        step = _step_of_weights(final)
+        if latest is None or step is None or not isinstance(latest_step, int) or step >= latest_step:
+            return Resolved("weights", final, run)
+    if latest is not None:
+        return Resolved("checkpoint", latest, run)
+    if (ck / BEST / STATE_FILE).is_file():
+        return Resolved("checkpoint", ck / BEST, run)
+    raise CheckpointNotFound(f"{run}: run folder without checkpoints (no {FINAL_WEIGHTS}, {ck}/latest.json or "
+                             f"{ck}/{BEST})")
 
 
 def newest_run(root: str | Path = RUNS_DIR) -> Path:
@@ -73,21 +94,28 @@ def newest_run(root: str | Path = RUNS_DIR) -> Path:
 def resolve_checkpoint(path: str | Path | None) -> Resolved:
     """What `path` names (module docstring); None = the newest run under ./runs."""
     if path is None:
-        run = newest_run()
-        final = run / FINAL_WEIGHTS
-        return Resolved("weights", final, run) if final.is_file() else _from_run(run)
+        return _from_run(newest_run())
     p = Path(path)
     if p.is_dir():
         from trainer.run.state import STATE_FILE
 
-        if (p / "checkpoints").is_dir():
+        if (p / "checkpoints").is_dir() or (p / FINAL_WEIGHTS).is_file():
             return _from_run(p)
         if (p / STATE_FILE).is_file():
             return Resolved("checkpoint", p, _run_of(p.parent))
-        raise CheckpointNotFound(f"{p}: neither a run folder (no checkpoints/) nor a checkpoint folder "
-                                 f"(no {STATE_FILE})")
+        raise CheckpointNotFound(f"{p}: neither a run folder (no checkpoints/ or {FINAL_WEIGHTS}) nor a checkpoint "
+                                 f"folder (no {STATE_FILE})")
     if p.is_file():
         return Resolved("weights", p, _run_of(p.parent) if p.name == FINAL_WEIGHTS else None)
+    if p.name == FINAL_WEIGHTS and (p.parent / "checkpoints").is_dir():  # a run stopped before its last step
+        try:
+            stopped = _from_run(p.parent)
+        except CheckpointNotFound:
+            stopped = None
+        if stopped is not None:
+            raise CheckpointNotFound(f"{p}: not written: the run stopped before its last step; its newest checkpoint "
+                                     f"is {stopped.path} (--checkpoint {p.parent} picks it; `trainer fit --resume` "
+                                     "finishes the run)")
     raise CheckpointNotFound(f"{p}: checkpoint not found")
 
 
