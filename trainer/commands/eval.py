@@ -97,7 +97,7 @@ def run(args) -> int:
             report = PackageReport(Thresholds(args.grasp_normal_deg, args.grasp_offset_mm))
         res = evaluate(model, sets, pats, device, seed=args.seed, max_samples=args.max_samples,
                        baseline=not args.no_baseline, progress=True, labels=getattr(sets[0], "pattern_labels", None),
-                       packages=report)
+                       packages=report, complete=True)  # "completed" beside "model" (the global fit)
         protocol = sets[0].protocol(sets[0][0].width) if hasattr(sets[0], "protocol") else None
     except (ConfigError, DataError, ResumeError, CheckpointNotFound) as e:
         raise CLIError(str(e)) from None

@@ -5,7 +5,10 @@
   trainer predict --input folder:captures/ --checkpoint ours.safetensors --out out/
   trainer predict --input rosbag:cell_bag/ --checkpoint ours.safetensors --out out/ --out-bag cell_completed
 
-Per input pair it writes `<name>.npy` (float32 (H, W) metric depth, metres), `<name>.png` (colourised depth
+Per input pair it writes `<name>.npy` (float32 (H, W) metric depth, metres: by default the raw depth where the
+sensor returned and the model's shape aligned to those returns in the holes, `--complete keep-raw`,
+`trainer.model.completion`; `--complete global` gives the paper's output, the model's depth under one global
+least-squares fit), `<name>.png` (colourised depth
 with a metric scale bar, `datagen.viz`) and, with `--intrinsics fx,fy,cx,cy`, `<name>.ply` (camera-frame point
 cloud coloured by the RGB). Directory mode pairs files by stem (RGB .png/.jpg/.jpeg; depth .npy/.png/.exr).
 `--input KIND:PATH` completes every frame of a dataset reader that ships a sparse input (a capture folder,
@@ -89,6 +92,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--name", default=None, help="output name for a single pair (default: the RGB file stem)")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available, else cpu)")
     p.add_argument("--seed", type=int, default=0, help="seed of the reference alignment's 1e-10 jitter")
+    p.add_argument("--complete", choices=("keep-raw", "global"), default="keep-raw",
+                   help="keep-raw (default): the raw depth where the sensor returned, the holes filled with the "
+                        "model's shape aligned to the returns around them (docs/completion.md); global: the "
+                        "paper's output, the model's depth under one global least-squares fit")
+    p.add_argument("--keep-all-returns", action="store_true",
+                   help="with --complete keep-raw: keep every raw return (default: drop flying pixels at depth "
+                        "edges and isolated returns, and fill them like holes)")
     p.add_argument("--max-megapixels", type=float, default=MAX_MEGAPIXELS,
                    help=f"refuse larger images before decoding them (default {MAX_MEGAPIXELS:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")
@@ -260,6 +270,20 @@ def run(args) -> int:
     return 0
 
 
+def _keep_raw(pred, raw, args, model) -> tuple[np.ndarray, str]:
+    """`--complete keep-raw`: the model's depth completed around the kept raw returns, and what was done."""
+    from trainer.model.completion import DEFAULT_METHOD, KeepRule, complete_depth, keep_mask
+
+    rule = None if args.keep_all_returns else KeepRule()
+    t0 = time.perf_counter()
+    out = complete_depth(pred, raw, DEFAULT_METHOD, keep=rule, min_depth=model.min_depth, max_depth=model.max_depth)
+    dt = time.perf_counter() - t0
+    kept = int(keep_mask(raw, rule).sum())
+    dropped = int((raw > 0).sum()) - kept
+    return out, (f"completed: kept {kept} returns" + (f", dropped {dropped} (flying or isolated)" if rule else "")
+                 + f", filled {out.size - kept} pixels ({DEFAULT_METHOD}, {dt * 1000:.0f} ms)")
+
+
 def _complete(frames, args, model, onnx_model, device, intr, out_bag) -> None:
     import torch
 
@@ -286,6 +310,9 @@ def _complete(frames, args, model, onnx_model, device, intr, out_bag) -> None:
                 with torch.no_grad():
                     pred = model(x, d, generator=gen)["pred"][0, 0].float().cpu().numpy()
             dt = time.perf_counter() - t0
+            done = None
+            if args.complete == "keep-raw":
+                pred, done = _keep_raw(pred, raw, args, model if model is not None else onnx_model)
         except ValueError as e:
             raise CLIError(str(e)) from e
         write_npy(args.out / f"{name}.npy", pred.astype(np.float32))
@@ -295,6 +322,7 @@ def _complete(frames, args, model, onnx_model, device, intr, out_bag) -> None:
         viz.write_png(args.out / f"{name}.png", viz.with_scale_bar(viz.colorize_depth(pred, lo, hi), lo, hi))
         msg = f"{name}: {pred.shape[0]}x{pred.shape[1]}, {int((raw > 0).sum())} input points, " \
               f"depth {pred.min():.3f}-{pred.max():.3f} m, {dt:.2f} s"
+        msg += ", global least-squares fit" if done is None else f", {done}"
         frame_intr = intr if K is None else (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
         if frame_intr is not None:
             pts, idx = backproject(pred, frame_intr)
