@@ -13,7 +13,8 @@ model:
   encoder: vitt
   mode: fixed          # explicit validity mask, scatter resize, deterministic alignment (trainer/model/any2full.py)
   input_size: 126
-  backbone_weights: null   # no tiny DA-v2 weights exist: random frozen backbone, the SAPE must do the work
+  backbone_weights: null   # no tiny DA-v2 weights exist: a random backbone, so it trains with the SAPE
+  train_backbone: true
 data:
   discover: data       # every dataset under data/, weight 1 each
   crop: [126, 168]     # 9 x 12 patches

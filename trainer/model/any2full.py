@@ -156,6 +156,12 @@ class Any2Full(nn.Module):
             trainable = "prompt_depth" in name or (self.mode == "fixed" and "prompt_detph" in name)
             p.requires_grad_(trainable)
 
+    def unfreeze_backbone(self) -> None:
+        """Train DA-v2 (encoder + DPT head) with the SAPE: a backbone with no pretrained weights (the tiny
+        CPU recipe, `model.train_backbone`). Reference mode still freezes `prompt_detph_norm`."""
+        for name, p in self.named_parameters():
+            p.requires_grad_(self.mode == "fixed" or "prompt_detph" not in name)
+
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]
 

@@ -39,6 +39,9 @@ class ModelConfig:
     max_depth: float = 1e3  # metres
     backbone_weights: str | None = None  # official DA-v2 .pth; None = random init (tests only)
     init_weights: str | None = None  # optional Any2Full checkpoint to start from
+    # train DA-v2 (encoder + DPT head) too, not only the SAPE: for an encoder with no pretrained weights (the
+    # tiny CPU recipe: a frozen random backbone freezes noise). The paper freezes it (false).
+    train_backbone: bool = False
 
 
 @dataclass
@@ -94,6 +97,7 @@ class OptimConfig:
     batch_size: int = 16  # GLOBAL batch per optimizer step (all ranks x accumulation)
     grad_accum: int = 1
     clip_grad_norm: float = 1.0  # 0 = no clipping
+    backbone_lr_mult: float = 1.0  # lr of DA-v2's parameters as a multiple of lr (model.train_backbone only)
 
 
 @dataclass
@@ -209,6 +213,10 @@ def _check(cfg: TrainConfig, where: str) -> None:
         err("optim.batch_size", f"must be a positive multiple of grad_accum={o.grad_accum}, got {o.batch_size}")
     if o.clip_grad_norm < 0:
         err("optim.clip_grad_norm", "must be >= 0")
+    if not o.backbone_lr_mult > 0:
+        err("optim.backbone_lr_mult", f"must be > 0, got {o.backbone_lr_mult}")
+    if o.backbone_lr_mult != 1.0 and not cfg.model.train_backbone:
+        err("optim.backbone_lr_mult", "applies only with model.train_backbone: true (the backbone is frozen)")
     if cfg.checkpoint.every < 1:
         err("checkpoint.every", "must be >= 1")
     if cfg.checkpoint.keep_last < 1:

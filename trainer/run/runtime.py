@@ -76,7 +76,23 @@ def build_model(cfg: TrainConfig, device: torch.device):
                               f"(an official Any2Full_{m.encoder}.pth, or pass --init-weights PATH)")
         load_any2full(model, m.init_weights)
     model.freeze_backbone()
+    if m.train_backbone:  # no pretrained weights to keep (the tiny CPU recipe): DA-v2 trains with the SAPE
+        model.unfreeze_backbone()
     return model.to(device)
+
+
+def param_groups(model, lr: float, backbone_lr_mult: float) -> list[dict]:
+    """The optimizer's parameter groups: the SAPE at `lr`; with a training backbone, DA-v2 (encoder + DPT
+    head) as a second group at `lr * backbone_lr_mult`. A frozen backbone gives one group, as before."""
+    from trainer.model.any2full import is_sape_key
+
+    named = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    sape = [p for n, p in named if is_sape_key(n)]
+    dav2 = [p for n, p in named if not is_sape_key(n)]
+    groups = [{"params": sape, "lr": lr, "name": "sape"}]
+    if dav2:
+        groups.append({"params": dav2, "lr": lr * backbone_lr_mult, "name": "backbone"})
+    return groups
 
 
 def to_model_inputs(batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -1,7 +1,8 @@
 """Resumable training state on disk: checkpoints written atomically, last K kept plus the best.
 
 Layout under `<out_dir>/checkpoints/`:
-    step_00001000/   sape.safetensors  the trainable (SAPE) parameters, safetensors
+    step_00001000/   sape.safetensors  the trainable parameters, safetensors: the SAPE, and with
+                                       `model.train_backbone` the DA-v2 encoder and DPT head too
                      optim.pt          optimizer + LR-scheduler state dicts (tensors and numbers only,
                                        loaded with torch.load(weights_only=True))
                      state.json        step, micro-batches consumed, best AbsREL, python / numpy / torch
@@ -13,9 +14,10 @@ A checkpoint directory is written as `<name>.tmp-<pid>/`, every file and the dir
 renamed into place (then the parent fsynced), so a killed run or a power cut leaves either the
 previous checkpoint or the new one, never half of one. `resolve_resume` still verifies what it
 loads: when the newest checkpoint is unreadable (a truncated `optim.pt` from a disk that lied about
-its fsync, a file damaged later) it falls back to the newest one that loads, and says so. The frozen backbone is not
+its fsync, a file damaged later) it falls back to the newest one that loads, and says so. A frozen backbone is not
 copied into every checkpoint (hundreds of MB for ViT-L); `state.json` records how it was built
-(encoder, mode, backbone weights path, init seed) and `trainer.run.resolve` rebuilds it from that.
+(encoder, mode, backbone weights path, init seed) and `trainer.run.resolve` rebuilds it from that. A
+training backbone (`model.train_backbone`) is trainable, so it is saved and loaded with the SAPE.
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ import yaml
 
 from trainer.run.config import ConfigError, TrainConfig, to_dict
 from trainer.run.guard import GuardError, check_finite_loss, check_out_dir, check_same_dataset, dataset_fingerprints
-from trainer.run.runtime import Dist, build_model, to_model_inputs
+from trainer.run.runtime import Dist, build_model, param_groups, to_model_inputs
 from trainer.run.state import (
     CheckpointManager,
     ResumeError,
@@ -141,7 +141,8 @@ class Trainer:
         self.resume_state = st
         self.model = build_model(cfg, dist.device)
         self.params = self.model.trainable_parameters()
-        self.opt = torch.optim.Adam(self.params, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
+        groups = param_groups(self.model, o.lr, o.backbone_lr_mult)  # SAPE (+ DA-v2 with model.train_backbone)
+        self.opt = torch.optim.Adam(groups, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
         self.sched = torch.optim.lr_scheduler.LambdaLR(
             self.opt, lambda s: lr_factor(s, o.warmup_steps, o.steps, o.schedule, o.min_lr_ratio))
         if resumed_from is not None:
@@ -205,7 +206,8 @@ class Trainer:
         self.tb = TensorBoard(self.out / "tb" if cfg.log.tensorboard else None,
                               purge_step=self.start_step + 1 if resume else None)
         counts = self.model.parameter_counts()
-        print(f"trainer fit: {cfg.model.encoder} SAPE {counts['trainable']:,} trainable / {counts['total']:,} "
+        what = "SAPE + backbone + head" if cfg.model.train_backbone else "SAPE"
+        print(f"trainer fit: {cfg.model.encoder} {what} {counts['trainable']:,} trainable / {counts['total']:,} "
               f"params, device {self.dist.device}, world {self.dist.world}, micro-batch {self.micro} x "
               f"accum {o.grad_accum}, steps {self.start_step}->{o.steps}", flush=True)
         if cfg.log.progress:
