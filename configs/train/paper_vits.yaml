@@ -10,6 +10,9 @@ seed: 0
 device: auto
 amp: bf16
 deterministic: false
+# torch.compile of the training forward: off until a GPU run shows a gain (README "On a GPU"); with it on,
+# --resume continues at the same step and state but not bit for bit
+compile: false
 model:
   encoder: vits
   mode: fixed

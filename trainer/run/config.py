@@ -134,7 +134,11 @@ class TrainConfig:
     out_dir: str = "runs/any2full"
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    amp: Literal["bf16", "none"] = "bf16"  # bf16 autocast is used on CUDA only
+    amp: Literal["bf16", "none"] = "bf16"  # bf16 autocast is used on CUDA only (and on the CPU with amp_cpu)
+    amp_cpu: bool = False  # also autocast bf16 on the CPU: the CUDA recipe's numerics where no GPU is (tests)
+    # torch.compile the training forward; off by default (unmeasured on a GPU: turn on where a run shows a
+    # gain). --resume is bit-identical only with compile off and deterministic: true
+    compile: bool = False
     deterministic: bool = False
     model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)

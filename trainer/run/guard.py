@@ -7,8 +7,11 @@ Where `trainer.training.fit` calls them (one line each):
 - `check_out_dir(out_dir, resume, overwrite)`            before anything is written to out_dir;
 - `dataset_fingerprint(paths, allow_incomplete)`          when building the train stream; store the
   result in state.json and compare on resume with `check_same_dataset(saved, now)`;
-- `check_finite_loss(step, loss, batch_keys, last_good)`  after the loss of each micro-batch,
-  before backward/step/save (so a NaN is never stepped, saved, nor allowed to prune checkpoints);
+- `NonFiniteWatch`                                        the same guard without a host sync per step:
+  each micro-batch's loss and the step's gradient norm are checked on the device, a bad step is skipped
+  there (fused Adam's `found_inf`), and `check(last_good)` (one sync) raises `check_finite_loss`'s error
+  for the first bad step; fit calls it every step on the CPU, at log intervals on CUDA, and always
+  before it validates or saves (so a NaN is never stepped, saved, nor allowed to prune checkpoints);
 - `config_range_problems(cfg)`                            from trainer.run.config's check, one error per item.
 """
 
@@ -68,16 +71,94 @@ def check_out_dir(out_dir: str | Path, resume: bool, overwrite: bool) -> None:
             p.unlink()
 
 
-def check_finite_loss(step: int, loss: float, sample_ids: list[str], last_good: str | Path | None) -> None:
-    """Stop on a NaN/inf loss with the step, the batch's sample ids and the checkpoint to go back to."""
-    if math.isfinite(float(loss)):
+def check_finite_loss(step: int, loss: float, sample_ids: list[str], last_good: str | Path | None,
+                      grad_norm: float | None = None) -> None:
+    """Stop on a NaN/inf loss (or, when given, gradient norm) with the step, the batch's sample ids and the
+    checkpoint to go back to."""
+    if math.isfinite(float(loss)) and (grad_norm is None or math.isfinite(float(grad_norm))):
         return
+    what = (f"loss is {float(loss)}" if not math.isfinite(float(loss)) else
+            f"gradient norm is {float(grad_norm)} (loss {float(loss)})")
+    raise non_finite(step, what, sample_ids, last_good)
+
+
+def non_finite(step: int, what: str, sample_ids: list[str], last_good: str | Path | None) -> NonFiniteLoss:
+    """The error that stops a run at `step` ("step 7: loss is nan on the batch of samples [...]; ...")."""
     ids = list(sample_ids)
     shown = ", ".join(ids[:8]) + (f" ... (+{len(ids) - 8} more)" if len(ids) > 8 else "")
     back = (f"the last good checkpoint is {last_good} (trainer fit --resume continues from it)" if last_good
             else "no checkpoint was written yet")
-    raise NonFiniteLoss(f"step {step}: loss is {float(loss)} on the batch of samples [{shown}]; stopped without "
-                        f"stepping or saving; {back}", step, ids, str(last_good) if last_good else None)
+    return NonFiniteLoss(f"step {step}: {what} on the batch of samples [{shown}]; stopped without "
+                         f"stepping or saving; {back}", step, ids, str(last_good) if last_good else None)
+
+
+class NonFiniteWatch:
+    """`check_finite_loss` without a host sync per step (the CUDA recipe).
+
+        watch.loss(step, loss, sample_ids)      # each micro-batch, after the forward: device ops only
+        opt.found_inf = watch.found_inf(step, grad_norm, all_reduce)  # before opt.step(): 1.0 = skip it
+        watch.check(last_good)                  # one host sync: raises for the first bad step, if any
+
+    The optimizer must honour `found_inf` on the device (fused Adam: the update and the step count are
+    left as they were), so a bad step never reaches the weights although it is only seen later. Under DDP
+    `all_reduce` takes the flag's maximum over ranks, so every rank skips the same steps and stops at the
+    same check. Sample ids are kept on the host for the steps since the last check."""
+
+    def __init__(self, device):
+        import torch
+
+        self._torch = torch
+        z = torch.zeros((), dtype=torch.int64, device=device)
+        self._first_micro, self._first_step = z, z.clone()  # 0 = none yet (micro-batches and steps count from 1)
+        self._loss = torch.zeros((), dtype=torch.float32, device=device)
+        self._gnorm_loss, self._gnorm = self._loss.clone(), self._loss.clone()
+        self._step_bad = torch.zeros((), dtype=torch.bool, device=device)
+        self._step_loss = self._loss.clone()
+        self._micro = 0
+        self._ids: dict[int, tuple[int, list[str]]] = {}  # micro-batch number -> (step, sample ids)
+        self._step_ids: dict[int, list[str]] = {}
+
+    def loss(self, step: int, loss, sample_ids) -> None:
+        t = self._torch
+        self._micro += 1
+        ids = list(sample_ids)
+        self._ids[self._micro] = (step, ids)
+        self._step_ids.setdefault(step, []).extend(ids)
+        loss = loss.detach().float()
+        bad = ~t.isfinite(loss)
+        first = bad & (self._first_micro == 0)
+        self._first_micro = t.where(first, self._micro, self._first_micro)
+        self._loss = t.where(first, loss, self._loss)
+        self._step_loss = t.where(self._step_bad, self._step_loss, loss)  # the step's first bad loss, else the last
+        self._step_bad = self._step_bad | bad
+
+    def found_inf(self, step: int, grad_norm, all_reduce=None):
+        """float32 0-d tensor on the device: 1.0 when this step's losses or gradient norm are not finite."""
+        t = self._torch
+        bad = (self._step_bad | ~t.isfinite(grad_norm.detach())).to(t.int32)
+        if all_reduce is not None:
+            all_reduce(bad)
+        bad = bad > 0
+        first = bad & (self._first_step == 0)
+        self._first_step = t.where(first, step, self._first_step)
+        self._gnorm = t.where(first, grad_norm.detach().float(), self._gnorm)
+        self._gnorm_loss = t.where(first, self._step_loss, self._gnorm_loss)
+        self._step_bad = t.zeros_like(self._step_bad)
+        return bad.to(t.float32)
+
+    def check(self, last_good: str | Path | None) -> None:
+        """Raise `NonFiniteLoss` for the first bad micro-batch (else the first bad step) since the run began."""
+        micro, step = (int(v) for v in self._torch.stack([self._first_micro, self._first_step]).tolist())
+        if micro:
+            at, ids = self._ids[micro]
+            check_finite_loss(at, float(self._loss), ids, last_good)
+        if step:
+            ids, loss, gnorm = self._step_ids.get(step, []), float(self._gnorm_loss), float(self._gnorm)
+            check_finite_loss(step, loss, ids, last_good, grad_norm=gnorm)
+            raise non_finite(step, f"another rank's loss is not finite (here loss {loss}, gradient norm {gnorm})",
+                             ids, last_good)
+        self._ids.clear()
+        self._step_ids.clear()
 
 
 def dataset_fingerprint(path: str | Path, allow_incomplete: bool = False) -> dict:

@@ -11,10 +11,23 @@ import torch
 from trainer.run.config import ConfigError, TrainConfig
 
 
-class Dist:
-    """Process-group bookkeeping; a single process when WORLD_SIZE is unset or 1.
+def launched_by_torchrun() -> bool:
+    """A launcher (torchrun, or one that sets the same variables) started this process: the DDP path,
+    even with a process group of one (`torchrun --nproc_per_node 1`)."""
+    return "WORLD_SIZE" in os.environ and "MASTER_ADDR" in os.environ
 
-    Under `torchrun` (WORLD_SIZE > 1) the process group is initialised: NCCL on CUDA, gloo on CPU."""
+
+def backend_for(device: torch.device) -> str:
+    """The process group's backend: NCCL for CUDA devices, gloo for the CPU."""
+    return "nccl" if device.type == "cuda" else "gloo"
+
+
+class Dist:
+    """Process-group bookkeeping; a single process without a launcher.
+
+    Under `torchrun` (any WORLD_SIZE, 1 included) the process group is initialised, NCCL on CUDA and
+    gloo on the CPU, and the model is wrapped in DistributedDataParallel: `--nproc_per_node 1` runs the
+    multi-GPU code on one GPU."""
 
     def __init__(self, device_pref: str):
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -27,8 +40,8 @@ class Dist:
         if cuda:
             torch.cuda.set_device(self.device)
         self.initialized = False
-        if self.world > 1:
-            torch.distributed.init_process_group(backend="nccl" if cuda else "gloo")
+        if self.world > 1 or launched_by_torchrun():
+            torch.distributed.init_process_group(backend=backend_for(self.device))
             self.initialized = True
 
     @property
@@ -46,6 +59,19 @@ class Dist:
         t = torch.tensor([values[k] for k in keys], dtype=torch.float64, device=self.device)
         torch.distributed.all_reduce(t)
         return {k: float(v) / self.world for k, v in zip(keys, t.tolist())}
+
+    def mean_(self, t: torch.Tensor) -> torch.Tensor:
+        """In place: the mean of `t` over the ranks (a device collective, no host sync)."""
+        if self.initialized:
+            torch.distributed.all_reduce(t)
+            t.div_(self.world)
+        return t
+
+    def max_(self, t: torch.Tensor) -> torch.Tensor:
+        """In place: the maximum of `t` over the ranks (a device collective, no host sync)."""
+        if self.initialized:
+            torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+        return t
 
     def close(self) -> None:
         if self.initialized:
@@ -93,6 +119,28 @@ def param_groups(model, lr: float, backbone_lr_mult: float) -> list[dict]:
     if dav2:
         groups.append({"params": dav2, "lr": lr * backbone_lr_mult, "name": "backbone"})
     return groups
+
+
+def host_sync_is_free(device: torch.device) -> bool:
+    """On the CPU a host read of a tensor waits for nothing (no queue of kernels): fit checks the loss
+    every step there; on CUDA at log intervals only (trainer.training.fit)."""
+    return device.type == "cpu"
+
+
+def pin_memory(device: torch.device) -> bool:
+    """DataLoader pin_memory: page-locked batches, so the host-to-device copies run asynchronously."""
+    return device.type == "cuda" and torch.cuda.is_available()
+
+
+def amp_enabled(cfg: TrainConfig, device: torch.device) -> bool:
+    """bf16 autocast: `amp: bf16` on CUDA; on the CPU only with `amp_cpu: true` (the CUDA recipe's numerics,
+    testable on a CPU; slower there)."""
+    return cfg.amp == "bf16" and (device.type == "cuda" or cfg.amp_cpu)
+
+
+def autocast(device: torch.device, enabled: bool):
+    """The bf16 autocast region of the training forward, for the device's own type."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled)
 
 
 def to_model_inputs(batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

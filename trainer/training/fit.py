@@ -6,21 +6,22 @@ frozen Depth Anything v2.
 
 Recipe (paper §3.3 and Supp. "Loss Definition"): frozen DA-v2 encoder + DPT head, trainable SAPE;
 Adam, linear warm-up then cosine decay; loss = 0.5 (L_ssi + L_gm + L_anchor + L_rssim) on the
-model's relative disparity (`trainer.training.losses.Any2FullLoss`). bf16 autocast on CUDA only (CPU runs
-in float32); gradient accumulation; clipping of the global gradient norm.
+model's relative disparity (`trainer.training.losses.Any2FullLoss`). bf16 autocast on CUDA (on the CPU
+with `amp_cpu: true`); gradient accumulation; clipping of the global gradient norm; `compile: true` runs the
+training forward through torch.compile (off by default: no GPU measurement shows a gain yet).
 
 Without --config the recipe is chosen for the device (`trainer.training.defaults`): a small one that learns
 in minutes on a CPU, the paper's ViT-S on CUDA; its data are the datasets `datagen render` wrote
 under data/ (and a Hypersim tree at data/hypersim).
 
-Multi-GPU: run under `torchrun --nproc_per_node=N -m trainer.cli fit ...`; when WORLD_SIZE > 1 the
-process group is initialised (NCCL on CUDA, gloo on CPU), each rank streams its own slice of the
+Multi-GPU: run under `torchrun --nproc_per_node=N -m trainer.cli fit ...`; under torchrun (N = 1 too)
+the process group is initialised (NCCL on CUDA, gloo on CPU), each rank streams its own slice of the
 data and gradients are averaged by DistributedDataParallel. `optim.batch_size` is the global batch,
 so a config trains the same way on 1 or N devices.
 
 Exact resume: the data stream is a pure function of (seed, micro-batch position), checkpoints hold
 the SAPE weights, optimizer, scheduler and RNG states, so `--resume` continues bit-identically
-(on CPU with `deterministic: true`; CUDA kernels add their own nondeterminism unless disabled).
+(only with `deterministic: true` and `compile: false`; otherwise at the same step and state, not bit for bit).
 """
 
 from __future__ import annotations
@@ -37,8 +38,17 @@ import torch
 import yaml
 
 from trainer.run.config import ConfigError, TrainConfig, to_dict
-from trainer.run.guard import GuardError, check_finite_loss, check_out_dir, check_same_dataset, dataset_fingerprints
-from trainer.run.runtime import Dist, build_model, param_groups, to_model_inputs
+from trainer.run.guard import GuardError, NonFiniteWatch, check_out_dir, check_same_dataset, dataset_fingerprints
+from trainer.run.runtime import (
+    Dist,
+    amp_enabled,
+    autocast,
+    build_model,
+    host_sync_is_free,
+    param_groups,
+    pin_memory,
+    to_model_inputs,
+)
 from trainer.run.state import (
     CheckpointManager,
     ResumeError,
@@ -48,6 +58,7 @@ from trainer.run.state import (
     rng_state,
     set_rng_state,
 )
+from trainer.training.step_log import StepRecords
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -142,7 +153,8 @@ class Trainer:
         self.model = build_model(cfg, dist.device)
         self.params = self.model.trainable_parameters()
         groups = param_groups(self.model, o.lr, o.backbone_lr_mult)  # SAPE (+ DA-v2 with model.train_backbone)
-        self.opt = torch.optim.Adam(groups, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay)
+        # fused: skips a non-finite step on the device (found_inf, trainer.run.guard.NonFiniteWatch)
+        self.opt = torch.optim.Adam(groups, lr=o.lr, betas=tuple(o.betas), weight_decay=o.weight_decay, fused=True)
         self.sched = torch.optim.lr_scheduler.LambdaLR(
             self.opt, lambda s: lr_factor(s, o.warmup_steps, o.steps, o.schedule, o.min_lr_ratio))
         if resumed_from is not None:
@@ -157,7 +169,9 @@ class Trainer:
 
         self.loss_fn = Any2FullLoss(weights=(cfg.loss.ssi, cfg.loss.gm, cfg.loss.anchor, cfg.loss.rssim))
         self.step = self.start_step
-        self.use_amp = cfg.amp == "bf16" and dist.device.type == "cuda"
+        self.use_amp = amp_enabled(cfg, dist.device)
+        self.watch, self.records = NonFiniteWatch(dist.device), StepRecords()
+        self.sync_every = 1 if host_sync_is_free(dist.device) else max(1, cfg.log.every)
 
     def make_loader(self) -> None:
         """The training stream from the current position, and the held-out sets (main rank)."""
@@ -173,7 +187,7 @@ class Trainer:
         nw = cfg.data.num_workers
         self.loader = torch.utils.data.DataLoader(
             stream, batch_size=None, num_workers=nw, worker_init_fn=_worker_init,
-            pin_memory=dist.device.type == "cuda", prefetch_factor=2 if nw else None,
+            pin_memory=pin_memory(dist.device), prefetch_factor=2 if nw else None,
             multiprocessing_context="fork" if nw and os.name == "posix" else None)
 
     def check_datasets(self) -> None:
@@ -216,12 +230,17 @@ class Trainer:
             self.bar = tqdm(total=o.steps, initial=self.start_step, desc="fit", unit="step", dynamic_ncols=True)
 
     def train_step(self, it) -> tuple[dict, dict, dict]:
-        """One optimizer step over `grad_accum` micro-batches; returns (record, last batch, last output)."""
+        """One optimizer step over `grad_accum` micro-batches; returns (record, last batch, last output).
+
+        No host sync in this loop between sync points (`sync_point`: every step on the CPU, every `log.every`
+        on CUDA, before each validation and save); the syncs that remain per step, in the model and the
+        loss: `trainer.training.step_log`."""
         o, dist = self.cfg.optim, self.dist
         t0 = time.perf_counter()
         self.opt.zero_grad(set_to_none=True)
-        sums: dict[str, float] = {}
+        sums: dict[str, torch.Tensor] = {}
         data_s = 0.0
+        fwd = self._forward_module()
         for m in range(o.grad_accum):
             td = time.perf_counter()
             batch = next(it)
@@ -230,37 +249,43 @@ class Trainer:
             sync = contextlib.nullcontext() if (m == o.grad_accum - 1 or not dist.initialized) \
                 else self.ddp_model.no_sync()
             with sync:
-                with torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.use_amp):
-                    outp = self.ddp_model(rgb, raw)
+                with autocast(dist.device, self.use_amp):
+                    outp = fwd(rgb, raw)
                 loss, terms = self.loss_fn(outp["disparity"].float(), gt, raw)
-                if not bool(torch.isfinite(loss)):  # stop before stepping: a NaN is never saved nor prunes
-                    check_finite_loss(self.step + 1, float(loss.detach()), list(batch.get("key", [])),
-                                      self._last_good())
+                self.watch.loss(self.step + 1, loss, batch.get("key", []))  # on the device: no sync
                 (loss / o.grad_accum).backward()
             for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + float(v) / o.grad_accum
+                sums[k] = sums[k] + v / o.grad_accum if k in sums else v / o.grad_accum
         if o.clip_grad_norm > 0:
-            gnorm = float(torch.nn.utils.clip_grad_norm_(self.params, o.clip_grad_norm))
+            gnorm = torch.nn.utils.clip_grad_norm_(self.params, o.clip_grad_norm)
         else:
-            gnorm = float(torch.linalg.vector_norm(torch.stack(
-                [p.grad.norm() for p in self.params if p.grad is not None])))
+            gnorm = torch.linalg.vector_norm(torch.stack([p.grad.norm() for p in self.params if p.grad is not None]))
+        # a non-finite loss or gradient (any rank's) skips the update on the device
+        self.opt.found_inf = self.watch.found_inf(self.step + 1, gnorm, dist.max_)
         self.opt.step()
         lr = self.sched.get_last_lr()[0]
         self.sched.step()
         self.step += 1
+        rec = self.records.add(self.step, sums, gnorm, lr)
+        if self.step % self.sync_every == 0 or self.step == o.steps:
+            self.sync_point()
         self.t_data += data_s
         self.t_step += time.perf_counter() - t0
         self.n_since += 1
-        terms = dist.mean(sums)
-        rec = {"step": self.step, "loss": terms["total"], **{k: v for k, v in terms.items() if k != "total"},
-               "lr": lr, "grad_norm": gnorm}
         return rec, batch, outp
+
+    def sync_point(self) -> None:
+        """The host reads the device: the pending records' values, then the NaN guard (raises
+        `NonFiniteLoss` for the first bad step). Every rank at the same steps (a collective under DDP)."""
+        self.records.flush(self.dist)
+        self.watch.check(self._last_good())
 
     def log_step(self, rec: dict, batch: dict, outp: dict) -> None:
         cfg, o = self.cfg, self.cfg.optim
         if self.bar is not None:
             self.bar.update(1)
-            self.bar.set_postfix(loss=f"{rec['loss']:.4f}", lr=f"{rec['lr']:.2e}")
+            if rec["loss"] is not None:  # filled in at a sync point (every step on the CPU)
+                self.bar.set_postfix(loss=f"{rec['loss']:.4f}", lr=f"{rec['lr']:.2e}")
         if not self.dist.main:
             return
         if self.step % cfg.log.every == 0 or self.step == o.steps:
@@ -277,6 +302,7 @@ class Trainer:
         """Held-out AbsREL (main rank; None without validation data); saves `best/` when it improves."""
         from trainer.scoring.score import evaluate
 
+        self.sync_point()  # a NaN step stops the run before anything is scored or saved
         if not self.dist.main or not self.val_sets:
             return None
         cfg = self.cfg
@@ -293,6 +319,7 @@ class Trainer:
         return absrel
 
     def save(self, val_absrel: float | None) -> None:
+        self.sync_point()  # never saves after a non-finite step (trainer.run.guard.NonFiniteWatch)
         if self.dist.main:
             self.ckpts.save(self.step, self.model, self.opt, self.sched, self._state(val_absrel))
 
@@ -310,6 +337,14 @@ class Trainer:
             self.tb.close()
 
     # -- helpers -----------------------------------------------------------------------------------
+    def _forward_module(self):
+        """The training forward: the (DDP-wrapped) model, through `torch.compile` with `compile: true`
+        (compiled once per run; checkpoints still hold the plain model's keys)."""
+        if getattr(self, "_fwd_of", None) is not self.ddp_model:
+            self._fwd_of = self.ddp_model
+            self._fwd = torch.compile(self.ddp_model) if self.cfg.compile else self.ddp_model
+        return self._fwd
+
     def _last_good(self) -> Path | None:
         try:
             return self.ckpts.latest()
