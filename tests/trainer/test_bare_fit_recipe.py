@@ -43,3 +43,21 @@ def test_bare_fit_mixes_each_datasets_rendered_sensors(tmp_path):
     # a --set of the raw input is the user's choice
     cfg = _bare(tmp_path, {"data": {"raw_input": "holes"}})
     assert {s.raw_input for s in cfg.data.sources} == {None} and cfg.data.raw_input == "holes"
+
+
+def test_bare_fit_prints_its_plan_first(tmp_path):
+    sf.write_shards(tmp_path / "data" / "warehouse_black", 10, sensors=("tof_ds77c",))
+    path, _ = defaults.default_config()
+    cfg = _bare(tmp_path)
+    text = defaults.describe_plan(path, "cpu", cfg)
+    o = cfg.optim
+    frames = round(10 * (1 - cfg.data.val_fraction))
+    assert defaults.training_frames(cfg) == frames
+    assert f"plan: {o.steps} steps x batch {o.batch_size} = {o.steps * o.batch_size} samples" in text
+    assert f"passes over {frames} training frames" in text
+    assert f"expected ~{o.steps * defaults.CPU_STEP_S / 60:.0f} min on 2 idle cores" in text
+    assert text in defaults.describe_choice(path, "cpu", cfg)  # printed with the choice, before training
+    # the time was measured for the shipped model and crop: an override says it is not
+    over = {"model": {"input_size": 70}, "data": {"crop": [70, 98]}}
+    text = defaults.describe_plan(path, "cpu", _bare(tmp_path, over))
+    assert "expected time not measured with model.input_size, data.crop changed" in text

@@ -19,6 +19,11 @@ from pathlib import Path
 DATA_DIR = "data"
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "train"
 DEVICE_CONFIGS = {"cpu": "tiny_cpu.yaml", "cuda": "paper_vits.yaml"}
+# Seconds per optimizer step of the shipped CPU recipe on 2 idle cores, data loading and validation
+# included (docs/cpu_recipe.md: measured CPU time per step, projected); the plan's expected time.
+CPU_STEP_S = 1.0
+# What that figure was measured for: overriding one of these keys leaves the time unmeasured.
+CPU_TIMED_KEYS = ("model.encoder", "model.input_size", "model.train_backbone", "data.crop", "optim.batch_size")
 SENSOR_SHARE = 0.5  # of the raw input drawn from the rendered sensors; the rest is the paper recipe
 REAL_COLUMNS = frozenset({"raw_native"})
 
@@ -53,6 +58,49 @@ def use_rendered_sensors(cfg, overrides: dict) -> None:
             s.raw_input = sensor_recipe(baked_columns(s.path))
 
 
+def training_frames(cfg) -> int | None:
+    """Rows of the shard sources outside the held-out fraction (None when a source is not shards)."""
+    import pyarrow.parquet as pq
+
+    from trainer.data.shards import find_shards
+
+    if any(s.kind != "shards" for s in cfg.data.sources):
+        return None
+    rows = sum(pq.ParquetFile(f).metadata.num_rows for s in cfg.data.sources for f in find_shards(s.path))
+    return round(rows * (1 - cfg.data.val_fraction))
+
+
+def _get(cfg, dotted: str):
+    obj = cfg
+    for k in dotted.split("."):
+        obj = getattr(obj, k)
+    return obj
+
+
+def describe_plan(path: Path, device: str, cfg) -> str:
+    """The plan bare fit prints first: steps, samples, passes over the data, and the expected time of the
+    shipped CPU recipe (CPU_STEP_S), or why there is none."""
+    import yaml
+
+    from trainer.run.config import config_from_dict
+
+    o = cfg.optim
+    frames = training_frames(cfg)
+    passes = f", {o.steps * o.batch_size / frames:.1f} passes over {frames} training frames" if frames else ""
+    line = f"trainer fit: plan: {o.steps} steps x batch {o.batch_size} = {o.steps * o.batch_size} samples{passes}"
+    if device != "cpu":
+        return line + "; the progress bar shows the expected time"
+    raw = yaml.safe_load(Path(path).read_text())
+    raw["data"] = {**raw["data"], "discover": None, "sources": [{"path": DATA_DIR}]}  # the keys, not the data
+    shipped = config_from_dict(raw, str(path))
+    changed = [k for k in CPU_TIMED_KEYS if _get(cfg, k) != _get(shipped, k)]
+    if changed:
+        return line + f"; expected time not measured with {', '.join(changed)} changed (the progress bar's ETA)"
+    minutes = o.steps * CPU_STEP_S / 60
+    return (line + f"; expected ~{minutes:.0f} min on 2 idle cores ({CPU_STEP_S:g} s/step, docs/cpu_recipe.md; "
+            "longer on a busy machine: the progress bar's ETA)")
+
+
 def describe_choice(path: Path, device: str, cfg) -> str:
     """What bare `trainer fit` chose, and how to override it (printed before training)."""
     lines = [f"trainer fit: no --config given: {device.upper()} default {path} "
@@ -64,4 +112,5 @@ def describe_choice(path: Path, device: str, cfg) -> str:
                      + ("  (its rendered sensors with the paper recipe)" if s.raw_input else ""))
     lines.append("trainer fit: override with --config configs/train/NAME.yaml, --set KEY=VALUE "
                  "(e.g. --set optim.steps=100), or render more data with `datagen render --scene NAME`")
+    lines.append(describe_plan(path, device, cfg))
     return "\n".join(lines)
