@@ -118,9 +118,9 @@ class _Client:
 def serve(address: str, authkey: bytes, variant: str | None, threads: int | None, parent_pid: int) -> None:
     """The render process's main loop: accept workers, answer their calls one at a time (the device is one)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from datagen.worker_pool import _die_with_parent
+    from datagen.child_process import die_with_parent
 
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     listener = Listener(address, family="AF_UNIX", authkey=authkey)
     arrived: list = []
     wake_r, wake_w = os.pipe()

@@ -21,6 +21,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 
 from datagen import row_wire, seeding
+from datagen.child_process import die_with_parent
 from datagen.deadline import Deadline
 from datagen.sample import SampleError, SampleSpec
 
@@ -42,20 +43,6 @@ def warm_rate(arrivals: list[float], workers: int) -> float | None:
     return (len(t) - k) / max(t[-1] - t[k - 1], 1e-9)
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """Linux: ask the kernel to SIGKILL this worker when its parent dies (a SIGKILLed `datagen render`
-    must not leave orphan renderers behind); elsewhere the task loop polls the parent pid."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent_pid:  # parent died before prctl took effect
-        os._exit(1)
-
-
 def _next_task(tasks, parent_pid: int):
     while True:
         if tasks.poll(2.0):
@@ -70,7 +57,7 @@ def _next_task(tasks, parent_pid: int):
 def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results, max_samples: int,
                  max_rss_mb: float, parent_pid: int, variant: str | None = None, render: tuple | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     import psutil
 
     from datagen.sample import SampleMaker
