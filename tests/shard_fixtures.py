@@ -269,3 +269,22 @@ def shard_frame(w=160, h=120, seed=0) -> Frame:
     z = np.zeros((h, w), np.float32)
     return Frame(rgb=rgb, depth=depth, normal=np.zeros((h, w, 3), np.float32), instance=inst, semantic=sem,
                  nir_reflectance=z, K=K, T_world_cam=np.eye(4), raycaster=None)
+
+
+def tiny_fit_config(shards, out, optim: dict | None = None, log_every: int = 1, **top):
+    """A 4-step `vitt` training config on `shards` at a 42-pixel input (checkpoints every 2 steps, no
+    validation), for the trainer's loop tests; `optim` and `top` override its keys."""
+    from trainer.run.config import config_from_dict
+
+    return config_from_dict({
+        "out_dir": str(out), "seed": 3, "device": "cpu", "amp": "none", "deterministic": True,
+        "model": {"encoder": "vitt", "mode": "fixed", "input_size": 42},
+        "data": {"sources": [{"path": str(shards), "kind": "shards", "name": "render"}], "crop": [42, 56],
+                 "raw_input": "paper", "val_fraction": 0.2, "shuffle_buffer": 4, "num_workers": 0},
+        "optim": {"lr": 2e-3, "steps": 4, "warmup_steps": 1, "batch_size": 2, "grad_accum": 1,
+                  "clip_grad_norm": 1.0, **(optim or {})},
+        "checkpoint": {"every": 2, "keep_last": 3},
+        "log": {"every": log_every, "image_every": 0, "tensorboard": False, "progress": False},
+        "val": {"every": 0, "max_samples": 0, "patterns": ["paper"]},
+        **top,
+    })

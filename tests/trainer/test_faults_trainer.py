@@ -175,19 +175,9 @@ def shards(tmp_path_factory):
 
 
 def _cfg(shards, out, **optim):
-    from trainer.run.config import config_from_dict
+    from shard_fixtures import tiny_fit_config
 
-    return config_from_dict({
-        "out_dir": str(out), "seed": 3, "device": "cpu", "amp": "none", "deterministic": True,
-        "model": {"encoder": "vitt", "mode": "fixed", "input_size": 42},
-        "data": {"sources": [{"path": str(shards), "kind": "shards", "name": "render"}], "crop": [42, 56],
-                 "raw_input": "paper", "val_fraction": 0.2, "shuffle_buffer": 4, "num_workers": 0},
-        "optim": {"lr": 2e-3, "steps": 4, "warmup_steps": 1, "batch_size": 2, "grad_accum": 1,
-                  "clip_grad_norm": 1.0, **optim},
-        "checkpoint": {"every": 2, "keep_last": 3},
-        "log": {"every": 1, "image_every": 0, "tensorboard": False, "progress": False},
-        "val": {"every": 0, "max_samples": 0, "patterns": ["paper"]},
-    })
+    return tiny_fit_config(shards, out, optim)
 
 
 def test_fit_refuses_a_fresh_run_into_a_run_and_resumes_past_a_corrupt_last_checkpoint(shards, tmp_path):

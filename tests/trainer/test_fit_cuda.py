@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from trainer.run import guard, runtime
-from trainer.run.config import TrainConfig, config_from_dict
+from trainer.run.config import TrainConfig
 from trainer.training import fit as fit_mod
 from trainer.training.fit import Trainer
 
@@ -33,18 +33,9 @@ def shards(tmp_path_factory):
 
 
 def _cfg(shards, out, optim=None, **top):
-    return config_from_dict({
-        "out_dir": str(out), "seed": 3, "device": "cpu", "amp": "none", "deterministic": True,
-        "model": {"encoder": "vitt", "mode": "fixed", "input_size": 42},
-        "data": {"sources": [{"path": str(shards), "kind": "shards", "name": "render"}], "crop": [42, 56],
-                 "raw_input": "paper", "val_fraction": 0.2, "shuffle_buffer": 4, "num_workers": 0},
-        "optim": {"lr": 2e-3, "steps": 4, "warmup_steps": 1, "batch_size": 2, "grad_accum": 1,
-                  "clip_grad_norm": 1.0, **(optim or {})},
-        "checkpoint": {"every": 2, "keep_last": 3},
-        "log": {"every": 2, "image_every": 0, "tensorboard": False, "progress": False},
-        "val": {"every": 0, "max_samples": 0, "patterns": ["paper"]},
-        **top,
-    })
+    from shard_fixtures import tiny_fit_config
+
+    return tiny_fit_config(shards, out, optim, log_every=2, **top)
 
 
 def _free_port() -> int:

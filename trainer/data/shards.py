@@ -273,24 +273,18 @@ class ShardDataset:
         normal = array("normal") if "normal" in names else None
         # optional: older version-2 shards have none
         unit = {c: schema.unit_from_q(array(c)) for c in schema.MATERIAL_COLUMNS if c in names}
-        rig = None
-        if "rig_json" in names:
+        def text(name: str, decode, empty: str):
+            """A JSON text column decoded (None when the shard has no such column)."""
+            if name not in names:
+                return None
             try:
-                rig = schema.decode_rig(col("rig_json")[row].as_py())
+                return decode(col(name)[row].as_py() or empty)
             except (ValueError, TypeError) as e:
-                raise DataError(f"{where}: column rig_json: {e}") from None
-        scene = None
-        if "scene_json" in names:
-            try:
-                scene = json.loads(col("scene_json")[row].as_py() or "null")
-            except (ValueError, TypeError) as e:
-                raise DataError(f"{where}: column scene_json: {e}") from None
-        recorded = None
-        if "sensors_json" in names:
-            try:
-                recorded = json.loads(col("sensors_json")[row].as_py() or "{}")
-            except (ValueError, TypeError) as e:
-                raise DataError(f"{where}: column sensors_json: {e}") from None
+                raise DataError(f"{where}: column {name}: {e}") from None
+
+        rig = text("rig_json", schema.decode_rig, "")
+        scene = text("scene_json", json.loads, "null")
+        recorded = text("sensors_json", json.loads, "{}")
         return Sample(
             key=sid, rgb=rgb, depth=depth, K=K.reshape(3, 3), scene=scene, sensors=recorded,
             instance=array("instance") if "instance" in names else None,
