@@ -35,7 +35,7 @@ class Views:
 
 def test_scoring_and_the_export_gap_do_not_warn_on_read_only_views():
     from trainer.export.official import measure_gap
-    from trainer.scoring.score import evaluate, sample_batch
+    from trainer.scoring.score import evaluate
 
     torch.manual_seed(0)
     model = Any2Full("vitt", input_size=42)
@@ -45,6 +45,8 @@ def test_scoring_and_the_export_gap_do_not_warn_on_read_only_views():
         res = evaluate(model, [ds], ["column:raw_tof", "random(50)"], torch.device("cpu"), baseline=False)
         gap = measure_gap(model, model, ds, "column:raw_tof", 2)
     assert res["n_samples"] == 2 and gap["n"] == 2
+    from trainer.scoring.score import sample_batch
+
     s = ds[0]
     b = sample_batch(s, [s.raw["raw_tof"], s.raw["raw_tof"]])
     assert b["depth"].shape == (2, 1, 42, 56) and b["raw"].shape == (2, 1, 42, 56) and b["rgb"].shape == (2, 42, 56, 3)
