@@ -4,7 +4,9 @@ Topic choice (docs/rosbag.md): when the address names no topic, the colour topic
 topic whose first message is colour (rgb8 / bgr8 / rgba8 / bgra8 / JPEG / PNG), or the one mono8
 topic when there is no colour topic at all (ToF drivers publish their IR image as mono8); the depth
 topic is the one 16UC1 / 32FC1 / compressedDepth topic. Several candidates stop with one line that
-lists them. Each image topic's CameraInfo is `<namespace>/camera_info` (image_transport's rule:
+lists them; the others are passed over, each with its reason (`passed_over`), and a depth camera's topic
+(`looks_like_depth`) in an encoding the reader does not decode is named rather than skipped. Each
+image topic's CameraInfo is `<namespace>/camera_info` (image_transport's rule:
 `/cam/color/image_raw` and `/cam/color/image_raw/compressed` -> `/cam/color/camera_info`), else the
 one CameraInfo topic in the same frame_id.
 

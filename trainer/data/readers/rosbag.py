@@ -21,8 +21,10 @@ is). The RGB topic must be undistorted: a rectified topic (image_rect*, K from P
 CameraInfo has no distortion. Message formats and conventions: `ros_images`, docs/rosbag.md.
 
 The bag is scanned once at open (topics, each chosen topic's first message, every header stamp, the
-pairs, /tf_static); each item keeps (stamp, log time) per topic and `load` fetches its messages by
-log time. The trainer forks loader workers, so each process opens its own handle on first use.
+pairs, /tf_static, and every CameraInfo of the two cameras: one that differs from the first stops);
+the summary names the topics it chose and passed over, and T_rgb_raw with its source. Each item keeps
+(stamp, log time) per topic and `load` fetches its messages by log time. The trainer forks loader
+workers, so each process opens its own handle on first use.
 """
 
 from __future__ import annotations
