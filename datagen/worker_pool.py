@@ -13,17 +13,15 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
-import signal
 import threading
 import time
-import traceback
 from collections import deque
 from collections.abc import Iterable, Iterator
 
 from datagen import row_wire, seeding
-from datagen.child_process import die_with_parent
 from datagen.deadline import Deadline
 from datagen.sample import SampleError, SampleSpec
+from datagen.worker_process import worker_main
 
 MAX_ATTEMPTS = 2  # first try + one retry
 RETIRE_GRACE_S = 30.0  # a retired worker has this long to exit before it is killed
@@ -41,61 +39,6 @@ def warm_rate(arrivals: list[float], workers: int) -> float | None:
         return None
     k = max(1, min(int(workers), len(t) - 1))
     return (len(t) - k) / max(t[-1] - t[k - 1], 1e-9)
-
-
-def _next_task(tasks, parent_pid: int):
-    while True:
-        if tasks.poll(2.0):
-            try:
-                return tasks.recv()
-            except (EOFError, OSError):
-                os._exit(1)  # the parent closed our channel: it is gone or has written us off
-        if os.getppid() != parent_pid:
-            os._exit(1)
-
-
-def _worker_main(wid: int, spec_dict: dict, threads: int | None, tasks, results, max_samples: int,
-                 max_rss_mb: float, parent_pid: int, variant: str | None = None, render: tuple | None = None) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    die_with_parent(parent_pid)
-    import psutil
-
-    from datagen.sample import SampleMaker
-
-    try:
-        # Renderer(threads=...) calls dr.set_thread_count: workers x threads <= cores. In the render-process
-        # layout (`render`: its address and key) the frames come from there (datagen.render_process).
-        renderer = None
-        if render is not None:
-            from datagen.render_process import RemoteRenderer
-
-            renderer = RemoteRenderer(*render)
-        maker = SampleMaker(SampleSpec.from_dict(spec_dict), renderer=renderer, threads=threads, variant=variant)
-    except BaseException:
-        results.send(("init_error", None, traceback.format_exc()))
-        return
-    results.send(("ready", None, None))
-    proc = psutil.Process()
-    done = 0
-    while True:
-        index = _next_task(tasks, parent_pid)
-        if index is None:
-            return
-        results.send(("start", index, None))
-        t0 = time.perf_counter()
-        try:
-            row = maker.make(index)
-        except Exception:
-            results.send(("error", index, traceback.format_exc(limit=8)))
-        else:
-            header, blobs = row_wire.split(row)
-            results.send(("ok", index, (header, time.perf_counter() - t0)))
-            row_wire.write_blobs(results.fileno(), blobs)  # raw, right behind its header (row_wire)
-        done += 1
-        rss_mb = proc.memory_info().rss / 2**20
-        if done >= max_samples or rss_mb > max_rss_mb:
-            results.send(("retire", None, f"{done} samples, RSS {rss_mb:.0f} MiB"))
-            return
 
 
 def _reader(wid: int, conn, inbox: queue.Queue) -> None:
@@ -137,7 +80,7 @@ class _Worker:
         self.ready = False  # its SampleMaker is built (Mitsuba imported, renderer set up)
         self.last_heard = time.monotonic()  # its last message (or its start)
         self.retiring_since: float | None = None
-        self.proc = ctx.Process(target=_worker_main, kwargs=dict(config, wid=wid, tasks=task_r, results=result_w),
+        self.proc = ctx.Process(target=worker_main, kwargs=dict(config, wid=wid, tasks=task_r, results=result_w),
                                 daemon=True, name=f"datagen-worker-{wid}")
         self.proc.start()
         # The child holds its own copies now; closing ours makes a dying child show up as EOF.
