@@ -2,8 +2,9 @@
 # "vitt" encoder (DINOv2 layout, 64 wide, 4 blocks) with its DPT head and the SAPE, all trained: no
 # pretrained tiny encoder exists, and a frozen random backbone freezes noise. 224-pixel input, so a
 # 30-cm package top spans ~3 patches, not 1-2 as at 126. Chosen by measurement: docs/cpu_recipe.md.
-# Time: ~1 s/step on 2 idle cores, 2500 steps ~42 min (the plan line says it; a busy machine is slower,
-# the progress bar's ETA says by how much); 2.2 passes over a 5000-frame render.
+# Time: ~1.2 s/step on 2 idle cores (1 training thread + 1 loader worker), 2400 steps ~48 min (the plan
+# line says it; a machine shared with other jobs is slower, the progress bar's ETA says by how much);
+# 2.1 passes over a 5000-frame render.
 # Data: every dataset under data/ (what `datagen render --scene NAME` writes to data/NAME), e.g.
 #   datagen render --scene warehouse_black --n 320 --config configs/train/tiny_cpu_render.yaml
 # (224x168 frames render fast; full-size frames work too: the crop sees the whole, downscaled frame).
@@ -35,8 +36,8 @@ data:
 optim:
   lr: 1.0e-3
   betas: [0.9, 0.999]
-  steps: 2500          # ~42 min on 2 idle cores (defaults.CPU_STEP_S; docs/cpu_recipe.md)
-  warmup_steps: 125
+  steps: 2400          # ~48 min on 2 idle cores (defaults.CPU_STEP_S; docs/cpu_recipe.md)
+  warmup_steps: 120
   schedule: cosine
   min_lr_ratio: 0.05
   batch_size: 4
@@ -44,14 +45,14 @@ optim:
   clip_grad_norm: 1.0
 loss: {ssi: 0.5, gm: 0.5, anchor: 0.5, rssim: 0.5}
 checkpoint:
-  every: 250
+  every: 200
   keep_last: 2
 log:
   every: 25
-  image_every: 500
+  image_every: 400
   tensorboard: true
   progress: true
 val:
-  every: 500
+  every: 400
   max_samples: 16
   patterns: [paper]

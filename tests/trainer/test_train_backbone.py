@@ -125,3 +125,16 @@ def test_config_rules_and_shipped_recipes(shards, tmp_path):
         assert not (yaml.safe_load(f.read_text()).get("model") or {}).get("train_backbone", False), f
     cpu = yaml.safe_load((CONFIG_DIR / "tiny_cpu.yaml").read_text())
     assert cpu["model"]["train_backbone"] is True and cpu["model"]["backbone_weights"] is None
+
+
+def test_cpu_training_leaves_a_core_to_each_loader_worker(monkeypatch):
+    from trainer.run.runtime import cpu_threads
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
+    assert cpu_threads(torch.device("cpu"), 1) == 1  # 2 cores, 1 worker: 1 thread
+    assert cpu_threads(torch.device("cpu"), 0) is None  # 2 threads on 2 cores: kept
+    assert cpu_threads(torch.device("cuda"), 1) is None
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")  # the user's choice wins
+    assert cpu_threads(torch.device("cpu"), 1) is None

@@ -127,6 +127,18 @@ def host_sync_is_free(device: torch.device) -> bool:
     return device.type == "cpu"
 
 
+def cpu_threads(device: torch.device, num_workers: int) -> int | None:
+    """Intra-op threads for training on the CPU: one core left to each DataLoader worker (2 cores and 1
+    worker: 1 thread). Two threads beside a worker on 2 cores oversubscribe them, and OpenMP's spin-waiting
+    made a step of the CPU recipe 5x slower on a shared 2-core machine (docs/cpu_recipe.md). None: keep
+    torch's setting (a CUDA device, OMP_NUM_THREADS set by the user, or already few enough)."""
+    if device.type != "cpu" or "OMP_NUM_THREADS" in os.environ:
+        return None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    want = max(1, cores - num_workers)
+    return want if want < torch.get_num_threads() else None
+
+
 def pin_memory(device: torch.device) -> bool:
     """DataLoader pin_memory: page-locked batches, so the host-to-device copies run asynchronously."""
     return device.type == "cuda" and torch.cuda.is_available()

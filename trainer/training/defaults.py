@@ -21,7 +21,7 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs" / "train"
 DEVICE_CONFIGS = {"cpu": "tiny_cpu.yaml", "cuda": "paper_vits.yaml"}
 # Seconds per optimizer step of the shipped CPU recipe on 2 idle cores, data loading and validation
 # included (docs/cpu_recipe.md: measured CPU time per step, projected); the plan's expected time.
-CPU_STEP_S = 1.0
+CPU_STEP_S = 1.2
 # What that figure was measured for: overriding one of these keys leaves the time unmeasured.
 CPU_TIMED_KEYS = ("model.encoder", "model.input_size", "model.train_backbone", "data.crop", "optim.batch_size")
 SENSOR_SHARE = 0.5  # of the raw input drawn from the rendered sensors; the rest is the paper recipe

@@ -44,6 +44,7 @@ from trainer.run.runtime import (
     amp_enabled,
     autocast,
     build_model,
+    cpu_threads,
     host_sync_is_free,
     param_groups,
     pin_memory,
@@ -99,6 +100,9 @@ class Trainer:
             os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
             torch.use_deterministic_algorithms(True)
         self.dist = Dist(cfg.device)
+        was_threads, threads = torch.get_num_threads(), cpu_threads(self.dist.device, cfg.data.num_workers)
+        if threads:
+            torch.set_num_threads(threads)
         try:
             if self.dist.main:
                 check_out_dir(self.out, resume, overwrite)
@@ -127,6 +131,7 @@ class Trainer:
         finally:
             self.dist.close()
             torch.use_deterministic_algorithms(was_deterministic)
+            torch.set_num_threads(was_threads)
 
     # -- named steps -------------------------------------------------------------------------------
     def restore(self, resume: bool) -> None:
