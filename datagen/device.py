@@ -75,33 +75,15 @@ def cuda_driver_problem() -> str | None:
     return None
 
 
-def mitsuba_cuda_problem() -> str | None:
-    """None when Mitsuba's cuda_ad_rgb starts and evaluates a kernel, else why not (one line). Sets the
-    variant in this process; without a usable GPU `mi.set_variant('cuda_ad_rgb')` raises ImportError."""
-    import datagen.mitsuba  # noqa: F401  (prepares Dr.Jit's environment before drjit is imported)
-
-    try:
-        import drjit as dr
-        import mitsuba as mi
-    except ImportError as e:
-        return f"Mitsuba is not installed ({_first_line(e)})"
-    if CUDA_VARIANT not in mi.variants():
-        return f"this Mitsuba build has no {CUDA_VARIANT} variant"
-    try:
-        mi.set_variant(CUDA_VARIANT)
-        x = mi.Float([1.0, 2.0])
-        dr.eval(x)
-    except ImportError as e:
-        return f"Mitsuba's {CUDA_VARIANT} does not start ({_first_line(e)})"
-    except Exception as e:  # noqa: BLE001 - Dr.Jit raises RuntimeError and others for a broken CUDA set-up
-        return f"Mitsuba's {CUDA_VARIANT} does not start ({type(e).__name__}: {_first_line(e)})"
-    return None
-
-
 @functools.lru_cache(maxsize=1)
 def cuda_problem() -> str | None:
     """None when this process can render on CUDA, else what is missing (one line); cached per process."""
-    return cuda_driver_problem() or mitsuba_cuda_problem()
+    problem = cuda_driver_problem()
+    if problem:
+        return problem
+    from datagen.mitsuba import cuda_variant_problem  # the backend: the only package that imports Mitsuba
+
+    return cuda_variant_problem(CUDA_VARIANT)
 
 
 def resolve(requested: str) -> tuple[str, str]:

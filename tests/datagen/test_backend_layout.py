@@ -38,11 +38,16 @@ def test_backend_import_prepares_llvm_before_mitsuba():
     assert out.stdout.strip() == "True"
 
 
+# bench/gpu_bench.py checks the wheels it carries to a GPU machine: which mitsuba and drjit a temporary
+# prefix imports, and that the slimmed-out variants are gone. That is about the installation, not a render.
+INSTALL_CHECKS = {"bench/gpu_bench.py"}
+
+
 def test_only_the_backend_imports_mitsuba_or_drjit():
     offenders = []
     for pkg in ("datagen", "scenes", "sensors", "trainer", "bench"):
         for path in sorted((REPO / pkg).rglob("*.py")):
-            if (REPO / "datagen" / "mitsuba") in path.parents:
+            if (REPO / "datagen" / "mitsuba") in path.parents or str(path.relative_to(REPO)) in INSTALL_CHECKS:
                 continue
             if _IMPORT.search(path.read_text()):
                 offenders.append(str(path.relative_to(REPO)))
