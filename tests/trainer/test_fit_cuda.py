@@ -151,16 +151,23 @@ def test_the_cuda_path_reads_nothing_on_the_host_between_sync_points(shards, cpu
     assert deferred == cpu_path and all(isinstance(r["loss"], float) for r in deferred)
 
 
-def test_the_cuda_path_resumes_exactly_through_a_loader_worker(shards, cpu_path, tmp_path, monkeypatch):
+def test_the_cuda_path_resumes_exactly_through_a_loader_worker(shards, tmp_path, monkeypatch):
     """Stop after 2 steps + --resume on the CUDA path, with a DataLoader worker: the same records as one
-    uninterrupted run (optimizer, scheduler and stream position restored)."""
+    uninterrupted run of the same config (optimizer, scheduler and stream position restored). The
+    uninterrupted run has the worker too: with one, training takes one intra-op thread on 2 cores
+    (`runtime.cpu_threads`), and another thread count sums in another order (last-bit differences)."""
     monkeypatch.setattr(fit_mod, "host_sync_is_free", lambda device: False)
-    cfg = _cfg(shards, tmp_path / "resumed")
-    cfg.data.num_workers = 1
-    first = Trainer(cfg).fit(stop_after=2)["history"]
-    rest = Trainer(cfg).fit(resume=True)["history"]
+
+    def cfg(name):
+        c = _cfg(shards, tmp_path / name)
+        c.data.num_workers = 1
+        return c
+
+    whole = Trainer(cfg("whole")).fit()["history"]
+    first = Trainer(cfg("resumed")).fit(stop_after=2)["history"]
+    rest = Trainer(cfg("resumed")).fit(resume=True)["history"]
     assert [r["step"] for r in first + rest] == [1, 2, 3, 4]
-    assert first + rest == cpu_path
+    assert first + rest == whole
 
 
 def test_the_cuda_path_skips_a_non_finite_step_on_the_device_and_stops_at_the_sync_point(shards, tmp_path,
