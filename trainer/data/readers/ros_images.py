@@ -275,3 +275,31 @@ def camera_from_info(msg, info_topic: str, rectified: bool) -> Camera:
             raise MessageError(str(e)) from None
     return Camera(info_topic, msg.header.frame_id.lstrip("/"), int(msg.width), int(msg.height), k_from_opencv(K),
                   coeffs, model, rectified, msg)
+
+
+def _fxfycxcy(k: np.ndarray) -> list[float]:
+    k = k.reshape(3, 3)
+    return [round(float(v), 3) for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])]
+
+
+def calibration_change(cam: Camera, msg, log_time: int, bag_name: str, storage: str) -> str | None:
+    """Why a later CameraInfo `msg` of `cam` ends the read (a recalibration, a zoom, a new image size: one
+    calibration per camera is used), with where to split the bag; None when it repeats the first."""
+    first = cam.msg
+    for name in ("k", "d", "p"):
+        a, b = (np.asarray(info_field(m, name), np.float64) for m in (first, msg))
+        if a.shape == b.shape and np.allclose(a, b, rtol=1e-7, atol=1e-9):
+            continue
+        stamp = message_stamp(msg)
+        what = (f"K (fx, fy, cx, cy) {_fxfycxcy(a)} -> {_fxfycxcy(b)}" if name == "k" and a.size == b.size == 9
+                else f"{name.upper()} {np.round(a, 6).tolist()} -> {np.round(b, 6).tolist()}")
+        split = (f"rosbag filter {bag_name} before.bag 't.to_nsec() < {log_time}'" if storage == "ros1"
+                 else "ros2 bag convert, one output bag per part")
+        return (f"{cam.info_topic}: the calibration changes at stamp "
+                f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d} (log time {log_time} ns): {what}; "
+                f"one CameraInfo per camera is used, so split the bag at that log time into parts of one "
+                f"calibration each ({split}) and read each part")
+    if (int(msg.width), int(msg.height)) != (int(first.width), int(first.height)):
+        return (f"{cam.info_topic}: the image size changes from {first.width}x{first.height} "
+                f"to {msg.width}x{msg.height} at log time {log_time} ns; split the bag there")
+    return None

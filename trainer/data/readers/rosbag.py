@@ -53,14 +53,13 @@ from trainer.data.readers.ros_images import (
     KNOWN,
     Camera,
     MessageError,
+    calibration_change,
     camera_from_info,
     decode_colour,
     decode_depth,
     header_stamp,
     image_kind,
     image_size,
-    info_field,
-    message_stamp,
 )
 from trainer.data.readers.ros_topics import (
     TF_STATIC,
@@ -76,11 +75,6 @@ from trainer.data.readers.ros_topics import (
     transform_matrix,
 )
 from trainer.data.sample import Sample
-
-
-def _fxfycxcy(k: np.ndarray) -> list[float]:
-    k = k.reshape(3, 3)
-    return [round(float(v), 3) for v in (k[0, 0], k[1, 1], k[0, 2], k[1, 2])]
 
 
 class RosBag(ReaderDataset):
@@ -297,7 +291,10 @@ class RosBag(ReaderDataset):
         cams = {c.info_topic: c for c in (self.rgb_cam, self.depth_cam)}  # every CameraInfo must repeat the first
         for c, log_time, raw in r.messages(connections=[c for t in [*topics, *cams] for c in self._conns[t]]):
             if c.topic in cams:
-                self._same_calibration(cams[c.topic], r.deserialize(raw, c.msgtype), log_time)
+                change = calibration_change(cams[c.topic], r.deserialize(raw, c.msgtype), log_time,
+                                            self.bag.name, self.storage)
+                if change:
+                    raise DataError(f"{self.bag}: {change}")
             else:
                 seen[c.topic].append((header_stamp(raw, r.is2), log_time))
         rgb = sorted(seen[self.rgb_topic])
@@ -327,26 +324,6 @@ class RosBag(ReaderDataset):
             raise DataError(f"{where}: no RGB frame of {self.rgb_topic} pairs with {self.depth_topic} "
                             f"({self.summary}){near}")
         return items
-
-    def _same_calibration(self, cam: Camera, msg, log_time: int) -> None:
-        """Stop when a camera's CameraInfo changes (a recalibration, a zoom): one calibration per camera is used."""
-        first = cam.msg
-        for name in ("k", "d", "p"):
-            a, b = (np.asarray(info_field(m, name), np.float64) for m in (first, msg))
-            if a.shape == b.shape and np.allclose(a, b, rtol=1e-7, atol=1e-9):
-                continue
-            stamp = message_stamp(msg)
-            what = (f"K (fx, fy, cx, cy) {_fxfycxcy(a)} -> {_fxfycxcy(b)}" if name == "k" and a.size == b.size == 9
-                    else f"{name.upper()} {np.round(a, 6).tolist()} -> {np.round(b, 6).tolist()}")
-            split = (f"rosbag filter {self.bag.name} before.bag 't.to_nsec() < {log_time}'" if self.storage == "ros1"
-                     else "ros2 bag convert, one output bag per part")
-            raise DataError(f"{self.bag}: {cam.info_topic}: the calibration changes at stamp "
-                            f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d} (log time {log_time} ns): {what}; "
-                            f"one CameraInfo per camera is used, so split the bag at that log time into parts of one "
-                            f"calibration each ({split}) and read each part")
-        if (int(msg.width), int(msg.height)) != (int(first.width), int(first.height)):
-            raise DataError(f"{self.bag}: {cam.info_topic}: the image size changes from {first.width}x{first.height} "
-                            f"to {msg.width}x{msg.height} at log time {log_time} ns; split the bag there")
 
     # -- frames -------------------------------------------------------------------------------------
     def _decoded(self, topic: str, at: tuple[int, int], decode, cam: Camera) -> np.ndarray:
