@@ -83,9 +83,10 @@ def main() -> int:
     from trainer.data.raw_input import RawInput, eval_rng
     from trainer.evaluation.protocol import open_eval_data
     from trainer.model.completion import KeepRule, complete_depth, keep_mask
-    from trainer.model.preprocess import normalize_rgb
     from trainer.run.resolve import load_model
+    from trainer.run.runtime import to_model_inputs
     from trainer.scoring.package_metrics import PackageReport, inpaint_raw, package_masks, packages_of
+    from trainer.scoring.score import sample_batch
 
     model, desc, (_, rc) = load_model(args.checkpoint, torch.device("cpu"), None)
     vf = args.val_fraction
@@ -105,9 +106,9 @@ def main() -> int:
         raw = np.ascontiguousarray(ri(s, eval_rng(0, s.key, pattern)), np.float32)
         if np.count_nonzero(raw > 0) < 2:
             continue
-        x = normalize_rgb(torch.from_numpy(np.ascontiguousarray(s.rgb)).permute(2, 0, 1).float() / 255.0)[None]
+        x, _, raw_t = to_model_inputs(sample_batch(s, [raw]), torch.device("cpu"))
         with torch.no_grad():
-            pred = model(x, torch.from_numpy(raw)[None, None], generator=torch.Generator().manual_seed(0))
+            pred = model(x, raw_t, generator=torch.Generator().manual_seed(0))
         pred = pred["pred"][0, 0].float().numpy()
         preds = {}
         for name, meth, keep in ROWS:
