@@ -28,6 +28,8 @@ import ctypes
 import functools
 import os
 
+from datagen.errors import one_line
+
 DEVICES = ("auto", "cpu", "cuda")
 LAYOUTS = ("shared", "render-process")
 CUDA_VARIANT = "cuda_ad_rgb"
@@ -47,11 +49,6 @@ def variant_of(device: str) -> str | None:
     raise ValueError(f"device must be cpu or cuda, got {device!r}")
 
 
-def _first_line(e: BaseException) -> str:
-    text = " ".join(str(e).split())
-    return text[:300] if text else type(e).__name__
-
-
 def cuda_driver_problem() -> str | None:
     """None when the NVIDIA driver sees at least one GPU, else what is missing (one line)."""
     try:
@@ -69,7 +66,7 @@ def cuda_driver_problem() -> str | None:
         n = ctypes.c_int(0)
         rc = lib.cuDeviceGetCount(ctypes.byref(n))
     except (AttributeError, OSError) as e:
-        return f"the NVIDIA driver does not answer ({_first_line(e)})"
+        return f"the NVIDIA driver does not answer ({one_line(e)})"
     if rc != 0 or n.value < 1:
         return f"no CUDA GPU visible (cuDeviceGetCount: {n.value} device(s), error {rc}{note})"
     return None

@@ -12,6 +12,14 @@ import errno
 import os
 import shlex
 
+
+def one_line(e: BaseException) -> str:
+    """An exception as one line of a message: its text with whitespace collapsed, at most 300 characters
+    (its type's name when it has no text)."""
+    text = " ".join(str(e).split())
+    return text[:300] if text else type(e).__name__
+
+
 # errno -> what a user should read (and do) instead of a raw strerror
 _CAUSES = {
     errno.ENOSPC: ("no space left on device", "free space"),

@@ -143,23 +143,22 @@ def select_variant(variant: str | None) -> str:
 def cuda_variant_problem(variant: str = "cuda_ad_rgb") -> str | None:
     """None when Mitsuba's CUDA `variant` starts and evaluates a kernel, else why not (one line). Sets the
     variant in this process; without a usable GPU `mi.set_variant('cuda_ad_rgb')` raises ImportError."""
-    def first_line(e: BaseException) -> str:
-        return " ".join(str(e).split())[:300] or type(e).__name__
+    from datagen.errors import one_line
 
     try:
         import drjit as dr
         import mitsuba as mi
     except ImportError as e:
-        return f"Mitsuba is not installed ({first_line(e)})"
+        return f"Mitsuba is not installed ({one_line(e)})"
     if variant not in mi.variants():
         return f"this Mitsuba build has no {variant} variant"
     try:
         mi.set_variant(variant)
         dr.eval(mi.Float([1.0, 2.0]))
     except ImportError as e:
-        return f"Mitsuba's {variant} does not start ({first_line(e)})"
+        return f"Mitsuba's {variant} does not start ({one_line(e)})"
     except Exception as e:  # noqa: BLE001 - Dr.Jit raises RuntimeError and others for a broken CUDA set-up
-        return f"Mitsuba's {variant} does not start ({type(e).__name__}: {first_line(e)})"
+        return f"Mitsuba's {variant} does not start ({type(e).__name__}: {one_line(e)})"
     return None
 
 
