@@ -33,21 +33,18 @@ convergence, then Jacobi sweeps per finer level, started from the bilinear upsam
 solution), in float32 numpy: about 20-30 ms per 640x480 frame on one core, independent of the hole area,
 never a solve over the whole image as one system.
 
-The keep rule (`KeepRule`, on by default, `keep=None` keeps every return) drops two kinds of return
-that are wrong to keep, and fills them like holes:
-- flying pixels: a return with a valid 3x3 neighbour nearer and one farther by more than
-  `flying_rel` x its depth (a ToF pixel mixing the two surfaces of a depth edge lands between them);
-- isolated returns: fewer than `min_support` valid 3x3 neighbours within `support_rel` x its depth
-  (a lone return in a hole, multipath or a speckle of a dark surface, is not a surface). This test applies
-  to a dense sensor's frame only (at least `dense_coverage` of the pixels return): every point of a sparse
-  input (LiDAR rings, SfM, random points) is alone by design.
+The keep rule (`trainer.model.keep_rule.KeepRule`, on by default, `keep=None` keeps every return) drops the
+returns that are wrong to keep (flying pixels, isolated returns, and with `model_rel` returns that disagree
+with the model's shape) and fills them like holes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+
+from trainer.model.keep_rule import DEFAULT_RULE, KeepRule, disagrees_with_model, keep_mask
+
+__all__ = ["DEFAULT_RULE", "KeepRule", "complete_depth", "harmonic_fill", "keep_mask"]
 
 METHODS = ("poisson", "poisson_depth", "poisson_edge", "local_ls", "global")
 DEFAULT_METHOD = "poisson"
@@ -59,52 +56,8 @@ SWEEPS = 12  # Jacobi sweeps per level above the coarsest; the finest gets twice
 COARSE_SWEEPS = 300  # sweeps on the coarsest grid (<= 32 x 43 pixels: converged)
 
 
-@dataclass(frozen=True)
-class KeepRule:
-    """Which raw returns the completion keeps (module docstring). Relative thresholds are fractions of the
-    return's depth; neighbourhoods are the 8 neighbours of a pixel."""
-
-    flying_rel: float = 0.03  # a flying pixel is farther than this from a nearer and a farther neighbour
-    support_rel: float = 0.02  # a neighbour supports a return when it is within this of its depth
-    min_support: int = 2  # returns with fewer supporting neighbours are dropped as isolated
-    dense_coverage: float = 0.3  # ... when at least this share of the frame returns (a sparse sensor's are all lone)
-
-    def mask(self, raw: np.ndarray) -> np.ndarray:
-        """(H, W) bool: the returns of `raw` (> 0) that this rule keeps."""
-        return keep_mask(raw, self)
-
-
-def keep_mask(raw: np.ndarray, rule: KeepRule | None = KeepRule()) -> np.ndarray:
-    """(H, W) bool of the raw returns kept by `rule` (None keeps every return, raw > 0)."""
-    import cv2
-
-    raw = np.ascontiguousarray(raw, np.float32)
-    valid = raw > 0
-    if rule is None or not valid.any():
-        return valid
-    box = np.ones((3, 3), np.uint8)
-    # Nearest and farthest valid 3x3 neighbour (the pixel itself never passes the strict tests below).
-    nmin = cv2.erode(np.where(valid, raw, np.float32(np.inf)), box, borderType=cv2.BORDER_REPLICATE)
-    nmax = cv2.dilate(raw, box, borderType=cv2.BORDER_REPLICATE)
-    flying = (nmin < raw * (1.0 - rule.flying_rel)) & (nmax > raw * (1.0 + rule.flying_rel))
-    keep = valid & ~flying
-    if valid.mean() < rule.dense_coverage:
-        return keep
-    pad = cv2.copyMakeBorder(raw, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    h, w = raw.shape
-    sup = (rule.support_rel * raw).astype(np.float32)
-    support = np.zeros(raw.shape, np.uint16)  # 255 per supporting neighbour (OpenCV's compare gives 0 / 255)
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            if dy or dx:
-                # an empty neighbour (0) is |0 - z| = z > sup away, so it never supports
-                near = cv2.compare(cv2.absdiff(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], raw), sup, cv2.CMP_LE)
-                cv2.add(support, near, dst=support, dtype=cv2.CV_16U)
-    return keep & (support >= 255 * rule.min_support)
-
-
 def complete_depth(model: np.ndarray, raw: np.ndarray, method: str = DEFAULT_METHOD,
-                   keep: KeepRule | None = KeepRule(), model_kind: str = "depth",
+                   keep: KeepRule | None = DEFAULT_RULE, model_kind: str = "depth",
                    min_depth: float = 1e-6, max_depth: float = 1e3) -> np.ndarray:
     """Dense metric depth (H, W) float32, metres: `raw` where `keep` keeps it, the model's shape aligned to
     the kept returns elsewhere (module docstring).
@@ -128,6 +81,8 @@ def complete_depth(model: np.ndarray, raw: np.ndarray, method: str = DEFAULT_MET
     kept = keep_mask(raw, keep)
     if model_kind == "disparity":
         model = _align_disparity(model, raw, kept, min_depth, max_depth)
+    if keep is not None and keep.model_rel is not None:
+        kept &= ~disagrees_with_model(raw, kept, np.clip(model, min_depth, max_depth), keep)
     if method == "global" or not kept.any():
         return model.copy()
     model = np.clip(model, min_depth, max_depth)

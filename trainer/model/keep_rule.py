@@ -1,0 +1,122 @@
+"""Which raw returns a completion keeps (`trainer.model.completion`, docs/completion.md "The keep rule").
+
+A ToF return is wrong to keep in three cases, each a test of `KeepRule` (relative thresholds are fractions of
+the return's depth; a pixel's neighbourhood is its 8 neighbours):
+- flying pixels: a return with a valid neighbour nearer and one farther by more than `flying_rel` (a pixel
+  straddling a depth edge mixes both surfaces' phasors and lands between them);
+- isolated returns: fewer than `min_support` neighbours within `support_rel` of its depth (multipath or a lone
+  speckle of a dark surface is not a surface). Only on a dense sensor's frame (at least `dense_coverage` of the
+  pixels return): every point of a sparse input (LiDAR rings, SfM, random points) is alone by design;
+- returns that disagree with the model's shape (`model_rel`, needs the model's depth): the log offset
+  log(raw / model) of a return differs from the robust mean offset of the kept returns in its
+  `model_window` x `model_window` window by more than `model_rel`. The mixed pixel at the edge of a black
+  package over a bright floor is the case this is for: the phasor sum is weighted by amplitude, so a dim top
+  and a bright floor read the floor's range (not between the two, where the flying test would see it), and the
+  package's outline in the raw depth is eroded by a pixel that reads the floor. `model_side="far"` drops only
+  returns that read farther than the model says (mixing with a brighter background and multipath both
+  lengthen the range); "both" drops either way. The window's offsets come from the same returns, so the test
+  does nothing on a sparse input (a lone point in its window always agrees with itself).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MODEL_SIDES = ("far", "both")
+
+
+@dataclass(frozen=True)
+class KeepRule:
+    """Which raw returns the completion keeps (module docstring)."""
+
+    flying_rel: float = 0.03  # a flying pixel is farther than this from a nearer and a farther neighbour
+    support_rel: float = 0.02  # a neighbour supports a return when it is within this of its depth
+    min_support: int = 2  # returns with fewer supporting neighbours are dropped as isolated
+    dense_coverage: float = 0.3  # ... when at least this share of the frame returns (a sparse sensor's are all lone)
+    model_rel: float | None = None  # log-offset disagreement with the model that drops a return; None: no test
+    model_window: int = 7  # side, in pixels, of the window the local offset is taken over
+    model_side: str = "far"  # "far": only returns farther than the model; "both"
+
+    def __post_init__(self):
+        if self.model_side not in MODEL_SIDES:
+            raise ValueError(f"model_side must be one of {', '.join(MODEL_SIDES)}, got {self.model_side!r}")
+        if self.model_window < 3 or self.model_window % 2 == 0:
+            raise ValueError(f"model_window must be an odd number >= 3, got {self.model_window}")
+        if self.model_rel is not None and not self.model_rel > 0:
+            raise ValueError(f"model_rel must be > 0 or None, got {self.model_rel}")
+
+    def mask(self, raw: np.ndarray, model: np.ndarray | None = None) -> np.ndarray:
+        """(H, W) bool: the returns of `raw` (> 0) that this rule keeps (`model`: the model's depth, for the
+        model-agreement test)."""
+        return keep_mask(raw, self, model)
+
+
+DEFAULT_RULE = KeepRule()  # what `complete_depth`, `trainer predict` and `trainer eval` keep by default
+
+
+def keep_mask(raw: np.ndarray, rule: KeepRule | None = DEFAULT_RULE, model: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool of the raw returns kept by `rule` (None keeps every return, raw > 0). The model-agreement
+    test runs when the rule has `model_rel` and `model` (metric depth, metres, > 0) is given."""
+    import cv2
+
+    raw = np.ascontiguousarray(raw, np.float32)
+    valid = raw > 0
+    if rule is None or not valid.any():
+        return valid
+    box = np.ones((3, 3), np.uint8)
+    # Nearest and farthest valid 3x3 neighbour (the pixel itself never passes the strict tests below).
+    nmin = cv2.erode(np.where(valid, raw, np.float32(np.inf)), box, borderType=cv2.BORDER_REPLICATE)
+    nmax = cv2.dilate(raw, box, borderType=cv2.BORDER_REPLICATE)
+    flying = (nmin < raw * (1.0 - rule.flying_rel)) & (nmax > raw * (1.0 + rule.flying_rel))
+    keep = valid & ~flying
+    if valid.mean() >= rule.dense_coverage:
+        keep &= _supported(raw, rule)
+    if rule.model_rel is not None and model is not None:
+        keep &= ~disagrees_with_model(raw, keep, model, rule)
+    return keep
+
+
+def _supported(raw: np.ndarray, rule: KeepRule) -> np.ndarray:
+    import cv2
+
+    pad = cv2.copyMakeBorder(raw, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    h, w = raw.shape
+    sup = (rule.support_rel * raw).astype(np.float32)
+    support = np.zeros(raw.shape, np.uint16)  # 255 per supporting neighbour (OpenCV's compare gives 0 / 255)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy or dx:
+                # an empty neighbour (0) is |0 - z| = z > sup away, so it never supports
+                near = cv2.compare(cv2.absdiff(pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], raw), sup, cv2.CMP_LE)
+                cv2.add(support, near, dst=support, dtype=cv2.CV_16U)
+    return support >= 255 * rule.min_support
+
+
+def disagrees_with_model(raw: np.ndarray, kept: np.ndarray, model: np.ndarray, rule: KeepRule) -> np.ndarray:
+    """(H, W) bool: the `kept` returns whose log offset log(raw / model) is more than `rule.model_rel` from the
+    robust local offset (farther only, for model_side "far"). The local offset is a trimmed window mean: the
+    mean and spread of the kept offsets in the window, then the mean of those within max(2 sigma, model_rel)
+    of it, so a minority of outliers (the eroded ring at a package's edge) does not pull it."""
+    import cv2
+
+    model = np.asarray(model, np.float32)
+    if model.shape != raw.shape:
+        raise ValueError(f"model and raw must be one (H, W) size, got {model.shape} and {raw.shape}")
+    k = kept.astype(np.float32)
+    off = np.where(kept, np.log(np.maximum(raw, 1e-12)) - np.log(np.maximum(model, 1e-12)), 0.0).astype(np.float32)
+    size = (rule.model_window, rule.model_window)
+
+    def wsum(a):
+        return cv2.boxFilter(a, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    n = np.maximum(wsum(k), 1.0)
+    mu = wsum(off) / n
+    sd = np.sqrt(np.maximum(wsum(off * off) / n - mu * mu, 0.0))
+    inl = (kept & (np.abs(off - mu) <= np.maximum(2.0 * sd, rule.model_rel))).astype(np.float32)
+    mu2 = wsum(off * inl) / np.maximum(wsum(inl), 1.0)
+    mu2 = np.where(wsum(inl) > 0, mu2, mu)
+    d = off - mu2
+    bad = d > rule.model_rel if rule.model_side == "far" else np.abs(d) > rule.model_rel
+    return kept & bad
