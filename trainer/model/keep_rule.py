@@ -14,8 +14,8 @@ the return's depth; a pixel's neighbourhood is its 8 neighbours):
   and a bright floor read the floor's range (not between the two, where the flying test would see it), and the
   package's outline in the raw depth is eroded by a pixel that reads the floor. `model_side="far"` drops only
   returns that read farther than the model says (mixing with a brighter background and multipath both
-  lengthen the range); "both" drops either way. The window's offsets come from the same returns, so the test
-  does nothing on a sparse input (a lone point in its window always agrees with itself).
+  lengthen the range); "both" drops either way. Like the isolation test, only on a dense sensor's frame: a
+  sparse input's points (a LiDAR ring's neighbours, SfM) each carry their own noise, and none is a mixed pixel.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ DEFAULT_RULE = KeepRule()  # what `complete_depth`, `trainer predict` and `train
 
 def keep_mask(raw: np.ndarray, rule: KeepRule | None = DEFAULT_RULE, model: np.ndarray | None = None) -> np.ndarray:
     """(H, W) bool of the raw returns kept by `rule` (None keeps every return, raw > 0). The model-agreement
-    test runs when the rule has `model_rel` and `model` (metric depth, metres, > 0) is given."""
+    test runs when the rule has `model_rel`, `model` (metric depth, metres, > 0) is given and the frame is dense."""
     import cv2
 
     raw = np.ascontiguousarray(raw, np.float32)
@@ -71,8 +71,9 @@ def keep_mask(raw: np.ndarray, rule: KeepRule | None = DEFAULT_RULE, model: np.n
     nmax = cv2.dilate(raw, box, borderType=cv2.BORDER_REPLICATE)
     flying = (nmin < raw * (1.0 - rule.flying_rel)) & (nmax > raw * (1.0 + rule.flying_rel))
     keep = valid & ~flying
-    if valid.mean() >= rule.dense_coverage:
-        keep &= _supported(raw, rule)
+    if valid.mean() < rule.dense_coverage:
+        return keep
+    keep &= _supported(raw, rule)
     if rule.model_rel is not None and model is not None:
         keep &= ~disagrees_with_model(raw, keep, model, rule)
     return keep
