@@ -272,15 +272,15 @@ def run(args) -> int:
 
 def _keep_raw(pred, raw, args, model) -> tuple[np.ndarray, str]:
     """`--complete keep-raw`: the model's depth completed around the kept raw returns, and what was done."""
-    from trainer.model.completion import DEFAULT_METHOD, KeepRule, complete_depth, keep_mask
+    from trainer.model.completion import DEFAULT_METHOD, DEFAULT_RULE, complete_depth, keep_mask
 
-    rule = None if args.keep_all_returns else KeepRule()
+    rule = None if args.keep_all_returns else DEFAULT_RULE
     t0 = time.perf_counter()
     out = complete_depth(pred, raw, DEFAULT_METHOD, keep=rule, min_depth=model.min_depth, max_depth=model.max_depth)
     dt = time.perf_counter() - t0
-    kept = int(keep_mask(raw, rule).sum())
+    kept = int(keep_mask(raw, rule, np.clip(pred, model.min_depth, model.max_depth)).sum())
     dropped = int((raw > 0).sum()) - kept
-    return out, (f"completed: kept {kept} returns" + (f", dropped {dropped} (flying or isolated)" if rule else "")
+    return out, (f"completed: kept {kept} returns" + (f", dropped {dropped} (the keep rule)" if rule else "")
                  + f", filled {out.size - kept} pixels ({DEFAULT_METHOD}, {dt * 1000:.0f} ms)")
 
 

@@ -16,6 +16,9 @@ the return's depth; a pixel's neighbourhood is its 8 neighbours):
   returns that read farther than the model says (mixing with a brighter background and multipath both
   lengthen the range); "both" drops either way. Like the isolation test, only on a dense sensor's frame: a
   sparse input's points (a LiDAR ring's neighbours, SfM) each carry their own noise, and none is a mixed pixel.
+  With `noise_rel` too, every return of a window whose inlying offsets spread (root mean square about their
+  mean) by more than `noise_rel` is dropped: a ToF's range noise grows as 1 / amplitude (docs/tof.md), so a
+  dark surface's returns scatter, and a model whose shape is right there is the better estimate of it.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ class KeepRule:
     model_rel: float | None = None  # log-offset disagreement with the model that drops a return; None: no test
     model_window: int = 7  # side, in pixels, of the window the local offset is taken over
     model_side: str = "far"  # "far": only returns farther than the model; "both"
+    noise_rel: float | None = None  # with model_rel: drop every return of a window whose offsets spread more
 
     def __post_init__(self):
         if self.model_side not in MODEL_SIDES:
@@ -46,6 +50,8 @@ class KeepRule:
             raise ValueError(f"model_window must be an odd number >= 3, got {self.model_window}")
         if self.model_rel is not None and not self.model_rel > 0:
             raise ValueError(f"model_rel must be > 0 or None, got {self.model_rel}")
+        if self.noise_rel is not None and not self.noise_rel > 0:
+            raise ValueError(f"noise_rel must be > 0 or None, got {self.noise_rel}")
 
     def mask(self, raw: np.ndarray, model: np.ndarray | None = None) -> np.ndarray:
         """(H, W) bool: the returns of `raw` (> 0) that this rule keeps (`model`: the model's depth, for the
@@ -120,4 +126,8 @@ def disagrees_with_model(raw: np.ndarray, kept: np.ndarray, model: np.ndarray, r
     mu2 = np.where(wsum(inl) > 0, mu2, mu)
     d = off - mu2
     bad = d > rule.model_rel if rule.model_side == "far" else np.abs(d) > rule.model_rel
+    if rule.noise_rel is not None:
+        n2 = wsum(inl)
+        spread = np.sqrt(wsum(inl * d * d) / np.maximum(n2, 1.0))
+        bad |= (n2 > 0) & (spread > rule.noise_rel)
     return kept & bad
