@@ -2,6 +2,7 @@
 
     python bench/grasp_curve.py --checkpoints ckpts/step_00000400 ckpts/step_00000800 ... [--max-samples 128]
     python bench/grasp_curve.py --ceiling 126,224,308,392,518 [--max-samples 128]
+    python bench/grasp_curve.py --raw-error
 
 On one run's held-out frames (`--data`, default the newest run's datagen data; `--split val`) under one raw
 input (`--pattern`, default the baked raw_tof_ds77c column), black and other packages' figures, aggregated as
@@ -9,6 +10,8 @@ input (`--pattern`, default the baked raw_tof_ds77c column), black and other pac
 
 - `--checkpoints`: per checkpoint folder, the model with the paper's global alignment and the model with
   completion (`complete_depth`, default keep rule), beside raw + inpaint. The steps curve.
+- `--raw-error`: how far the camera's kept returns on the top faces are from the ground truth, by distance
+  to the top face's outline (pixels): what completion keeps where it keeps the measurement.
 - `--ceiling`: what a model at input size S could reach at best: the ground truth area-averaged to S pixels on
   the short side and bilinearly upsampled back (a model exact at its own resolution), alone and completed with
   the default keep rule and with the model-agreement test (`--rule-rel`, `--rule-side`). No model runs; the
@@ -72,6 +75,40 @@ def score(data, split, vf, pattern, limit, predict) -> dict:
     return report.summary([pattern], methods, {})["patterns"][pattern]["classes"]
 
 
+RING_BINS = ((0.0, 1.5, "outline (d <= 1)"), (1.5, 3.5, "d 2-3"), (3.5, 6.5, "d 4-6"), (6.5, np.inf, "d > 6"))
+
+
+def raw_error(data, split, vf, pattern, limit) -> None:
+    """Per class and distance bin: the kept returns on top faces, the percentiles of |raw - gt| and the mean
+    of raw - gt (mm; > 0: the return reads farther than the surface)."""
+    import cv2
+
+    from trainer.model.keep_rule import keep_mask
+    from trainer.scoring.package_metrics import package_masks, packages_of, top_face
+
+    err = {(c, b[2]): [] for c in ("black", "other") for b in RING_BINS}
+    for s, raw in frames(data, split, vf, pattern, limit):
+        pkgs = packages_of(s.scene)
+        if not pkgs:
+            continue
+        kept = keep_mask(raw)
+        for pkg, pixels in zip(pkgs, package_masks(s, pkgs), strict=True):
+            top = top_face(pixels & (s.depth > 0), s.normal)
+            d = cv2.distanceTransform(top.astype(np.uint8), cv2.DIST_L2, 3)
+            for lo, hi, name in RING_BINS:
+                sel = top & kept & (d > lo) & (d <= hi)
+                err[(pkg.cls, name)].append((raw[sel] - s.depth[sel]) * 1000.0)
+    print(f"Kept returns on top faces against the ground truth, {pattern}, by distance d (px) to the outline")
+    print("| class | where | returns | median abs mm | p90 abs mm | p99 abs mm | mean mm |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for (cls, name), parts in err.items():
+        e = np.concatenate(parts) if parts else np.zeros(0)
+        if e.size == 0:
+            continue
+        q = np.percentile(np.abs(e), (50, 90, 99))
+        print(f"| {cls} | {name} | {e.size} | {q[0]:.1f} | {q[1]:.1f} | {q[2]:.1f} | {e.mean():+.1f} |")
+
+
 def row(label: str, classes: dict, method: str) -> str:
     cells = [label]
     for cls in ("black", "other"):
@@ -94,6 +131,8 @@ def main() -> int:
     ap.add_argument("--val-fraction", type=float, default=0.1)
     ap.add_argument("--pattern", default="column:raw_tof_ds77c")
     ap.add_argument("--max-samples", type=int, default=128)
+    ap.add_argument("--raw-error", action="store_true",
+                    help="the raw returns' error on top faces by distance to the edge")
     ap.add_argument("--rule-rel", type=float, default=0.015, help="--ceiling: the model-agreement test's model_rel")
     ap.add_argument("--rule-side", default="far", choices=("far", "both"))
     args = ap.parse_args()
@@ -105,6 +144,8 @@ def main() -> int:
 
     cv2.setNumThreads(1)
     common = (args.data, args.split, args.val_fraction, args.pattern, args.max_samples)
+    if args.raw_error:
+        raw_error(*common)
     if args.ceiling:
         agree = KeepRule(model_rel=args.rule_rel, model_side=args.rule_side)
         print(f"Ceiling: the ground truth at input size S, {args.max_samples} frames at most, {args.pattern}")
@@ -149,8 +190,8 @@ def main() -> int:
                 inpaint_done = True
             print(row(f"{name}, global", cl, "global"))
             print(row(f"{name}, completed", cl, "completed"), flush=True)
-    if not (args.ceiling or args.checkpoints):
-        ap.error("give --checkpoints, --ceiling or both")
+    if not (args.ceiling or args.checkpoints or args.raw_error):
+        ap.error("give --checkpoints, --ceiling or --raw-error")
     return 0
 
 
