@@ -135,6 +135,7 @@ def main() -> int:
                     help="the raw returns' error on top faces by distance to the edge")
     ap.add_argument("--rule-rel", type=float, default=0.015, help="--ceiling: the model-agreement test's model_rel")
     ap.add_argument("--rule-side", default="far", choices=("far", "both"))
+    ap.add_argument("--rule-noise", type=float, default=None, help="--ceiling: the test's noise_rel (default off)")
     args = ap.parse_args()
     import cv2
 
@@ -147,7 +148,7 @@ def main() -> int:
     if args.raw_error:
         raw_error(*common)
     if args.ceiling:
-        agree = KeepRule(model_rel=args.rule_rel, model_side=args.rule_side)
+        agree = KeepRule(model_rel=args.rule_rel, model_side=args.rule_side, noise_rel=args.rule_noise)
         print(f"Ceiling: the ground truth at input size S, {args.max_samples} frames at most, {args.pattern}")
         print(HEAD.format("S, method"))
         for size in (int(v) for v in args.ceiling.split(",")):
@@ -159,7 +160,8 @@ def main() -> int:
             cl = score(*common, pred)
             print(row(f"{size}, alone", cl, "alone"))
             print(row(f"{size}, completed (default rule)", cl, "completed"))
-            print(row(f"{size}, completed (model_rel {args.rule_rel:g} {args.rule_side})", cl, "agree"))
+            noise = "" if args.rule_noise is None else f" noise_rel {args.rule_noise:g}"
+            print(row(f"{size}, completed (model_rel {args.rule_rel:g} {args.rule_side}{noise})", cl, "agree"))
             print(f"<!-- {time.time() - t0:.0f} s -->", flush=True)
     if args.checkpoints:
         import torch
