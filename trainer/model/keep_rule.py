@@ -122,12 +122,11 @@ def disagrees_with_model(raw: np.ndarray, kept: np.ndarray, model: np.ndarray, r
     mu = wsum(off) / n
     sd = np.sqrt(np.maximum(wsum(off * off) / n - mu * mu, 0.0))
     inl = (kept & (np.abs(off - mu) <= np.maximum(2.0 * sd, rule.model_rel))).astype(np.float32)
-    mu2 = wsum(off * inl) / np.maximum(wsum(inl), 1.0)
-    mu2 = np.where(wsum(inl) > 0, mu2, mu)
+    n2 = wsum(inl)
+    mu2 = np.where(n2 > 0, wsum(off * inl) / np.maximum(n2, 1.0), mu)
     d = off - mu2
     bad = d > rule.model_rel if rule.model_side == "far" else np.abs(d) > rule.model_rel
     if rule.noise_rel is not None:
-        n2 = wsum(inl)
         spread = np.sqrt(wsum(inl * d * d) / np.maximum(n2, 1.0))
         bad |= (n2 > 0) & (spread > rule.noise_rel)
     return kept & bad
