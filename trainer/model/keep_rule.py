@@ -59,7 +59,9 @@ class KeepRule:
         return keep_mask(raw, self, model)
 
 
-DEFAULT_RULE = KeepRule()  # what `complete_depth`, `trainer predict` and `trainer eval` keep by default
+# What `complete_depth`, `trainer predict` and `trainer eval` keep by default: the plain tests and the
+# model-agreement test at 3 %, far side (chosen on a separate render, docs/completion.md "The default rule").
+DEFAULT_RULE = KeepRule(model_rel=0.03, model_side="far")
 
 
 def keep_mask(raw: np.ndarray, rule: KeepRule | None = DEFAULT_RULE, model: np.ndarray | None = None) -> np.ndarray:
