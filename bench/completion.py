@@ -22,14 +22,29 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository before bench/ (bench/datagen.py)
 
-ROWS = [  # (row label, method, keep rule on)
-    ("global (paper)", "global", True),
-    ("poisson (log offset)", "poisson", True),
-    ("poisson, keep all returns", "poisson", False),
-    ("poisson_depth (metres offset)", "poisson_depth", True),
-    ("poisson_edge (edge-aware)", "poisson_edge", True),
-    ("local_ls (scale+shift per hole)", "local_ls", True),
+# (row label, method, keep rule): "default" is `DEFAULT_RULE`, "plain" the rule without the model test
+# (`KeepRule()`), None keeps every return, a dict the model test's settings.
+ROWS = [
+    ("global (paper)", "global", "default"),
+    ("poisson (log offset), default rule", "poisson", "default"),
+    ("poisson, plain rule (no model test)", "poisson", "plain"),
+    ("poisson, model test 1.5 % far", "poisson", dict(model_rel=0.015, model_side="far")),
+    ("poisson, model test 3 % both", "poisson", dict(model_rel=0.03, model_side="both")),
+    ("poisson, keep all returns", "poisson", None),
+    ("poisson_depth (metres offset)", "poisson_depth", "default"),
+    ("poisson_edge (edge-aware)", "poisson_edge", "default"),
+    ("local_ls (scale+shift per hole)", "local_ls", "default"),
 ]
+
+
+def rule(keep):
+    from trainer.model.keep_rule import DEFAULT_RULE, KeepRule
+
+    if keep is None:
+        return None
+    if keep == "default":
+        return DEFAULT_RULE
+    return KeepRule() if keep == "plain" else KeepRule(**keep)
 
 
 def _cpu_ms(fn, *a, repeats: int = 1, **k):
@@ -40,7 +55,7 @@ def _cpu_ms(fn, *a, repeats: int = 1, **k):
 
 
 def synthetic(repeats: int) -> None:
-    from trainer.model.completion import KeepRule, complete_depth
+    from trainer.model.completion import complete_depth
 
     rng = np.random.default_rng(0)
     h, w = 480, 640
@@ -56,7 +71,7 @@ def synthetic(repeats: int) -> None:
     model = (1.04 * gt + 0.03).astype(np.float32)
     print(f"synthetic 640x480, {hole.mean():.1%} holes, CPU ms per frame (mean of {repeats}):")
     for name, meth, keep in ROWS:
-        _, ms = _cpu_ms(complete_depth, model, raw, meth, keep=KeepRule() if keep else None, repeats=repeats)
+        _, ms = _cpu_ms(complete_depth, model, raw, meth, keep=rule(keep), repeats=repeats)
         print(f"  {name:34s} {ms:7.1f}")
 
 
@@ -82,7 +97,7 @@ def main() -> int:
     from scenes.geometry import pixel_rays
     from trainer.data.raw_input import RawInput, eval_rng
     from trainer.evaluation.protocol import open_eval_data
-    from trainer.model.completion import KeepRule, complete_depth, keep_mask
+    from trainer.model.completion import DEFAULT_RULE, complete_depth, keep_mask
     from trainer.run.resolve import load_model
     from trainer.run.runtime import to_model_inputs
     from trainer.scoring.package_metrics import PackageReport, inpaint_raw, package_masks, packages_of
@@ -112,13 +127,13 @@ def main() -> int:
         pred = pred["pred"][0, 0].float().numpy()
         preds = {}
         for name, meth, keep in ROWS:
-            out, t = _cpu_ms(complete_depth, pred, raw, meth, keep=KeepRule() if keep else None,
+            out, t = _cpu_ms(complete_depth, pred, raw, meth, keep=rule(keep),
                              min_depth=model.min_depth, max_depth=model.max_depth)
             preds[name] = out
             ms[name].append(t)
         preds["raw + inpaint"], t = _cpu_ms(inpaint_raw, raw)
         ms["raw + inpaint"].append(t)
-        kept = keep_mask(raw)
+        kept = keep_mask(raw, DEFAULT_RULE, np.clip(pred, model.min_depth, model.max_depth))
         dropped += int((raw > 0).sum() - kept.sum())
         returns += int((raw > 0).sum())
         gt = s.depth
