@@ -68,8 +68,9 @@ def table(ev: dict, name: str) -> str:
         cells = [label, absrel(ev.get("results", {}), key, method)]
         for cls in ("black", "other"):
             f = (classes.get(cls, {}).get("methods") or {}).get(method)
+            # a method not run on this pattern (inpainting under 5 % coverage) has no figures, or NaN ones
             cells += ["–"] * len(FIGS) if not f else [
-                "–" if f.get(k) is None else fmt.format(f[k]) for k, _, fmt in FIGS]
+                "–" if f.get(k) is None or f[k] != f[k] else fmt.format(f[k]) for k, _, fmt in FIGS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
