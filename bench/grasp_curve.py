@@ -14,8 +14,8 @@ input (`--pattern`, default the baked raw_tof_ds77c column), black and other pac
   to the top face's outline (pixels): what completion keeps where it keeps the measurement.
 - `--ceiling`: what a model at input size S could reach at best: the ground truth area-averaged to S pixels on
   the short side and bilinearly upsampled back (a model exact at its own resolution), alone and completed with
-  the default keep rule and with the model-agreement test (`--rule-rel`, `--rule-side`). No model runs; the
-  input-size curve.
+  the plain keep rule (`KeepRule()`, no model test), with the default rule and with the model-agreement test
+  at `--rule-rel` / `--rule-side` / `--rule-noise`. No model runs; the input-size curve.
 """
 
 from __future__ import annotations
@@ -154,11 +154,13 @@ def main() -> int:
         for size in (int(v) for v in args.ceiling.split(",")):
             def pred(s, raw, size=size):
                 m = ground_truth_at(s.depth, size)
-                return {"alone": m, "completed": complete_depth(m, raw, keep=DEFAULT_RULE),
+                return {"alone": m, "plain": complete_depth(m, raw, keep=KeepRule()),
+                        "completed": complete_depth(m, raw, keep=DEFAULT_RULE),
                         "agree": complete_depth(m, raw, keep=agree)}
             t0 = time.time()
             cl = score(*common, pred)
             print(row(f"{size}, alone", cl, "alone"))
+            print(row(f"{size}, completed (plain rule)", cl, "plain"))
             print(row(f"{size}, completed (default rule)", cl, "completed"))
             noise = "" if args.rule_noise is None else f" noise_rel {args.rule_noise:g}"
             print(row(f"{size}, completed (model_rel {args.rule_rel:g} {args.rule_side}{noise})", cl, "agree"))
