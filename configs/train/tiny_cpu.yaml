@@ -2,7 +2,8 @@
 # "vitt" encoder (DINOv2 layout, 64 wide, 4 blocks) with its DPT head and the SAPE, all trained: no
 # pretrained tiny encoder exists, and a frozen random backbone freezes noise. 224-pixel input, so a
 # 30-cm package top spans ~3 patches, not 1-2 as at 126. Chosen by measurement: docs/cpu_recipe.md.
-# Time: ~1.2 s/step on 2 idle cores (1 training thread + 1 loader worker), 2400 steps ~48 min (the plan
+# Time: 0.77 s/step measured on 2 idle cores (1 training thread + 1 loader worker), 2400 steps 31 min on the
+# README main job (docs/cpu_recipe.md); the plan line budgets 1.2 s/step, ~48 min (the plan
 # line says it; a machine shared with other jobs is slower, the progress bar's ETA says by how much);
 # 2.1 passes over a 5000-frame render.
 # Data: every dataset under data/ (what `datagen render --scene NAME` writes to data/NAME), e.g.
@@ -36,7 +37,7 @@ data:
 optim:
   lr: 1.0e-3
   betas: [0.9, 0.999]
-  steps: 2400          # ~48 min on 2 idle cores (defaults.CPU_STEP_S; docs/cpu_recipe.md)
+  steps: 2400          # 31 min measured on 2 idle cores, ~48 min budgeted (defaults.CPU_STEP_S; docs/cpu_recipe.md)
   warmup_steps: 120
   schedule: cosine
   min_lr_ratio: 0.05
