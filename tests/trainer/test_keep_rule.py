@@ -79,7 +79,10 @@ def test_a_sparse_input_keeps_every_point():
     raw = np.zeros((H, W), np.float32)
     pick = rng.choice(H * W, 150, replace=False)
     raw.flat[pick] = gt.flat[pick] * rng.uniform(0.9, 1.1, 150)  # up to 10 % off the model, each alone
-    assert keep_mask(raw, KeepRule(model_rel=0.01, model_side="both"), model).sum() == 150
+    rule = KeepRule(model_rel=0.01, model_side="both")
+    assert keep_mask(raw, rule, model).sum() == 150
+    out = complete_depth(model, raw, keep=rule)  # completion applies the rule the same way
+    np.testing.assert_array_equal(out[raw > 0], raw[raw > 0])
 
 
 def test_without_a_model_or_model_rel_the_rule_is_the_plain_one():

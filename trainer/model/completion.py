@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trainer.model.keep_rule import DEFAULT_RULE, KeepRule, disagrees_with_model, keep_mask
+from trainer.model.keep_rule import DEFAULT_RULE, KeepRule, keep_mask
 
 __all__ = ["DEFAULT_RULE", "KeepRule", "complete_depth", "harmonic_fill", "keep_mask"]
 
@@ -78,11 +78,9 @@ def complete_depth(model: np.ndarray, raw: np.ndarray, method: str = DEFAULT_MET
         raise ValueError("model and raw depth must be finite (0 = no measurement)")
     if method == "global" and model_kind == "depth":
         return model.copy()
-    kept = keep_mask(raw, keep)
-    if model_kind == "disparity":
-        model = _align_disparity(model, raw, kept, min_depth, max_depth)
-    if keep is not None and keep.model_rel is not None:
-        kept &= ~disagrees_with_model(raw, kept, np.clip(model, min_depth, max_depth), keep)
+    if model_kind == "disparity":  # aligned on the returns the rule keeps without the model, then tested on it
+        model = _align_disparity(model, raw, keep_mask(raw, keep), min_depth, max_depth)
+    kept = keep_mask(raw, keep, np.clip(model, min_depth, max_depth))
     if method == "global" or not kept.any():
         return model.copy()
     model = np.clip(model, min_depth, max_depth)
