@@ -276,9 +276,12 @@ def _keep_raw(pred, raw, args, model) -> tuple[np.ndarray, str]:
 
     rule = None if args.keep_all_returns else DEFAULT_RULE
     t0 = time.perf_counter()
-    out = complete_depth(pred, raw, DEFAULT_METHOD, keep=rule, min_depth=model.min_depth, max_depth=model.max_depth)
+    # the rule once, here, so its count is the completion's: the kept returns alone go in, kept as they are
+    kept_mask = keep_mask(raw, rule, np.clip(pred, model.min_depth, model.max_depth))
+    out = complete_depth(pred, np.where(kept_mask, raw, 0.0).astype(np.float32), DEFAULT_METHOD, keep=None,
+                         min_depth=model.min_depth, max_depth=model.max_depth)
     dt = time.perf_counter() - t0
-    kept = int(keep_mask(raw, rule, np.clip(pred, model.min_depth, model.max_depth)).sum())
+    kept = int(kept_mask.sum())
     dropped = int((raw > 0).sum()) - kept
     return out, (f"completed: kept {kept} returns" + (f", dropped {dropped} (the keep rule)" if rule else "")
                  + f", filled {out.size - kept} pixels ({DEFAULT_METHOD}, {dt * 1000:.0f} ms)")
