@@ -23,7 +23,6 @@ ROWS = (("inpaint", "raw + inpaint"), ("baseline", "MDE + LS"), ("model", "Any2F
 FIGS = (("median_abs_mm", "median mm", "{:.1f}"), ("hole_median_abs_mm", "hole median mm", "{:.1f}"),
         ("top_normal_deg", "tilt °", "{:.1f}"), ("top_offset_mm", "offset mm", "{:.1f}"),
         ("grasp_ready", "grasp-ready", "{:.1%}"))
-RESULT_KEYS = {"model": "model", "completed": "completed", "baseline": "baseline", "inpaint": "inpaint"}
 
 
 def newest_eval(root: Path) -> Path | None:
@@ -40,7 +39,7 @@ def pattern_key(patterns: dict, name: str) -> str:
 
 
 def absrel(results: dict, key: str, method: str) -> str:
-    row = (results.get(key) or {}).get(RESULT_KEYS[method])
+    row = (results.get(key) or {}).get(method)
     if isinstance(row, dict) and row.get("absrel") is not None:
         return f"{row['absrel']:.4f}"
     return "–"
