@@ -26,13 +26,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository b
 # (`KeepRule()`), None keeps every return, a dict the model test's settings.
 ROWS = [
     ("global (paper)", "global", "default"),
-    ("poisson (log offset), default rule", "poisson", "default"),
-    ("poisson, plain rule (no model test)", "poisson", "plain"),
+    ("poisson_edge, default rule: the default", "poisson_edge", "default"),
+    ("poisson_edge, plain rule (no model test)", "poisson_edge", "plain"),
+    ("poisson_edge, keep all returns", "poisson_edge", None),
+    ("poisson (uniform weights), default rule", "poisson", "default"),
     ("poisson, model test 1.5 % far", "poisson", dict(model_rel=0.015, model_side="far")),
     ("poisson, model test 3 % both", "poisson", dict(model_rel=0.03, model_side="both")),
-    ("poisson, keep all returns", "poisson", None),
     ("poisson_depth (metres offset)", "poisson_depth", "default"),
-    ("poisson_edge (edge-aware)", "poisson_edge", "default"),
     ("local_ls (scale+shift per hole)", "local_ls", "default"),
 ]
 
@@ -72,7 +72,7 @@ def synthetic(repeats: int) -> None:
     print(f"synthetic 640x480, {hole.mean():.1%} holes, CPU ms per frame (mean of {repeats}):")
     for name, meth, keep in ROWS:
         _, ms = _cpu_ms(complete_depth, model, raw, meth, keep=rule(keep), repeats=repeats)
-        print(f"  {name:34s} {ms:7.1f}")
+        print(f"  {name:42s} {ms:7.1f}")
 
 
 def main() -> int:

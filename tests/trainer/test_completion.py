@@ -134,17 +134,34 @@ def test_the_models_step_survives_the_fill(method):
         assert np.max(np.abs(np.diff(out[inner].reshape(32, 32), axis=1))) < 3e-4
 
 
-def test_the_edge_aware_fill_takes_the_offset_from_the_packages_own_returns():
+def test_the_default_fill_takes_the_offset_from_the_packages_own_returns():
     gt, top, raw, model = step_scene()
     raw = raw.copy()
     raw[29:31, 20:60] = gt[29:31, 20:60]  # a tape strip across the top returns
-    out_edge = complete_depth(model, raw, "poisson_edge")
+    out_edge = complete_depth(model, raw)  # the default method is the edge-aware one
     out_plain = complete_depth(model, raw, "poisson")
     inner = top.copy()
     inner[29:31] = False
     err_edge = np.median(np.abs(out_edge[inner] - gt[inner]))
     err_plain = np.median(np.abs(out_plain[inner] - gt[inner]))
     assert err_edge < 0.5 * err_plain
+
+
+def test_the_default_fill_holds_a_blurred_models_top_to_its_own_returns():
+    """A model at a third of the output's resolution blurs the package's step over ~5 pixels, as the CPU
+    recipe's 224-pixel model does at 640x480; the edge weights still part the top from the floor, so the top
+    takes its level from the tape strip on it (under 2 mm off), not from the floor around it (3.6 cm off with
+    uniform weights, 1.1 cm with the weights' old 1 % scale)."""
+    import cv2
+
+    gt, top, raw, model = step_scene()
+    raw = raw.copy()
+    raw[29:31, 20:60] = gt[29:31, 20:60]  # a tape strip across the top returns
+    blurred = cv2.blur(model, (5, 5), borderType=cv2.BORDER_REPLICATE)
+    inner = top.copy()
+    inner[29:31] = False
+    assert np.median(np.abs(complete_depth(blurred, raw)[inner] - gt[inner])) < 0.002
+    assert np.median(np.abs(complete_depth(blurred, raw, "poisson")[inner] - gt[inner])) > 0.02
 
 
 def test_keep_rule_drops_a_flying_pixel_and_an_isolated_return():

@@ -10,19 +10,22 @@ relative disparity that is first fitted to the kept raw points by one least-squa
 paper does), `raw` the sensor's depth. The output:
 - equals `raw` bit for bit on every pixel the keep rule (`KeepRule`) keeps;
 - in the holes (no return, or a return the rule drops) is the model's depth plus an offset field that is
-  harmonic inside the hole and equals raw - model on the kept pixels around it. The offset is smooth, so
+  harmonic inside the hole (with the default method, for weights that fall across the model's own depth
+  steps) and equals raw - model on the kept pixels around it. The offset is smooth, so
   what the model says changes inside a hole (a package edge against the floor) survives unchanged, and it
   meets the measurement at the hole's edge, so no seam is left there. Solving Laplace's equation for the
   offset is the same as a Poisson (gradient-domain) fill of the model's depth with the raw depth as the
   boundary value (Perez et al. 2003).
 
 Methods (`method`):
-- "poisson" (default): the offset above in log depth, i.e. a smooth local *scale* of the model's depth
-  (a model off by 3 % near a hole stays off by 3 % across it, and the fill never turns negative).
-- "poisson_depth": the same offset in metres (additive).
-- "poisson_edge": "poisson" with edge-aware weights: the offset diffuses weakly across the model's own
-  depth steps (weight 1 / (1 + (|dlog z| / EDGE_REL)^2)), so a package top takes its offset from the returns
-  on its own face (tape, labels) before the floor's.
+- "poisson_edge" (default): the offset above in log depth, i.e. a smooth local *scale* of the model's
+  depth (a model off by 3 % near a hole stays off by 3 % across it, and the fill never turns negative),
+  with edge-aware weights: the offset diffuses weakly across the model's own depth steps (weight
+  1 / (1 + (|dlog z| / EDGE_REL)^2) between 4-neighbours), so a package top takes its offset from the
+  returns on its own face (tape, labels) before the floor's. EDGE_REL = 0.2 % per pixel: at 2.5 m and
+  ~4 mm a pixel, a surface slanted ~50 deg to the ray, or any depth step, halves the coupling.
+- "poisson": the same without the weights (every neighbour pair couples with weight 1).
+- "poisson_depth": "poisson" with the offset in metres (additive).
 - "local_ls": one least-squares scale and shift in disparity per hole (8-connected component), fitted on
   the kept returns within `RING_PX` of it; not continuous at the hole's edge (measured for comparison).
 - "global": the paper's output, the model's depth as it is (one global least-squares fit), kept pixels
@@ -30,7 +33,8 @@ Methods (`method`):
 
 The harmonic offset is solved by a cascadic multigrid over an image pyramid (coarsest grid solved to
 convergence, then Jacobi sweeps per finer level, started from the bilinear upsampling of the coarser
-solution), in float32 numpy: about 20-30 ms per 640x480 frame on one core, independent of the hole area,
+solution), in float32 numpy and OpenCV: about 25-45 ms per 640x480 frame on one core with the keep rule
+(`python bench/completion.py --synthetic`), independent of the hole area,
 never a solve over the whole image as one system.
 
 The keep rule (`trainer.model.keep_rule.KeepRule`, on by default, `keep=None` keeps every return) drops the
@@ -47,8 +51,8 @@ from trainer.model.keep_rule import DEFAULT_RULE, KeepRule, keep_mask
 __all__ = ["DEFAULT_RULE", "KeepRule", "complete_depth", "harmonic_fill", "keep_mask"]
 
 METHODS = ("poisson", "poisson_depth", "poisson_edge", "local_ls", "global")
-DEFAULT_METHOD = "poisson"
-EDGE_REL = 0.01  # poisson_edge: a 1 % log-depth step between neighbours halves their coupling (weight 1/2)
+DEFAULT_METHOD = "poisson_edge"  # chosen on two separate renders (docs/completion.md, "The edge-aware fill")
+EDGE_REL = 0.002  # poisson_edge: a 0.2 % log-depth step between neighbours halves their coupling (weight 1/2)
 EDGE_FLOOR = 1e-3  # ... and the weight never drops below this, so every hole stays coupled to some return
 RING_PX = 5  # local_ls: returns within this many pixels of a hole fit its scale and shift
 COARSEST = 32  # the multigrid's coarsest grid has at most this many pixels on its short side
@@ -87,16 +91,19 @@ def complete_depth(model: np.ndarray, raw: np.ndarray, method: str = DEFAULT_MET
     if method == "local_ls":
         out = _local_ls(model, raw, kept, min_depth, max_depth)
     else:
+        import cv2
+
         log = method != "poisson_depth"
-        m = np.log(model) if log else model
-        r = np.log(np.where(kept, raw, 1.0)) if log else raw
+        # OpenCV's log and exp: float32 to an ulp, 5x numpy's speed at 640x480 (both inputs are > 0 here)
+        m = cv2.log(model) if log else model
+        r = cv2.log(np.where(kept, raw, np.float32(1.0))) if log else raw
         wx = wy = None
         if method == "poisson_edge":
-            lm = m if log else np.log(model)
+            lm = m if log else cv2.log(model)
             wx = _edge_weight(np.abs(np.diff(lm, axis=1)))
             wy = _edge_weight(np.abs(np.diff(lm, axis=0)))
         offset = harmonic_fill(np.where(kept, r - m, 0.0).astype(np.float32), kept, wx, wy)
-        out = np.exp(m + offset) if log else m + offset
+        out = cv2.exp(m + offset) if log else m + offset
         out = np.clip(out, min_depth, max_depth)
     out = out.astype(np.float32)
     out[kept] = raw[kept]

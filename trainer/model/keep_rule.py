@@ -114,7 +114,8 @@ def disagrees_with_model(raw: np.ndarray, kept: np.ndarray, model: np.ndarray, r
     if model.shape != raw.shape:
         raise ValueError(f"model and raw must be one (H, W) size, got {model.shape} and {raw.shape}")
     k = kept.astype(np.float32)
-    off = np.where(kept, np.log(np.maximum(raw, 1e-12)) - np.log(np.maximum(model, 1e-12)), 0.0).astype(np.float32)
+    tiny = np.float32(1e-12)
+    off = np.where(kept, cv2.log(np.maximum(raw, tiny)) - cv2.log(np.maximum(model, tiny)), np.float32(0.0))
     size = (rule.model_window, rule.model_window)
 
     def wsum(a):
