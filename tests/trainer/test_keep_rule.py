@@ -19,7 +19,8 @@ Y0, Y1, X0, X1 = 15, 45, 20, 60  # the package's top face
 def black_package_scene():
     """Planar depth of a floor with a box top on it, the camera's raw ToF frame of it (the black top returns
     only on a label strip; its outline, one pixel wide, reads the floor: the amplitude-weighted mixed pixel of
-    a dim top and a bright floor), and a model with the right shape, 3 % too far."""
+    a dim top and a bright floor, except at the bright label's ends, which read the label), and a model with
+    the right shape, 3 % too far. `ring`: the outline pixels that read the floor."""
     gt = np.full((H, W), FLOOR, np.float32)
     gt[Y0:Y1, X0:X1] = TOP
     raw = gt.copy()
@@ -29,6 +30,9 @@ def black_package_scene():
     ring[Y0:Y1, X0:X1] = True
     ring[Y0 + 1:Y1 - 1, X0 + 1:X1 - 1] = False
     raw[ring] = FLOOR
+    for x in (X0, X1 - 1):  # the label's ends: the bright label outweighs the floor
+        raw[Y0 + 12:Y0 + 18, x] = TOP
+        ring[Y0 + 12:Y0 + 18, x] = False
     model = (gt * 1.03).astype(np.float32)
     return gt, raw, model, ring
 
@@ -58,10 +62,29 @@ def test_far_keeps_a_return_nearer_than_the_model_and_both_drops_it():
     raw[5:8, 5:8] = FLOOR * 0.95  # a 3x3 patch of floor 10 cm nearer than the model says
     patch = np.zeros((H, W), bool)
     patch[5:8, 5:8] = True
-    far = keep_mask(raw, KeepRule(model_rel=0.015, model_side="far"), model)
-    both = keep_mask(raw, KeepRule(model_rel=0.015, model_side="both"), model)
+    # the patch is amid returns, so only a rule that tests every return (not only those next to a hole) sees it
+    far = keep_mask(raw, KeepRule(model_rel=0.015, model_side="far", model_near_hole=None), model)
+    both = keep_mask(raw, KeepRule(model_rel=0.015, model_side="both", model_near_hole=None), model)
     assert far[patch].all()
     assert not both[patch].any()
+    assert keep_mask(raw, KeepRule(model_rel=0.015, model_side="both"), model)[patch].all()
+
+
+def test_exact_returns_next_to_a_blurred_models_step_are_kept():
+    """The paper's Hole pattern: exact depth with a hole in it, and a model that blurs a package's step (a
+    224-pixel model upsampled). The floor by the step reads farther than the blurred model says; tested
+    everywhere, those right returns are dropped; tested next to holes only (the default), none is."""
+    import cv2
+
+    gt = np.full((H, W), FLOOR, np.float32)
+    gt[Y0:Y1, X0:X1] = TOP
+    raw = gt.copy()
+    raw[2:8, 2:10] = 0.0  # a hole far from the package
+    model = cv2.blur(gt, (7, 7), borderType=cv2.BORDER_REPLICATE)
+    everywhere = keep_mask(raw, KeepRule(model_rel=0.03, model_near_hole=None), model)
+    assert (~everywhere & (raw > 0)).sum() > 20
+    assert keep_mask(raw, DEFAULT_RULE, model).sum() == (raw > 0).sum()
+    np.testing.assert_array_equal(complete_depth(model, raw)[raw > 0], raw[raw > 0])
 
 
 def test_a_constant_scale_error_of_the_model_drops_nothing():
@@ -98,7 +121,8 @@ def test_the_default_rule_is_what_complete_depth_uses():
 
 
 @pytest.mark.parametrize("kw", [dict(model_side="near"), dict(model_window=4), dict(model_window=1),
-                                dict(model_rel=0.0), dict(model_rel=-0.1)])
+                                dict(model_rel=0.0), dict(model_rel=-0.1), dict(model_near_hole=0),
+                                dict(model_near_hole=1.5)])
 def test_bad_settings_are_refused(kw):
     with pytest.raises(ValueError):
         KeepRule(**kw)

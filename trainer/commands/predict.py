@@ -98,7 +98,8 @@ def add_parser(subparsers) -> None:
                         "paper's output, the model's depth under one global least-squares fit")
     p.add_argument("--keep-all-returns", action="store_true",
                    help="with --complete keep-raw: keep every raw return (default: drop flying pixels at depth "
-                        "edges and isolated returns, and fill them like holes)")
+                        "edges, isolated returns and returns next to a hole that read over 3 %% farther than the "
+                        "model around them, and fill them like holes)")
     p.add_argument("--max-megapixels", type=float, default=MAX_MEGAPIXELS,
                    help=f"refuse larger images before decoding them (default {MAX_MEGAPIXELS:g})")
     p.add_argument("--out", type=Path, required=True, help="output directory")

@@ -14,8 +14,14 @@ the return's depth; a pixel's neighbourhood is its 8 neighbours):
   and a bright floor read the floor's range (not between the two, where the flying test would see it), and the
   package's outline in the raw depth is eroded by a pixel that reads the floor. `model_side="far"` drops only
   returns that read farther than the model says (mixing with a brighter background and multipath both
-  lengthen the range); "both" drops either way. Like the isolation test, only on a dense sensor's frame: a
-  sparse input's points (a LiDAR ring's neighbours, SfM) each carry their own noise, and none is a mixed pixel.
+  lengthen the range); "both" drops either way. Only returns within `model_near_hole` pixels of a pixel
+  without a return are tested: the dim surfaces that mix with a brighter background are the ones whose
+  amplitude falls below the camera's threshold and leaves holes, and a return amid returns was measured at a
+  good amplitude. Where the model is wrong (a 224-pixel model's blurred step next to a lower package's top)
+  the test would drop right returns; next to a hole only, it leaves exact depth with holes (the paper's Hole
+  pattern) as it is (docs/completion.md, "The model test next to holes only"). Like the isolation test, only on
+  a dense sensor's frame: a sparse input's points (a LiDAR ring's neighbours, SfM) each carry their own noise,
+  and none is a mixed pixel.
   With `noise_rel` too, every return of a window whose inlying offsets spread (root mean square about their
   mean) by more than `noise_rel` is dropped: a ToF's range noise grows as 1 / amplitude (docs/tof.md), so a
   dark surface's returns scatter, and a model whose shape is right there is the better estimate of it.
@@ -42,6 +48,7 @@ class KeepRule:
     model_window: int = 7  # side, in pixels, of the window the local offset is taken over
     model_side: str = "far"  # "far": only returns farther than the model; "both"
     noise_rel: float | None = None  # with model_rel: drop every return of a window whose offsets spread more
+    model_near_hole: int | None = 1  # the model test only tests returns this close (pixels) to a hole; None: all
 
     def __post_init__(self):
         if self.model_side not in MODEL_SIDES:
@@ -52,6 +59,9 @@ class KeepRule:
             raise ValueError(f"model_rel must be > 0 or None, got {self.model_rel}")
         if self.noise_rel is not None and not self.noise_rel > 0:
             raise ValueError(f"noise_rel must be > 0 or None, got {self.noise_rel}")
+        if self.model_near_hole is not None and not (isinstance(self.model_near_hole, int)
+                                                     and self.model_near_hole >= 1):
+            raise ValueError(f"model_near_hole must be an integer >= 1 or None, got {self.model_near_hole!r}")
 
     def mask(self, raw: np.ndarray, model: np.ndarray | None = None) -> np.ndarray:
         """(H, W) bool: the returns of `raw` (> 0) that this rule keeps (`model`: the model's depth, for the
@@ -60,7 +70,8 @@ class KeepRule:
 
 
 # What `complete_depth`, `trainer predict` and `trainer eval` keep by default: the plain tests and the
-# model-agreement test at 3 %, far side (chosen on a separate render, docs/completion.md "The default rule").
+# model-agreement test at 3 %, far side, on returns next to a hole (chosen on separate renders,
+# docs/completion.md "The default rule" and "The model test next to holes only").
 DEFAULT_RULE = KeepRule(model_rel=0.03, model_side="far")
 
 
@@ -83,7 +94,12 @@ def keep_mask(raw: np.ndarray, rule: KeepRule | None = DEFAULT_RULE, model: np.n
         return keep
     keep &= _supported(raw, rule)
     if rule.model_rel is not None and model is not None:
-        keep &= ~disagrees_with_model(raw, keep, model, rule)
+        bad = disagrees_with_model(raw, keep, model, rule)
+        if rule.model_near_hole is not None:
+            side = 2 * rule.model_near_hole + 1
+            bad &= cv2.dilate((~valid).view(np.uint8), np.ones((side, side), np.uint8),
+                              borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        keep &= ~bad
     return keep
 
 
