@@ -71,6 +71,7 @@ def synthetic(repeats: int) -> None:
     model = (1.04 * gt + 0.03).astype(np.float32)
     print(f"synthetic 640x480, {hole.mean():.1%} holes, CPU ms per frame (mean of {repeats}):")
     for name, meth, keep in ROWS:
+        complete_depth(model, raw, meth, keep=rule(keep))  # warm-up: the first call's allocations and imports
         _, ms = _cpu_ms(complete_depth, model, raw, meth, keep=rule(keep), repeats=repeats)
         print(f"  {name:42s} {ms:7.1f}")
 
