@@ -15,7 +15,7 @@ input (`--pattern`, default the baked raw_tof_ds77c column), black and other pac
 - `--ceiling`: what a model at input size S could reach at best: the ground truth area-averaged to S pixels on
   the short side and bilinearly upsampled back (a model exact at its own resolution), alone and completed with
   the plain keep rule (`KeepRule()`, no model test), with the default rule and with the model-agreement test
-  at `--rule-rel` / `--rule-side` / `--rule-noise`. No model runs; the input-size curve.
+  at `--rule-rel` / `--rule-side` / `--rule-noise` / `--rule-near-hole`. No model runs; the input-size curve.
 """
 
 from __future__ import annotations
@@ -136,6 +136,8 @@ def main() -> int:
     ap.add_argument("--rule-rel", type=float, default=0.015, help="--ceiling: the model-agreement test's model_rel")
     ap.add_argument("--rule-side", default="far", choices=("far", "both"))
     ap.add_argument("--rule-noise", type=float, default=None, help="--ceiling: the test's noise_rel (default off)")
+    ap.add_argument("--rule-near-hole", type=int, default=1,
+                    help="--ceiling: the test's model_near_hole, pixels (0: test every return)")
     args = ap.parse_args()
     import cv2
 
@@ -148,7 +150,8 @@ def main() -> int:
     if args.raw_error:
         raw_error(*common)
     if args.ceiling:
-        agree = KeepRule(model_rel=args.rule_rel, model_side=args.rule_side, noise_rel=args.rule_noise)
+        agree = KeepRule(model_rel=args.rule_rel, model_side=args.rule_side, noise_rel=args.rule_noise,
+                         model_near_hole=args.rule_near_hole or None)
         print(f"Ceiling: the ground truth at input size S, {args.max_samples} frames at most, {args.pattern}")
         print(HEAD.format("S, method"))
         for size in (int(v) for v in args.ceiling.split(",")):
@@ -163,7 +166,9 @@ def main() -> int:
             print(row(f"{size}, completed (plain rule)", cl, "plain"))
             print(row(f"{size}, completed (default rule)", cl, "completed"))
             noise = "" if args.rule_noise is None else f" noise_rel {args.rule_noise:g}"
-            print(row(f"{size}, completed (model_rel {args.rule_rel:g} {args.rule_side}{noise})", cl, "agree"))
+            where = f"within {agree.model_near_hole} px of a hole" if agree.model_near_hole else "every return"
+            print(row(f"{size}, completed (model_rel {args.rule_rel:g} {args.rule_side}{noise}, {where})", cl,
+                      "agree"))
             print(f"<!-- {time.time() - t0:.0f} s -->", flush=True)
     if args.checkpoints:
         import torch
