@@ -123,14 +123,19 @@ def test_onnx_export_matches_torch_and_runs_in_predict(trained_run, tmp_path, ca
         got = sess.run(rgb, depth)[0]
         want = torch_reference(model, rgb, depth)
         assert got.shape == (1, h, w) and max_relative_error(got, want) < 1e-4
-    # trainer predict through onnxruntime == trainer predict through torch (same files)
+    # trainer predict through onnxruntime == trainer predict through torch (same files): the model's output to
+    # float precision (--complete global), the completed depth to 1e-3, since the fill's edge weights, a steep
+    # function of the model's log-depth steps (trainer.model.completion.EDGE_REL), amplify the two runtimes'
+    # ~1e-5 differences about tenfold
     rgb, depth = example_inputs(h, w, seed=3)
     cv2.imwrite(str(tmp_path / "f.png"), cv2.cvtColor(rgb[0], cv2.COLOR_RGB2BGR))
     np.save(tmp_path / "f.npy", depth[0])
     base = ["predict", "--rgb", str(tmp_path / "f.png"), "--depth", str(tmp_path / "f.npy")]
-    assert main(base + ["--checkpoint", str(onnx_path), "--out", str(tmp_path / "o")]) == 0
-    assert main(base + ["--checkpoint", str(run / "model.safetensors"), "--out", str(tmp_path / "t")]) == 0
-    assert max_relative_error(np.load(tmp_path / "o" / "f.npy"), np.load(tmp_path / "t" / "f.npy")) < 1e-4
+    for extra, tol in (([], 1e-3), (["--complete", "global"], 1e-4)):
+        o, t = tmp_path / f"o{len(extra)}", tmp_path / f"t{len(extra)}"
+        assert main(base + extra + ["--checkpoint", str(onnx_path), "--out", str(o)]) == 0
+        assert main(base + extra + ["--checkpoint", str(run / "model.safetensors"), "--out", str(t)]) == 0
+        assert max_relative_error(np.load(o / "f.npy"), np.load(t / "f.npy")) < tol
     # wrong input size: one clear line naming the file and both sizes
     cv2.imwrite(str(tmp_path / "g.png"), np.zeros((h + 2, w, 3), np.uint8))
     np.save(tmp_path / "g.npy", np.ones((h + 2, w), np.float32))
