@@ -127,9 +127,12 @@ def disagrees_with_model(raw: np.ndarray, kept: np.ndarray, model: np.ndarray, r
     import cv2
 
     model = np.asarray(model, np.float32)
+    raw = np.asarray(raw, np.float32)
+    kept = np.asarray(kept, bool)
     if model.shape != raw.shape:
         raise ValueError(f"model and raw must be one (H, W) size, got {model.shape} and {raw.shape}")
-    # OpenCV's elementwise ops on float32 (one channel, so a float is a scalar): 3-5x numpy's speed at 640x480
+    # OpenCV's elementwise ops on float32 (one channel, so a float is a scalar): this function in half numpy's
+    # time at 640x480
     k = kept.view(np.uint8).astype(np.float32)
     tiny = np.float32(1e-12)
     off = cv2.multiply(cv2.subtract(cv2.log(np.maximum(raw, tiny)), cv2.log(np.maximum(model, tiny))), k)
