@@ -84,10 +84,11 @@ def complete_depth(model: np.ndarray, raw: np.ndarray, method: str = DEFAULT_MET
         return model.copy()
     if model_kind == "disparity":  # aligned on the returns the rule keeps without the model, then tested on it
         model = _align_disparity(model, raw, keep_mask(raw, keep), min_depth, max_depth)
-    kept = keep_mask(raw, keep, np.clip(model, min_depth, max_depth))
+    clipped = np.clip(model, min_depth, max_depth)  # the keep rule's model test and the fill both take it
+    kept = keep_mask(raw, keep, clipped)
     if method == "global" or not kept.any():
         return model.copy()
-    model = np.clip(model, min_depth, max_depth)
+    model = clipped
     if method == "local_ls":
         out = _local_ls(model, raw, kept, min_depth, max_depth)
     else:
