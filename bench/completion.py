@@ -95,9 +95,8 @@ def main() -> int:
         return 0
     import torch
 
+    from bench.eval_frames import eval_frames
     from scenes.geometry import pixel_rays
-    from trainer.data.raw_input import RawInput, eval_rng
-    from trainer.evaluation.protocol import open_eval_data
     from trainer.model.completion import DEFAULT_RULE, complete_depth, keep_mask
     from trainer.run.resolve import load_model
     from trainer.run.runtime import to_model_inputs
@@ -109,19 +108,13 @@ def main() -> int:
     if vf is None:
         vf = float(((rc.get("data") or {}) if isinstance(rc.get("data"), dict) else {}).get("val_fraction") or 0.1)
     pattern = f"column:{args.column}"
-    ds, _ = open_eval_data(args.data, args.split, vf, [pattern], packages=True)
-    ri = RawInput(pattern)
+    n, frames = eval_frames(args.data, args.split, vf, pattern, args.max_samples)
     report = PackageReport()
     ms = {r[0]: [] for r in ROWS + [("raw + inpaint", None, None)]}
     absrel = {r[0]: [] for r in ROWS + [("raw + inpaint", None, None)]}
     dropped, returns = 0, 0
-    n = len(ds) if args.max_samples is None else min(len(ds), args.max_samples)
     print(f"{desc} on {args.data} ({args.split}, {n} frames), raw input {args.column}", flush=True)
-    for g in range(n):
-        s = ds[g]
-        raw = np.ascontiguousarray(ri(s, eval_rng(0, s.key, pattern)), np.float32)
-        if np.count_nonzero(raw > 0) < 2:
-            continue
+    for g, s, raw in frames:
         x, _, raw_t = to_model_inputs(sample_batch(s, [raw]), torch.device("cpu"))
         with torch.no_grad():
             pred = model(x, raw_t, generator=torch.Generator().manual_seed(0))

@@ -44,17 +44,12 @@ def ground_truth_at(gt: np.ndarray, size: int) -> np.ndarray:
 
 
 def frames(data: str, split: str, val_fraction: float, pattern: str, limit: int | None):
-    """(sample, raw) of the split's labelled frames with at least 2 raw points, as eval draws the raw input."""
-    from trainer.data.raw_input import RawInput, eval_rng
-    from trainer.evaluation.protocol import open_eval_data
+    """(sample, raw) of the split's labelled frames (a scene and an instance map) with at least 2 raw points,
+    as eval draws the raw input."""
+    from bench.eval_frames import eval_frames
 
-    ds, _ = open_eval_data(data, split, val_fraction, [pattern], packages=True)
-    ri = RawInput(pattern)
-    n = len(ds) if limit is None else min(len(ds), limit)
-    for g in range(n):
-        s = ds[g]
-        raw = np.ascontiguousarray(ri(s, eval_rng(0, s.key, pattern)), np.float32)
-        if np.count_nonzero(raw > 0) >= 2 and s.scene is not None and s.instance is not None:
+    for _, s, raw in eval_frames(data, split, val_fraction, pattern, limit)[1]:
+        if s.scene is not None and s.instance is not None:
             yield s, raw
 
 
